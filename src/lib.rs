@@ -1,0 +1,22 @@
+//! holeplan: through-hole detection in one depth-camera point cloud, and the first motion of a
+//! hooking grasp (a Baxter finger inserted through the hole), after Makihara, Otsubo and
+//! Makita, J. Robotics and Mechatronics, 2023.
+//!
+//! # Layout
+//! - [`geometry`]: aliases, poses and frame conventions shared by everything.
+//! - [`perception`]: cloud readers, table plane, clusters, planar mesh, holes, the detection
+//!   pipeline and its SVG picture.
+//! - [`synth`]: synthetic scenes with ground truth (a ray-cast Kinect v1 model).
+//! - [`eval`]: the accuracy benchmark over synthetic scenes and the real scans.
+//! - [`bench`]: repeated-run timing of the pipeline stages.
+//! - [`demo`]: the built-in scene the `holeplan demo` command runs.
+
+
+
+
+pub mod geometry;
+pub mod perception;
+
+
+pub use perception::cloud::{Intrinsics, PointCloud};
+pub use perception::detect::{DetectOptions, Detection, Viewpoint, detect};

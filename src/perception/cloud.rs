@@ -1,0 +1,421 @@
+//! The point cloud every stage consumes: xyz in metres in the camera optical frame
+//! (x right, y down, z forward), optionally organized as a row-major image grid with NaN where
+//! the sensor measured nothing, plus optional pinhole intrinsics.
+//!
+//! This is a data type with validation, not an algorithm. Unorganized clouds are turned into a
+//! grid by [`PointCloud::to_organized`] so that every later stage has one code path.
+
+use serde::Serialize;
+
+use super::error::CloudError;
+
+/// Pinhole intrinsics in pixels: `u = fx * x / z + cx`, `v = fy * y / z + cy`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// The Kinect v1 default (640x480): fx = fy = 525, cx = 319.5, cy = 239.5.
+    pub const KINECT_V1: Intrinsics = Intrinsics {
+        fx: 525.0,
+        fy: 525.0,
+        cx: 319.5,
+        cy: 239.5,
+    };
+
+    /// Checks that focal lengths are positive and everything is finite.
+    ///
+    /// # Errors
+    /// [`CloudError::BadIntrinsics`] naming the offending value.
+    pub fn validate(&self) -> Result<(), CloudError> {
+        for (name, v) in [
+            ("fx", self.fx),
+            ("fy", self.fy),
+            ("cx", self.cx),
+            ("cy", self.cy),
+        ] {
+            if !v.is_finite() {
+                return Err(CloudError::BadIntrinsics(format!("{name} is not finite")));
+            }
+        }
+        if self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(CloudError::BadIntrinsics(format!(
+                "focal lengths must be positive, got fx={} fy={}",
+                self.fx, self.fy
+            )));
+        }
+        Ok(())
+    }
+
+    /// Parses `fx,fy,cx,cy`.
+    ///
+    /// # Errors
+    /// Wrong count, unparsable or invalid values.
+    pub fn parse(text: &str) -> Result<Intrinsics, CloudError> {
+        let v: Vec<f64> = text
+            .split(',')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| CloudError::BadIntrinsics(format!("cannot parse {text:?}")))?;
+        if v.len() != 4 {
+            return Err(CloudError::BadIntrinsics(format!(
+                "need 4 numbers fx,fy,cx,cy, got {}",
+                v.len()
+            )));
+        }
+        let k = Intrinsics {
+            fx: v[0],
+            fy: v[1],
+            cx: v[2],
+            cy: v[3],
+        };
+        k.validate()?;
+        Ok(k)
+    }
+}
+
+/// Default upper bound on the number of points a reader accepts (about 4x a 1280x960 cloud).
+pub const DEFAULT_MAX_POINTS: usize = 5_000_000;
+
+/// A point cloud in the camera optical frame, metres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointCloud {
+    /// Points, NaN for missing measurements. Row-major when organized.
+    pub points: Vec<[f32; 3]>,
+    /// Grid width in pixels when organized (`width * height == points.len()`).
+    pub width: usize,
+    /// Grid height in pixels; 1 for unorganized clouds.
+    pub height: usize,
+    /// Pinhole intrinsics when known.
+    pub intrinsics: Option<Intrinsics>,
+}
+
+/// True when all three coordinates are finite.
+#[inline]
+pub fn is_finite(p: &[f32; 3]) -> bool {
+    p[0].is_finite() && p[1].is_finite() && p[2].is_finite()
+}
+
+impl PointCloud {
+    /// An unorganized cloud.
+    pub fn unorganized(points: Vec<[f32; 3]>) -> Self {
+        let n = points.len();
+        PointCloud {
+            points,
+            width: n,
+            height: 1,
+            intrinsics: None,
+        }
+    }
+
+    /// True when the cloud is an image grid with more than one row.
+    pub fn is_organized(&self) -> bool {
+        self.height > 1 && self.width * self.height == self.points.len()
+    }
+
+    /// Number of points with finite x, y, z.
+    pub fn finite_count(&self) -> usize {
+        self.points.iter().filter(|p| is_finite(p)).count()
+    }
+
+    /// Checks the invariants every stage relies on: sizes agree, at least one finite point,
+    /// no infinite values, within `max_points`.
+    ///
+    /// # Errors
+    /// [`CloudError`] naming the violated rule.
+    pub fn validate(&self, max_points: usize) -> Result<(), CloudError> {
+        if self.points.is_empty() {
+            return Err(CloudError::Empty);
+        }
+        if self.points.len() > max_points {
+            return Err(CloudError::TooManyPoints {
+                points: self.points.len(),
+                limit: max_points,
+            });
+        }
+        if self.width * self.height != self.points.len() {
+            return Err(CloudError::SizeMismatch {
+                width: self.width,
+                height: self.height,
+                points: self.points.len(),
+            });
+        }
+        if let Some(k) = &self.intrinsics {
+            k.validate()?;
+        }
+        let mut finite = 0usize;
+        for (i, p) in self.points.iter().enumerate() {
+            if p.iter().any(|v| v.is_infinite()) {
+                return Err(CloudError::InfiniteValue { index: i });
+            }
+            if is_finite(p) {
+                finite += 1;
+            }
+        }
+        if finite == 0 {
+            return Err(CloudError::AllNan);
+        }
+        Ok(())
+    }
+
+    /// Intrinsics to use: the given ones, else fitted to an organized grid by least squares
+    /// (`u ~ x/z`, `v ~ y/z`), else `None`.
+    pub fn effective_intrinsics(&self) -> Option<Intrinsics> {
+        if let Some(k) = self.intrinsics {
+            return Some(k);
+        }
+        if !self.is_organized() {
+            return None;
+        }
+        fit_intrinsics(self)
+    }
+
+    /// Returns an organized version of the cloud. Organized clouds are returned as they are
+    /// (with intrinsics filled in when they can be fitted). Unorganized clouds are projected
+    /// through `intrinsics` (or a virtual camera whose pixel pitch matches the cloud's median
+    /// angular point spacing) into a z-buffer, keeping the nearest point per pixel.
+    ///
+    /// # Errors
+    /// [`CloudError::NothingInFront`] when no finite point has z > 0, or
+    /// [`CloudError::TooManyPoints`] when the virtual grid would exceed `max_points` pixels.
+    pub fn to_organized(&self, max_points: usize) -> Result<PointCloud, CloudError> {
+        if self.is_organized() {
+            let mut c = self.clone();
+            c.intrinsics = self.effective_intrinsics();
+            return Ok(c);
+        }
+        let front: Vec<[f32; 3]> = self
+            .points
+            .iter()
+            .copied()
+            .filter(|p| is_finite(p) && p[2] > 1e-3)
+            .collect();
+        if front.is_empty() {
+            return Err(CloudError::NothingInFront);
+        }
+        let (mut umin, mut umax, mut vmin, mut vmax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for p in &front {
+            let u = p[0] as f64 / p[2] as f64;
+            let v = p[1] as f64 / p[2] as f64;
+            umin = umin.min(u);
+            umax = umax.max(u);
+            vmin = vmin.min(v);
+            vmax = vmax.max(v);
+        }
+        let k = match self.intrinsics {
+            Some(k) => k,
+            None => {
+                let pitch = median_angular_spacing(&front).max(1e-5);
+                let f = 1.0 / pitch;
+                Intrinsics {
+                    fx: f,
+                    fy: f,
+                    cx: -umin * f + 0.5,
+                    cy: -vmin * f + 0.5,
+                }
+            }
+        };
+        let u0 = (umin * k.fx + k.cx).floor().min(0.0);
+        let v0 = (vmin * k.fy + k.cy).floor().min(0.0);
+        let u1 = (umax * k.fx + k.cx).ceil();
+        let v1 = (vmax * k.fy + k.cy).ceil();
+        let width = (u1 - u0 + 1.0).max(1.0);
+        let height = (v1 - v0 + 1.0).max(2.0);
+        if width * height > max_points as f64 {
+            return Err(CloudError::TooManyPoints {
+                points: (width * height) as usize,
+                limit: max_points,
+            });
+        }
+        let (width, height) = (width as usize, height as usize);
+        let mut grid = vec![[f32::NAN; 3]; width * height];
+        for p in &front {
+            let u = (p[0] as f64 / p[2] as f64 * k.fx + k.cx - u0).round();
+            let v = (p[1] as f64 / p[2] as f64 * k.fy + k.cy - v0).round();
+            if u < 0.0 || v < 0.0 || u >= width as f64 || v >= height as f64 {
+                continue;
+            }
+            let cell = &mut grid[v as usize * width + u as usize];
+            if !is_finite(cell) || cell[2] > p[2] {
+                *cell = *p;
+            }
+        }
+        Ok(PointCloud {
+            points: grid,
+            width,
+            height,
+            intrinsics: Some(Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx - u0,
+                cy: k.cy - v0,
+            }),
+        })
+    }
+}
+
+/// Least-squares fit of `u = fx * x/z + cx` over the finite points of an organized grid.
+fn fit_intrinsics(cloud: &PointCloud) -> Option<Intrinsics> {
+    let (mut su, mut sa, mut saa, mut sau, mut nu) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut sv, mut sb, mut sbb, mut sbv) = (0.0, 0.0, 0.0, 0.0);
+    let step = (cloud.points.len() / 20_000).max(1);
+    for i in (0..cloud.points.len()).step_by(step) {
+        let p = &cloud.points[i];
+        if !is_finite(p) || p[2] <= 0.0 {
+            continue;
+        }
+        let u = (i % cloud.width) as f64;
+        let v = (i / cloud.width) as f64;
+        let a = p[0] as f64 / p[2] as f64;
+        let b = p[1] as f64 / p[2] as f64;
+        su += u;
+        sa += a;
+        saa += a * a;
+        sau += a * u;
+        sv += v;
+        sb += b;
+        sbb += b * b;
+        sbv += b * v;
+        nu += 1.0;
+    }
+    if nu < 10.0 {
+        return None;
+    }
+    let den_a = nu * saa - sa * sa;
+    let den_b = nu * sbb - sb * sb;
+    if den_a.abs() < 1e-12 || den_b.abs() < 1e-12 {
+        return None;
+    }
+    let fx = (nu * sau - sa * su) / den_a;
+    let cx = (su - fx * sa) / nu;
+    let fy = (nu * sbv - sb * sv) / den_b;
+    let cy = (sv - fy * sb) / nu;
+    let k = Intrinsics { fx, fy, cx, cy };
+    k.validate().ok().map(|_| k)
+}
+
+/// Median angular distance (radians on the image plane z = 1) from a sample of points to their
+/// nearest neighbour, using a hash grid on the normalised image coordinates.
+fn median_angular_spacing(points: &[[f32; 3]]) -> f64 {
+    use std::collections::HashMap;
+    let uv: Vec<(f64, f64)> = points
+        .iter()
+        .map(|p| (p[0] as f64 / p[2] as f64, p[1] as f64 / p[2] as f64))
+        .collect();
+    let (mut umin, mut umax, mut vmin, mut vmax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(u, v) in &uv {
+        umin = umin.min(u);
+        umax = umax.max(u);
+        vmin = vmin.min(v);
+        vmax = vmax.max(v);
+    }
+    let area = ((umax - umin) * (vmax - vmin)).max(1e-12);
+    // A cell size that puts a few points in each cell if the cloud filled its bounding box.
+    let cell = (area / uv.len() as f64 * 4.0).sqrt().max(1e-7);
+    let mut grid: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    for (i, &(u, v)) in uv.iter().enumerate() {
+        grid.entry(((u / cell).floor() as i64, (v / cell).floor() as i64))
+            .or_default()
+            .push(i);
+    }
+    let step = (uv.len() / 2000).max(1);
+    let mut d: Vec<f64> = Vec::new();
+    for i in (0..uv.len()).step_by(step) {
+        let (u, v) = uv[i];
+        let (cu, cv) = ((u / cell).floor() as i64, (v / cell).floor() as i64);
+        let mut best = f64::MAX;
+        for du in -1..=1 {
+            for dv in -1..=1 {
+                if let Some(list) = grid.get(&(cu + du, cv + dv)) {
+                    for &j in list {
+                        if j != i {
+                            let dd = (uv[j].0 - u).hypot(uv[j].1 - v);
+                            if dd > 0.0 && dd < best {
+                                best = dd;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        if best < f64::MAX {
+            d.push(best);
+        }
+    }
+    if d.is_empty() {
+        return cell;
+    }
+    d.sort_by(f64::total_cmp);
+    d[d.len() / 2]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(k: Intrinsics, w: usize, h: usize, z: f32) -> PointCloud {
+        let mut pts = Vec::new();
+        for v in 0..h {
+            for u in 0..w {
+                let x = (u as f64 - k.cx) / k.fx * z as f64;
+                let y = (v as f64 - k.cy) / k.fy * z as f64;
+                pts.push([x as f32, y as f32, z]);
+            }
+        }
+        PointCloud {
+            points: pts,
+            width: w,
+            height: h,
+            intrinsics: None,
+        }
+    }
+
+    #[test]
+    fn intrinsics_are_fitted_from_an_organized_grid() {
+        let k = Intrinsics {
+            fx: 600.0,
+            fy: 590.0,
+            cx: 30.0,
+            cy: 20.0,
+        };
+        let c = grid(k, 64, 48, 1.0);
+        let f = c.effective_intrinsics().unwrap();
+        assert!((f.fx - 600.0).abs() < 0.1 && (f.cy - 20.0).abs() < 0.1, "{f:?}");
+    }
+
+    #[test]
+    fn validation_names_the_problem() {
+        let mut c = PointCloud::unorganized(vec![[f32::NAN; 3]; 4]);
+        assert_eq!(c.validate(10), Err(CloudError::AllNan));
+        c.points[1] = [0.0, f32::INFINITY, 1.0];
+        assert_eq!(c.validate(10), Err(CloudError::InfiniteValue { index: 1 }));
+        assert!(matches!(
+            c.validate(2),
+            Err(CloudError::TooManyPoints { limit: 2, .. })
+        ));
+        assert_eq!(
+            PointCloud::unorganized(vec![]).validate(10),
+            Err(CloudError::Empty)
+        );
+    }
+
+    #[test]
+    fn unorganized_cloud_is_rasterized_back_to_its_grid() {
+        let k = Intrinsics::KINECT_V1;
+        let c = grid(k, 40, 30, 1.0);
+        let mut u = PointCloud::unorganized(c.points.clone());
+        u.intrinsics = Some(k);
+        let o = u.to_organized(1_000_000).unwrap();
+        assert_eq!(o.finite_count(), 40 * 30);
+        // Without intrinsics the virtual camera's pitch matches the point spacing.
+        let u2 = PointCloud::unorganized(c.points);
+        let o2 = u2.to_organized(1_000_000).unwrap();
+        let f = o2.intrinsics.unwrap().fx;
+        assert!((f - 525.0).abs() < 5.0, "{f}");
+        assert!(o2.finite_count() > 40 * 30 * 9 / 10);
+    }
+}

@@ -1,0 +1,229 @@
+//! Objects above the table: points between a minimum and maximum height over the plane whose
+//! footprint lies inside the table's extent, grouped by Euclidean clustering on the image grid
+//! (neighbouring pixels closer than a tolerance in 3-D are joined, with one-pixel gaps bridged).
+//!
+//! The grid makes clustering linear in the number of pixels; it is the organized-cloud form of
+//! PCL's Euclidean cluster extraction. Unorganized clouds are rasterized to a grid first.
+
+use serde::Serialize;
+
+use crate::geometry::Real;
+use crate::perception::cloud::{PointCloud, is_finite};
+use crate::perception::plane::Plane;
+
+/// Options of the object and cluster stages (metres).
+#[derive(Debug, Clone, Serialize)]
+pub struct ClusterOptions {
+    /// Lowest height above the plane that belongs to an object (default 5 mm).
+    pub min_height_m: Real,
+    /// Highest (default 40 cm).
+    pub max_height_m: Real,
+    /// Euclidean clustering tolerance (default 1.5 cm).
+    pub tolerance_m: Real,
+    /// Smallest cluster kept, in points.
+    pub min_points: usize,
+    /// Fraction of a cluster's sampled footprint that must lie inside the table extent.
+    pub min_inside_fraction: Real,
+}
+
+impl Default for ClusterOptions {
+    fn default() -> Self {
+        ClusterOptions {
+            min_height_m: 0.005,
+            max_height_m: 0.40,
+            tolerance_m: 0.015,
+            min_points: 150,
+            min_inside_fraction: 0.5,
+        }
+    }
+}
+
+/// One object cluster.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cluster {
+    /// 0 for the largest cluster, then by decreasing size.
+    pub id: usize,
+    /// Number of points.
+    pub size: usize,
+    /// Axis-aligned bounding box in the camera frame (metres).
+    pub bbox_min_camera: [Real; 3],
+    pub bbox_max_camera: [Real; 3],
+    /// Height range above the table (metres).
+    pub height_range_m: [Real; 2],
+    /// Pixel bounding box (u0, v0, u1, v1), inclusive.
+    pub pixel_bbox: [usize; 4],
+    /// Grid indices of the points (row-major pixel index).
+    #[serde(skip)]
+    pub indices: Vec<u32>,
+}
+
+struct UnionFind {
+    parent: Vec<u32>,
+}
+
+impl UnionFind {
+    fn find(&mut self, mut x: u32) -> u32 {
+        while self.parent[x as usize] != x {
+            let p = self.parent[x as usize];
+            self.parent[x as usize] = self.parent[p as usize];
+            x = p;
+        }
+        x
+    }
+    fn union(&mut self, a: u32, b: u32) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+            self.parent[hi as usize] = lo;
+        }
+    }
+}
+
+#[inline]
+fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+}
+
+/// Extracts the object clusters above `plane` from an organized cloud.
+pub fn clusters_above(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) -> Vec<Cluster> {
+    let (w, h) = (cloud.width, cloud.height);
+    let n = cloud.points.len();
+    let mut mask = vec![false; n];
+    for (i, p) in cloud.points.iter().enumerate() {
+        if is_finite(p) {
+            let ht = plane.height(p);
+            mask[i] = ht >= opts.min_height_m && ht <= opts.max_height_m;
+        }
+    }
+    let tol2 = (opts.tolerance_m * opts.tolerance_m) as f32;
+    let mut uf = UnionFind {
+        parent: (0..n as u32).collect(),
+    };
+    // Forward neighbours: right, down, down-right, down-left, and two-pixel steps that bridge a
+    // single missing pixel.
+    let offsets: [(isize, isize); 6] = [(1, 0), (0, 1), (1, 1), (-1, 1), (2, 0), (0, 2)];
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            if !mask[i] {
+                continue;
+            }
+            for &(du, dv) in &offsets {
+                let (uu, vv) = (u as isize + du, v as isize + dv);
+                if uu < 0 || uu >= w as isize || vv >= h as isize {
+                    continue;
+                }
+                let j = vv as usize * w + uu as usize;
+                if mask[j] && dist2(&cloud.points[i], &cloud.points[j]) <= tol2 {
+                    uf.union(i as u32, j as u32);
+                }
+            }
+        }
+    }
+    let mut groups: std::collections::HashMap<u32, Vec<u32>> = std::collections::HashMap::new();
+    for i in 0..n {
+        if mask[i] {
+            let r = uf.find(i as u32);
+            groups.entry(r).or_default().push(i as u32);
+        }
+    }
+    let plane_from_camera = plane.camera_from_plane.inverse();
+    let mut out: Vec<Cluster> = groups
+        .into_values()
+        .filter(|g| g.len() >= opts.min_points)
+        .filter(|g| {
+            let step = (g.len() / 64).max(1);
+            let (mut inside, mut total) = (0usize, 0usize);
+            for &i in g.iter().step_by(step) {
+                let q = plane_from_camera * crate::geometry::p3(cloud.points[i as usize]);
+                total += 1;
+                if plane.extent_contains([q.x, q.y]) {
+                    inside += 1;
+                }
+            }
+            inside as Real >= opts.min_inside_fraction * total as Real
+        })
+        .map(|indices| {
+            let mut bmin = [Real::MAX; 3];
+            let mut bmax = [Real::MIN; 3];
+            let mut hr = [Real::MAX, Real::MIN];
+            let mut pb = [usize::MAX, usize::MAX, 0, 0];
+            for &i in &indices {
+                let p = &cloud.points[i as usize];
+                for k in 0..3 {
+                    bmin[k] = bmin[k].min(p[k] as Real);
+                    bmax[k] = bmax[k].max(p[k] as Real);
+                }
+                let ht = plane.height(p);
+                hr = [hr[0].min(ht), hr[1].max(ht)];
+                let (u, v) = (i as usize % w, i as usize / w);
+                pb = [pb[0].min(u), pb[1].min(v), pb[2].max(u), pb[3].max(v)];
+            }
+            Cluster {
+                id: 0,
+                size: indices.len(),
+                bbox_min_camera: bmin,
+                bbox_max_camera: bmax,
+                height_range_m: hr,
+                pixel_bbox: pb,
+                indices,
+            }
+        })
+        .collect();
+    out.sort_by(|a, b| b.size.cmp(&a.size).then(a.indices[0].cmp(&b.indices[0])));
+    for (id, c) in out.iter_mut().enumerate() {
+        c.id = id;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Iso3;
+
+    fn flat_plane() -> Plane {
+        // Plane z = 2 facing the camera: normal (0,0,-1), offset 2.
+        Plane {
+            normal: [0.0, 0.0, -1.0],
+            offset_m: 2.0,
+            inliers: 0,
+            area_m2: 0.0,
+            rms_m: 0.0,
+            up_angle_rad: None,
+            extent_hull_in_plane: vec![[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]],
+            camera_from_plane: Iso3::translation(0.0, 0.0, 2.0),
+        }
+    }
+
+    #[test]
+    fn two_boxes_make_two_clusters_and_gaps_are_bridged() {
+        let (w, h) = (40, 20);
+        let mut pts = vec![[0.0f32, 0.0, 2.0]; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let x = u as f32 * 0.004;
+                let y = v as f32 * 0.004;
+                pts[v * w + u] = [x, y, 2.0];
+                if (2..12).contains(&u) && (2..18).contains(&v) {
+                    pts[v * w + u] = [x, y, 1.9];
+                }
+                if (20..38).contains(&u) && (2..18).contains(&v) {
+                    pts[v * w + u] = [x, y, 1.85];
+                }
+            }
+        }
+        // A one-pixel column of missing depth through the second box.
+        for v in 0..h {
+            pts[v * w + 28] = [f32::NAN; 3];
+        }
+        let c = PointCloud { points: pts, width: w, height: h, intrinsics: None };
+        let opts = ClusterOptions { min_points: 10, ..Default::default() };
+        let cl = clusters_above(&c, &flat_plane(), &opts);
+        assert_eq!(cl.len(), 2, "{:?}", cl.iter().map(|c| c.size).collect::<Vec<_>>());
+        assert_eq!(cl[0].size, 17 * 16);
+        assert_eq!(cl[1].size, 10 * 16);
+        assert!((cl[1].height_range_m[0] - 0.1).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,286 @@
+//! The perception pipeline: one cloud in, the table plane, object clusters and ranked
+//! through-holes out, with per-stage timings. Pure and synchronous: no I/O, no globals.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::geometry::{Iso3, Point, Real};
+use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
+use crate::perception::cluster::{Cluster, ClusterOptions, clusters_above};
+use crate::perception::error::DetectError;
+use crate::perception::gaps::{GapOptions, group_and_bridge};
+use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
+use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
+use crate::perception::plane::{Plane, PlaneOptions, find_table};
+
+/// Every option of detection. `Default` gives the documented defaults.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct DetectOptions {
+    pub max_points: MaxPoints,
+    pub plane: PlaneOptions,
+    pub cluster: ClusterOptions,
+    pub gaps: GapOptions,
+    pub mesh: MeshOptions,
+    pub hole: HoleOptions,
+}
+
+/// Point limit of one cloud (default [`DEFAULT_MAX_POINTS`]).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct MaxPoints(pub usize);
+
+impl Default for MaxPoints {
+    fn default() -> Self {
+        MaxPoints(DEFAULT_MAX_POINTS)
+    }
+}
+
+/// Where the scene is seen from and where the hand starts.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Viewpoint {
+    /// Camera pose in the robot base frame, when known: gives the up prior and base-frame output.
+    pub base_from_camera: Option<Iso3>,
+    /// p_h of the paper's equation 1 in the camera frame; the camera origin when `None`.
+    pub hand_camera: Option<Point>,
+}
+
+/// Per-stage wall time, milliseconds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Timings {
+    pub organize_ms: Real,
+    pub plane_ms: Real,
+    pub clusters_ms: Real,
+    pub mesh_ms: Real,
+    pub holes_ms: Real,
+    pub total_ms: Real,
+}
+
+/// A cloud's vital statistics.
+#[derive(Debug, Clone, Serialize)]
+pub struct CloudSummary {
+    pub points: usize,
+    pub finite_points: usize,
+    pub width: usize,
+    pub height: usize,
+    pub organized_input: bool,
+    pub intrinsics: Option<Intrinsics>,
+}
+
+/// Loops of one cluster in pixel coordinates, kept for drawing.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClusterLoops {
+    pub cluster_id: usize,
+    pub outer: Vec<Vec<[u32; 2]>>,
+    pub inner: Vec<Vec<[u32; 2]>>,
+}
+
+/// What detection found.
+#[derive(Debug, Clone, Serialize)]
+pub struct Detection {
+    pub cloud: CloudSummary,
+    pub plane: Plane,
+    pub clusters: Vec<Cluster>,
+    /// Accepted holes, best first.
+    pub holes: Vec<Hole>,
+    /// Loops that were not accepted, each with its reason.
+    pub candidates: Vec<Candidate>,
+    pub timings_ms: Timings,
+    #[serde(skip)]
+    pub loops: Vec<ClusterLoops>,
+    #[serde(skip)]
+    pub organized: Option<PointCloud>,
+}
+
+fn ms(t: Instant) -> Real {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Runs detection on a cloud in the camera optical frame.
+///
+/// # Errors
+/// [`DetectError::Cloud`] for invalid clouds, [`DetectError::NoPlane`] when no table is found,
+/// [`DetectError::BadOption`] for out-of-range options.
+pub fn detect(
+    cloud: &PointCloud,
+    opts: &DetectOptions,
+    view: &Viewpoint,
+) -> Result<Detection, DetectError> {
+    validate_options(opts)?;
+    let t_all = Instant::now();
+    cloud.validate(opts.max_points.0)?;
+    let t = Instant::now();
+    let owned;
+    let grid: &PointCloud = if cloud.is_organized() && cloud.intrinsics.is_some() {
+        cloud
+    } else {
+        owned = cloud.to_organized(opts.max_points.0)?;
+        &owned
+    };
+    let k = grid.intrinsics.unwrap_or(Intrinsics::KINECT_V1);
+    let pitch = 1.0 / (k.fx * k.fy).sqrt();
+    let organize_ms = ms(t);
+
+    let t = Instant::now();
+    let mut popts = opts.plane.clone();
+    if let (Some(b), None) = (view.base_from_camera, popts.up_in_camera) {
+        popts.up_in_camera = Some(b.rotation.inverse() * crate::geometry::Vec3::z());
+    }
+    let search = find_table(grid, &popts).map_err(DetectError::NoPlane)?;
+    let plane = search.table;
+    let plane_ms = ms(t);
+
+    let t = Instant::now();
+    let clusters = clusters_above(grid, &plane, &opts.cluster);
+    let clusters_ms = ms(t);
+
+    let t = Instant::now();
+    let mut work = grid.clone();
+    let groups = group_and_bridge(&mut work, &clusters, &opts.gaps);
+    let grid = &work;
+    let mut label = vec![u32::MAX; grid.points.len()];
+    for c in &clusters {
+        for &i in &c.indices {
+            label[i as usize] = c.id as u32;
+        }
+    }
+    let mut mesh_ms = ms(t);
+
+    let hand_camera = view.hand_camera.unwrap_or_else(Point::origin);
+    let ctx = HoleContext {
+        cloud: grid,
+        pitch,
+        hand_camera,
+        base_from_camera: view.base_from_camera,
+        opts: &opts.hole,
+    };
+    let mut holes_ms = 0.0;
+    let mut holes = Vec::new();
+    let mut candidates = Vec::new();
+    let mut loops = Vec::new();
+    for g in &groups {
+        let t = Instant::now();
+        let bridges = &g.indices[g.indices.len() - g.bridges..];
+        let mesh = mesh_cluster(grid, &g.indices, g.pixel_bbox, pitch, bridges, &opts.mesh);
+        mesh_ms += ms(t);
+        let t = Instant::now();
+        let to_px = |l: &crate::perception::mesh2d::Loop| -> Vec<[u32; 2]> {
+            l.vertices
+                .iter()
+                .map(|&g| [g % grid.width as u32, g / grid.width as u32])
+                .collect()
+        };
+        let mut cl = ClusterLoops {
+            cluster_id: g.cluster_ids[0],
+            outer: Vec::new(),
+            inner: Vec::new(),
+        };
+        for lp in &mesh.loops {
+            if lp.signed_area_px > 0.0 {
+                cl.outer.push(to_px(lp));
+                continue;
+            }
+            cl.inner.push(to_px(lp));
+            // The hole belongs to the cluster that holds most of its contour.
+            let mut votes = std::collections::BTreeMap::new();
+            for &v in &lp.vertices {
+                let l = label[v as usize];
+                if l != u32::MAX {
+                    *votes.entry(l).or_insert(0usize) += 1;
+                }
+            }
+            let owner = votes
+                .iter()
+                .max_by_key(|(_, n)| **n)
+                .map(|(l, _)| *l as usize)
+                .unwrap_or(g.cluster_ids[0]);
+            match analyse_loop(&ctx, &mesh, lp, owner) {
+                Ok(h) => holes.push(h),
+                Err(cand) => {
+                    // Tiny loops are everywhere on noisy surfaces; list only those with a size.
+                    if lp.vertices.len() >= opts.hole.min_loop_edges {
+                        candidates.push(*cand)
+                    }
+                }
+            }
+        }
+        loops.push(cl);
+        holes_ms += ms(t);
+    }
+    holes.sort_by(|a, b| b.score.total_cmp(&a.score));
+    for (i, h) in holes.iter_mut().enumerate() {
+        h.id = i;
+    }
+    let total_ms = ms(t_all);
+    Ok(Detection {
+        cloud: CloudSummary {
+            points: cloud.points.len(),
+            finite_points: cloud.finite_count(),
+            width: grid.width,
+            height: grid.height,
+            organized_input: cloud.is_organized(),
+            intrinsics: grid.intrinsics,
+        },
+        plane,
+        clusters,
+        holes,
+        candidates,
+        timings_ms: Timings {
+            organize_ms,
+            plane_ms,
+            clusters_ms,
+            mesh_ms,
+            holes_ms,
+            total_ms,
+        },
+        loops,
+        organized: None,
+    })
+}
+
+fn bad(name: &'static str, message: String) -> DetectError {
+    DetectError::BadOption { name, message }
+}
+
+/// Checks option ranges once, before any work.
+///
+/// # Errors
+/// [`DetectError::BadOption`] naming the option.
+pub fn validate_options(o: &DetectOptions) -> Result<(), DetectError> {
+    let pos = |name: &'static str, v: Real| {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(bad(name, format!("must be a positive number, got {v}")))
+        }
+    };
+    pos("plane.threshold_m", o.plane.threshold_m)?;
+    pos("cluster.tolerance_m", o.cluster.tolerance_m)?;
+    pos("mesh.edge_spacing_factor", o.mesh.edge_spacing_factor)?;
+    if !(o.cluster.min_height_m.is_finite()
+        && o.cluster.max_height_m.is_finite()
+        && o.cluster.min_height_m < o.cluster.max_height_m)
+    {
+        return Err(bad(
+            "cluster.min_height_m",
+            format!(
+                "must be below max_height_m ({} >= {})",
+                o.cluster.min_height_m, o.cluster.max_height_m
+            ),
+        ));
+    }
+    if !(0.0..=1.0).contains(&o.hole.min_seen_through_fraction) {
+        return Err(bad(
+            "hole.min_seen_through_fraction",
+            "must lie in [0, 1]".into(),
+        ));
+    }
+    if o.max_points.0 == 0 {
+        return Err(bad("max_points", "must be at least 1".into()));
+    }
+    if let Some(u) = o.plane.up_in_camera
+        && !(u.norm().is_finite() && u.norm() > 1e-9)
+    {
+        return Err(bad("plane.up_in_camera", "must be a non-zero vector".into()));
+    }
+    Ok(())
+}

@@ -1,0 +1,598 @@
+//! Through-hole candidates from the inner loops of a cluster mesh, and everything the planner
+//! needs to know about each accepted hole: reaching points, insertion direction, size.
+//!
+//! A candidate is accepted when its inside is *seen through*: the pixels inside the loop are
+//! background (farther than the loop) rather than surface in front of it or nothing at all. A
+//! fold of one connected surface (an open mug's rim against its inner wall) leaves no pixel
+//! inside; an occluded patch has pixels in front; a dropout has only NaN (`interior_unmeasured`,
+//! accepted only on request, since a shiny handle and a dark spot look the same).
+//!
+//! Geometry per hole (paper section 3.2.1-3.2.2, on the loop's 3-D points):
+//! - normal: the paper's sum of corner cross products, Newell's vector area, or a plane fit;
+//!   the sign follows the paper's equation 1, `n_hat . (p_l - p_h) > 0`.
+//! - frame: `n_hat`, the long axis (PCA of the contour seen along `n_hat`) and their cross product;
+//!   the circumscribed cuboid is the contour's bounding box in that frame, and its centre is
+//!   the paper's reaching point.
+//! - pole of inaccessibility: the point of the hole (seen along `n_hat`) farthest from its contour,
+//!   at the cuboid's mid-depth; its distance to the contour is the largest inscribed circle's
+//!   radius, which gives `width_m`.
+
+use nalgebra::Matrix2;
+use serde::Serialize;
+
+use crate::geometry::{Iso3, Point, Real, Vec3, angle_between, any_perpendicular, p3, sym_eigen_ascending};
+use crate::perception::cloud::{PointCloud, is_finite};
+use crate::perception::mesh2d::{ClusterMesh, Loop};
+
+/// How the insertion direction is computed from the contour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum NormalMethod {
+    /// The paper's sum of `v_i x v_(i+1)` over contour corners.
+    CornerSum,
+    /// Newell's vector area of the contour polygon.
+    Newell,
+    /// Least-squares plane through the contour points.
+    PlaneFit,
+}
+
+/// Options of the hole stage.
+#[derive(Debug, Clone, Serialize)]
+pub struct HoleOptions {
+    /// Loops with fewer edges are dropped (the paper: 10).
+    pub min_loop_edges: usize,
+    /// Fewer pixels strictly inside the loop means nothing is seen through it.
+    pub min_interior_pixels: usize,
+    /// A pixel inside the loop is background when it is this much farther than the loop's
+    /// farthest contour point (metres).
+    pub behind_margin_m: Real,
+    /// Fraction of measured interior pixels that must be background.
+    pub min_seen_through_fraction: Real,
+    /// Accept loops whose inside has no depth at all.
+    pub accept_unmeasured: bool,
+    /// Narrowest accepted hole (inscribed circle diameter, metres).
+    pub min_width_m: Real,
+    /// Lowest accepted score.
+    pub min_score: Real,
+    /// Normal estimator used for `normal_camera`.
+    pub normal_method: NormalMethod,
+}
+
+impl Default for HoleOptions {
+    fn default() -> Self {
+        HoleOptions {
+            min_loop_edges: 10,
+            min_interior_pixels: 4,
+            behind_margin_m: 0.005,
+            min_seen_through_fraction: 0.8,
+            accept_unmeasured: false,
+            min_width_m: 0.008,
+            min_score: 0.15,
+            normal_method: NormalMethod::Newell,
+        }
+    }
+}
+
+/// Why a loop is not an accepted hole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RejectReason {
+    TooFewEdges,
+    TooSmall,
+    NotSeenThrough,
+    InteriorUnmeasured,
+    LowScore,
+}
+
+/// The circumscribed cuboid of a hole contour, aligned with the hole frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cuboid {
+    pub center: [Real; 3],
+    /// Columns: long axis, short axis, normal (unit vectors).
+    pub axes: [[Real; 3]; 3],
+    /// Full side lengths along the axes, metres.
+    pub extents_m: [Real; 3],
+}
+
+/// The hole's normal by every estimator, sign-corrected by equation 1.
+#[derive(Debug, Clone, Serialize)]
+pub struct Normals {
+    pub corner_sum: [Real; 3],
+    pub newell: [Real; 3],
+    pub plane_fit: [Real; 3],
+}
+
+/// Hole geometry expressed in one frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct HoleGeometry {
+    /// Pole of inaccessibility (planner default), metres.
+    pub reaching_point_pole: [Real; 3],
+    /// Centre of the circumscribed cuboid (the paper's reaching point), metres.
+    pub reaching_point_cuboid: [Real; 3],
+    /// Insertion direction n_hat (unit, pointing away from p_h through the hole).
+    pub normal: [Real; 3],
+    pub normals: Normals,
+    /// Unit long axis of the hole.
+    pub long_axis: [Real; 3],
+    pub cuboid: Cuboid,
+    /// 3-D contour, metres.
+    pub contour: Vec<[Real; 3]>,
+}
+
+/// An accepted through-hole.
+#[derive(Debug, Clone, Serialize)]
+pub struct Hole {
+    /// Rank among accepted holes (0 = best).
+    pub id: usize,
+    pub cluster_id: usize,
+    /// In [0, 1]: seen-through fraction x width factor x facing factor.
+    pub score: Real,
+    /// Largest inscribed circle diameter seen along the normal, metres.
+    pub width_m: Real,
+    /// Area of the hole seen along the normal, m^2.
+    pub area_m2: Real,
+    /// Angle between the normal and the camera ray to the hole, radians.
+    pub tilt_rad: Real,
+    pub edge_count: usize,
+    pub normal_method: NormalMethod,
+    pub seen_through_fraction: Real,
+    pub interior_pixels: usize,
+    /// Everything in the camera optical frame.
+    pub camera: HoleGeometry,
+    /// The same in the robot base frame, when `base_from_camera` was given.
+    pub base: Option<HoleGeometry>,
+    /// Contour pixels (u, v), for drawing.
+    pub contour_px: Vec<[u32; 2]>,
+}
+
+/// A loop that was not accepted, with its reason.
+#[derive(Debug, Clone, Serialize)]
+pub struct Candidate {
+    pub cluster_id: usize,
+    pub reason: RejectReason,
+    pub detail: String,
+    pub edge_count: usize,
+    pub width_m: Option<Real>,
+    pub center_camera: Option<[Real; 3]>,
+    pub contour_px: Vec<[u32; 2]>,
+}
+
+/// Inputs shared by every loop of one detection.
+pub struct HoleContext<'a> {
+    pub cloud: &'a PointCloud,
+    pub pitch: Real,
+    /// p_h, the hand start in the camera frame (the camera origin when unknown).
+    pub hand_camera: Point,
+    pub base_from_camera: Option<Iso3>,
+    pub opts: &'a HoleOptions,
+}
+
+fn arr(v: &Vec3) -> [Real; 3] {
+    [v.x, v.y, v.z]
+}
+
+/// Normals of a closed 3-D contour by the three estimators (unnormalised; may be zero).
+pub fn contour_normals(pts: &[Point]) -> (Vec3, Vec3, Vec3) {
+    let m = pts.len();
+    let c = pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / m.max(1) as Real;
+    let mut corner = Vec3::zeros();
+    let mut newell = Vec3::zeros();
+    let mut cov = nalgebra::Matrix3::zeros();
+    for i in 0..m {
+        let prev = pts[(i + m - 1) % m];
+        let cur = pts[i];
+        let next = pts[(i + 1) % m];
+        let vi = prev - cur;
+        let vn = next - cur;
+        corner += vi.cross(&vn);
+        newell += (cur.coords - c).cross(&(next.coords - c));
+        let d = cur.coords - c;
+        cov += d * d.transpose();
+    }
+    let (_, vecs) = sym_eigen_ascending(&cov);
+    let mut fit = vecs[0];
+    if fit.dot(&newell) < 0.0 {
+        fit = -fit;
+    }
+    (corner, newell * 0.5, fit)
+}
+
+/// Largest distance from a point inside a simple polygon to its boundary (pole of
+/// inaccessibility), by a coarse-to-fine grid search. Returns (point, distance).
+pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> {
+    if poly.len() < 3 {
+        return None;
+    }
+    let (mut x0, mut y0, mut x1, mut y1) = (Real::MAX, Real::MAX, Real::MIN, Real::MIN);
+    for p in poly {
+        x0 = x0.min(p[0]);
+        y0 = y0.min(p[1]);
+        x1 = x1.max(p[0]);
+        y1 = y1.max(p[1]);
+    }
+    let signed = |q: [Real; 2]| -> Real {
+        let mut inside = false;
+        let mut best = Real::MAX;
+        let n = poly.len();
+        for i in 0..n {
+            let a = poly[i];
+            let b = poly[(i + 1) % n];
+            if (a[1] > q[1]) != (b[1] > q[1]) {
+                let x = a[0] + (q[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
+                if q[0] < x {
+                    inside = !inside;
+                }
+            }
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let len2 = dx * dx + dy * dy;
+            let t = if len2 > 0.0 {
+                (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let (ex, ey) = (a[0] + t * dx - q[0], a[1] + t * dy - q[1]);
+            best = best.min(ex * ex + ey * ey);
+        }
+        let d = best.sqrt();
+        if inside { d } else { -d }
+    };
+    let steps = 20usize;
+    let (mut cx, mut cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    let (mut hx, mut hy) = (0.5 * (x1 - x0), 0.5 * (y1 - y0));
+    let mut best = ([cx, cy], signed([cx, cy]));
+    for _level in 0..5 {
+        for i in 0..=steps {
+            for j in 0..=steps {
+                let q = [
+                    cx - hx + 2.0 * hx * i as Real / steps as Real,
+                    cy - hy + 2.0 * hy * j as Real / steps as Real,
+                ];
+                let d = signed(q);
+                if d > best.1 {
+                    best = (q, d);
+                }
+            }
+        }
+        cx = best.0[0];
+        cy = best.0[1];
+        hx *= 2.5 / steps as Real;
+        hy *= 2.5 / steps as Real;
+    }
+    (best.1 > 0.0).then_some(best)
+}
+
+fn polygon_area(poly: &[[Real; 2]]) -> Real {
+    let n = poly.len();
+    let mut a = 0.0;
+    for i in 0..n {
+        let (p, q) = (poly[i], poly[(i + 1) % n]);
+        a += p[0] * q[1] - q[0] * p[1];
+    }
+    0.5 * a
+}
+
+/// Pixels strictly inside a pixel-coordinate polygon (even-odd rule at pixel centres).
+pub fn interior_pixels(poly_px: &[[i64; 2]], mut visit: impl FnMut(usize, usize)) {
+    let (mut vmin, mut vmax) = (i64::MAX, i64::MIN);
+    for p in poly_px {
+        vmin = vmin.min(p[1]);
+        vmax = vmax.max(p[1]);
+    }
+    let n = poly_px.len();
+    let mut xs: Vec<Real> = Vec::new();
+    for v in (vmin + 1)..vmax {
+        xs.clear();
+        let y = v as Real;
+        for i in 0..n {
+            let a = poly_px[i];
+            let b = poly_px[(i + 1) % n];
+            let (ay, by) = (a[1] as Real, b[1] as Real);
+            if (ay <= y) != (by <= y) {
+                let t = (y - ay) / (by - ay);
+                xs.push(a[0] as Real + t * (b[0] - a[0]) as Real);
+            }
+        }
+        xs.sort_by(Real::total_cmp);
+        for pair in xs.chunks_exact(2) {
+            let u_start = (pair[0] + 1e-9).floor() as i64 + 1;
+            let u_end = (pair[1] - 1e-9).ceil() as i64 - 1;
+            for u in u_start.max(0)..=u_end {
+                visit(u as usize, v as usize);
+            }
+        }
+    }
+}
+
+/// Analyses one inner loop of a cluster mesh.
+///
+/// # Errors
+/// The candidate with its reject reason when the loop is not an accepted hole.
+pub fn analyse_loop(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    lp: &Loop,
+    cluster_id: usize,
+) -> Result<Hole, Box<Candidate>> {
+    let o = ctx.opts;
+    let w = ctx.cloud.width;
+    let contour_px: Vec<[u32; 2]> = lp
+        .vertices
+        .iter()
+        .map(|&g| [g % w as u32, g / w as u32])
+        .collect();
+    let reject = |reason, detail: String, width: Option<Real>, centre: Option<[Real; 3]>| {
+        Box::new(Candidate {
+            cluster_id,
+            reason,
+            detail,
+            edge_count: lp.vertices.len(),
+            width_m: width,
+            center_camera: centre,
+            contour_px: contour_px.clone(),
+        })
+    };
+    if lp.vertices.len() < o.min_loop_edges {
+        return Err(reject(
+            RejectReason::TooFewEdges,
+            format!("{} edges, need {}", lp.vertices.len(), o.min_loop_edges),
+            None,
+            None,
+        ));
+    }
+    let pts: Vec<Point> = lp
+        .vertices
+        .iter()
+        .map(|&g| p3(ctx.cloud.points[g as usize]))
+        .collect();
+    let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
+    // Classify what is seen inside the loop.
+    let poly_px: Vec<[i64; 2]> = contour_px.iter().map(|p| [p[0] as i64, p[1] as i64]).collect();
+    let (mut total, mut nan, mut behind, mut front) = (0usize, 0usize, 0usize, 0usize);
+    interior_pixels(&poly_px, |u, v| {
+        if u >= w || v >= ctx.cloud.height {
+            return;
+        }
+        if mesh.component_of(u, v) == Some(lp.component) {
+            return;
+        }
+        total += 1;
+        let p = &ctx.cloud.points[v * w + u];
+        if !is_finite(p) {
+            nan += 1;
+        } else if p[2] as Real > z_ref + o.behind_margin_m {
+            behind += 1;
+        } else {
+            front += 1;
+        }
+    });
+    let measured = behind + front;
+    let seen = if measured > 0 {
+        behind as Real / measured as Real
+    } else {
+        0.0
+    };
+    // Geometry.
+    let (corner, newell, fit) = contour_normals(&pts);
+    let centroid = Point::from(pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real);
+    let p_h = ctx.hand_camera;
+    let orient = |n: Vec3| -> Vec3 {
+        let n = if n.norm() > 1e-12 { n.normalize() } else { Vec3::z() };
+        if n.dot(&(centroid - p_h)) < 0.0 { -n } else { n }
+    };
+    let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
+    let n_hat = match o.normal_method {
+        NormalMethod::CornerSum => corner,
+        NormalMethod::Newell => newell,
+        NormalMethod::PlaneFit => fit,
+    };
+    // Long axis: PCA of the contour in the plane perpendicular to n_hat.
+    let e0 = any_perpendicular(&n_hat);
+    let e1 = n_hat.cross(&e0);
+    let mut m2 = Matrix2::zeros();
+    for p in &pts {
+        let d = p - centroid;
+        let q = nalgebra::Vector2::new(d.dot(&e0), d.dot(&e1));
+        m2 += q * q.transpose();
+    }
+    let eig = nalgebra::SymmetricEigen::new(m2);
+    let k = if eig.eigenvalues[0] >= eig.eigenvalues[1] { 0 } else { 1 };
+    let a = eig.eigenvectors.column(k);
+    let long = (e0 * a[0] + e1 * a[1]).normalize();
+    let short = n_hat.cross(&long);
+    let axes = [long, short, n_hat];
+    let mut lo = [Real::MAX; 3];
+    let mut hi = [Real::MIN; 3];
+    for p in &pts {
+        let d = p - centroid;
+        for j in 0..3 {
+            let c = d.dot(&axes[j]);
+            lo[j] = lo[j].min(c);
+            hi[j] = hi[j].max(c);
+        }
+    }
+    let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
+    let cuboid_center = centroid + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
+    let poly: Vec<[Real; 2]> = pts
+        .iter()
+        .map(|p| {
+            let d = p - cuboid_center;
+            [d.dot(&long), d.dot(&short)]
+        })
+        .collect();
+    let area_m2 = polygon_area(&poly).abs();
+    let pixel_m = z_ref * ctx.pitch;
+    let (pole, width_m) = match pole_of_inaccessibility(&poly) {
+        // Contour pixels lie on the material; the true edge is half a pixel farther out.
+        Some((q, r)) => (cuboid_center + long * q[0] + short * q[1], 2.0 * r + pixel_m),
+        None => (cuboid_center, 0.0),
+    };
+    let ray = pole - Point::origin();
+    let tilt = angle_between(&n_hat, &ray);
+    let centre_arr = [pole.x, pole.y, pole.z];
+    if total < o.min_interior_pixels {
+        return Err(reject(
+            RejectReason::TooSmall,
+            format!(
+                "{total} pixels inside the loop, need {} (a fold of one surface, not a hole)",
+                o.min_interior_pixels
+            ),
+            Some(width_m),
+            Some(centre_arr),
+        ));
+    }
+    if measured == 0 {
+        if !o.accept_unmeasured {
+            return Err(reject(
+                RejectReason::InteriorUnmeasured,
+                format!("all {total} pixels inside the loop have no depth"),
+                Some(width_m),
+                Some(centre_arr),
+            ));
+        }
+    } else if seen < o.min_seen_through_fraction {
+        return Err(reject(
+            RejectReason::NotSeenThrough,
+            format!(
+                "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2})",
+                o.min_seen_through_fraction
+            ),
+            Some(width_m),
+            Some(centre_arr),
+        ));
+    }
+    if width_m < o.min_width_m {
+        return Err(reject(
+            RejectReason::TooSmall,
+            format!("width {:.1} mm < {:.1} mm", width_m * 1e3, o.min_width_m * 1e3),
+            Some(width_m),
+            Some(centre_arr),
+        ));
+    }
+    let seen_score = if measured == 0 { 0.5 } else { seen };
+    let score = seen_score * (width_m / 0.02).min(1.0) * (0.5 + 0.5 * tilt.cos());
+    if score < o.min_score {
+        return Err(reject(
+            RejectReason::LowScore,
+            format!("score {score:.2} < {:.2}", o.min_score),
+            Some(width_m),
+            Some(centre_arr),
+        ));
+    }
+    let cam = HoleGeometry {
+        reaching_point_pole: centre_arr,
+        reaching_point_cuboid: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
+        normal: arr(&n_hat),
+        normals: Normals {
+            corner_sum: arr(&corner),
+            newell: arr(&newell),
+            plane_fit: arr(&fit),
+        },
+        long_axis: arr(&long),
+        cuboid: Cuboid {
+            center: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
+            axes: [arr(&long), arr(&short), arr(&n_hat)],
+            extents_m: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
+        },
+        contour: pts.iter().map(|p| [p.x, p.y, p.z]).collect(),
+    };
+    let base = ctx.base_from_camera.map(|t| transform_geometry(&cam, &t));
+    Ok(Hole {
+        id: 0,
+        cluster_id,
+        score,
+        width_m,
+        area_m2,
+        tilt_rad: tilt,
+        edge_count: lp.vertices.len(),
+        normal_method: o.normal_method,
+        seen_through_fraction: seen,
+        interior_pixels: total,
+        camera: cam,
+        base,
+        contour_px,
+    })
+}
+
+/// Expresses hole geometry in another frame (`to_from_camera`).
+pub fn transform_geometry(g: &HoleGeometry, t: &Iso3) -> HoleGeometry {
+    let tp = |a: &[Real; 3]| {
+        let q = t * Point::new(a[0], a[1], a[2]);
+        [q.x, q.y, q.z]
+    };
+    let tv = |a: &[Real; 3]| {
+        let q = t.rotation * Vec3::new(a[0], a[1], a[2]);
+        [q.x, q.y, q.z]
+    };
+    HoleGeometry {
+        reaching_point_pole: tp(&g.reaching_point_pole),
+        reaching_point_cuboid: tp(&g.reaching_point_cuboid),
+        normal: tv(&g.normal),
+        normals: Normals {
+            corner_sum: tv(&g.normals.corner_sum),
+            newell: tv(&g.normals.newell),
+            plane_fit: tv(&g.normals.plane_fit),
+        },
+        long_axis: tv(&g.long_axis),
+        cuboid: Cuboid {
+            center: tp(&g.cuboid.center),
+            axes: [tv(&g.cuboid.axes[0]), tv(&g.cuboid.axes[1]), tv(&g.cuboid.axes[2])],
+            extents_m: g.cuboid.extents_m,
+        },
+        contour: g.contour.iter().map(tp).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn circle(n: usize, r: Real, tilt: Real) -> Vec<Point> {
+        (0..n)
+            .map(|i| {
+                let a = i as Real / n as Real * std::f64::consts::TAU;
+                let (x, y) = (r * a.cos(), r * a.sin());
+                // Tilt about the x axis, then place 1 m in front of the camera.
+                Point::new(x, y * tilt.cos(), 1.0 + y * tilt.sin())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn all_normal_estimators_agree_on_a_clean_circle() {
+        let pts = circle(64, 0.02, 0.5);
+        let (c, n, f) = contour_normals(&pts);
+        let truth = Vec3::new(0.0, -(0.5f64).sin(), 0.5f64.cos());
+        for v in [c, n, f] {
+            let a = angle_between(&v, &truth).min(angle_between(&-v, &truth));
+            assert!(a < 1e-6, "{v}");
+        }
+    }
+
+    #[test]
+    fn pole_of_a_square_and_a_half_disc() {
+        let sq = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]];
+        let (p, r) = pole_of_inaccessibility(&sq).unwrap();
+        assert!((p[0] - 1.0).abs() < 1e-3 && (p[1] - 1.0).abs() < 1e-3 && (r - 1.0).abs() < 1e-3);
+        // Half disc of radius 1 on the x axis: inscribed circle radius 1/2 centred at (0, 1/2).
+        let mut hd: Vec<[Real; 2]> = (0..=64)
+            .map(|i| {
+                let a = i as Real / 64.0 * std::f64::consts::PI;
+                [a.cos(), a.sin()]
+            })
+            .collect();
+        hd.push([0.0, 0.0]);
+        let (p, r) = pole_of_inaccessibility(&hd).unwrap();
+        assert!((r - 0.5).abs() < 2e-3 && (p[1] - 0.5).abs() < 5e-3, "{p:?} {r}");
+    }
+
+    #[test]
+    fn interior_rasterisation_excludes_the_boundary() {
+        let sq = [[0, 0], [4, 0], [4, 4], [0, 4]];
+        let mut n = 0;
+        interior_pixels(&sq, |u, v| {
+            assert!((1..=3).contains(&u) && (1..=3).contains(&v));
+            n += 1;
+        });
+        assert_eq!(n, 9);
+    }
+}

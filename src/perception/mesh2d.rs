@@ -1,0 +1,407 @@
+//! The planar mesh of one cluster and its boundary loops.
+//!
+//! Points are projected perspectively onto the image plane (the plane perpendicular to the
+//! optical axis): for an organized cloud that projection is the pixel lattice itself, whose
+//! Delaunay triangulation is the grid triangulation (two triangles per 2x2 cell, split along
+//! the shorter 3-D diagonal). Perspective rather than orthographic projection matters: dropping
+//! z would shift the rim of an open mug against its inner wall and open a false hole.
+//!
+//! A triangle is kept only when each of its edges is shorter *in 3-D* than a multiple of the
+//! local point spacing (depth x pixel pitch) plus the sensor's depth noise. Filtering in 3-D
+//! rather than in the image opens the mesh at depth jumps, so a handle seen against another
+//! surface of the same cluster (a mug standing on a box) is still separated from it. Whether a
+//! loop's inside is really seen through is decided afterwards (see `holes`).
+//!
+//! Boundary edges (used by one triangle only) are chained into closed loops with the triangles
+//! on the left: outer loops run counter-clockwise (positive area in (u, v)), inner loops
+//! clockwise. Loops are closed by construction on a grid; at pinch vertices the chain turns as
+//! far left as possible so that it follows one face.
+
+use crate::geometry::Real;
+use crate::perception::cloud::PointCloud;
+
+/// Neighbour directions (du, dv), counter-clockwise in (u, v) taken as (x, y).
+pub const DIRS: [(i32, i32); 8] = [
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+];
+
+/// Options of the mesh stage.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MeshOptions {
+    /// An edge may be this many local point spacings long (depth x pixel pitch).
+    pub edge_spacing_factor: Real,
+    /// Scale of the depth-noise allowance added to the edge limit (Kinect v1 model: 3 sigma of
+    /// the axial noise plus one disparity quantisation step).
+    pub edge_noise_scale: Real,
+}
+
+impl Default for MeshOptions {
+    fn default() -> Self {
+        MeshOptions {
+            edge_spacing_factor: 4.0,
+            edge_noise_scale: 1.0,
+        }
+    }
+}
+
+/// Kinect v1 axial noise, sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2 metres.
+pub fn kinect_sigma_m(z: Real) -> Real {
+    0.0012 + 0.0019 * (z - 0.4) * (z - 0.4)
+}
+
+/// Kinect v1 depth quantisation step at depth z (11-bit disparity), metres.
+pub fn kinect_step_m(z: Real) -> Real {
+    0.00307110156374373 * z * z / 1.0
+}
+
+/// Longest admissible 3-D edge at depth `z` for pixel pitch `pitch` (radians per pixel).
+#[inline]
+pub fn max_edge_m(z: Real, pitch: Real, o: &MeshOptions) -> Real {
+    o.edge_spacing_factor * z * pitch + o.edge_noise_scale * (3.0 * kinect_sigma_m(z) + kinect_step_m(z))
+}
+
+/// A closed boundary loop.
+#[derive(Debug, Clone)]
+pub struct Loop {
+    /// Global pixel indices of the loop vertices, in order.
+    pub vertices: Vec<u32>,
+    /// Signed area in pixel units; positive for outer loops, negative for inner loops.
+    pub signed_area_px: Real,
+    /// Mesh component (connected set of triangles) the loop bounds.
+    pub component: u32,
+}
+
+/// The triangulated cluster on its local grid, with its loops.
+#[derive(Debug, Clone)]
+pub struct ClusterMesh {
+    /// Pixel bounding box (u0, v0) and size of the local grid.
+    pub u0: usize,
+    pub v0: usize,
+    pub lw: usize,
+    pub lh: usize,
+    /// Component of each local vertex; `u32::MAX` when the pixel has no triangle.
+    pub component: Vec<u32>,
+    /// Triangles kept.
+    pub triangles: usize,
+    /// Vertices in each component.
+    pub component_sizes: Vec<usize>,
+    pub loops: Vec<Loop>,
+}
+
+impl ClusterMesh {
+    /// Component of a global pixel, or `None` when it lies outside the mesh.
+    pub fn component_of(&self, u: usize, v: usize) -> Option<u32> {
+        if u < self.u0 || v < self.v0 || u >= self.u0 + self.lw || v >= self.v0 + self.lh {
+            return None;
+        }
+        let c = self.component[(v - self.v0) * self.lw + (u - self.u0)];
+        (c != u32::MAX).then_some(c)
+    }
+}
+
+#[inline]
+fn d3(a: &[f32; 3], b: &[f32; 3]) -> Real {
+    let d = [
+        (a[0] - b[0]) as Real,
+        (a[1] - b[1]) as Real,
+        (a[2] - b[2]) as Real,
+    ];
+    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+}
+
+fn dir_index(du: i32, dv: i32) -> usize {
+    DIRS.iter()
+        .position(|&d| d == (du, dv))
+        .expect("grid triangles only join 8-neighbours")
+}
+
+/// Triangulates one cluster (global pixel indices) and extracts its boundary loops.
+pub fn mesh_cluster(
+    cloud: &PointCloud,
+    indices: &[u32],
+    pixel_bbox: [usize; 4],
+    pitch: Real,
+    bridges: &[u32],
+    opts: &MeshOptions,
+) -> ClusterMesh {
+    let w = cloud.width;
+    let (u0, v0) = (pixel_bbox[0], pixel_bbox[1]);
+    let lw = pixel_bbox[2] - u0 + 1;
+    let lh = pixel_bbox[3] - v0 + 1;
+    let mut inside = vec![false; lw * lh];
+    let mut bridge = vec![false; lw * lh];
+    for &g in indices {
+        let (u, v) = (g as usize % w, g as usize / w);
+        inside[(v - v0) * lw + (u - u0)] = true;
+    }
+    for &g in bridges {
+        let (u, v) = (g as usize % w, g as usize / w);
+        bridge[(v - v0) * lw + (u - u0)] = true;
+    }
+    let pt = |l: usize| -> &[f32; 3] {
+        let (lu, lv) = (l % lw, l / lw);
+        &cloud.points[(lv + v0) * w + lu + u0]
+    };
+    let ok = |a: usize, b: usize| -> bool {
+        if !inside[a] || !inside[b] {
+            return false;
+        }
+        // Bridges join loose ends across missing depth; they are not subject to the 3-D limit.
+        if bridge[a] || bridge[b] {
+            return true;
+        }
+        let (pa, pb) = (pt(a), pt(b));
+        let z = 0.5 * (pa[2] + pb[2]) as Real;
+        d3(pa, pb) <= max_edge_m(z, pitch, opts)
+    };
+    let mut out_bits = vec![0u8; lw * lh];
+    let mut parent: Vec<u32> = (0..(lw * lh) as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            let q = p[x as usize];
+            p[x as usize] = p[q as usize];
+            x = q;
+        }
+        x
+    }
+    let mut triangles = 0usize;
+    let mut has_tri = vec![false; lw * lh];
+    let add_tri = |t: [usize; 3], out_bits: &mut [u8], parent: &mut [u32], has: &mut [bool]| {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            let du = (b % lw) as i32 - (a % lw) as i32;
+            let dv = (b / lw) as i32 - (a / lw) as i32;
+            out_bits[a] |= 1 << dir_index(du, dv);
+            has[a] = true;
+            let (ra, rb) = (find(parent, a as u32), find(parent, b as u32));
+            if ra != rb {
+                parent[ra.max(rb) as usize] = ra.min(rb);
+            }
+        }
+    };
+    for cv in 0..lh.saturating_sub(1) {
+        for cu in 0..lw.saturating_sub(1) {
+            let a = cv * lw + cu;
+            let b = a + 1;
+            let c = a + lw;
+            let d = c + 1;
+            let n_in = [a, b, c, d].iter().filter(|&&i| inside[i]).count();
+            if n_in < 3 {
+                continue;
+            }
+            let (ab, bd, dc, ca) = (ok(a, b), ok(b, d), ok(d, c), ok(c, a));
+            let ad = ok(a, d);
+            let bc = ok(b, c);
+            // Option A: diagonal a-d: (a,b,d), (a,d,c). Option B: diagonal b-c: (a,b,c), (b,d,c).
+            let a1 = ab && bd && ad;
+            let a2 = ad && dc && ca;
+            let b1 = ab && bc && ca;
+            let b2 = bd && dc && bc;
+            let na = a1 as u8 + a2 as u8;
+            let nb = b1 as u8 + b2 as u8;
+            let use_a = if na != nb {
+                na > nb
+            } else if na == 0 {
+                continue;
+            } else {
+                d3(pt(a), pt(d)) <= d3(pt(b), pt(c))
+            };
+            if use_a {
+                if a1 {
+                    add_tri([a, b, d], &mut out_bits, &mut parent, &mut has_tri);
+                    triangles += 1;
+                }
+                if a2 {
+                    add_tri([a, d, c], &mut out_bits, &mut parent, &mut has_tri);
+                    triangles += 1;
+                }
+            } else {
+                if b1 {
+                    add_tri([a, b, c], &mut out_bits, &mut parent, &mut has_tri);
+                    triangles += 1;
+                }
+                if b2 {
+                    add_tri([b, d, c], &mut out_bits, &mut parent, &mut has_tri);
+                    triangles += 1;
+                }
+            }
+        }
+    }
+    // Component labels, compacted.
+    let mut component = vec![u32::MAX; lw * lh];
+    let mut remap: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
+    let mut component_sizes = Vec::new();
+    for l in 0..lw * lh {
+        if has_tri[l] {
+            let r = find(&mut parent, l as u32);
+            let next = remap.len() as u32;
+            let id = *remap.entry(r).or_insert(next);
+            if id as usize == component_sizes.len() {
+                component_sizes.push(0);
+            }
+            component_sizes[id as usize] += 1;
+            component[l] = id;
+        }
+    }
+    // Boundary half-edges: present, and their twin absent.
+    let step = |l: usize, k: usize| -> usize {
+        let (du, dv) = DIRS[k];
+        ((l / lw) as i32 + dv) as usize * lw + ((l % lw) as i32 + du) as usize
+    };
+    let mut bnd = vec![0u8; lw * lh];
+    for l in 0..lw * lh {
+        let bits = out_bits[l];
+        if bits == 0 {
+            continue;
+        }
+        for k in 0..8 {
+            if bits & (1 << k) != 0 {
+                let j = step(l, k);
+                if out_bits[j] & (1 << ((k + 4) % 8)) == 0 {
+                    bnd[l] |= 1 << k;
+                }
+            }
+        }
+    }
+    let turn_score = |kin: usize, kout: usize| -> i32 {
+        let t = ((kout + 8 - kin) % 8) as i32;
+        match t {
+            0..=3 => t,
+            4 => -4,
+            _ => t - 8,
+        }
+    };
+    let mut loops = Vec::new();
+    for s in 0..lw * lh {
+        while bnd[s] != 0 {
+            let k0 = bnd[s].trailing_zeros() as usize;
+            bnd[s] &= !(1 << k0);
+            let mut verts = vec![s];
+            let mut cur = step(s, k0);
+            let mut kin = k0;
+            let mut closed = false;
+            let limit = 4 * lw * lh + 8;
+            while verts.len() < limit {
+                if cur == s {
+                    closed = true;
+                    break;
+                }
+                verts.push(cur);
+                let bits = bnd[cur];
+                if bits == 0 {
+                    break;
+                }
+                let mut best = usize::MAX;
+                let mut best_score = i32::MIN;
+                for k in 0..8 {
+                    if bits & (1 << k) != 0 {
+                        let sc = turn_score(kin, k);
+                        if sc > best_score {
+                            best_score = sc;
+                            best = k;
+                        }
+                    }
+                }
+                bnd[cur] &= !(1 << best);
+                kin = best;
+                cur = step(cur, best);
+            }
+            if !closed || verts.len() < 3 {
+                continue;
+            }
+            let mut area2 = 0.0;
+            for i in 0..verts.len() {
+                let (a, b) = (verts[i], verts[(i + 1) % verts.len()]);
+                let (ax, ay) = ((a % lw) as Real, (a / lw) as Real);
+                let (bx, by) = ((b % lw) as Real, (b / lw) as Real);
+                area2 += ax * by - bx * ay;
+            }
+            let comp = component[s];
+            loops.push(Loop {
+                vertices: verts
+                    .iter()
+                    .map(|&l| ((l / lw + v0) * w + l % lw + u0) as u32)
+                    .collect(),
+                signed_area_px: 0.5 * area2,
+                component: comp,
+            });
+        }
+    }
+    ClusterMesh {
+        u0,
+        v0,
+        lw,
+        lh,
+        component,
+        triangles,
+        component_sizes,
+        loops,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A flat square ring (annulus of pixels) at z = 1 m.
+    fn ring(w: usize, hole: std::ops::Range<usize>) -> (PointCloud, Vec<u32>) {
+        let pitch = 1.0 / 525.0;
+        let mut pts = Vec::new();
+        let mut idx = Vec::new();
+        for v in 0..w {
+            for u in 0..w {
+                let in_hole = hole.contains(&u) && hole.contains(&v);
+                let border = u == 0 || v == 0 || u == w - 1 || v == w - 1;
+                if in_hole || border {
+                    pts.push([f32::NAN; 3]);
+                } else {
+                    idx.push((v * w + u) as u32);
+                    pts.push([(u as f64 * pitch) as f32, (v as f64 * pitch) as f32, 1.0]);
+                }
+            }
+        }
+        (PointCloud { points: pts, width: w, height: w, intrinsics: None }, idx)
+    }
+
+    #[test]
+    fn an_annulus_has_one_outer_and_one_inner_loop() {
+        let (c, idx) = ring(20, 7..13);
+        let m = mesh_cluster(&c, &idx, [1, 1, 18, 18], 1.0 / 525.0, &[], &MeshOptions::default());
+        let outer: Vec<_> = m.loops.iter().filter(|l| l.signed_area_px > 0.0).collect();
+        let inner: Vec<_> = m.loops.iter().filter(|l| l.signed_area_px < 0.0).collect();
+        assert_eq!((outer.len(), inner.len()), (1, 1));
+        assert_eq!(outer[0].signed_area_px, 17.0 * 17.0);
+        // The hole pixels are 7..13 (6 wide); its boundary runs through pixels 6 and 13, and
+        // the corner cells (three valid corners) hold one triangle each, cutting the corners.
+        assert_eq!(inner[0].signed_area_px, -(7.0 * 7.0 - 4.0 * 0.5));
+        assert_eq!(inner[0].vertices.len(), 24);
+    }
+
+    #[test]
+    fn a_depth_jump_opens_the_mesh() {
+        // Left half at 1 m, right half at 1.2 m: two components, no triangle across.
+        let w = 12;
+        let pitch = 1.0 / 525.0;
+        let mut pts = Vec::new();
+        let mut idx = Vec::new();
+        for v in 0..w {
+            for u in 0..w {
+                let z = if u < 6 { 1.0 } else { 1.2 };
+                idx.push((v * w + u) as u32);
+                pts.push([(u as f64 * pitch * z) as f32, (v as f64 * pitch * z) as f32, z as f32]);
+            }
+        }
+        let c = PointCloud { points: pts, width: w, height: w, intrinsics: None };
+        let m = mesh_cluster(&c, &idx, [0, 0, 11, 11], pitch, &[], &MeshOptions::default());
+        assert_eq!(m.component_sizes.len(), 2);
+        assert_eq!(m.loops.len(), 2);
+        assert!(m.loops.iter().all(|l| l.signed_area_px > 0.0));
+    }
+}

@@ -1,0 +1,446 @@
+//! Table-plane detection: RANSAC plane hypotheses with least-squares refinement, extracted one
+//! after another, and the choice of the table as the plane of largest area (the paper's "largest
+//! plane"), optionally preferring planes whose normal is close to an expected up direction.
+//!
+//! Hypotheses are found and scored on a strided subsample of the grid, which keeps the cost
+//! independent of the resolution; the chosen plane is then refined once on every point.
+
+use nalgebra::Matrix3;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use crate::geometry::{Iso3, Point, Real, Vec3, angle_between, any_perpendicular, sym_eigen_ascending};
+use crate::perception::cloud::{PointCloud, is_finite};
+
+/// Options of the plane stage. Distances in metres, angles in radians.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlaneOptions {
+    /// RANSAC inlier distance (default 1 cm, as the paper).
+    pub threshold_m: Real,
+    /// Upper bound on RANSAC iterations per plane (adaptive stopping usually ends far sooner).
+    pub max_iterations: usize,
+    /// How many planes to extract one after another before choosing the table.
+    pub max_planes: usize,
+    /// A plane needs at least this fraction of the sampled points.
+    pub min_fraction: Real,
+    /// Expected up direction in the camera frame, when the camera pose is known.
+    pub up_in_camera: Option<Vec3>,
+    /// Planes whose normal is within this angle of `up_in_camera` are preferred.
+    pub up_tolerance_rad: Real,
+    /// Target number of sample points for hypothesis search.
+    pub sample_points: usize,
+    /// RNG seed (the result is deterministic for a seed).
+    pub seed: u64,
+}
+
+impl Default for PlaneOptions {
+    fn default() -> Self {
+        PlaneOptions {
+            threshold_m: 0.01,
+            max_iterations: 400,
+            max_planes: 4,
+            min_fraction: 0.05,
+            up_in_camera: None,
+            up_tolerance_rad: 25f64.to_radians(),
+            sample_points: 12_000,
+            seed: 7,
+        }
+    }
+}
+
+/// Without a known camera pose, a table seen by a camera is usually below it: planes within
+/// this angle of the camera's -y axis are preferred over walls (only a ranking preference).
+const DEFAULT_UP_TOLERANCE_RAD: Real = 70.0 * std::f64::consts::PI / 180.0;
+
+/// A fitted plane `normal . p + offset_m = 0`, normal towards the camera (offset_m > 0).
+#[derive(Debug, Clone, Serialize)]
+pub struct Plane {
+    /// Unit normal in the camera frame, pointing to the camera side.
+    pub normal: [Real; 3],
+    /// Offset in metres: the camera's height above the plane.
+    pub offset_m: Real,
+    /// Number of inliers over the whole cloud.
+    pub inliers: usize,
+    /// Area covered by inliers, m^2 (sum of pixel footprints).
+    pub area_m2: Real,
+    /// RMS distance of inliers to the plane, metres.
+    pub rms_m: Real,
+    /// Angle between the normal and the up prior, when one was used.
+    pub up_angle_rad: Option<Real>,
+    /// Convex hull of the inliers in the plane frame (x, y metres): the table's extent.
+    pub extent_hull_in_plane: Vec<[Real; 2]>,
+    /// Pose of the plane frame in the camera frame (z = normal).
+    #[serde(skip)]
+    pub camera_from_plane: Iso3,
+}
+
+impl Plane {
+    /// Signed height of a camera-frame point above the plane, metres.
+    #[inline]
+    pub fn height(&self, p: &[f32; 3]) -> Real {
+        self.normal[0] * p[0] as Real
+            + self.normal[1] * p[1] as Real
+            + self.normal[2] * p[2] as Real
+            + self.offset_m
+    }
+
+    /// Unit normal as a vector.
+    pub fn normal_vec(&self) -> Vec3 {
+        Vec3::new(self.normal[0], self.normal[1], self.normal[2])
+    }
+
+    /// True when the plane-frame point (x, y) lies inside the table's extent hull.
+    pub fn extent_contains(&self, xy: [Real; 2]) -> bool {
+        convex_contains(&self.extent_hull_in_plane, xy)
+    }
+}
+
+/// Result of the plane stage: the table and every plane extracted on the way.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlaneSearch {
+    pub table: Plane,
+    /// Area of each extracted plane (m^2), in extraction order, and whether it met the up prior.
+    pub extracted: Vec<(Real, bool)>,
+}
+
+struct Hypothesis {
+    n: Vec3,
+    d: Real,
+}
+
+fn fit_ls(points: &[Point]) -> Option<(Vec3, Real, Point)> {
+    if points.len() < 3 {
+        return None;
+    }
+    let c = points.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / points.len() as Real;
+    let mut m = Matrix3::zeros();
+    for p in points {
+        let d = p.coords - c;
+        m += d * d.transpose();
+    }
+    let (vals, vecs) = sym_eigen_ascending(&m);
+    if vals[1] <= 1e-12 {
+        return None;
+    }
+    let n = vecs[0];
+    Some((n, -n.dot(&c), Point::from(c)))
+}
+
+fn orient(n: Vec3, d: Real) -> (Vec3, Real) {
+    if d < 0.0 { (-n, -d) } else { (n, d) }
+}
+
+/// Finds the table plane.
+///
+/// # Errors
+/// Returns a message when no plane with enough support exists.
+pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch, String> {
+    let n_all = cloud.points.len();
+    let stride = ((n_all as Real / opts.sample_points.max(100) as Real).sqrt().floor() as usize).max(1);
+    let (w, h) = if cloud.is_organized() {
+        (cloud.width, cloud.height)
+    } else {
+        (n_all, 1)
+    };
+    let mut sample: Vec<Point> = Vec::new();
+    if h > 1 {
+        for v in (0..h).step_by(stride) {
+            for u in (0..w).step_by(stride) {
+                let p = &cloud.points[v * w + u];
+                if is_finite(p) {
+                    sample.push(crate::geometry::p3(*p));
+                }
+            }
+        }
+    } else {
+        for p in cloud.points.iter().step_by(stride * stride) {
+            if is_finite(p) {
+                sample.push(crate::geometry::p3(*p));
+            }
+        }
+    }
+    if sample.len() < 50 {
+        return Err(format!("only {} finite sample points", sample.len()));
+    }
+    let pitch = cloud
+        .effective_intrinsics()
+        .map(|k| 1.0 / (k.fx * k.fy).sqrt())
+        .unwrap_or(1.0 / 525.0);
+    let (up, up_tol) = match opts.up_in_camera {
+        Some(u) => (u.normalize(), opts.up_tolerance_rad),
+        None => (Vec3::new(0.0, -1.0, 0.0), DEFAULT_UP_TOLERANCE_RAD),
+    };
+    let mut rng = Pcg64Mcg::seed_from_u64(opts.seed);
+    let mut alive = vec![true; sample.len()];
+    let min_support = ((sample.len() as Real * opts.min_fraction) as usize).max(30);
+    let mut found: Vec<(Hypothesis, Real, bool)> = Vec::new();
+    for _ in 0..opts.max_planes {
+        let idx: Vec<usize> = (0..sample.len()).filter(|&i| alive[i]).collect();
+        if idx.len() < min_support {
+            break;
+        }
+        let score_set: Vec<usize> = if idx.len() > 2000 {
+            (0..2000).map(|_| idx[rng.random_range(0..idx.len())]).collect()
+        } else {
+            idx.clone()
+        };
+        let thr = opts.threshold_m;
+        let mut best: Option<(Hypothesis, usize)> = None;
+        let mut needed = opts.max_iterations;
+        let mut it = 0;
+        while it < needed.min(opts.max_iterations) {
+            it += 1;
+            let a = sample[idx[rng.random_range(0..idx.len())]];
+            let b = sample[idx[rng.random_range(0..idx.len())]];
+            let c = sample[idx[rng.random_range(0..idx.len())]];
+            let n = (b - a).cross(&(c - a));
+            let nn = n.norm();
+            if nn < 1e-9 {
+                continue;
+            }
+            let n = n / nn;
+            let d = -n.dot(&a.coords);
+            let count = score_set
+                .iter()
+                .filter(|&&i| (n.dot(&sample[i].coords) + d).abs() < thr)
+                .count();
+            if best.as_ref().is_none_or(|(_, c)| count > *c) {
+                best = Some((Hypothesis { n, d }, count));
+                let w_in = (count as Real / score_set.len() as Real).clamp(1e-3, 0.999);
+                let k = (1.0 - 0.999f64).ln() / (1.0 - w_in.powi(3)).ln();
+                needed = (k.ceil() as usize).max(30);
+            }
+        }
+        let Some((mut hyp, _)) = best else { break };
+        // Least-squares refinement on the sampled inliers, twice.
+        let mut inl: Vec<usize> = Vec::new();
+        for _ in 0..2 {
+            inl = idx
+                .iter()
+                .copied()
+                .filter(|&i| (hyp.n.dot(&sample[i].coords) + hyp.d).abs() < thr)
+                .collect();
+            let pts: Vec<Point> = inl.iter().map(|&i| sample[i]).collect();
+            if let Some((n, d, _)) = fit_ls(&pts) {
+                hyp = Hypothesis { n, d };
+            }
+        }
+        if inl.len() < min_support {
+            break;
+        }
+        let (n, d) = orient(hyp.n, hyp.d);
+        let mut area = 0.0;
+        for &i in &inl {
+            let p = sample[i].coords;
+            let r = p.norm().max(1e-6);
+            let cos = (n.dot(&p) / r).abs().max(0.2);
+            let foot = p.z.max(1e-3) * pitch * stride as Real;
+            area += foot * foot / cos;
+            alive[i] = false;
+        }
+        let meets = angle_between(&n, &up) <= up_tol;
+        found.push((Hypothesis { n, d }, area, meets));
+    }
+    if found.is_empty() {
+        return Err(format!(
+            "no plane with at least {min_support} of {} sampled points within {} m",
+            sample.len(),
+            opts.threshold_m
+        ));
+    }
+    let extracted: Vec<(Real, bool)> = found.iter().map(|(_, a, m)| (*a, *m)).collect();
+    let best = found
+        .iter()
+        .enumerate()
+        .max_by(|(_, a), (_, b)| (a.2, a.1).partial_cmp(&(b.2, b.1)).unwrap_or(std::cmp::Ordering::Equal))
+        .map(|(i, _)| i)
+        .unwrap_or(0);
+    if opts.up_in_camera.is_some() && !found[best].2 {
+        return Err(format!(
+            "no plane within {:.1} degrees of the expected up direction (largest plane is {:.1} degrees off)",
+            opts.up_tolerance_rad.to_degrees(),
+            angle_between(&found[best].0.n, &up).to_degrees()
+        ));
+    }
+    let (n0, d0) = (found[best].0.n, found[best].0.d);
+    // Refine on every point of the cloud in one pass (accumulated moments).
+    let thr = opts.threshold_m;
+    let (mut s, mut ss, mut cnt) = (Vec3::zeros(), Matrix3::zeros(), 0usize);
+    let mut area = 0.0;
+    for p in &cloud.points {
+        if !is_finite(p) {
+            continue;
+        }
+        let q = Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real);
+        if (n0.dot(&q) + d0).abs() < thr {
+            s += q;
+            ss += q * q.transpose();
+            cnt += 1;
+            let cos = (n0.dot(&q) / q.norm().max(1e-6)).abs().max(0.2);
+            let foot = q.z.max(1e-3) * pitch;
+            area += foot * foot / cos;
+        }
+    }
+    let (n, d) = if cnt >= 3 {
+        let c = s / cnt as Real;
+        let cov = ss / cnt as Real - c * c.transpose();
+        let (_, vecs) = sym_eigen_ascending(&cov);
+        let n = vecs[0];
+        orient(n, -n.dot(&c))
+    } else {
+        (n0, d0)
+    };
+    let (n, d) = if n.dot(&n0) < 0.0 { (-n, -d) } else { (n, d) };
+    let (n, d) = orient(n, d);
+    // Plane frame: z = normal, x = the camera x axis projected on the plane.
+    let x_axis = {
+        let x = Vec3::x() - n * n.x;
+        if x.norm() > 1e-6 { x.normalize() } else { any_perpendicular(&n) }
+    };
+    let y_axis = n.cross(&x_axis);
+    let origin = Point::from(-n * d);
+    let rot = nalgebra::Rotation3::from_basis_unchecked(&[x_axis, y_axis, n]);
+    let camera_from_plane = Iso3::from_parts(
+        nalgebra::Translation3::from(origin.coords),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    );
+    // Extent: convex hull of sampled inliers in the plane frame; RMS on the same sample.
+    let plane_from_camera = camera_from_plane.inverse();
+    let mut xy = Vec::new();
+    let mut sq = 0.0;
+    for p in &sample {
+        let dist = n.dot(&p.coords) + d;
+        if dist.abs() < thr {
+            let q = plane_from_camera * p;
+            xy.push([q.x, q.y]);
+            sq += dist * dist;
+        }
+    }
+    let rms_m = if xy.is_empty() { 0.0 } else { (sq / xy.len() as Real).sqrt() };
+    let hull = convex_hull(&mut xy);
+    Ok(PlaneSearch {
+        table: Plane {
+            normal: [n.x, n.y, n.z],
+            offset_m: d,
+            inliers: cnt,
+            area_m2: area,
+            rms_m,
+            up_angle_rad: opts.up_in_camera.map(|_| angle_between(&n, &up)),
+            extent_hull_in_plane: hull,
+            camera_from_plane,
+        },
+        extracted,
+    })
+}
+
+/// Convex hull (Andrew's monotone chain), counter-clockwise, no collinear points.
+pub fn convex_hull(pts: &mut [[Real; 2]]) -> Vec<[Real; 2]> {
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    if pts.len() < 3 {
+        return pts.to_vec();
+    }
+    let cross = |o: [Real; 2], a: [Real; 2], b: [Real; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[Real; 2]> = Vec::with_capacity(2 * pts.len());
+    for &p in pts.iter() {
+        while hull.len() >= 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
+        }
+        hull.push(p);
+    }
+    let lower = hull.len() + 1;
+    for &p in pts.iter().rev().skip(1) {
+        while hull.len() >= lower && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
+        }
+        hull.push(p);
+    }
+    hull.pop();
+    hull
+}
+
+/// Point in a counter-clockwise convex polygon (boundary counts as inside).
+pub fn convex_contains(hull: &[[Real; 2]], p: [Real; 2]) -> bool {
+    if hull.len() < 3 {
+        return false;
+    }
+    for i in 0..hull.len() {
+        let a = hull[i];
+        let b = hull[(i + 1) % hull.len()];
+        if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) < 0.0 {
+            return false;
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::cloud::Intrinsics;
+    use rand_distr::{Distribution, Normal};
+
+    /// A 160x120 organized view of a floor plane 1 m below a camera looking 45 degrees down,
+    /// plus a wall, with Gaussian noise.
+    fn scene(with_wall: bool) -> PointCloud {
+        let k = Intrinsics { fx: 130.0, fy: 130.0, cx: 79.5, cy: 59.5 };
+        let mut rng = Pcg64Mcg::seed_from_u64(1);
+        let noise = Normal::new(0.0, 0.002).unwrap();
+        let up = Vec3::new(0.0, -1.0, -1.0).normalize();
+        let mut pts = Vec::new();
+        for v in 0..120 {
+            for u in 0..160 {
+                let ray = Vec3::new((u as Real - k.cx) / k.fx, (v as Real - k.cy) / k.fy, 1.0);
+                // floor: up . p = -1
+                let t_floor = -1.0 / up.dot(&ray);
+                // wall: z = 2.5
+                let t_wall = 2.5;
+                let t = if t_floor > 0.0 && (!with_wall || t_floor < t_wall) {
+                    t_floor
+                } else if with_wall {
+                    t_wall
+                } else {
+                    pts.push([f32::NAN; 3]);
+                    continue;
+                };
+                let p = ray * t * (1.0 + noise.sample(&mut rng));
+                pts.push([p.x as f32, p.y as f32, p.z as f32]);
+            }
+        }
+        PointCloud { points: pts, width: 160, height: 120, intrinsics: Some(k) }
+    }
+
+    #[test]
+    fn finds_the_floor_with_ls_refinement() {
+        let c = scene(false);
+        let r = find_table(&c, &PlaneOptions::default()).unwrap();
+        let n = r.table.normal_vec();
+        let up = Vec3::new(0.0, -1.0, -1.0).normalize();
+        assert!(angle_between(&n, &up) < 0.5f64.to_radians(), "{n}");
+        assert!((r.table.offset_m - 1.0).abs() < 0.01, "{}", r.table.offset_m);
+        assert!(r.table.rms_m < 0.006);
+    }
+
+    #[test]
+    fn up_prior_prefers_the_horizontal_plane() {
+        let c = scene(true);
+        let up = Vec3::new(0.0, -1.0, -1.0).normalize();
+        let opts = PlaneOptions { up_in_camera: Some(up), ..Default::default() };
+        let r = find_table(&c, &opts).unwrap();
+        assert!(angle_between(&r.table.normal_vec(), &up) < 2f64.to_radians());
+        // Asking for an up direction no plane has is a named error.
+        let opts = PlaneOptions { up_in_camera: Some(Vec3::x()), ..Default::default() };
+        assert!(find_table(&c, &opts).unwrap_err().contains("up direction"));
+    }
+
+    #[test]
+    fn hull_and_containment() {
+        let mut pts = vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]];
+        let h = convex_hull(&mut pts);
+        assert_eq!(h.len(), 4);
+        assert!(convex_contains(&h, [0.5, 0.2]));
+        assert!(!convex_contains(&h, [1.5, 0.2]));
+    }
+}
