@@ -14,7 +14,9 @@
 
 
 
+pub mod eval;
 pub mod geometry;
+pub mod synth;
 pub mod perception;
 
 

@@ -20,6 +20,39 @@ struct Cli {
 enum Command {
     /// Detect through-holes in one cloud (PCD, PLY, or 16-bit depth PNG with --intrinsics).
     Detect(DetectArgs),
+    /// Write synthetic scenes with ground truth: SEED.pcd (binary_compressed), SEED.ply and SEED.json.
+    Synth(SynthArgs),
+    /// Run the accuracy benchmark over synthetic scenes and the real scans; prints markdown.
+    Eval(EvalArgs),
+}
+
+#[derive(clap::Args)]
+struct SynthArgs {
+    /// Output directory.
+    #[arg(long, default_value = "synth_out")]
+    out: PathBuf,
+    /// Number of scenes.
+    #[arg(long, default_value_t = 1)]
+    count: u64,
+    /// First seed.
+    #[arg(long, default_value_t = holeplan::eval::BENCHMARK_FIRST_SEED)]
+    first_seed: u64,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Number of synthetic scenes.
+    #[arg(long, default_value_t = 200)]
+    scenes: usize,
+    /// First seed (the benchmark set starts at 1000).
+    #[arg(long, default_value_t = holeplan::eval::BENCHMARK_FIRST_SEED)]
+    first_seed: u64,
+    /// Directory of the real scans.
+    #[arg(long, default_value = "data/scans")]
+    scans: PathBuf,
+    /// Write the per-hole outcomes as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -54,6 +87,45 @@ fn main() -> Result<()> {
             }
             let _ = a.json;
             println!("{}", serde_json::to_string_pretty(&det)?);
+        }
+        Command::Synth(a) => {
+            std::fs::create_dir_all(&a.out)?;
+            for seed in a.first_seed..a.first_seed + a.count {
+                let scene = holeplan::synth::scene::generate(seed);
+                let cloud = holeplan::synth::kinect::render(
+                    &scene.target(),
+                    &scene.camera(),
+                    &holeplan::synth::kinect::KinectModel::default(),
+                    seed,
+                );
+                let pcd = holeplan::perception::io::pcd::write_pcd(
+                    &cloud,
+                    holeplan::perception::io::pcd::PcdEncoding::BinaryCompressed,
+                );
+                std::fs::write(a.out.join(format!("{seed}.pcd")), pcd)?;
+                let pts: Vec<([f64; 3], [u8; 3])> = cloud
+                    .points
+                    .iter()
+                    .filter(|p| holeplan::perception::cloud::is_finite(p))
+                    .map(|p| ([p[0] as f64, p[1] as f64, p[2] as f64], [200, 200, 200]))
+                    .collect();
+                std::fs::write(a.out.join(format!("{seed}.ply")), holeplan::perception::io::ply::write_colored_ply(&pts))?;
+                std::fs::write(a.out.join(format!("{seed}.json")), serde_json::to_string_pretty(&scene)?)?;
+                eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
+            }
+        }
+        Command::Eval(a) => {
+            let opts = DetectOptions::default();
+            let r = holeplan::eval::evaluate_synthetic(a.scenes, a.first_seed, &opts);
+            println!("{}", holeplan::eval::synth_markdown(&r));
+            let rows: Vec<_> = holeplan::eval::SCANS
+                .iter()
+                .map(|c| holeplan::eval::evaluate_scan(&a.scans, c, &opts))
+                .collect();
+            println!("{}", holeplan::eval::scans_markdown(&rows));
+            if let Some(p) = a.json {
+                std::fs::write(p, serde_json::to_string_pretty(&r)?)?;
+            }
         }
     }
     Ok(())

@@ -1,0 +1,339 @@
+//! The accuracy benchmark: detection over seeded synthetic scenes with ground truth, and over
+//! the real scans with their hand-labelled hole regions, summarised as markdown tables.
+//!
+//! The synthetic set is fixed by [`BENCHMARK_FIRST_SEED`] and the scene distribution in
+//! `synth::scene`; a ground-truth hole is *in spec* (counted for the acceptance numbers) when it
+//! is at least 20 mm wide, its axis is within 45 degrees of the camera ray, and the camera is
+//! 0.8-1.2 m away.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::geometry::{Point, Real, Vec3, angle_between};
+use crate::perception::detect::{DetectOptions, Viewpoint, detect};
+use crate::synth::kinect::{KinectModel, render};
+use crate::synth::scene::{ObjectKind, generate};
+
+/// The first seed of the benchmark set (fixed before tuning).
+pub const BENCHMARK_FIRST_SEED: u64 = 1000;
+
+/// A detection within this distance of a true hole centre counts as finding it.
+pub const MATCH_RADIUS_M: Real = 0.025;
+
+/// Per ground-truth hole.
+#[derive(Debug, Clone, Serialize)]
+pub struct HoleOutcome {
+    pub seed: u64,
+    pub kind: ObjectKind,
+    pub in_spec: bool,
+    pub width_m: Real,
+    pub facing_deg: Real,
+    pub distance_m: Real,
+    pub detected: bool,
+    pub center_error_m: Option<Real>,
+    pub cuboid_center_error_m: Option<Real>,
+    /// Normal errors by the chosen method and by each estimator (degrees).
+    pub normal_error_deg: Option<Real>,
+    pub normal_error_by_method_deg: Option<[Real; 3]>,
+}
+
+/// Summary of a synthetic run.
+#[derive(Debug, Clone, Serialize)]
+pub struct SynthReport {
+    pub scenes: usize,
+    pub holes: Vec<HoleOutcome>,
+    pub hole_free_objects: usize,
+    pub hole_free_objects_with_false_holes: usize,
+    pub false_holes_inside_open_containers: usize,
+    pub other_false_holes: usize,
+    pub failures: Vec<String>,
+    pub median_stage_ms: std::collections::BTreeMap<String, Real>,
+}
+
+fn percentile(v: &mut [Real], p: Real) -> Real {
+    if v.is_empty() {
+        return Real::NAN;
+    }
+    v.sort_by(Real::total_cmp);
+    let i = ((v.len() - 1) as Real * p).round() as usize;
+    v[i]
+}
+
+fn axis_error_deg(n: &[Real; 3], axis: &Vec3) -> Real {
+    let n = Vec3::new(n[0], n[1], n[2]);
+    angle_between(&n, axis).min(angle_between(&-n, axis)).to_degrees()
+}
+
+/// Runs detection on `scenes` synthetic scenes starting at `first_seed`.
+pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) -> SynthReport {
+    let model = KinectModel::default();
+    let mut holes = Vec::new();
+    let (mut free, mut free_false, mut cavity_false, mut other_false) = (0, 0, 0, 0);
+    let mut failures = Vec::new();
+    let mut stage: std::collections::BTreeMap<String, Vec<Real>> = Default::default();
+    for seed in first_seed..first_seed + scenes as u64 {
+        let scene = generate(seed);
+        let camera = scene.camera();
+        let cloud = render(&scene.target(), &camera, &model, seed);
+        let det = match detect(&cloud, opts, &Viewpoint { base_from_camera: Some(camera), hand_camera: None }) {
+            Ok(d) => d,
+            Err(e) => {
+                failures.push(format!("seed {seed}: {e}"));
+                continue;
+            }
+        };
+        let t = &det.timings_ms;
+        for (k, v) in [
+            ("plane", t.plane_ms),
+            ("clusters", t.clusters_ms),
+            ("mesh", t.mesh_ms),
+            ("holes", t.holes_ms),
+            ("total", t.total_ms),
+        ] {
+            stage.entry(k.to_string()).or_default().push(v);
+        }
+        let cam_p = Point::from(camera.translation.vector);
+        let found: Vec<(Point, &crate::perception::holes::Hole)> = det
+            .holes
+            .iter()
+            .filter_map(|h| h.base.as_ref().map(|b| (Point::from(Vec3::from(b.reaching_point_pole)), h)))
+            .collect();
+        let mut used = vec![false; found.len()];
+        for obj in &scene.objects {
+            for gt in &obj.holes {
+                let c = Point::from(Vec3::from(gt.center_base));
+                let axis = Vec3::from(gt.axis_base);
+                let ray = c - cam_p;
+                let facing = angle_between(&axis, &ray).min(angle_between(&-axis, &ray)).to_degrees();
+                let dist = ray.norm();
+                let in_spec = gt.width_m >= 0.02 && facing <= 45.0 && (0.8..=1.2).contains(&dist);
+                let best = found
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| !used[*i])
+                    .map(|(i, (p, h))| (i, (p - c).norm(), *h))
+                    .filter(|(_, d, _)| *d < MATCH_RADIUS_M)
+                    .min_by(|a, b| a.1.total_cmp(&b.1));
+                let mut out = HoleOutcome {
+                    seed,
+                    kind: obj.kind,
+                    in_spec,
+                    width_m: gt.width_m,
+                    facing_deg: facing,
+                    distance_m: dist,
+                    detected: false,
+                    center_error_m: None,
+                    cuboid_center_error_m: None,
+                    normal_error_deg: None,
+                    normal_error_by_method_deg: None,
+                };
+                if let Some((i, d, h)) = best {
+                    used[i] = true;
+                    let b = h.base.as_ref().expect("filtered above");
+                    out.detected = true;
+                    out.center_error_m = Some(d);
+                    out.cuboid_center_error_m = Some((Point::from(Vec3::from(b.reaching_point_cuboid)) - c).norm());
+                    out.normal_error_deg = Some(axis_error_deg(&b.normal, &axis));
+                    out.normal_error_by_method_deg = Some([
+                        axis_error_deg(&b.normals.corner_sum, &axis),
+                        axis_error_deg(&b.normals.newell, &axis),
+                        axis_error_deg(&b.normals.plane_fit, &axis),
+                    ]);
+                }
+                holes.push(out);
+            }
+        }
+        // Unmatched detections: attribute each to the nearest object.
+        let mut false_on = vec![false; scene.objects.len()];
+        for (i, (p, _)) in found.iter().enumerate() {
+            if used[i] {
+                continue;
+            }
+            let near = scene
+                .objects
+                .iter()
+                .enumerate()
+                .map(|(k, o)| (k, (p - Point::from(Vec3::from(o.bound_center_base))).norm() - o.bound_radius_m))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            let Some((k, _)) = near else { continue };
+            let o = &scene.objects[k];
+            if let Some((bottom, _, r, h)) = o.cavity {
+                let dx = p.x - bottom[0];
+                let dy = p.y - bottom[1];
+                if (dx * dx + dy * dy).sqrt() < r && p.z > bottom[2] && p.z < bottom[2] + h {
+                    cavity_false += 1;
+                }
+            }
+            if o.holes.is_empty() {
+                false_on[k] = true;
+            } else {
+                other_false += 1;
+            }
+        }
+        for (k, o) in scene.objects.iter().enumerate() {
+            if o.holes.is_empty() {
+                free += 1;
+                if false_on[k] {
+                    free_false += 1;
+                }
+            }
+        }
+    }
+    SynthReport {
+        scenes,
+        holes,
+        hole_free_objects: free,
+        hole_free_objects_with_false_holes: free_false,
+        false_holes_inside_open_containers: cavity_false,
+        other_false_holes: other_false,
+        failures,
+        median_stage_ms: stage.into_iter().map(|(k, mut v)| (k, percentile(&mut v, 0.5))).collect(),
+    }
+}
+
+/// Markdown summary of a synthetic report.
+pub fn synth_markdown(r: &SynthReport) -> String {
+    let mut s = String::new();
+    let rows: Vec<(&str, Box<dyn Fn(&HoleOutcome) -> bool>)> = vec![
+        ("all in-spec holes", Box::new(|h: &HoleOutcome| h.in_spec)),
+        ("ring (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::Ring)),
+        ("mug (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::Mug)),
+        ("YCB mug (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::YcbMug)),
+        ("YCB pitcher (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::YcbPitcher)),
+        ("out of spec (for reference)", Box::new(|h: &HoleOutcome| !h.in_spec)),
+    ];
+    s.push_str(&format!("Synthetic benchmark: {} scenes (seeds {}..), Kinect v1 model.\n\n", r.scenes, r.holes.first().map(|h| h.seed).unwrap_or(0)));
+    s.push_str("| holes | n | detected | centre err median / p90 (mm) | cuboid-centre err median (mm) | normal err median / p90 (deg) | corner-sum / Newell / plane-fit median (deg) |\n|---|---:|---:|---:|---:|---:|---:|\n");
+    for (name, f) in &rows {
+        let sel: Vec<&HoleOutcome> = r.holes.iter().filter(|h| f(h)).collect();
+        if sel.is_empty() {
+            continue;
+        }
+        let det: Vec<&&HoleOutcome> = sel.iter().filter(|h| h.detected).collect();
+        let mut ce: Vec<Real> = det.iter().filter_map(|h| h.center_error_m).map(|e| e * 1e3).collect();
+        let mut cc: Vec<Real> = det.iter().filter_map(|h| h.cuboid_center_error_m).map(|e| e * 1e3).collect();
+        let mut ne: Vec<Real> = det.iter().filter_map(|h| h.normal_error_deg).collect();
+        let by = |k: usize| {
+            let mut v: Vec<Real> = det.iter().filter_map(|h| h.normal_error_by_method_deg.map(|m| m[k])).collect();
+            percentile(&mut v, 0.5)
+        };
+        s.push_str(&format!(
+            "| {name} | {} | {:.1} % | {:.1} / {:.1} | {:.1} | {:.1} / {:.1} | {:.1} / {:.1} / {:.1} |\n",
+            sel.len(),
+            100.0 * det.len() as Real / sel.len() as Real,
+            percentile(&mut ce, 0.5),
+            percentile(&mut ce, 0.9),
+            percentile(&mut cc, 0.5),
+            percentile(&mut ne, 0.5),
+            percentile(&mut ne, 0.9),
+            by(0),
+            by(1),
+            by(2)
+        ));
+    }
+    s.push_str(&format!(
+        "\nFalse holes: {} of {} hole-free objects ({:.1} %); inside open mugs and cups: {}; other unmatched detections on holed objects: {}. Scenes that failed: {}.\n",
+        r.hole_free_objects_with_false_holes,
+        r.hole_free_objects,
+        100.0 * r.hole_free_objects_with_false_holes as Real / r.hole_free_objects.max(1) as Real,
+        r.false_holes_inside_open_containers,
+        r.other_false_holes,
+        r.failures.len()
+    ));
+    s.push_str("\nMedian stage times (ms): ");
+    s.push_str(&r.median_stage_ms.iter().map(|(k, v)| format!("{k} {v:.2}")).collect::<Vec<_>>().join(", "));
+    s.push('\n');
+    s
+}
+
+/// A real scan and what is known about its handle hole.
+pub struct ScanCase {
+    pub file: &'static str,
+    /// Pixel region (u0, u1, v0, v1) inside the handle hole, and the handle's depth range (m),
+    /// read off the data; `None` when no accepted hole is expected (or either is acceptable).
+    pub hole_region: Option<([usize; 4], [Real; 2])>,
+    /// True when the accepted-hole list must be empty.
+    pub expect_none: bool,
+}
+
+/// The real scans shipped in `data/scans`, with the labels from their SOURCES notes.
+pub const SCANS: [ScanCase; 5] = [
+    ScanCase { file: "pcl_table_scene_mug_stereo_textured.pcd", hole_region: Some(([444, 472, 300, 350], [0.72, 0.82])), expect_none: false },
+    ScanCase { file: "mosd_test64.pcd", hole_region: Some(([244, 262, 341, 360], [0.65, 0.74])), expect_none: false },
+    ScanCase { file: "mosd_learn33.pcd", hole_region: None, expect_none: true },
+    ScanCase { file: "mosd_test62.pcd", hole_region: None, expect_none: false },
+    ScanCase { file: "pcl_milk_cartoon_all_small_clorox.pcd", hole_region: None, expect_none: false },
+];
+
+/// One scan's outcome.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScanOutcome {
+    pub file: String,
+    pub ok: bool,
+    pub accepted_holes: usize,
+    pub candidates: usize,
+    pub verdict: String,
+    pub total_ms: Real,
+}
+
+/// Checks one scan against its labels.
+pub fn evaluate_scan(dir: &Path, case: &ScanCase, opts: &DetectOptions) -> ScanOutcome {
+    let path = dir.join(case.file);
+    let mut out = ScanOutcome { file: case.file.to_string(), ok: false, accepted_holes: 0, candidates: 0, verdict: String::new(), total_ms: 0.0 };
+    let cloud = match crate::perception::io::read_cloud(&path, None, opts.max_points.0) {
+        Ok(c) => c,
+        Err(e) => {
+            out.verdict = format!("read error: {e}");
+            return out;
+        }
+    };
+    let det = match detect(&cloud, opts, &Viewpoint::default()) {
+        Ok(d) => d,
+        Err(e) => {
+            out.verdict = format!("detection error: {e}");
+            return out;
+        }
+    };
+    out.accepted_holes = det.holes.len();
+    out.candidates = det.candidates.len();
+    out.total_ms = det.timings_ms.total_ms;
+    let k = det.cloud.intrinsics.unwrap_or(crate::perception::cloud::Intrinsics::KINECT_V1);
+    if case.expect_none {
+        out.ok = det.holes.is_empty();
+        out.verdict = if out.ok { "no hole accepted, as expected".into() } else { format!("{} false hole(s)", det.holes.len()) };
+    } else if let Some((r, z)) = case.hole_region {
+        let hit = det.holes.iter().find(|h| {
+            let p = h.camera.reaching_point_pole;
+            let u = k.fx * p[0] / p[2] + k.cx;
+            let v = k.fy * p[1] / p[2] + k.cy;
+            u >= r[0] as Real && u <= r[1] as Real && v >= r[2] as Real && v <= r[3] as Real && p[2] >= z[0] && p[2] <= z[1]
+        });
+        out.ok = hit.is_some();
+        out.verdict = match hit {
+            Some(h) => format!("handle hole accepted (rank {}, width {:.0} mm)", h.id, h.width_m * 1e3),
+            None => "handle hole not found".into(),
+        };
+    } else {
+        out.ok = true;
+        out.verdict = format!("ran: {} accepted, {} candidates", det.holes.len(), det.candidates.len());
+    }
+    out
+}
+
+/// Markdown table over the scans.
+pub fn scans_markdown(rows: &[ScanOutcome]) -> String {
+    let mut s = String::from("| scan | result | accepted holes | candidates | total ms |\n|---|---|---:|---:|---:|\n");
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} {} | {} | {} | {:.1} |\n",
+            r.file,
+            if r.ok { "pass:" } else { "FAIL:" },
+            r.verdict,
+            r.accepted_holes,
+            r.candidates,
+            r.total_ms
+        ));
+    }
+    s
+}

@@ -1,0 +1,503 @@
+//! Synthetic tabletop scenes with ground truth, in Baxter's base frame (z up).
+//!
+//! Default set-up (jittered per scene): table top at z = -0.15 m, objects at x 0.6-0.85 m,
+//! y -0.25-0.25 m, camera near (0.043, 0, 0.557) looking forward and about 45 degrees down.
+//! Each scene holds one object with a through-hole (a torus ring, a mug made of a cylinder
+//! shell and a torus-arc handle, or a real scanned YCB mug or pitcher) and 1-3 hole-free
+//! objects (boxes, cans, spheres, open cups). Everything is seeded.
+//!
+//! Ground truth per hole: its centre, axis and width (largest inscribed circle).
+//! - ring: the torus centre and axis; width 2 (R - r).
+//! - procedural mug: axis perpendicular to the handle plane; the hole is the region between
+//!   the body wall and the handle's inner circle in that plane, whose pole of inaccessibility
+//!   is the centre and twice its radius the width.
+//! - scanned meshes: derived from the mesh by [`derive_handle_hole`]: the handle is the vertex
+//!   farthest from the body axis, the hole axis is horizontal and perpendicular to it, lines
+//!   are cast along that axis through a 0.5 mm grid in the handle's mid-plane, and the largest
+//!   enclosed region of lines that miss the mesh is the hole; its pole of inaccessibility
+//!   (in the mid-plane) is the centre.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use crate::geometry::{Iso3, Point, Real, Vec3};
+use crate::perception::holes::pole_of_inaccessibility;
+use crate::synth::bvh::Bvh;
+use crate::synth::kinect::RayTarget;
+use crate::synth::mesh::{self, TriMesh, triangle_normal};
+
+/// The embedded real scanned meshes (YCB, CC BY 4.0; see `data/meshes/NOTICE.md`).
+pub const YCB_MUG_PLY: &[u8] = include_bytes!("../../data/meshes/ycb_025_mug_google16k.ply");
+pub const YCB_PITCHER_PLY: &[u8] = include_bytes!("../../data/meshes/ycb_019_pitcher_base_google16k.ply");
+
+/// Object kinds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectKind {
+    Ring,
+    Mug,
+    YcbMug,
+    YcbPitcher,
+    Cup,
+    Can,
+    Box,
+    Sphere,
+}
+
+/// A ground-truth hole, base frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct GtHole {
+    pub center_base: [Real; 3],
+    /// Unit axis (sign arbitrary).
+    pub axis_base: [Real; 3],
+    pub width_m: Real,
+}
+
+/// A ground-truth object.
+#[derive(Debug, Clone, Serialize)]
+pub struct GtObject {
+    pub kind: ObjectKind,
+    pub base_from_object: [Real; 7],
+    /// Centre and radius of a bounding sphere, base frame.
+    pub bound_center_base: [Real; 3],
+    pub bound_radius_m: Real,
+    pub holes: Vec<GtHole>,
+    /// For open containers: the cavity as (bottom centre, axis, radius, height), base frame.
+    pub cavity: Option<([Real; 3], [Real; 3], Real, Real)>,
+}
+
+/// One scene.
+#[derive(Debug, Clone, Serialize)]
+pub struct Scene {
+    pub seed: u64,
+    pub base_from_camera: [Real; 7],
+    pub table_z_m: Real,
+    /// Table top extent in x and y, base frame.
+    pub table_extent_m: [Real; 4],
+    pub objects: Vec<GtObject>,
+    #[serde(skip)]
+    pub mesh: TriMesh,
+}
+
+fn pose7(p: &Iso3) -> [Real; 7] {
+    let q = p.rotation.quaternion();
+    [p.translation.x, p.translation.y, p.translation.z, q.i, q.j, q.k, q.w]
+}
+
+impl Scene {
+    /// The camera pose.
+    pub fn camera(&self) -> Iso3 {
+        let b = self.base_from_camera;
+        crate::geometry::pose_from_xyz_quat([b[0], b[1], b[2]], [b[3], b[4], b[5], b[6]])
+            .unwrap_or_else(|_| crate::geometry::default_base_from_camera())
+    }
+
+    /// The ray target for rendering.
+    pub fn target(&self) -> SceneTarget {
+        SceneTarget {
+            bvh: Bvh::new(&self.mesh),
+            mesh: self.mesh.clone(),
+            table_z: self.table_z_m,
+            extent: self.table_extent_m,
+        }
+    }
+}
+
+/// Objects (BVH) + table top. Beyond the table nothing returns (as in a cropped scan).
+pub struct SceneTarget {
+    bvh: Bvh,
+    mesh: TriMesh,
+    table_z: Real,
+    extent: [Real; 4],
+}
+
+impl RayTarget for SceneTarget {
+    fn cast(&self, o: &Point, d: &Vec3, t_min: Real, t_max: Real) -> Option<(Real, Vec3)> {
+        let mut best: Option<(Real, Vec3)> = None;
+        let mut t_hi = t_max;
+        if d.z.abs() > 1e-12 {
+            let t = (self.table_z - o.z) / d.z;
+            if t > t_min && t < t_hi {
+                let p = o + d * t;
+                let e = self.extent;
+                if p.x >= e[0] && p.x <= e[1] && p.y >= e[2] && p.y <= e[3] {
+                    best = Some((t, Vec3::z()));
+                    t_hi = t;
+                }
+            }
+        }
+        if let Some(h) = self.bvh.cast(o, d, t_min, t_hi) {
+            best = Some((h.t, triangle_normal(&self.mesh, h.triangle)));
+        }
+        best
+    }
+}
+
+/// Rotation taking the z axis to `a`.
+fn rot_z_to(a: &Vec3) -> nalgebra::UnitQuaternion<Real> {
+    nalgebra::UnitQuaternion::rotation_between(&Vec3::z(), a)
+        .unwrap_or_else(|| nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::PI))
+}
+
+/// A random unit vector within `max_angle` of `dir`, uniform in solid angle.
+fn cone_sample(rng: &mut Pcg64Mcg, dir: &Vec3, max_angle: Real) -> Vec3 {
+    let cos_max = max_angle.cos();
+    let c = 1.0 - rng.random::<Real>() * (1.0 - cos_max);
+    let s = (1.0 - c * c).max(0.0).sqrt();
+    let phi = rng.random::<Real>() * std::f64::consts::TAU;
+    let e1 = crate::geometry::any_perpendicular(dir);
+    let e2 = dir.cross(&e1);
+    (dir * c + e1 * (s * phi.cos()) + e2 * (s * phi.sin())).normalize()
+}
+
+/// The hole of a scanned mug-like mesh (z up, base near z = 0), in the mesh frame:
+/// (centre, axis, width). See the module documentation for the derivation.
+pub fn derive_handle_hole(m: &TriMesh) -> Option<(Point, Vec3, Real)> {
+    let zmax = m.vertices.iter().map(|p| p.z).fold(Real::MIN, Real::max);
+    let zmin = m.min_z();
+    let height = zmax - zmin;
+    // Body axis: centre of the base ring.
+    let base: Vec<&Point> = m.vertices.iter().filter(|p| p.z < zmin + 0.08 * height).collect();
+    let (mut x0, mut x1, mut y0, mut y1) = (Real::MAX, Real::MIN, Real::MAX, Real::MIN);
+    for p in &base {
+        x0 = x0.min(p.x);
+        x1 = x1.max(p.x);
+        y0 = y0.min(p.y);
+        y1 = y1.max(p.y);
+    }
+    let c = nalgebra::Vector2::new(0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    let far = m
+        .vertices
+        .iter()
+        .max_by(|a, b| {
+            let da = (nalgebra::Vector2::new(a.x, a.y) - c).norm();
+            let db = (nalgebra::Vector2::new(b.x, b.y) - c).norm();
+            da.total_cmp(&db)
+        })?;
+    let hdir2 = (nalgebra::Vector2::new(far.x, far.y) - c).normalize();
+    let hdir = Vec3::new(hdir2.x, hdir2.y, 0.0);
+    let axis = Vec3::z().cross(&hdir);
+    let rmax = (nalgebra::Vector2::new(far.x, far.y) - c).norm();
+    let bvh = Bvh::new(m);
+    let cell = 0.0005;
+    let nr = ((rmax + 0.005) / cell) as usize;
+    let nz = ((height + 0.01) / cell) as usize;
+    let mut miss = vec![false; nr * nz];
+    for i in 0..nr {
+        for j in 0..nz {
+            let p = Point::new(c.x, c.y, zmin - 0.005) + hdir * ((i as Real + 0.25) * cell) + Vec3::z() * ((j as Real + 0.25) * cell);
+            let o = p - axis * 0.5;
+            miss[j * nr + i] = bvh.cast(&o, &axis, 0.0, 1.0).is_none();
+        }
+    }
+    // Enclosed miss regions (4-connected, not touching the grid border); keep the largest.
+    let mut comp = vec![usize::MAX; nr * nz];
+    let mut best: Option<Vec<usize>> = None;
+    for s in 0..nr * nz {
+        if !miss[s] || comp[s] != usize::MAX {
+            continue;
+        }
+        let mut stack = vec![s];
+        comp[s] = s;
+        let mut cells = Vec::new();
+        let mut border = false;
+        while let Some(q) = stack.pop() {
+            cells.push(q);
+            let (i, j) = (q % nr, q / nr);
+            if i == 0 || j == 0 || i == nr - 1 || j == nz - 1 {
+                border = true;
+            }
+            let mut nb = Vec::with_capacity(4);
+            if i > 0 { nb.push(q - 1) }
+            if i + 1 < nr { nb.push(q + 1) }
+            if j > 0 { nb.push(q - nr) }
+            if j + 1 < nz { nb.push(q + nr) }
+            for n in nb {
+                if miss[n] && comp[n] == usize::MAX {
+                    comp[n] = s;
+                    stack.push(n);
+                }
+            }
+        }
+        if !border && best.as_ref().is_none_or(|b| cells.len() > b.len()) {
+            best = Some(cells);
+        }
+    }
+    let cells = best?;
+    // Boundary polygon would need tracing; instead use the distance to the nearest hit cell.
+    let (mut i0, mut i1, mut j0, mut j1) = (usize::MAX, 0, usize::MAX, 0);
+    for &q in &cells {
+        i0 = i0.min(q % nr);
+        i1 = i1.max(q % nr);
+        j0 = j0.min(q / nr);
+        j1 = j1.max(q / nr);
+    }
+    let hits: Vec<(usize, usize)> = (j0.saturating_sub(1)..=(j1 + 1).min(nz - 1))
+        .flat_map(|j| (i0.saturating_sub(1)..=(i1 + 1).min(nr - 1)).map(move |i| (i, j)))
+        .filter(|&(i, j)| !miss[j * nr + i])
+        .collect();
+    let mut best_cell = (0usize, 0usize, 0.0);
+    for &q in &cells {
+        let (i, j) = (q % nr, q / nr);
+        let d = hits
+            .iter()
+            .map(|&(a, b)| {
+                let (di, dj) = (a as Real - i as Real, b as Real - j as Real);
+                di * di + dj * dj
+            })
+            .fold(Real::MAX, Real::min)
+            .sqrt();
+        if d > best_cell.2 {
+            best_cell = (i, j, d);
+        }
+    }
+    let centre = Point::new(c.x, c.y, zmin - 0.005) + hdir * ((best_cell.0 as Real + 0.25) * cell) + Vec3::z() * ((best_cell.1 as Real + 0.25) * cell);
+    // Distances run between cell centres; the free gap is half a cell less on each side.
+    let width = 2.0 * (best_cell.2 - 0.5) * cell;
+    Some((centre, axis, width))
+}
+
+/// The handle of the procedural mug: a torus arc a little longer than a half ring, so that
+/// its ends (centred 1 mm outside the body wall) sink 2 mm into the wall.
+fn mug_handle(big_r: Real, tube: Real) -> TriMesh {
+    let half = std::f64::consts::FRAC_PI_2 + (0.003 / big_r).asin();
+    mesh::torus(big_r, tube, Some((-half, half)), 64, 20)
+}
+
+/// GT of the procedural mug's handle hole in the mug frame.
+fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real) {
+    // Region: inside the circle (centre handle_c in the x-z plane, radius inner_r) with x > rb:
+    // the arc on the outer side, closed by the straight wall segment.
+    let theta_w = ((rb - handle_c.x) / inner_r).clamp(-1.0, 1.0).acos();
+    let poly: Vec<[Real; 2]> = (0..=256)
+        .map(|k| {
+            let a = -theta_w + 2.0 * theta_w * k as Real / 256.0;
+            [handle_c.x + inner_r * a.cos(), handle_c.z + inner_r * a.sin()]
+        })
+        .collect();
+    let (p, r) = pole_of_inaccessibility(&poly).unwrap_or(([handle_c.x, handle_c.z], 0.0));
+    (Point::new(p[0], 0.0, p[1]), 2.0 * r)
+}
+
+/// Generates scene `seed`.
+pub fn generate(seed: u64) -> Scene {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0xB0A7);
+    let table_z = -0.15;
+    // Camera: jitter around the default set-up.
+    let pos = Vec3::new(
+        0.043 + rng.random_range(-0.05..0.05),
+        rng.random_range(-0.05..0.05),
+        0.557 + rng.random_range(-0.05..0.08),
+    );
+    let pitch: Real = rng.random_range(38.0f64..52.0).to_radians();
+    let yaw: Real = rng.random_range(-8.0f64..8.0).to_radians();
+    let fwd = Vec3::new(pitch.cos() * yaw.cos(), pitch.cos() * yaw.sin(), -pitch.sin());
+    let right = Vec3::new(yaw.sin(), -yaw.cos(), 0.0);
+    let down = fwd.cross(&right);
+    let rot = nalgebra::Rotation3::from_basis_unchecked(&[right, down, fwd]);
+    let camera = Iso3::from_parts(nalgebra::Translation3::from(pos), nalgebra::UnitQuaternion::from_rotation_matrix(&rot));
+    let cam_p = Point::from(pos);
+
+    let mut mesh = TriMesh::default();
+    let mut objects: Vec<GtObject> = Vec::new();
+    let kind = match rng.random_range(0..20) {
+        0..=8 => ObjectKind::Ring,
+        9..=14 => ObjectKind::Mug,
+        15..=17 => ObjectKind::YcbMug,
+        _ => ObjectKind::YcbPitcher,
+    };
+    let tx = rng.random_range(0.6..0.85);
+    let ty = rng.random_range(-0.25..0.25);
+    let place = |m: &TriMesh, pose: &Iso3| -> (TriMesh, Point, Real) {
+        let t = m.transformed(pose);
+        let n = t.vertices.len() as Real;
+        let c = Point::from(t.vertices.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / n);
+        let r = t.vertices.iter().map(|p| (p - c).norm()).fold(0.0, Real::max);
+        (t, c, r)
+    };
+    let target_center = Point::new(tx, ty, table_z);
+    match kind {
+        ObjectKind::Ring => {
+            let big_r = rng.random_range(0.022..0.045);
+            let small_r = rng.random_range(0.004..0.009f64).min(big_r - 0.011);
+            let to_cam = (cam_p - target_center).normalize();
+            let axis = cone_sample(&mut rng, &to_cam, 55f64.to_radians());
+            let rot = rot_z_to(&axis);
+            let lift = big_r * (1.0 - axis.z * axis.z).max(0.0).sqrt() + small_r + 0.001;
+            let pose = Iso3::from_parts(nalgebra::Translation3::new(tx, ty, table_z + lift), rot);
+            let (t, c, r) = place(&mesh::torus(big_r, small_r, None, 96, 28), &pose);
+            mesh.append(&t);
+            objects.push(GtObject {
+                kind,
+                base_from_object: pose7(&pose),
+                bound_center_base: [c.x, c.y, c.z],
+                bound_radius_m: r,
+                holes: vec![GtHole {
+                    center_base: [tx, ty, table_z + lift],
+                    axis_base: [axis.x, axis.y, axis.z],
+                    width_m: 2.0 * (big_r - small_r),
+                }],
+                cavity: None,
+            });
+        }
+        ObjectKind::Mug => {
+            let rb = rng.random_range(0.035..0.045);
+            let height = rng.random_range(0.08..0.11);
+            let rh_tube = rng.random_range(0.004..0.006);
+            let big_r = rng.random_range(0.026..0.036f64);
+            let hc = height * rng.random_range(0.45..0.6);
+            let handle_c = Point::new(rb + 0.001, 0.0, hc);
+            let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
+            let handle = mug_handle(big_r, rh_tube);
+            let to_mug = Iso3::from_parts(
+                nalgebra::Translation3::from(handle_c.coords),
+                nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
+            );
+            m.append(&handle.transformed(&to_mug));
+            let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+            let pose = Iso3::from_parts(
+                nalgebra::Translation3::new(tx, ty, table_z),
+                nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
+            );
+            let (t, c, r) = place(&m, &pose);
+            mesh.append(&t);
+            let (centre, width) = mug_hole(rb, handle_c, big_r - rh_tube);
+            let cb = pose * centre;
+            let ab = pose.rotation * Vec3::y();
+            let bottom = pose * Point::origin();
+            objects.push(GtObject {
+                kind,
+                base_from_object: pose7(&pose),
+                bound_center_base: [c.x, c.y, c.z],
+                bound_radius_m: r,
+                holes: vec![GtHole { center_base: [cb.x, cb.y, cb.z], axis_base: [ab.x, ab.y, ab.z], width_m: width }],
+                cavity: Some(([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], rb, height)),
+            });
+        }
+        ObjectKind::YcbMug | ObjectKind::YcbPitcher => {
+            let bytes = if kind == ObjectKind::YcbMug { YCB_MUG_PLY } else { YCB_PITCHER_PLY };
+            let m = mesh::from_ply(bytes).unwrap_or_default();
+            let gt = derive_handle_hole(&m);
+            let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+            let z0 = m.min_z();
+            let pose = Iso3::from_parts(
+                nalgebra::Translation3::new(tx, ty, table_z - z0 + 0.0005),
+                nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
+            );
+            let (t, c, r) = place(&m, &pose);
+            mesh.append(&t);
+            let holes = gt
+                .map(|(centre, axis, width)| {
+                    let cb = pose * centre;
+                    let ab = pose.rotation * axis;
+                    vec![GtHole { center_base: [cb.x, cb.y, cb.z], axis_base: [ab.x, ab.y, ab.z], width_m: width }]
+                })
+                .unwrap_or_default();
+            objects.push(GtObject {
+                kind,
+                base_from_object: pose7(&pose),
+                bound_center_base: [c.x, c.y, c.z],
+                bound_radius_m: r,
+                holes,
+                cavity: None,
+            });
+        }
+        _ => {}
+    }
+    // Hole-free clutter that neither overlaps the others nor hides the target from the camera.
+    let n_clutter = rng.random_range(1..=3);
+    let mut tries = 0;
+    while objects.len() < 1 + n_clutter && tries < 200 {
+        tries += 1;
+        let ck = match rng.random_range(0..4) {
+            0 => ObjectKind::Box,
+            1 => ObjectKind::Can,
+            2 => ObjectKind::Sphere,
+            _ => ObjectKind::Cup,
+        };
+        let (m, cavity_rh) = match ck {
+            ObjectKind::Box => (mesh::cuboid(rng.random_range(0.04..0.12), rng.random_range(0.04..0.12), rng.random_range(0.03..0.15)), None),
+            ObjectKind::Can => {
+                let r = rng.random_range(0.025..0.045);
+                (mesh::cylinder(r, rng.random_range(0.06..0.15), 64), None)
+            }
+            ObjectKind::Sphere => (mesh::sphere(rng.random_range(0.025..0.05), 24), None),
+            _ => {
+                let r = rng.random_range(0.03..0.05);
+                let h = rng.random_range(0.06..0.12);
+                (mesh::cup(r, h, 0.004, 0.005, 72), Some((r, h)))
+            }
+        };
+        let pose = Iso3::from_parts(
+            nalgebra::Translation3::new(rng.random_range(0.5..1.0), rng.random_range(-0.4..0.4), table_z),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU)),
+        );
+        let (t, c, r) = place(&m, &pose);
+        let clash = objects.iter().any(|o| {
+            let oc = Point::new(o.bound_center_base[0], o.bound_center_base[1], o.bound_center_base[2]);
+            let gap = ((c.x - oc.x).powi(2) + (c.y - oc.y).powi(2)).sqrt();
+            if gap < r + o.bound_radius_m + 0.02 {
+                return true;
+            }
+            // Angular separation seen from the camera.
+            let a = crate::geometry::angle_between(&(c - cam_p), &(oc - cam_p));
+            let need = (r / (c - cam_p).norm()).asin() + (o.bound_radius_m / (oc - cam_p).norm()).asin();
+            a < need + 0.02
+        });
+        if clash {
+            continue;
+        }
+        mesh.append(&t);
+        let bottom = pose * Point::origin();
+        objects.push(GtObject {
+            kind: ck,
+            base_from_object: pose7(&pose),
+            bound_center_base: [c.x, c.y, c.z],
+            bound_radius_m: r,
+            holes: vec![],
+            cavity: cavity_rh.map(|(r, h)| ([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], r, h)),
+        });
+    }
+    Scene {
+        seed,
+        base_from_camera: pose7(&camera),
+        table_z_m: table_z,
+        table_extent_m: [0.3, 1.6, -0.8, 0.8],
+        objects,
+        mesh,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mesh_derivation_agrees_with_the_procedural_mug() {
+        let (rb, height, tube, big_r, hc) = (0.04, 0.1, 0.005, 0.032, 0.05);
+        let handle_c = Point::new(rb + 0.001, 0.0, hc);
+        let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
+        let to_mug = Iso3::from_parts(
+            nalgebra::Translation3::from(handle_c.coords),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
+        );
+        m.append(&mug_handle(big_r, tube).transformed(&to_mug));
+        let (c_an, w_an) = mug_hole(rb, handle_c, big_r - tube);
+        let (c, axis, w) = derive_handle_hole(&m).unwrap();
+        assert!((c - c_an).norm() < 0.0015, "{c} vs {c_an}");
+        assert!((w - w_an).abs() < 0.0015, "{w} vs {w_an}");
+        assert!(axis.y.abs() > 0.999, "{axis}");
+        // The half-disc of radius a has an inscribed circle of diameter a.
+        assert!((w_an - (big_r - tube)).abs() < 0.002, "{w_an}");
+    }
+
+    #[test]
+    fn scenes_are_reproducible() {
+        let a = generate(3);
+        let b = generate(3);
+        assert_eq!(a.base_from_camera, b.base_from_camera);
+        assert_eq!(a.mesh.vertices.len(), b.mesh.vertices.len());
+        assert!(!a.objects.is_empty() && !a.objects[0].holes.is_empty());
+    }
+}
