@@ -33,6 +33,9 @@ pub struct HoleOutcome {
     pub detected: bool,
     pub center_error_m: Option<Real>,
     pub cuboid_center_error_m: Option<Real>,
+    /// Centre error along the true axis and across it (metres).
+    pub center_error_axial_m: Option<Real>,
+    pub center_error_lateral_m: Option<Real>,
     /// Normal errors by the chosen method and by each estimator (degrees).
     pub normal_error_deg: Option<Real>,
     pub normal_error_by_method_deg: Option<[Real; 3]>,
@@ -47,6 +50,8 @@ pub struct SynthReport {
     pub hole_free_objects_with_false_holes: usize,
     pub false_holes_inside_open_containers: usize,
     pub other_false_holes: usize,
+    /// (seed, object kind) of every unmatched detection.
+    pub false_holes: Vec<(u64, ObjectKind)>,
     pub failures: Vec<String>,
     pub median_stage_ms: std::collections::BTreeMap<String, Real>,
 }
@@ -71,6 +76,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
     let mut holes = Vec::new();
     let (mut free, mut free_false, mut cavity_false, mut other_false) = (0, 0, 0, 0);
     let mut failures = Vec::new();
+    let mut false_list = Vec::new();
     let mut stage: std::collections::BTreeMap<String, Vec<Real>> = Default::default();
     for seed in first_seed..first_seed + scenes as u64 {
         let scene = generate(seed);
@@ -125,6 +131,8 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     detected: false,
                     center_error_m: None,
                     cuboid_center_error_m: None,
+                    center_error_axial_m: None,
+                    center_error_lateral_m: None,
                     normal_error_deg: None,
                     normal_error_by_method_deg: None,
                 };
@@ -133,6 +141,10 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     let b = h.base.as_ref().expect("filtered above");
                     out.detected = true;
                     out.center_error_m = Some(d);
+                    let e = Point::from(Vec3::from(b.reaching_point_pole)) - c;
+                    let ax = if axis.dot(&ray) < 0.0 { -axis } else { axis };
+                    out.center_error_axial_m = Some(e.dot(&ax));
+                    out.center_error_lateral_m = Some((e - ax * e.dot(&ax)).norm());
                     out.cuboid_center_error_m = Some((Point::from(Vec3::from(b.reaching_point_cuboid)) - c).norm());
                     out.normal_error_deg = Some(axis_error_deg(&b.normal, &axis));
                     out.normal_error_by_method_deg = Some([
@@ -158,6 +170,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             let Some((k, _)) = near else { continue };
             let o = &scene.objects[k];
+            false_list.push((seed, o.kind));
             if let Some((bottom, _, r, h)) = o.cavity {
                 let dx = p.x - bottom[0];
                 let dy = p.y - bottom[1];
@@ -187,6 +200,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
         hole_free_objects_with_false_holes: free_false,
         false_holes_inside_open_containers: cavity_false,
         other_false_holes: other_false,
+        false_holes: false_list,
         failures,
         median_stage_ms: stage.into_iter().map(|(k, mut v)| (k, percentile(&mut v, 0.5))).collect(),
     }

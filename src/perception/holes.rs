@@ -43,15 +43,20 @@ pub struct HoleOptions {
     pub min_loop_edges: usize,
     /// Fewer pixels strictly inside the loop means nothing is seen through it.
     pub min_interior_pixels: usize,
-    /// A pixel inside the loop is background when it is this much farther than the loop's
-    /// farthest contour point (metres).
+    /// A pixel inside the loop is background when it lies this much deeper than the contour
+    /// next to it (metres).
     pub behind_margin_m: Real,
     /// Fraction of measured interior pixels that must be background.
     pub min_seen_through_fraction: Real,
     /// Accept loops whose inside has no depth at all.
     pub accept_unmeasured: bool,
-    /// Narrowest accepted hole (inscribed circle diameter, metres).
+    /// Narrowest accepted hole (inscribed circle diameter seen along the normal, metres).
     pub min_width_m: Real,
+    /// Narrowest accepted hole as the camera sees it (inscribed circle in the image, converted
+    /// to metres at the hole's depth): a hole must be seen through, not only guessed edge-on.
+    pub min_apparent_width_m: Real,
+    /// Holes tilted more than this from the camera ray are not accepted (radians).
+    pub max_tilt_rad: Real,
     /// Lowest accepted score.
     pub min_score: Real,
     /// Normal estimator used for `normal_camera`.
@@ -62,11 +67,13 @@ impl Default for HoleOptions {
     fn default() -> Self {
         HoleOptions {
             min_loop_edges: 10,
-            min_interior_pixels: 4,
+            min_interior_pixels: 8,
             behind_margin_m: 0.005,
             min_seen_through_fraction: 0.8,
             accept_unmeasured: false,
             min_width_m: 0.008,
+            min_apparent_width_m: 0.006,
+            max_tilt_rad: 75f64.to_radians(),
             min_score: 0.15,
             normal_method: NormalMethod::Newell,
         }
@@ -129,6 +136,8 @@ pub struct Hole {
     pub score: Real,
     /// Largest inscribed circle diameter seen along the normal, metres.
     pub width_m: Real,
+    /// Inscribed circle diameter of the hole as seen by the camera, metres at its depth.
+    pub apparent_width_m: Real,
     /// Area of the hole seen along the normal, m^2.
     pub area_m2: Real,
     /// Angle between the normal and the camera ray to the hole, radians.
@@ -344,7 +353,41 @@ pub fn analyse_loop(
         .iter()
         .map(|&g| p3(ctx.cloud.points[g as usize]))
         .collect();
+    // Geometry.
+    let (corner, newell, fit) = contour_normals(&pts);
+    let centroid = Point::from(pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real);
+    let p_h = ctx.hand_camera;
+    let orient = |n: Vec3| -> Vec3 {
+        let n = if n.norm() > 1e-12 { n.normalize() } else { Vec3::z() };
+        if n.dot(&(centroid - p_h)) < 0.0 { -n } else { n }
+    };
+    let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
+    let n_hat = match o.normal_method {
+        NormalMethod::CornerSum => corner,
+        NormalMethod::Newell => newell,
+        NormalMethod::PlaneFit => fit,
+    };
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
+    // Seen through means behind the nearby contour: each interior pixel is compared with the
+    // mean depth of its three nearest contour vertices (in the image), so a tilted hole or a
+    // ring standing on the table is judged locally, and a cup's bottom (level with its own
+    // contour) is not taken for the table behind a hole.
+    let contour_uvz: Vec<(Real, Real, Real)> = contour_px
+        .iter()
+        .zip(&pts)
+        .map(|(px, p)| (px[0] as Real, px[1] as Real, p.z))
+        .collect();
+    let local_depth = |u: usize, v: usize| -> Real {
+        let mut best = [(Real::MAX, 0.0); 3];
+        for &(cu, cv, cz) in &contour_uvz {
+            let d = (cu - u as Real).powi(2) + (cv - v as Real).powi(2);
+            if d < best[2].0 {
+                best[2] = (d, cz);
+                best.sort_by(|a, b| a.0.total_cmp(&b.0));
+            }
+        }
+        best.iter().map(|b| b.1).sum::<Real>() / 3.0
+    };
     // Classify what is seen inside the loop.
     let poly_px: Vec<[i64; 2]> = contour_px.iter().map(|p| [p[0] as i64, p[1] as i64]).collect();
     let (mut total, mut nan, mut behind, mut front) = (0usize, 0usize, 0usize, 0usize);
@@ -359,7 +402,7 @@ pub fn analyse_loop(
         let p = &ctx.cloud.points[v * w + u];
         if !is_finite(p) {
             nan += 1;
-        } else if p[2] as Real > z_ref + o.behind_margin_m {
+        } else if p[2] as Real > local_depth(u, v) + o.behind_margin_m {
             behind += 1;
         } else {
             front += 1;
@@ -370,20 +413,6 @@ pub fn analyse_loop(
         behind as Real / measured as Real
     } else {
         0.0
-    };
-    // Geometry.
-    let (corner, newell, fit) = contour_normals(&pts);
-    let centroid = Point::from(pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real);
-    let p_h = ctx.hand_camera;
-    let orient = |n: Vec3| -> Vec3 {
-        let n = if n.norm() > 1e-12 { n.normalize() } else { Vec3::z() };
-        if n.dot(&(centroid - p_h)) < 0.0 { -n } else { n }
-    };
-    let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
-    let n_hat = match o.normal_method {
-        NormalMethod::CornerSum => corner,
-        NormalMethod::Newell => newell,
-        NormalMethod::PlaneFit => fit,
     };
     // Long axis: PCA of the contour in the plane perpendicular to n_hat.
     let e0 = any_perpendicular(&n_hat);
@@ -460,6 +489,34 @@ pub fn analyse_loop(
             Some(centre_arr),
         ));
     }
+    let poly_img: Vec<[Real; 2]> = contour_px.iter().map(|p| [p[0] as Real, p[1] as Real]).collect();
+    let apparent_width_m = pole_of_inaccessibility(&poly_img)
+        .map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
+        .unwrap_or(0.0);
+    if tilt > o.max_tilt_rad {
+        return Err(reject(
+            RejectReason::TooSmall,
+            format!(
+                "seen edge-on: tilt {:.0} degrees > {:.0}",
+                tilt.to_degrees(),
+                o.max_tilt_rad.to_degrees()
+            ),
+            Some(width_m),
+            Some(centre_arr),
+        ));
+    }
+    if apparent_width_m < o.min_apparent_width_m {
+        return Err(reject(
+            RejectReason::TooSmall,
+            format!(
+                "seen width {:.1} mm < {:.1} mm",
+                apparent_width_m * 1e3,
+                o.min_apparent_width_m * 1e3
+            ),
+            Some(width_m),
+            Some(centre_arr),
+        ));
+    }
     if width_m < o.min_width_m {
         return Err(reject(
             RejectReason::TooSmall,
@@ -501,6 +558,7 @@ pub fn analyse_loop(
         cluster_id,
         score,
         width_m,
+        apparent_width_m,
         area_m2,
         tilt_rad: tilt,
         edge_count: lp.vertices.len(),
