@@ -38,7 +38,7 @@ pub struct HoleOutcome {
     pub center_error_lateral_m: Option<Real>,
     /// Normal errors by the chosen method and by each estimator (degrees).
     pub normal_error_deg: Option<Real>,
-    pub normal_error_by_method_deg: Option<[Real; 3]>,
+    pub normal_error_by_method_deg: Option<[Real; 6]>,
 }
 
 /// Summary of a synthetic run.
@@ -151,6 +151,9 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                         axis_error_deg(&b.normals.corner_sum, &axis),
                         axis_error_deg(&b.normals.newell, &axis),
                         axis_error_deg(&b.normals.plane_fit, &axis),
+                        axis_error_deg(&b.normals.robust_fit, &axis),
+                        axis_error_deg(&b.normals.band_fit, &axis),
+                        axis_error_deg(&b.normals.auto, &axis),
                     ]);
                 }
                 holes.push(out);
@@ -171,10 +174,11 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
             let Some((k, _)) = near else { continue };
             let o = &scene.objects[k];
             false_list.push((seed, o.kind));
-            if let Some((bottom, _, r, h)) = o.cavity {
-                let dx = p.x - bottom[0];
-                let dy = p.y - bottom[1];
-                if (dx * dx + dy * dy).sqrt() < r && p.z > bottom[2] && p.z < bottom[2] + h {
+            if let Some((bottom, axis, r, h)) = o.cavity {
+                let d = p - Point::from(Vec3::from(bottom));
+                let a = Vec3::from(axis);
+                let along = d.dot(&a);
+                if (d - a * along).norm() < r && along > 0.0 && along < h {
                     cavity_false += 1;
                 }
             }
@@ -218,7 +222,7 @@ pub fn synth_markdown(r: &SynthReport) -> String {
         ("out of spec (for reference)", Box::new(|h: &HoleOutcome| !h.in_spec)),
     ];
     s.push_str(&format!("Synthetic benchmark: {} scenes (seeds {}..), Kinect v1 model.\n\n", r.scenes, r.holes.first().map(|h| h.seed).unwrap_or(0)));
-    s.push_str("| holes | n | detected | centre err median / p90 (mm) | cuboid-centre err median (mm) | normal err median / p90 (deg) | corner-sum / Newell / plane-fit median (deg) |\n|---|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("| holes | n | detected | centre err median / p90 (mm) | cuboid-centre err median (mm) | normal err median / p90 (deg) | corner-sum / Newell / plane-fit / thin-contour-fit / band-fit / auto median (deg) |\n|---|---:|---:|---:|---:|---:|---:|\n");
     for (name, f) in &rows {
         let sel: Vec<&HoleOutcome> = r.holes.iter().filter(|h| f(h)).collect();
         if sel.is_empty() {
@@ -233,7 +237,7 @@ pub fn synth_markdown(r: &SynthReport) -> String {
             percentile(&mut v, 0.5)
         };
         s.push_str(&format!(
-            "| {name} | {} | {:.1} % | {:.1} / {:.1} | {:.1} | {:.1} / {:.1} | {:.1} / {:.1} / {:.1} |\n",
+            "| {name} | {} | {:.1} % | {:.1} / {:.1} | {:.1} | {:.1} / {:.1} | {:.1} / {:.1} / {:.1} / {:.1} / {:.1} / {:.1} |\n",
             sel.len(),
             100.0 * det.len() as Real / sel.len() as Real,
             percentile(&mut ce, 0.5),
@@ -243,7 +247,10 @@ pub fn synth_markdown(r: &SynthReport) -> String {
             percentile(&mut ne, 0.9),
             by(0),
             by(1),
-            by(2)
+            by(2),
+            by(3),
+            by(4),
+            by(5)
         ));
     }
     s.push_str(&format!(

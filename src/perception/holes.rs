@@ -34,6 +34,14 @@ pub enum NormalMethod {
     Newell,
     /// Least-squares plane through the contour points.
     PlaneFit,
+    /// Least-squares plane through the thin part of the contour (where the material around the
+    /// hole is a tube, not a mug body seen edge-on).
+    RobustFit,
+    /// Least-squares plane through the material around the hole (the mesh component's points
+    /// within a band of the contour).
+    BandFit,
+    /// Band fit when thin material surrounds the hole, thin-contour fit otherwise: the default.
+    Auto,
 }
 
 /// Options of the hole stage.
@@ -75,7 +83,7 @@ impl Default for HoleOptions {
             min_apparent_width_m: 0.006,
             max_tilt_rad: 75f64.to_radians(),
             min_score: 0.15,
-            normal_method: NormalMethod::Newell,
+            normal_method: NormalMethod::Auto,
         }
     }
 }
@@ -107,6 +115,9 @@ pub struct Normals {
     pub corner_sum: [Real; 3],
     pub newell: [Real; 3],
     pub plane_fit: [Real; 3],
+    pub robust_fit: [Real; 3],
+    pub band_fit: [Real; 3],
+    pub auto: [Real; 3],
 }
 
 /// Hole geometry expressed in one frame.
@@ -204,6 +215,50 @@ pub fn contour_normals(pts: &[Point]) -> (Vec3, Vec3, Vec3) {
         fit = -fit;
     }
     (corner, newell * 0.5, fit)
+}
+
+fn pca_normal(pts: &[Point]) -> Option<Vec3> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let c = pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real;
+    let mut cov = nalgebra::Matrix3::zeros();
+    for p in pts {
+        let d = p.coords - c;
+        cov += d * d.transpose();
+    }
+    let (_, vecs) = sym_eigen_ascending(&cov);
+    Some(vecs[0])
+}
+
+/// RANSAC plane normal of a contour (deterministic: hypotheses from evenly spread triples),
+/// refined by least squares on the inliers within `threshold_m`.
+pub fn robust_contour_normal(pts: &[Point], threshold_m: Real) -> Option<Vec3> {
+    let m = pts.len();
+    if m < 6 {
+        return pca_normal(pts);
+    }
+    let mut best: Option<(usize, Vec3, Point)> = None;
+    let hyps = 120usize;
+    for h in 0..hyps {
+        // Triples spread around the loop with varying spans.
+        let a = (h * 7919) % m;
+        let span = 1 + (h * 31 % (m / 2).max(1));
+        let b = (a + span) % m;
+        let c = (a + 2 * span.min(m / 3).max(1)) % m;
+        let n = (pts[b] - pts[a]).cross(&(pts[c] - pts[a]));
+        if n.norm() < 1e-12 {
+            continue;
+        }
+        let n = n.normalize();
+        let count = pts.iter().filter(|p| (*p - pts[a]).dot(&n).abs() < threshold_m).count();
+        if best.as_ref().is_none_or(|b| count > b.0) {
+            best = Some((count, n, pts[a]));
+        }
+    }
+    let (_, n, p0) = best?;
+    let inl: Vec<Point> = pts.iter().copied().filter(|p| (p - p0).dot(&n).abs() < threshold_m).collect();
+    pca_normal(&inl).or(Some(n))
 }
 
 /// Largest distance from a point inside a simple polygon to its boundary (pole of
@@ -312,6 +367,168 @@ pub fn interior_pixels(poly_px: &[[i64; 2]], mut visit: impl FnMut(usize, usize)
     }
 }
 
+/// Chamfer (3-4) distance transform in pixels from `seeds` on a `w` x `h` grid.
+fn distance_transform(w: usize, h: usize, seeds: impl Iterator<Item = (usize, usize)>) -> Vec<f32> {
+    let mut d = vec![f32::MAX; w * h];
+    for (u, v) in seeds {
+        if u < w && v < h {
+            d[v * w + u] = 0.0;
+        }
+    }
+    let (a, b) = (1.0f32, 1.4142f32);
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let mut m = d[i];
+            if u > 0 {
+                m = m.min(d[i - 1] + a);
+            }
+            if v > 0 {
+                m = m.min(d[i - w] + a);
+                if u > 0 {
+                    m = m.min(d[i - w - 1] + b);
+                }
+                if u + 1 < w {
+                    m = m.min(d[i - w + 1] + b);
+                }
+            }
+            d[i] = m;
+        }
+    }
+    for v in (0..h).rev() {
+        for u in (0..w).rev() {
+            let i = v * w + u;
+            let mut m = d[i];
+            if u + 1 < w {
+                m = m.min(d[i + 1] + a);
+            }
+            if v + 1 < h {
+                m = m.min(d[i + w] + a);
+                if u + 1 < w {
+                    m = m.min(d[i + w + 1] + b);
+                }
+                if u > 0 {
+                    m = m.min(d[i + w - 1] + b);
+                }
+            }
+            d[i] = m;
+        }
+    }
+    d
+}
+
+/// The thin material around a hole (a handle's or ring's tube): points of the loop's mesh
+/// component within `band_px` of the hole contour and within `thin_px` of the component's
+/// outer boundary, and the tube radius estimated from the material's width (metres).
+fn thin_band(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    lp: &Loop,
+    contour_px: &[[u32; 2]],
+    band_px: f32,
+    thin_px: f32,
+) -> (Vec<Point>, Option<Real>, Vec<usize>) {
+    let (mut u0, mut v0, mut u1, mut v1) = (usize::MAX, usize::MAX, 0usize, 0usize);
+    for p in contour_px {
+        u0 = u0.min(p[0] as usize);
+        v0 = v0.min(p[1] as usize);
+        u1 = u1.max(p[0] as usize);
+        v1 = v1.max(p[1] as usize);
+    }
+    let pad = (band_px + thin_px) as usize + 1;
+    let (bu0, bv0) = (u0.saturating_sub(pad).max(mesh.u0), v0.saturating_sub(pad).max(mesh.v0));
+    let bu1 = (u1 + pad).min(mesh.u0 + mesh.lw - 1);
+    let bv1 = (v1 + pad).min(mesh.v0 + mesh.lh - 1);
+    if bu1 < bu0 || bv1 < bv0 {
+        return (Vec::new(), None, Vec::new());
+    }
+    let (w, h) = (bu1 - bu0 + 1, bv1 - bv0 + 1);
+    let cw = ctx.cloud.width as u32;
+    let outer = mesh
+        .loops
+        .iter()
+        .filter(|l| l.signed_area_px > 0.0 && l.component == lp.component)
+        .flat_map(|l| l.vertices.iter())
+        .map(|&g| ((g % cw) as usize, (g / cw) as usize))
+        .filter(|&(u, v)| u >= bu0 && v >= bv0 && u <= bu1 && v <= bv1)
+        .map(|(u, v)| (u - bu0, v - bv0));
+    let d_outer = distance_transform(w, h, outer);
+    // Material width at each contour vertex; the thin part of the contour (a handle or ring
+    // tube, not a mug body) is the part near the lower widths.
+    let widths_px: Vec<f32> = contour_px
+        .iter()
+        .map(|p| d_outer[(p[1] as usize - bv0) * w + p[0] as usize - bu0])
+        .collect();
+    let mut sorted = widths_px.clone();
+    sorted.sort_by(f32::total_cmp);
+    let q = sorted[sorted.len() * 3 / 10];
+    if !(q.is_finite() && q <= thin_px) {
+        return (Vec::new(), None, Vec::new());
+    }
+    let thin_limit = 1.5 * q + 1.0;
+    // A tube seen from any side shows its true width; a surface seen at a grazing angle (a mug
+    // body near its silhouette) looks thin in the image but is wide in 3-D. Keep contour
+    // vertices whose nearest outer-boundary vertex is about as far in 3-D as in the image.
+    let outer_pts: Vec<(i64, i64, Point)> = mesh
+        .loops
+        .iter()
+        .filter(|l| l.signed_area_px > 0.0 && l.component == lp.component)
+        .flat_map(|l| l.vertices.iter())
+        .map(|&g| ((g % cw) as i64, (g / cw) as i64, p3(ctx.cloud.points[g as usize])))
+        .filter(|&(u, v, _)| u >= bu0 as i64 && v >= bv0 as i64 && u <= bu1 as i64 && v <= bv1 as i64)
+        .collect();
+    let thin: Vec<usize> = (0..contour_px.len())
+        .filter(|&k| {
+            if widths_px[k] > thin_limit {
+                return false;
+            }
+            let (u, v) = (contour_px[k][0] as i64, contour_px[k][1] as i64);
+            let Some((d2, p)) = outer_pts
+                .iter()
+                .map(|(ou, ov, op)| ((ou - u) * (ou - u) + (ov - v) * (ov - v), op))
+                .min_by_key(|x| x.0)
+            else {
+                return false;
+            };
+            let here = p3(ctx.cloud.points[lp.vertices[k] as usize]);
+            let pixel_m = here.z * ctx.pitch;
+            let image_m = ((d2 as Real).sqrt() + 1.0) * pixel_m;
+            (here - p).norm() <= 1.5 * image_m + 0.004
+        })
+        .collect();
+    if thin.len() < 5 {
+        return (Vec::new(), None, Vec::new());
+    }
+    let d_hole = distance_transform(
+        w,
+        h,
+        thin.iter().map(|&k| (contour_px[k][0] as usize - bu0, contour_px[k][1] as usize - bv0)),
+    );
+    let reach = (q + 1.0).min(band_px);
+    let mut pts = Vec::new();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            if d_hole[i] <= reach
+                && d_outer[i] <= thin_limit
+                && mesh.component_of(u + bu0, v + bv0) == Some(lp.component)
+            {
+                pts.push(p3(ctx.cloud.points[(v + bv0) * ctx.cloud.width + u + bu0]));
+            }
+        }
+    }
+    let mut widths: Vec<Real> = thin
+        .iter()
+        .map(|&k| {
+            let z = ctx.cloud.points[lp.vertices[k] as usize][2] as Real;
+            (widths_px[k] as Real + 1.0) * z * ctx.pitch
+        })
+        .collect();
+    widths.sort_by(Real::total_cmp);
+    let radius = (widths.len() >= 5).then(|| 0.5 * widths[widths.len() / 2]);
+    (pts, radius, thin)
+}
+
 /// Analyses one inner loop of a cluster mesh.
 ///
 /// # Errors
@@ -361,11 +578,33 @@ pub fn analyse_loop(
         let n = if n.norm() > 1e-12 { n.normalize() } else { Vec3::z() };
         if n.dot(&(centroid - p_h)) < 0.0 { -n } else { n }
     };
+    let noise_m = 2.0 * crate::perception::mesh2d::kinect_sigma_m(centroid.z)
+        + crate::perception::mesh2d::kinect_step_m(centroid.z);
+    let (band, tube_radius_m, thin) = thin_band(ctx, mesh, lp, &contour_px, 6.0, 12.0);
+    let thin_pts: Vec<Point> = thin.iter().map(|&k| pts[k]).collect();
+    let robust = if thin_pts.len() >= 5 {
+        pca_normal(&thin_pts).unwrap_or(fit)
+    } else {
+        robust_contour_normal(&pts, noise_m.max(0.003)).unwrap_or(fit)
+    };
+    let robust = orient(robust);
+    let band_ok = band.len() >= 30;
+    let band_n = orient(if band_ok { pca_normal(&band).unwrap_or(robust) } else { robust });
+    let band_centroid = band_ok
+        .then(|| Point::from(band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real));
+    // Auto: a hole ringed by thin material all round (a ring) takes the band's plane, which
+    // has no grazing-edge bias; a hole bounded partly by a body (a mug handle) takes the plane
+    // of the thin part of its contour, since the band there also catches the body.
+    let ring_like = band_ok && thin.len() as Real >= 0.85 * pts.len() as Real;
+    let auto_n = if ring_like { band_n } else { robust };
     let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
     let n_hat = match o.normal_method {
         NormalMethod::CornerSum => corner,
         NormalMethod::Newell => newell,
         NormalMethod::PlaneFit => fit,
+        NormalMethod::RobustFit => robust,
+        NormalMethod::BandFit => band_n,
+        NormalMethod::Auto => auto_n,
     };
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
     // Seen through means behind the nearby contour: each interior pixel is compared with the
@@ -441,10 +680,38 @@ pub fn analyse_loop(
     }
     let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
     let cuboid_center = centroid + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
-    let poly: Vec<[Real; 2]> = pts
+    // The hole's plane: through the thin band moved back by the tube's visible depth (the
+    // visible surface of a tube of radius r lies on average pi/4 r in front of its centre
+    // line), else through the thin part of the contour, else through the whole contour.
+    let plane_point = match (band_centroid, tube_radius_m) {
+        (Some(bc), Some(r)) if ring_like || o.normal_method == NormalMethod::BandFit => {
+            bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
+        }
+        _ if !thin_pts.is_empty() => {
+            Point::from(thin_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / thin_pts.len() as Real)
+        }
+        _ => centroid,
+    };
+    // The contour as the camera sees it on that plane: each contour pixel's ray meets the plane.
+    // Where the hole is bounded by a body seen edge-on (a mug handle viewed obliquely), this is
+    // the opening the camera looks through, not the body's silhouette far in front of it.
+    let on_plane: Vec<Point> = pts
         .iter()
         .map(|p| {
-            let d = p - cuboid_center;
+            let dir = (p - Point::origin()).normalize();
+            let den = n_hat.dot(&dir);
+            if den.abs() > 0.15 {
+                Point::origin() + dir * (n_hat.dot(&plane_point.coords) / den)
+            } else {
+                p - n_hat * n_hat.dot(&(p - plane_point))
+            }
+        })
+        .collect();
+    let plane_centre = Point::from(on_plane.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / on_plane.len() as Real);
+    let poly: Vec<[Real; 2]> = on_plane
+        .iter()
+        .map(|p| {
+            let d = p - plane_centre;
             [d.dot(&long), d.dot(&short)]
         })
         .collect();
@@ -452,8 +719,8 @@ pub fn analyse_loop(
     let pixel_m = z_ref * ctx.pitch;
     let (pole, width_m) = match pole_of_inaccessibility(&poly) {
         // Contour pixels lie on the material; the true edge is half a pixel farther out.
-        Some((q, r)) => (cuboid_center + long * q[0] + short * q[1], 2.0 * r + pixel_m),
-        None => (cuboid_center, 0.0),
+        Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + pixel_m),
+        None => (plane_centre, 0.0),
     };
     let ray = pole - Point::origin();
     let tilt = angle_between(&n_hat, &ray);
@@ -543,6 +810,9 @@ pub fn analyse_loop(
             corner_sum: arr(&corner),
             newell: arr(&newell),
             plane_fit: arr(&fit),
+            robust_fit: arr(&robust),
+            band_fit: arr(&band_n),
+            auto: arr(&auto_n),
         },
         long_axis: arr(&long),
         cuboid: Cuboid {
@@ -589,6 +859,9 @@ pub fn transform_geometry(g: &HoleGeometry, t: &Iso3) -> HoleGeometry {
             corner_sum: tv(&g.normals.corner_sum),
             newell: tv(&g.normals.newell),
             plane_fit: tv(&g.normals.plane_fit),
+            robust_fit: tv(&g.normals.robust_fit),
+            band_fit: tv(&g.normals.band_fit),
+            auto: tv(&g.normals.auto),
         },
         long_axis: tv(&g.long_axis),
         cuboid: Cuboid {

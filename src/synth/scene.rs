@@ -152,54 +152,81 @@ fn cone_sample(rng: &mut Pcg64Mcg, dir: &Vec3, max_angle: Real) -> Vec3 {
 }
 
 /// The hole of a scanned mug-like mesh (z up, base near z = 0), in the mesh frame:
-/// (centre, axis, width). See the module documentation for the derivation.
+/// (centre, axis, width). See the module documentation for the derivation: the horizontal
+/// axis is the one along which the largest enclosed through-region is seen (searched in 10
+/// degree steps, then refined in 1 degree steps).
 pub fn derive_handle_hole(m: &TriMesh) -> Option<(Point, Vec3, Real)> {
     let zmax = m.vertices.iter().map(|p| p.z).fold(Real::MIN, Real::max);
     let zmin = m.min_z();
-    let height = zmax - zmin;
-    // Body axis: centre of the base ring.
-    let base: Vec<&Point> = m.vertices.iter().filter(|p| p.z < zmin + 0.08 * height).collect();
     let (mut x0, mut x1, mut y0, mut y1) = (Real::MAX, Real::MIN, Real::MAX, Real::MIN);
-    for p in &base {
+    for p in &m.vertices {
         x0 = x0.min(p.x);
         x1 = x1.max(p.x);
         y0 = y0.min(p.y);
         y1 = y1.max(p.y);
     }
-    let c = nalgebra::Vector2::new(0.5 * (x0 + x1), 0.5 * (y0 + y1));
-    let far = m
-        .vertices
-        .iter()
-        .max_by(|a, b| {
-            let da = (nalgebra::Vector2::new(a.x, a.y) - c).norm();
-            let db = (nalgebra::Vector2::new(b.x, b.y) - c).norm();
-            da.total_cmp(&db)
-        })?;
-    let hdir2 = (nalgebra::Vector2::new(far.x, far.y) - c).normalize();
-    let hdir = Vec3::new(hdir2.x, hdir2.y, 0.0);
-    let axis = Vec3::z().cross(&hdir);
-    let rmax = (nalgebra::Vector2::new(far.x, far.y) - c).norm();
+    let centre = Point::new(0.5 * (x0 + x1), 0.5 * (y0 + y1), zmin - 0.005);
+    let half = 0.5 * (x1 - x0).max(y1 - y0) + 0.01;
     let bvh = Bvh::new(m);
-    let cell = 0.0005;
-    let nr = ((rmax + 0.005) / cell) as usize;
-    let nz = ((height + 0.01) / cell) as usize;
-    let mut miss = vec![false; nr * nz];
-    for i in 0..nr {
-        for j in 0..nz {
-            let p = Point::new(c.x, c.y, zmin - 0.005) + hdir * ((i as Real + 0.25) * cell) + Vec3::z() * ((j as Real + 0.25) * cell);
-            let o = p - axis * 0.5;
-            miss[j * nr + i] = bvh.cast(&o, &axis, 0.0, 1.0).is_none();
+    let region = |yaw: Real, cell: Real| -> Option<(usize, Point, Real, Vec3)> {
+        let axis = Vec3::new(yaw.cos(), yaw.sin(), 0.0);
+        let across = Vec3::z().cross(&axis);
+        through_region(&bvh, &(centre - across * half), &across, &axis, 2.0 * half, zmax - zmin + 0.01, cell)
+            .map(|(n, c, w)| (n, c, w, axis))
+    };
+    let mut best: Option<(usize, Real)> = None;
+    for k in 0..18 {
+        let yaw = (k as Real * 10.0).to_radians();
+        if let Some((n, ..)) = region(yaw, 0.001)
+            && best.is_none_or(|b| n > b.0)
+        {
+            best = Some((n, yaw));
         }
     }
-    // Enclosed miss regions (4-connected, not touching the grid border); keep the largest.
-    let mut comp = vec![usize::MAX; nr * nz];
+    let (_, yaw0) = best?;
+    let mut fine: Option<(usize, Real)> = None;
+    for k in -10..=10 {
+        let yaw = yaw0 + (k as Real).to_radians();
+        if let Some((n, ..)) = region(yaw, 0.0005)
+            && fine.is_none_or(|b| n > b.0)
+        {
+            fine = Some((n, yaw));
+        }
+    }
+    let (_, yaw) = fine?;
+    region(yaw, 0.0005).map(|(_, c, w, a)| (c, a, w))
+}
+
+/// Casts lines along `axis` through a grid (cell size `cell`) on the plane spanned by `across`
+/// and z from `origin`; returns the largest enclosed region of lines that miss the mesh:
+/// (cell count, pole of inaccessibility on the grid plane, inscribed diameter).
+fn through_region(
+    bvh: &Bvh,
+    origin: &Point,
+    across: &Vec3,
+    axis: &Vec3,
+    width: Real,
+    height: Real,
+    cell: Real,
+) -> Option<(usize, Point, Real)> {
+    let nr = (width / cell) as usize;
+    let nz = (height / cell) as usize;
+    let at = |i: usize, j: usize| origin + across * ((i as Real + 0.25) * cell) + Vec3::z() * ((j as Real + 0.25) * cell);
+    let mut miss = vec![false; nr * nz];
+    for j in 0..nz {
+        for i in 0..nr {
+            let o = at(i, j) - axis * 0.5;
+            miss[j * nr + i] = bvh.cast(&o, axis, 0.0, 1.0).is_none();
+        }
+    }
+    let mut seen = vec![false; nr * nz];
     let mut best: Option<Vec<usize>> = None;
     for s in 0..nr * nz {
-        if !miss[s] || comp[s] != usize::MAX {
+        if !miss[s] || seen[s] {
             continue;
         }
         let mut stack = vec![s];
-        comp[s] = s;
+        seen[s] = true;
         let mut cells = Vec::new();
         let mut border = false;
         while let Some(q) = stack.pop() {
@@ -208,14 +235,22 @@ pub fn derive_handle_hole(m: &TriMesh) -> Option<(Point, Vec3, Real)> {
             if i == 0 || j == 0 || i == nr - 1 || j == nz - 1 {
                 border = true;
             }
-            let mut nb = Vec::with_capacity(4);
-            if i > 0 { nb.push(q - 1) }
-            if i + 1 < nr { nb.push(q + 1) }
-            if j > 0 { nb.push(q - nr) }
-            if j + 1 < nz { nb.push(q + nr) }
+            let mut nb = [usize::MAX; 4];
+            if i > 0 {
+                nb[0] = q - 1;
+            }
+            if i + 1 < nr {
+                nb[1] = q + 1;
+            }
+            if j > 0 {
+                nb[2] = q - nr;
+            }
+            if j + 1 < nz {
+                nb[3] = q + nr;
+            }
             for n in nb {
-                if miss[n] && comp[n] == usize::MAX {
-                    comp[n] = s;
+                if n != usize::MAX && miss[n] && !seen[n] {
+                    seen[n] = true;
                     stack.push(n);
                 }
             }
@@ -225,7 +260,6 @@ pub fn derive_handle_hole(m: &TriMesh) -> Option<(Point, Vec3, Real)> {
         }
     }
     let cells = best?;
-    // Boundary polygon would need tracing; instead use the distance to the nearest hit cell.
     let (mut i0, mut i1, mut j0, mut j1) = (usize::MAX, 0, usize::MAX, 0);
     for &q in &cells {
         i0 = i0.min(q % nr);
@@ -237,25 +271,48 @@ pub fn derive_handle_hole(m: &TriMesh) -> Option<(Point, Vec3, Real)> {
         .flat_map(|j| (i0.saturating_sub(1)..=(i1 + 1).min(nr - 1)).map(move |i| (i, j)))
         .filter(|&(i, j)| !miss[j * nr + i])
         .collect();
-    let mut best_cell = (0usize, 0usize, 0.0);
-    for &q in &cells {
-        let (i, j) = (q % nr, q / nr);
-        let d = hits
-            .iter()
-            .map(|&(a, b)| {
-                let (di, dj) = (a as Real - i as Real, b as Real - j as Real);
-                di * di + dj * dj
-            })
-            .fold(Real::MAX, Real::min)
-            .sqrt();
-        if d > best_cell.2 {
-            best_cell = (i, j, d);
+    let dist: Vec<Real> = cells
+        .iter()
+        .map(|&q| {
+            let (i, j) = (q % nr, q / nr);
+            hits.iter()
+                .map(|&(a, b)| {
+                    let (di, dj) = (a as Real - i as Real, b as Real - j as Real);
+                    di * di + dj * dj
+                })
+                .fold(Real::MAX, Real::min)
+                .sqrt()
+        })
+        .collect();
+    let dmax = dist.iter().copied().fold(0.0, Real::max);
+    // The distance function is flat along a hole's long axis: take the middle of its plateau
+    // (cells within half a cell of the maximum).
+    let (mut sum, mut n) = (Vec3::zeros(), 0.0);
+    for (k, &q) in cells.iter().enumerate() {
+        if dist[k] >= dmax - 0.5 {
+            sum += at(q % nr, q / nr).coords;
+            n += 1.0;
         }
     }
-    let centre = Point::new(c.x, c.y, zmin - 0.005) + hdir * ((best_cell.0 as Real + 0.25) * cell) + Vec3::z() * ((best_cell.1 as Real + 0.25) * cell);
     // Distances run between cell centres; the free gap is half a cell less on each side.
-    let width = 2.0 * (best_cell.2 - 0.5) * cell;
-    Some((centre, axis, width))
+    Some((cells.len(), Point::from(sum / n), 2.0 * (dmax - 0.5) * cell))
+}
+
+/// Ground truth of the two scanned meshes, derived once per process.
+fn ycb_truth(kind: ObjectKind) -> Option<(TriMesh, Option<(Point, Vec3, Real)>)> {
+    use std::sync::OnceLock;
+    static MUG: OnceLock<Option<(TriMesh, Option<(Point, Vec3, Real)>)>> = OnceLock::new();
+    static PITCHER: OnceLock<Option<(TriMesh, Option<(Point, Vec3, Real)>)>> = OnceLock::new();
+    let (cell, bytes) = match kind {
+        ObjectKind::YcbMug => (&MUG, YCB_MUG_PLY),
+        _ => (&PITCHER, YCB_PITCHER_PLY),
+    };
+    cell.get_or_init(|| {
+        let m = mesh::from_ply(bytes).ok()?;
+        let gt = derive_handle_hole(&m);
+        Some((m, gt))
+    })
+    .clone()
 }
 
 /// The handle of the procedural mug: a torus arc a little longer than a half ring, so that
@@ -278,6 +335,23 @@ fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real) {
         .collect();
     let (p, r) = pole_of_inaccessibility(&poly).unwrap_or(([handle_c.x, handle_c.z], 0.0));
     (Point::new(p[0], 0.0, p[1]), 2.0 * r)
+}
+
+/// A pose for a mug-like object: half of the time upright with a random yaw, otherwise tipped
+/// so that its handle axis (`local_axis`) points within 55 degrees of the camera, with a random
+/// roll about that axis. Either way its lowest point rests on the table at (x, y).
+fn mug_pose(rng: &mut Pcg64Mcg, m: &TriMesh, local_axis: &Vec3, at: [Real; 3], cam: &Point) -> Iso3 {
+    let rot = if rng.random_bool(0.5) {
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU))
+    } else {
+        let to_cam = (cam - Point::new(at[0], at[1], at[2])).normalize();
+        let a = cone_sample(rng, &to_cam, 55f64.to_radians());
+        let r1 = nalgebra::UnitQuaternion::rotation_between(local_axis, &a).unwrap_or_else(nalgebra::UnitQuaternion::identity);
+        let roll = nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(a), rng.random_range(0.0..std::f64::consts::TAU));
+        roll * r1
+    };
+    let z0 = m.vertices.iter().map(|p| (rot * p).z).fold(Real::MAX, Real::min);
+    Iso3::from_parts(nalgebra::Translation3::new(at[0], at[1], at[2] - z0 + 0.0005), rot)
 }
 
 /// Generates scene `seed`.
@@ -355,36 +429,27 @@ pub fn generate(seed: u64) -> Scene {
                 nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
             );
             m.append(&handle.transformed(&to_mug));
-            let yaw = rng.random_range(0.0..std::f64::consts::TAU);
-            let pose = Iso3::from_parts(
-                nalgebra::Translation3::new(tx, ty, table_z),
-                nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
-            );
+            let pose = mug_pose(&mut rng, &m, &Vec3::y(), [tx, ty, table_z], &cam_p);
             let (t, c, r) = place(&m, &pose);
             mesh.append(&t);
             let (centre, width) = mug_hole(rb, handle_c, big_r - rh_tube);
             let cb = pose * centre;
             let ab = pose.rotation * Vec3::y();
             let bottom = pose * Point::origin();
+            let up = pose.rotation * Vec3::z();
             objects.push(GtObject {
                 kind,
                 base_from_object: pose7(&pose),
                 bound_center_base: [c.x, c.y, c.z],
                 bound_radius_m: r,
                 holes: vec![GtHole { center_base: [cb.x, cb.y, cb.z], axis_base: [ab.x, ab.y, ab.z], width_m: width }],
-                cavity: Some(([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], rb, height)),
+                cavity: Some(([bottom.x, bottom.y, bottom.z], [up.x, up.y, up.z], rb, height)),
             });
         }
         ObjectKind::YcbMug | ObjectKind::YcbPitcher => {
-            let bytes = if kind == ObjectKind::YcbMug { YCB_MUG_PLY } else { YCB_PITCHER_PLY };
-            let m = mesh::from_ply(bytes).unwrap_or_default();
-            let gt = derive_handle_hole(&m);
-            let yaw = rng.random_range(0.0..std::f64::consts::TAU);
-            let z0 = m.min_z();
-            let pose = Iso3::from_parts(
-                nalgebra::Translation3::new(tx, ty, table_z - z0 + 0.0005),
-                nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw),
-            );
+            let (m, gt) = ycb_truth(kind).unwrap_or_default();
+            let local_axis = gt.map(|g| g.1).unwrap_or_else(Vec3::y);
+            let pose = mug_pose(&mut rng, &m, &local_axis, [tx, ty, table_z], &cam_p);
             let (t, c, r) = place(&m, &pose);
             mesh.append(&t);
             let holes = gt
