@@ -14,6 +14,7 @@
 
 
 
+pub mod bench;
 pub mod eval;
 pub mod geometry;
 pub mod synth;

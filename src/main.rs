@@ -22,8 +22,29 @@ enum Command {
     Detect(DetectArgs),
     /// Write synthetic scenes with ground truth: SEED.pcd (binary_compressed), SEED.ply and SEED.json.
     Synth(SynthArgs),
+    /// Benchmarks (`perception`).
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
     /// Run the accuracy benchmark over synthetic scenes and the real scans; prints markdown.
     Eval(EvalArgs),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Per-stage median ms of detection over repeated runs, as JSON.
+    Perception {
+        /// Cloud file; without it, synthetic scene --seed (640x480) is used.
+        #[arg(long)]
+        cloud: Option<PathBuf>,
+        /// Synthetic scene seed when no cloud is given.
+        #[arg(long, default_value_t = holeplan::eval::BENCHMARK_FIRST_SEED)]
+        seed: u64,
+        /// Timed repetitions (after one warm-up).
+        #[arg(long, default_value_t = 30)]
+        reps: usize,
+    },
 }
 
 #[derive(clap::Args)]
@@ -114,6 +135,30 @@ fn main() -> Result<()> {
                 eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
             }
         }
+        Command::Bench { what } => match what {
+            BenchCommand::Perception { cloud, seed, reps } => {
+                let r = match cloud {
+                    Some(p) => holeplan::bench::bench_file(&p, reps).map_err(anyhow::Error::msg)?,
+                    None => {
+                        let scene = holeplan::synth::scene::generate(seed);
+                        let c = holeplan::synth::kinect::render(
+                            &scene.target(),
+                            &scene.camera(),
+                            &holeplan::synth::kinect::KinectModel::default(),
+                            seed,
+                        );
+                        holeplan::bench::bench_cloud(
+                            &format!("synthetic scene {seed} (640x480)"),
+                            &c,
+                            &Viewpoint::default(),
+                            reps,
+                            None,
+                        )?
+                    }
+                };
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            }
+        },
         Command::Eval(a) => {
             let opts = DetectOptions::default();
             let r = holeplan::eval::evaluate_synthetic(a.scenes, a.first_seed, &opts);

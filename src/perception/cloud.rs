@@ -123,11 +123,11 @@ impl PointCloud {
     }
 
     /// Checks the invariants every stage relies on: sizes agree, at least one finite point,
-    /// no infinite values, within `max_points`.
+    /// no infinite values, within `max_points`. Returns the number of finite points.
     ///
     /// # Errors
     /// [`CloudError`] naming the violated rule.
-    pub fn validate(&self, max_points: usize) -> Result<(), CloudError> {
+    pub fn validate(&self, max_points: usize) -> Result<usize, CloudError> {
         if self.points.is_empty() {
             return Err(CloudError::Empty);
         }
@@ -147,19 +147,24 @@ impl PointCloud {
         if let Some(k) = &self.intrinsics {
             k.validate()?;
         }
+        // NaN marks a missing point; an infinite coordinate is an error. One branch-light pass:
+        // x - x is 0 for finite x and NaN for NaN or infinity.
         let mut finite = 0usize;
-        for (i, p) in self.points.iter().enumerate() {
-            if p.iter().any(|v| v.is_infinite()) {
-                return Err(CloudError::InfiniteValue { index: i });
-            }
-            if is_finite(p) {
-                finite += 1;
-            }
+        let mut any_infinite = false;
+        for p in &self.points {
+            let s = (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]);
+            finite += (s == 0.0) as usize;
+            any_infinite |= p[0].is_infinite() | p[1].is_infinite() | p[2].is_infinite();
+        }
+        if any_infinite
+            && let Some(i) = self.points.iter().position(|p| p.iter().any(|v| v.is_infinite()))
+        {
+            return Err(CloudError::InfiniteValue { index: i });
         }
         if finite == 0 {
             return Err(CloudError::AllNan);
         }
-        Ok(())
+        Ok(finite)
     }
 
     /// Intrinsics to use: the given ones, else fitted to an organized grid by least squares
@@ -391,6 +396,9 @@ mod tests {
     fn validation_names_the_problem() {
         let mut c = PointCloud::unorganized(vec![[f32::NAN; 3]; 4]);
         assert_eq!(c.validate(10), Err(CloudError::AllNan));
+        c.points[0] = [0.0, 0.0, 1.0];
+        assert_eq!(c.validate(10), Ok(1));
+        c.points[0] = [f32::NAN; 3];
         c.points[1] = [0.0, f32::INFINITY, 1.0];
         assert_eq!(c.validate(10), Err(CloudError::InfiniteValue { index: 1 }));
         assert!(matches!(

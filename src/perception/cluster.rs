@@ -8,7 +8,7 @@
 use serde::Serialize;
 
 use crate::geometry::Real;
-use crate::perception::cloud::{PointCloud, is_finite};
+use crate::perception::cloud::PointCloud;
 use crate::perception::plane::Plane;
 
 /// Options of the object and cluster stages (metres).
@@ -87,50 +87,67 @@ fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 
 /// Extracts the object clusters above `plane` from an organized cloud.
 pub fn clusters_above(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) -> Vec<Cluster> {
+    clusters_and_labels(cloud, plane, opts).0
+}
+
+/// Like [`clusters_above`], and also returns the label image: the cluster id of every pixel,
+/// `u32::MAX` elsewhere.
+pub fn clusters_and_labels(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) -> (Vec<Cluster>, Vec<u32>) {
     let (w, h) = (cloud.width, cloud.height);
     let n = cloud.points.len();
-    let mut mask = vec![false; n];
+    // One pass: candidate pixels get compact ids (the union-find runs over them only).
+    let (nx, ny, nz, d) = (
+        plane.normal[0] as f32,
+        plane.normal[1] as f32,
+        plane.normal[2] as f32,
+        plane.offset_m as f32,
+    );
+    let (lo, hi) = (opts.min_height_m as f32, opts.max_height_m as f32);
+    let mut id = vec![u32::MAX; n];
+    let mut pixels: Vec<u32> = Vec::new();
     for (i, p) in cloud.points.iter().enumerate() {
-        if is_finite(p) {
-            let ht = plane.height(p);
-            mask[i] = ht >= opts.min_height_m && ht <= opts.max_height_m;
+        let ht = nx * p[0] + ny * p[1] + nz * p[2] + d;
+        // NaN compares false, so missing points never pass.
+        if ht >= lo && ht <= hi {
+            id[i] = pixels.len() as u32;
+            pixels.push(i as u32);
         }
     }
     let tol2 = (opts.tolerance_m * opts.tolerance_m) as f32;
     let mut uf = UnionFind {
-        parent: (0..n as u32).collect(),
+        parent: (0..pixels.len() as u32).collect(),
     };
     // Forward neighbours: right, down, down-right, down-left, and two-pixel steps that bridge a
     // single missing pixel.
     let offsets: [(isize, isize); 6] = [(1, 0), (0, 1), (1, 1), (-1, 1), (2, 0), (0, 2)];
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            if !mask[i] {
+    for (k, &pi) in pixels.iter().enumerate() {
+        let i = pi as usize;
+        let (u, v) = (i % w, i / w);
+        for &(du, dv) in &offsets {
+            let (uu, vv) = (u as isize + du, v as isize + dv);
+            if uu < 0 || uu >= w as isize || vv >= h as isize {
                 continue;
             }
-            for &(du, dv) in &offsets {
-                let (uu, vv) = (u as isize + du, v as isize + dv);
-                if uu < 0 || uu >= w as isize || vv >= h as isize {
-                    continue;
-                }
-                let j = vv as usize * w + uu as usize;
-                if mask[j] && dist2(&cloud.points[i], &cloud.points[j]) <= tol2 {
-                    uf.union(i as u32, j as u32);
-                }
+            let j = vv as usize * w + uu as usize;
+            if id[j] != u32::MAX && dist2(&cloud.points[i], &cloud.points[j]) <= tol2 {
+                uf.union(k as u32, id[j]);
             }
         }
     }
-    let mut groups: std::collections::HashMap<u32, Vec<u32>> = std::collections::HashMap::new();
-    for i in 0..n {
-        if mask[i] {
-            let r = uf.find(i as u32);
-            groups.entry(r).or_default().push(i as u32);
+    // Group by root.
+    let mut slot = vec![u32::MAX; pixels.len()];
+    let mut groups: Vec<Vec<u32>> = Vec::new();
+    for (k, &pi) in pixels.iter().enumerate() {
+        let r = uf.find(k as u32) as usize;
+        if slot[r] == u32::MAX {
+            slot[r] = groups.len() as u32;
+            groups.push(Vec::new());
         }
+        groups[slot[r] as usize].push(pi);
     }
     let plane_from_camera = plane.camera_from_plane.inverse();
     let mut out: Vec<Cluster> = groups
-        .into_values()
+        .into_iter()
         .filter(|g| g.len() >= opts.min_points)
         .filter(|g| {
             let step = (g.len() / 64).max(1);
@@ -172,10 +189,17 @@ pub fn clusters_above(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) 
         })
         .collect();
     out.sort_by(|a, b| b.size.cmp(&a.size).then(a.indices[0].cmp(&b.indices[0])));
-    for (id, c) in out.iter_mut().enumerate() {
-        c.id = id;
+    // Reuse the id image as the label image.
+    for &p in &pixels {
+        id[p as usize] = u32::MAX;
     }
-    out
+    for (k, c) in out.iter_mut().enumerate() {
+        c.id = k;
+        for &p in &c.indices {
+            id[p as usize] = k as u32;
+        }
+    }
+    (out, id)
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::geometry::{Iso3, Point, Real};
 use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
-use crate::perception::cluster::{Cluster, ClusterOptions, clusters_above};
+use crate::perception::cluster::{Cluster, ClusterOptions, clusters_and_labels};
 use crate::perception::error::DetectError;
 use crate::perception::gaps::{GapOptions, group_and_bridge};
 use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
@@ -105,17 +105,29 @@ pub fn detect(
     opts: &DetectOptions,
     view: &Viewpoint,
 ) -> Result<Detection, DetectError> {
+    let mut work = cloud.clone();
+    detect_in_place(&mut work, opts, view)
+}
+
+/// [`detect`] on a cloud the caller owns: no copy is made. Only pixels without depth are ever
+/// written (the bridge pixels of `gaps`); an unorganized cloud is replaced by its grid.
+///
+/// # Errors
+/// As [`detect`].
+pub fn detect_in_place(
+    cloud: &mut PointCloud,
+    opts: &DetectOptions,
+    view: &Viewpoint,
+) -> Result<Detection, DetectError> {
     validate_options(opts)?;
     let t_all = Instant::now();
-    cloud.validate(opts.max_points.0)?;
+    let finite_points = cloud.validate(opts.max_points.0)?;
+    let (points_in, organized_input) = (cloud.points.len(), cloud.is_organized());
     let t = Instant::now();
-    let owned;
-    let grid: &PointCloud = if cloud.is_organized() && cloud.intrinsics.is_some() {
-        cloud
-    } else {
-        owned = cloud.to_organized(opts.max_points.0)?;
-        &owned
-    };
+    if !(cloud.is_organized() && cloud.intrinsics.is_some()) {
+        *cloud = cloud.to_organized(opts.max_points.0)?;
+    }
+    let grid: &mut PointCloud = cloud;
     let k = grid.intrinsics.unwrap_or(Intrinsics::KINECT_V1);
     let pitch = 1.0 / (k.fx * k.fy).sqrt();
     let organize_ms = ms(t);
@@ -125,24 +137,17 @@ pub fn detect(
     if let (Some(b), None) = (view.base_from_camera, popts.up_in_camera) {
         popts.up_in_camera = Some(b.rotation.inverse() * crate::geometry::Vec3::z());
     }
-    let search = find_table(grid, &popts).map_err(DetectError::NoPlane)?;
+    let search = find_table(&*grid, &popts).map_err(DetectError::NoPlane)?;
     let plane = search.table;
     let plane_ms = ms(t);
 
     let t = Instant::now();
-    let clusters = clusters_above(grid, &plane, &opts.cluster);
+    let (clusters, mut label) = clusters_and_labels(grid, &plane, &opts.cluster);
     let clusters_ms = ms(t);
 
     let t = Instant::now();
-    let mut work = grid.clone();
-    let groups = group_and_bridge(&mut work, &clusters, &opts.gaps);
-    let grid = &work;
-    let mut label = vec![u32::MAX; grid.points.len()];
-    for c in &clusters {
-        for &i in &c.indices {
-            label[i as usize] = c.id as u32;
-        }
-    }
+    let groups = group_and_bridge(grid, &clusters, &mut label, &opts.gaps);
+    let grid: &PointCloud = grid;
     let mut mesh_ms = ms(t);
 
     let hand_camera = view.hand_camera.unwrap_or_else(Point::origin);
@@ -213,11 +218,11 @@ pub fn detect(
     let total_ms = ms(t_all);
     Ok(Detection {
         cloud: CloudSummary {
-            points: cloud.points.len(),
-            finite_points: cloud.finite_count(),
+            points: points_in,
+            finite_points,
             width: grid.width,
             height: grid.height,
-            organized_input: cloud.is_organized(),
+            organized_input,
             intrinsics: grid.intrinsics,
         },
         plane,

@@ -84,26 +84,21 @@ fn walk(
 }
 
 /// Groups clusters and fills bridge pixels into `points` (a working copy of the grid).
+/// `label` is the cluster label image (see `cluster::clusters_and_labels`); bridge pixels
+/// take the label of the pixel they were filled from.
 pub fn group_and_bridge(
     cloud: &mut PointCloud,
     clusters: &[Cluster],
+    label: &mut [u32],
     opts: &GapOptions,
 ) -> Vec<ObjectGroup> {
-    let n = cloud.points.len();
-    let mut label = vec![u32::MAX; n];
-    // Bridge pixels take the label of the pixel they were filled from.
-    for c in clusters {
-        for &i in &c.indices {
-            label[i as usize] = c.id as u32;
-        }
-    }
     let mut parent: Vec<usize> = (0..clusters.len()).collect();
     let step = opts.max_depth_step_m as f32;
     for c in clusters {
         for &i in &c.indices {
             let i = i as usize;
             for d in FORWARD {
-                if let Some((j, _)) = walk(cloud, &label, i, d, opts.max_gap_px) {
+                if let Some((j, _)) = walk(cloud, label, i, d, opts.max_gap_px) {
                     let (a, b) = (label[i] as usize, label[j] as usize);
                     if a != b && (cloud.points[i][2] - cloud.points[j][2]).abs() < step {
                         let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
@@ -146,7 +141,7 @@ pub fn group_and_bridge(
         for &i in &c.indices {
             let i = i as usize;
             for d in FORWARD {
-                let Some((j, gap)) = walk(cloud, &label, i, d, opts.max_gap_px) else {
+                let Some((j, gap)) = walk(cloud, label, i, d, opts.max_gap_px) else {
                     continue;
                 };
                 if gap == 0 {
@@ -223,7 +218,13 @@ mod tests {
         };
         let clusters = vec![mk(0, c0, [0, 0, 3, 2]), mk(1, c1, [7, 0, 11, 2])];
         let mut cloud = PointCloud { points: pts, width: w, height: h, intrinsics: None };
-        let g = group_and_bridge(&mut cloud, &clusters, &GapOptions::default());
+        let mut label = vec![u32::MAX; w * h];
+        for c in &clusters {
+            for &i in &c.indices {
+                label[i as usize] = c.id as u32;
+            }
+        }
+        let g = group_and_bridge(&mut cloud, &clusters, &mut label, &GapOptions::default());
         assert_eq!(g.len(), 1);
         assert_eq!(g[0].cluster_ids, vec![0, 1]);
         // Rows 0 and 1 are bridged (3 pixels each); row 2's background stays as it is.

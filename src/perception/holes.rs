@@ -274,8 +274,11 @@ pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> 
         x1 = x1.max(p[0]);
         y1 = y1.max(p[1]);
     }
-    let signed = |q: [Real; 2]| -> Real {
+    // Signed distance to the boundary, but only when it can beat `floor`: as soon as one edge
+    // is closer than `floor` the point is rejected without visiting the others.
+    let signed_above = |q: [Real; 2], floor: Real| -> Option<Real> {
         let mut inside = false;
+        let floor2 = if floor > 0.0 { floor * floor } else { 0.0 };
         let mut best = Real::MAX;
         let n = poly.len();
         for i in 0..n {
@@ -296,23 +299,28 @@ pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> 
             };
             let (ex, ey) = (a[0] + t * dx - q[0], a[1] + t * dy - q[1]);
             best = best.min(ex * ex + ey * ey);
+            if best <= floor2 {
+                return None;
+            }
         }
         let d = best.sqrt();
-        if inside { d } else { -d }
+        Some(if inside { d } else { -d })
     };
-    let steps = 20usize;
+    let signed = |q: [Real; 2]| signed_above(q, Real::MIN).unwrap_or(Real::MIN);
+    let steps = 12usize;
     let (mut cx, mut cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let (mut hx, mut hy) = (0.5 * (x1 - x0), 0.5 * (y1 - y0));
     let mut best = ([cx, cy], signed([cx, cy]));
-    for _level in 0..5 {
+    for _level in 0..4 {
         for i in 0..=steps {
             for j in 0..=steps {
                 let q = [
                     cx - hx + 2.0 * hx * i as Real / steps as Real,
                     cy - hy + 2.0 * hy * j as Real / steps as Real,
                 ];
-                let d = signed(q);
-                if d > best.1 {
+                if let Some(d) = signed_above(q, best.1)
+                    && d > best.1
+                {
                     best = (q, d);
                 }
             }
@@ -570,6 +578,98 @@ pub fn analyse_loop(
         .iter()
         .map(|&g| p3(ctx.cloud.points[g as usize]))
         .collect();
+    let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
+    // Seen through means behind the nearby contour: each interior pixel is compared with the
+    // mean depth of its three nearest contour vertices (in the image), so a tilted hole or a
+    // ring standing on the table is judged locally, and a cup's bottom (level with its own
+    // contour) is not taken for the table behind a hole.
+    let contour_uvz: Vec<(Real, Real, Real)> = contour_px
+        .iter()
+        .zip(&pts)
+        .map(|(px, p)| (px[0] as Real, px[1] as Real, p.z))
+        .collect();
+    let local_depth = |u: usize, v: usize| -> Real {
+        let mut best = [(Real::MAX, 0.0); 3];
+        for &(cu, cv, cz) in &contour_uvz {
+            let d = (cu - u as Real).powi(2) + (cv - v as Real).powi(2);
+            if d < best[2].0 {
+                best[2] = (d, cz);
+                best.sort_by(|a, b| a.0.total_cmp(&b.0));
+            }
+        }
+        best.iter().map(|b| b.1).sum::<Real>() / 3.0
+    };
+    // Classify what is seen inside the loop.
+    let poly_px: Vec<[i64; 2]> = contour_px.iter().map(|p| [p[0] as i64, p[1] as i64]).collect();
+    let (mut total, mut nan, mut behind, mut front) = (0usize, 0usize, 0usize, 0usize);
+    // Large holes are classified on a regular subsample of their pixels (every `stride`-th
+    // row and column), enough for the fractions; `total` counts every pixel.
+    let span = {
+        let (mut lo, mut hi) = ([u32::MAX; 2], [0u32; 2]);
+        for p in &contour_px {
+            lo = [lo[0].min(p[0]), lo[1].min(p[1])];
+            hi = [hi[0].max(p[0]), hi[1].max(p[1])];
+        }
+        ((hi[0] - lo[0]) as usize + 1) * ((hi[1] - lo[1]) as usize + 1)
+    };
+    let stride = ((span as Real / 400.0).sqrt().floor() as usize).max(1);
+    interior_pixels(&poly_px, |u, v| {
+        if u >= w || v >= ctx.cloud.height {
+            return;
+        }
+        if mesh.component_of(u, v) == Some(lp.component) {
+            return;
+        }
+        total += 1;
+        if u % stride != 0 || v % stride != 0 {
+            return;
+        }
+        let p = &ctx.cloud.points[v * w + u];
+        if !is_finite(p) {
+            nan += 1;
+        } else if p[2] as Real > local_depth(u, v) + o.behind_margin_m {
+            behind += 1;
+        } else {
+            front += 1;
+        }
+    });
+    let measured = behind + front;
+    let seen = if measured > 0 {
+        behind as Real / measured as Real
+    } else {
+        0.0
+    };
+    if total < o.min_interior_pixels {
+        return Err(reject(
+            RejectReason::TooSmall,
+            format!(
+                "{total} pixels inside the loop, need {} (a fold of one surface, not a hole)",
+                o.min_interior_pixels
+            ),
+            None,
+            None,
+        ));
+    }
+    if measured == 0 {
+        if !o.accept_unmeasured {
+            return Err(reject(
+                RejectReason::InteriorUnmeasured,
+                format!("all {total} pixels inside the loop have no depth"),
+                None,
+                None,
+            ));
+        }
+    } else if seen < o.min_seen_through_fraction {
+        return Err(reject(
+            RejectReason::NotSeenThrough,
+            format!(
+                "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2})",
+                o.min_seen_through_fraction
+            ),
+            None,
+            None,
+        ));
+    }
     // Geometry.
     let (corner, newell, fit) = contour_normals(&pts);
     let centroid = Point::from(pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real);
@@ -605,53 +705,6 @@ pub fn analyse_loop(
         NormalMethod::RobustFit => robust,
         NormalMethod::BandFit => band_n,
         NormalMethod::Auto => auto_n,
-    };
-    let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
-    // Seen through means behind the nearby contour: each interior pixel is compared with the
-    // mean depth of its three nearest contour vertices (in the image), so a tilted hole or a
-    // ring standing on the table is judged locally, and a cup's bottom (level with its own
-    // contour) is not taken for the table behind a hole.
-    let contour_uvz: Vec<(Real, Real, Real)> = contour_px
-        .iter()
-        .zip(&pts)
-        .map(|(px, p)| (px[0] as Real, px[1] as Real, p.z))
-        .collect();
-    let local_depth = |u: usize, v: usize| -> Real {
-        let mut best = [(Real::MAX, 0.0); 3];
-        for &(cu, cv, cz) in &contour_uvz {
-            let d = (cu - u as Real).powi(2) + (cv - v as Real).powi(2);
-            if d < best[2].0 {
-                best[2] = (d, cz);
-                best.sort_by(|a, b| a.0.total_cmp(&b.0));
-            }
-        }
-        best.iter().map(|b| b.1).sum::<Real>() / 3.0
-    };
-    // Classify what is seen inside the loop.
-    let poly_px: Vec<[i64; 2]> = contour_px.iter().map(|p| [p[0] as i64, p[1] as i64]).collect();
-    let (mut total, mut nan, mut behind, mut front) = (0usize, 0usize, 0usize, 0usize);
-    interior_pixels(&poly_px, |u, v| {
-        if u >= w || v >= ctx.cloud.height {
-            return;
-        }
-        if mesh.component_of(u, v) == Some(lp.component) {
-            return;
-        }
-        total += 1;
-        let p = &ctx.cloud.points[v * w + u];
-        if !is_finite(p) {
-            nan += 1;
-        } else if p[2] as Real > local_depth(u, v) + o.behind_margin_m {
-            behind += 1;
-        } else {
-            front += 1;
-        }
-    });
-    let measured = behind + front;
-    let seen = if measured > 0 {
-        behind as Real / measured as Real
-    } else {
-        0.0
     };
     // Long axis: PCA of the contour in the plane perpendicular to n_hat.
     let e0 = any_perpendicular(&n_hat);
@@ -725,37 +778,6 @@ pub fn analyse_loop(
     let ray = pole - Point::origin();
     let tilt = angle_between(&n_hat, &ray);
     let centre_arr = [pole.x, pole.y, pole.z];
-    if total < o.min_interior_pixels {
-        return Err(reject(
-            RejectReason::TooSmall,
-            format!(
-                "{total} pixels inside the loop, need {} (a fold of one surface, not a hole)",
-                o.min_interior_pixels
-            ),
-            Some(width_m),
-            Some(centre_arr),
-        ));
-    }
-    if measured == 0 {
-        if !o.accept_unmeasured {
-            return Err(reject(
-                RejectReason::InteriorUnmeasured,
-                format!("all {total} pixels inside the loop have no depth"),
-                Some(width_m),
-                Some(centre_arr),
-            ));
-        }
-    } else if seen < o.min_seen_through_fraction {
-        return Err(reject(
-            RejectReason::NotSeenThrough,
-            format!(
-                "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2})",
-                o.min_seen_through_fraction
-            ),
-            Some(width_m),
-            Some(centre_arr),
-        ));
-    }
     let poly_img: Vec<[Real; 2]> = contour_px.iter().map(|p| [p[0] as Real, p[1] as Real]).collect();
     let apparent_width_m = pole_of_inaccessibility(&poly_img)
         .map(|(_, r)| (2.0 * r + 1.0) * pixel_m)

@@ -43,7 +43,7 @@ impl Default for PlaneOptions {
             min_fraction: 0.05,
             up_in_camera: None,
             up_tolerance_rad: 25f64.to_radians(),
-            sample_points: 12_000,
+            sample_points: 4_000,
             seed: 7,
         }
     }
@@ -60,7 +60,7 @@ pub struct Plane {
     pub normal: [Real; 3],
     /// Offset in metres: the camera's height above the plane.
     pub offset_m: Real,
-    /// Number of inliers over the whole cloud.
+    /// Number of inliers over the whole cloud (counted on every second row and column).
     pub inliers: usize,
     /// Area covered by inliers, m^2 (sum of pixel footprints).
     pub area_m2: Real,
@@ -268,7 +268,15 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let thr = opts.threshold_m;
     let (mut s, mut ss, mut cnt) = (Vec3::zeros(), Matrix3::zeros(), 0usize);
     let mut area = 0.0;
-    for p in &cloud.points {
+    // Every second row and column: the fit is over-determined many times, and the inlier count
+    // and area are scaled back by 4.
+    let step = if cloud.is_organized() { 2 } else { 1 };
+    let rows: Box<dyn Iterator<Item = &[[f32; 3]]>> = if cloud.is_organized() {
+        Box::new(cloud.points.chunks(cloud.width).step_by(step))
+    } else {
+        Box::new(std::iter::once(cloud.points.as_slice()))
+    };
+    for p in rows.flat_map(|r| r.iter().step_by(step)) {
         if !is_finite(p) {
             continue;
         }
@@ -282,6 +290,9 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             area += foot * foot / cos;
         }
     }
+    let scale = (step * step) as Real;
+    let cnt_scaled = (cnt as Real * scale) as usize;
+    area *= scale;
     let (n, d) = if cnt >= 3 {
         let c = s / cnt as Real;
         let cov = ss / cnt as Real - c * c.transpose();
@@ -323,7 +334,7 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         table: Plane {
             normal: [n.x, n.y, n.z],
             offset_m: d,
-            inliers: cnt,
+            inliers: cnt_scaled,
             area_m2: area,
             rms_m,
             up_angle_rad: opts.up_in_camera.map(|_| angle_between(&n, &up)),
