@@ -39,6 +39,8 @@ pub struct HoleOutcome {
     /// Normal errors by the chosen method and by each estimator (degrees).
     pub normal_error_deg: Option<Real>,
     pub normal_error_by_method_deg: Option<[Real; 6]>,
+    /// For a missed hole: the reason of the nearest rejected candidate, if one was near.
+    pub miss_reason: Option<String>,
 }
 
 /// Summary of a synthetic run.
@@ -135,6 +137,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     center_error_lateral_m: None,
                     normal_error_deg: None,
                     normal_error_by_method_deg: None,
+                    miss_reason: None,
                 };
                 if let Some((i, d, h)) = best {
                     used[i] = true;
@@ -155,6 +158,17 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                         axis_error_deg(&b.normals.band_fit, &axis),
                         axis_error_deg(&b.normals.auto, &axis),
                     ]);
+                }
+                if !out.detected {
+                    let cam_from_base = camera.inverse();
+                    let c_cam = cam_from_base * c;
+                    out.miss_reason = det
+                        .candidates
+                        .iter()
+                        .filter_map(|k| k.center_camera.map(|p| ((Point::from(Vec3::from(p)) - c_cam).norm(), k)))
+                        .filter(|(d, _)| *d < 0.05)
+                        .min_by(|a, b| a.0.total_cmp(&b.0))
+                        .map(|(_, k)| format!("{:?}: {}", k.reason, k.detail));
                 }
                 holes.push(out);
             }

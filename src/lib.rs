@@ -15,6 +15,7 @@
 
 
 pub mod bench;
+pub mod demo;
 pub mod eval;
 pub mod geometry;
 pub mod synth;

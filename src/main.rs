@@ -20,6 +20,12 @@ struct Cli {
 enum Command {
     /// Detect through-holes in one cloud (PCD, PLY, or 16-bit depth PNG with --intrinsics).
     Detect(DetectArgs),
+    /// Run the chain on the built-in synthetic scene and print what it found.
+    Demo {
+        /// Also write the SVG picture.
+        #[arg(long)]
+        svg: Option<PathBuf>,
+    },
     /// Write synthetic scenes with ground truth: SEED.pcd (binary_compressed), SEED.ply and SEED.json.
     Synth(SynthArgs),
     /// Benchmarks (`perception`).
@@ -108,6 +114,13 @@ fn main() -> Result<()> {
             }
             let _ = a.json;
             println!("{}", serde_json::to_string_pretty(&det)?);
+        }
+        Command::Demo { svg } => {
+            let (report, det) = holeplan::demo::run()?;
+            if let Some(p) = svg {
+                std::fs::write(&p, holeplan::perception::svg::render(&det))?;
+            }
+            println!("{}", serde_json::to_string_pretty(&report)?);
         }
         Command::Synth(a) => {
             std::fs::create_dir_all(&a.out)?;

@@ -578,6 +578,10 @@ pub fn analyse_loop(
         .iter()
         .map(|&g| p3(ctx.cloud.points[g as usize]))
         .collect();
+    let contour_centre = {
+        let c = pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real;
+        Some([c.x, c.y, c.z])
+    };
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
     // Seen through means behind the nearby contour: each interior pixel is compared with the
     // mean depth of its three nearest contour vertices (in the image), so a tilted hole or a
@@ -647,7 +651,7 @@ pub fn analyse_loop(
                 o.min_interior_pixels
             ),
             None,
-            None,
+            contour_centre,
         ));
     }
     if measured == 0 {
@@ -656,7 +660,7 @@ pub fn analyse_loop(
                 RejectReason::InteriorUnmeasured,
                 format!("all {total} pixels inside the loop have no depth"),
                 None,
-                None,
+                contour_centre,
             ));
         }
     } else if seen < o.min_seen_through_fraction {
@@ -667,7 +671,7 @@ pub fn analyse_loop(
                 o.min_seen_through_fraction
             ),
             None,
-            None,
+            contour_centre,
         ));
     }
     // Geometry.

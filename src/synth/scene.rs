@@ -566,3 +566,83 @@ mod tests {
         assert!(!a.objects.is_empty() && !a.objects[0].holes.is_empty());
     }
 }
+
+/// The built-in scene of `holeplan demo`: the default camera pose exactly (camera at
+/// (0.043, 0, 0.557) looking forward and 45 degrees down), a 7 cm ring standing on the table
+/// and facing the camera, an upright mug with its handle to the side, facing the camera, and a box.
+pub fn demo_scene() -> Scene {
+    let table_z = -0.15;
+    let camera = crate::geometry::default_base_from_camera();
+    let cam_p = Point::from(camera.translation.vector);
+    let mut mesh = TriMesh::default();
+    let mut objects = Vec::new();
+    // Ring: R = 3.5 cm, tube 7 mm, axis towards the camera tilted 20 degrees sideways.
+    let (big_r, small_r) = (0.035, 0.007);
+    let at = Point::new(0.70, 0.12, table_z);
+    let to_cam = (cam_p - at).normalize();
+    let axis = (nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 20f64.to_radians()) * to_cam).normalize();
+    let lift = big_r * (1.0 - axis.z * axis.z).max(0.0).sqrt() + small_r + 0.001;
+    let pose = Iso3::from_parts(nalgebra::Translation3::new(at.x, at.y, table_z + lift), rot_z_to(&axis));
+    let ring = mesh::torus(big_r, small_r, None, 96, 28).transformed(&pose);
+    mesh.append(&ring);
+    objects.push(GtObject {
+        kind: ObjectKind::Ring,
+        base_from_object: pose7(&pose),
+        bound_center_base: [at.x, at.y, table_z + lift],
+        bound_radius_m: big_r + small_r,
+        holes: vec![GtHole {
+            center_base: [at.x, at.y, table_z + lift],
+            axis_base: [axis.x, axis.y, axis.z],
+            width_m: 2.0 * (big_r - small_r),
+        }],
+        cavity: None,
+    });
+    // Mug: body 4 cm radius, 10 cm tall, handle (R 3 cm, tube 5 mm) to the right, its hole facing the camera.
+    let (rb, height, tube, hr) = (0.04, 0.10, 0.005, 0.03);
+    let handle_c = Point::new(rb + 0.001, 0.0, 0.05);
+    let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
+    let to_mug = Iso3::from_parts(
+        nalgebra::Translation3::from(handle_c.coords),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
+    );
+    m.append(&mug_handle(hr, tube).transformed(&to_mug));
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(0.72, -0.10, table_z),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), -75f64.to_radians()),
+    );
+    mesh.append(&m.transformed(&pose));
+    let (centre, width) = mug_hole(rb, handle_c, hr - tube);
+    let cb = pose * centre;
+    let ab = pose.rotation * Vec3::y();
+    let bottom = pose * Point::origin();
+    objects.push(GtObject {
+        kind: ObjectKind::Mug,
+        base_from_object: pose7(&pose),
+        bound_center_base: [0.72, -0.10, table_z + 0.05],
+        bound_radius_m: 0.09,
+        holes: vec![GtHole { center_base: [cb.x, cb.y, cb.z], axis_base: [ab.x, ab.y, ab.z], width_m: width }],
+        cavity: Some(([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], rb, height)),
+    });
+    // A box behind, between them.
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(0.95, 0.0, table_z),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 0.3),
+    );
+    mesh.append(&mesh::cuboid(0.10, 0.07, 0.12).transformed(&pose));
+    objects.push(GtObject {
+        kind: ObjectKind::Box,
+        base_from_object: pose7(&pose),
+        bound_center_base: [0.95, 0.0, table_z + 0.06],
+        bound_radius_m: 0.09,
+        holes: vec![],
+        cavity: None,
+    });
+    Scene {
+        seed: 0,
+        base_from_camera: pose7(&camera),
+        table_z_m: table_z,
+        table_extent_m: [0.3, 1.6, -0.8, 0.8],
+        objects,
+        mesh,
+    }
+}
