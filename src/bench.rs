@@ -99,11 +99,22 @@ pub fn bench_file(path: &Path, reps: usize) -> Result<PerceptionBench, String> {
     let mut cloud = None;
     for _ in 0..reps.max(1) {
         let t = Instant::now();
-        let c = crate::perception::io::read_cloud(path, None, crate::perception::cloud::DEFAULT_MAX_POINTS)
-            .map_err(|e| e.to_string())?;
+        let c = crate::perception::io::read_cloud(
+            path,
+            None,
+            crate::perception::cloud::DEFAULT_MAX_POINTS,
+        )
+        .map_err(|e| e.to_string())?;
         read.push(t.elapsed().as_secs_f64() * 1e3);
         cloud = Some(c);
     }
     let cloud = cloud.ok_or("no cloud")?;
-    bench_cloud(&path.display().to_string(), &cloud, &Viewpoint::default(), reps, Some(read)).map_err(|e| e.to_string())
+    bench_cloud(
+        &path.display().to_string(),
+        &cloud,
+        &Viewpoint::default(),
+        reps,
+        Some(read),
+    )
+    .map_err(|e| e.to_string())
 }

@@ -39,7 +39,10 @@ pub fn run() -> Result<(DemoReport, Detection), DetectError> {
     let scene = demo_scene();
     let camera = scene.camera();
     let mut cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
-    let view = Viewpoint { base_from_camera: Some(camera), hand_camera: None };
+    let view = Viewpoint {
+        base_from_camera: Some(camera),
+        hand_camera: None,
+    };
     let det = detect_in_place(&mut cloud, &DetectOptions::default(), &view)?;
     let mut holes = Vec::new();
     for o in &scene.objects {
@@ -50,7 +53,13 @@ pub fn run() -> Result<(DemoReport, Detection), DetectError> {
                 .holes
                 .iter()
                 .filter_map(|h| h.base.as_ref().map(|b| (h, b)))
-                .map(|(h, b)| (h, b, (Point::from(Vec3::from(b.reaching_point_pole)) - c).norm()))
+                .map(|(h, b)| {
+                    (
+                        h,
+                        b,
+                        (Point::from(Vec3::from(b.reaching_point_pole)) - c).norm(),
+                    )
+                })
                 .filter(|x| x.2 < crate::eval::MATCH_RADIUS_M)
                 .min_by(|x, y| x.2.total_cmp(&y.2));
             holes.push(DemoHole {
@@ -60,7 +69,9 @@ pub fn run() -> Result<(DemoReport, Detection), DetectError> {
                 center_error_mm: best.map(|x| x.2 * 1e3),
                 normal_error_deg: best.map(|(_, b, _)| {
                     let n = Vec3::from(b.normal);
-                    angle_between(&n, &a).min(angle_between(&-n, &a)).to_degrees()
+                    angle_between(&n, &a)
+                        .min(angle_between(&-n, &a))
+                        .to_degrees()
                 }),
                 width_mm: best.map(|(h, _, _)| h.width_m * 1e3),
             });

@@ -69,7 +69,9 @@ fn percentile(v: &mut [Real], p: Real) -> Real {
 
 fn axis_error_deg(n: &[Real; 3], axis: &Vec3) -> Real {
     let n = Vec3::new(n[0], n[1], n[2]);
-    angle_between(&n, axis).min(angle_between(&-n, axis)).to_degrees()
+    angle_between(&n, axis)
+        .min(angle_between(&-n, axis))
+        .to_degrees()
 }
 
 /// Runs detection on `scenes` synthetic scenes starting at `first_seed`.
@@ -84,7 +86,14 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
         let scene = generate(seed);
         let camera = scene.camera();
         let cloud = render(&scene.target(), &camera, &model, seed);
-        let det = match detect(&cloud, opts, &Viewpoint { base_from_camera: Some(camera), hand_camera: None }) {
+        let det = match detect(
+            &cloud,
+            opts,
+            &Viewpoint {
+                base_from_camera: Some(camera),
+                hand_camera: None,
+            },
+        ) {
             Ok(d) => d,
             Err(e) => {
                 failures.push(format!("seed {seed}: {e}"));
@@ -105,7 +114,11 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
         let found: Vec<(Point, &crate::perception::holes::Hole)> = det
             .holes
             .iter()
-            .filter_map(|h| h.base.as_ref().map(|b| (Point::from(Vec3::from(b.reaching_point_pole)), h)))
+            .filter_map(|h| {
+                h.base
+                    .as_ref()
+                    .map(|b| (Point::from(Vec3::from(b.reaching_point_pole)), h))
+            })
             .collect();
         let mut used = vec![false; found.len()];
         for obj in &scene.objects {
@@ -113,7 +126,9 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                 let c = Point::from(Vec3::from(gt.center_base));
                 let axis = Vec3::from(gt.axis_base);
                 let ray = c - cam_p;
-                let facing = angle_between(&axis, &ray).min(angle_between(&-axis, &ray)).to_degrees();
+                let facing = angle_between(&axis, &ray)
+                    .min(angle_between(&-axis, &ray))
+                    .to_degrees();
                 let dist = ray.norm();
                 let in_spec = gt.width_m >= 0.02 && facing <= 45.0 && (0.8..=1.2).contains(&dist);
                 let best = found
@@ -148,7 +163,8 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     let ax = if axis.dot(&ray) < 0.0 { -axis } else { axis };
                     out.center_error_axial_m = Some(e.dot(&ax));
                     out.center_error_lateral_m = Some((e - ax * e.dot(&ax)).norm());
-                    out.cuboid_center_error_m = Some((Point::from(Vec3::from(b.reaching_point_cuboid)) - c).norm());
+                    out.cuboid_center_error_m =
+                        Some((Point::from(Vec3::from(b.reaching_point_cuboid)) - c).norm());
                     out.normal_error_deg = Some(axis_error_deg(&b.normal, &axis));
                     out.normal_error_by_method_deg = Some([
                         axis_error_deg(&b.normals.corner_sum, &axis),
@@ -165,7 +181,10 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     out.miss_reason = det
                         .candidates
                         .iter()
-                        .filter_map(|k| k.center_camera.map(|p| ((Point::from(Vec3::from(p)) - c_cam).norm(), k)))
+                        .filter_map(|k| {
+                            k.center_camera
+                                .map(|p| ((Point::from(Vec3::from(p)) - c_cam).norm(), k))
+                        })
                         .filter(|(d, _)| *d < 0.05)
                         .min_by(|a, b| a.0.total_cmp(&b.0))
                         .map(|(_, k)| format!("{:?}: {}", k.reason, k.detail));
@@ -183,7 +202,13 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                 .objects
                 .iter()
                 .enumerate()
-                .map(|(k, o)| (k, (p - Point::from(Vec3::from(o.bound_center_base))).norm() - o.bound_radius_m))
+                .map(|(k, o)| {
+                    (
+                        k,
+                        (p - Point::from(Vec3::from(o.bound_center_base))).norm()
+                            - o.bound_radius_m,
+                    )
+                })
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             let Some((k, _)) = near else { continue };
             let o = &scene.objects[k];
@@ -220,22 +245,45 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
         other_false_holes: other_false,
         false_holes: false_list,
         failures,
-        median_stage_ms: stage.into_iter().map(|(k, mut v)| (k, percentile(&mut v, 0.5))).collect(),
+        median_stage_ms: stage
+            .into_iter()
+            .map(|(k, mut v)| (k, percentile(&mut v, 0.5)))
+            .collect(),
     }
 }
 
 /// Markdown summary of a synthetic report.
 pub fn synth_markdown(r: &SynthReport) -> String {
     let mut s = String::new();
-    let rows: Vec<(&str, Box<dyn Fn(&HoleOutcome) -> bool>)> = vec![
+    type Filter = Box<dyn Fn(&HoleOutcome) -> bool>;
+    let rows: Vec<(&str, Filter)> = vec![
         ("all in-spec holes", Box::new(|h: &HoleOutcome| h.in_spec)),
-        ("ring (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::Ring)),
-        ("mug (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::Mug)),
-        ("YCB mug (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::YcbMug)),
-        ("YCB pitcher (in spec)", Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::YcbPitcher)),
-        ("out of spec (for reference)", Box::new(|h: &HoleOutcome| !h.in_spec)),
+        (
+            "ring (in spec)",
+            Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::Ring),
+        ),
+        (
+            "mug (in spec)",
+            Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::Mug),
+        ),
+        (
+            "YCB mug (in spec)",
+            Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::YcbMug),
+        ),
+        (
+            "YCB pitcher (in spec)",
+            Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::YcbPitcher),
+        ),
+        (
+            "out of spec (for reference)",
+            Box::new(|h: &HoleOutcome| !h.in_spec),
+        ),
     ];
-    s.push_str(&format!("Synthetic benchmark: {} scenes (seeds {}..), Kinect v1 model.\n\n", r.scenes, r.holes.first().map(|h| h.seed).unwrap_or(0)));
+    s.push_str(&format!(
+        "Synthetic benchmark: {} scenes (seeds {}..), Kinect v1 model.\n\n",
+        r.scenes,
+        r.holes.first().map(|h| h.seed).unwrap_or(0)
+    ));
     s.push_str("| holes | n | detected | centre err median / p90 (mm) | cuboid-centre err median (mm) | normal err median / p90 (deg) | corner-sum / Newell / plane-fit / thin-contour-fit / band-fit / auto median (deg) |\n|---|---:|---:|---:|---:|---:|---:|\n");
     for (name, f) in &rows {
         let sel: Vec<&HoleOutcome> = r.holes.iter().filter(|h| f(h)).collect();
@@ -243,11 +291,22 @@ pub fn synth_markdown(r: &SynthReport) -> String {
             continue;
         }
         let det: Vec<&&HoleOutcome> = sel.iter().filter(|h| h.detected).collect();
-        let mut ce: Vec<Real> = det.iter().filter_map(|h| h.center_error_m).map(|e| e * 1e3).collect();
-        let mut cc: Vec<Real> = det.iter().filter_map(|h| h.cuboid_center_error_m).map(|e| e * 1e3).collect();
+        let mut ce: Vec<Real> = det
+            .iter()
+            .filter_map(|h| h.center_error_m)
+            .map(|e| e * 1e3)
+            .collect();
+        let mut cc: Vec<Real> = det
+            .iter()
+            .filter_map(|h| h.cuboid_center_error_m)
+            .map(|e| e * 1e3)
+            .collect();
         let mut ne: Vec<Real> = det.iter().filter_map(|h| h.normal_error_deg).collect();
         let by = |k: usize| {
-            let mut v: Vec<Real> = det.iter().filter_map(|h| h.normal_error_by_method_deg.map(|m| m[k])).collect();
+            let mut v: Vec<Real> = det
+                .iter()
+                .filter_map(|h| h.normal_error_by_method_deg.map(|m| m[k]))
+                .collect();
             percentile(&mut v, 0.5)
         };
         s.push_str(&format!(
@@ -277,7 +336,13 @@ pub fn synth_markdown(r: &SynthReport) -> String {
         r.failures.len()
     ));
     s.push_str("\nMedian stage times (ms): ");
-    s.push_str(&r.median_stage_ms.iter().map(|(k, v)| format!("{k} {v:.2}")).collect::<Vec<_>>().join(", "));
+    s.push_str(
+        &r.median_stage_ms
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.2}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+    );
     s.push('\n');
     s
 }
@@ -294,11 +359,31 @@ pub struct ScanCase {
 
 /// The real scans shipped in `data/scans`, with the labels from their SOURCES notes.
 pub const SCANS: [ScanCase; 5] = [
-    ScanCase { file: "pcl_table_scene_mug_stereo_textured.pcd", hole_region: Some(([444, 472, 300, 350], [0.72, 0.82])), expect_none: false },
-    ScanCase { file: "mosd_test64.pcd", hole_region: Some(([244, 262, 341, 360], [0.65, 0.74])), expect_none: false },
-    ScanCase { file: "mosd_learn33.pcd", hole_region: None, expect_none: true },
-    ScanCase { file: "mosd_test62.pcd", hole_region: None, expect_none: false },
-    ScanCase { file: "pcl_milk_cartoon_all_small_clorox.pcd", hole_region: None, expect_none: false },
+    ScanCase {
+        file: "pcl_table_scene_mug_stereo_textured.pcd",
+        hole_region: Some(([444, 472, 300, 350], [0.72, 0.82])),
+        expect_none: false,
+    },
+    ScanCase {
+        file: "mosd_test64.pcd",
+        hole_region: Some(([244, 262, 341, 360], [0.65, 0.74])),
+        expect_none: false,
+    },
+    ScanCase {
+        file: "mosd_learn33.pcd",
+        hole_region: None,
+        expect_none: true,
+    },
+    ScanCase {
+        file: "mosd_test62.pcd",
+        hole_region: None,
+        expect_none: false,
+    },
+    ScanCase {
+        file: "pcl_milk_cartoon_all_small_clorox.pcd",
+        hole_region: None,
+        expect_none: false,
+    },
 ];
 
 /// One scan's outcome.
@@ -315,7 +400,14 @@ pub struct ScanOutcome {
 /// Checks one scan against its labels.
 pub fn evaluate_scan(dir: &Path, case: &ScanCase, opts: &DetectOptions) -> ScanOutcome {
     let path = dir.join(case.file);
-    let mut out = ScanOutcome { file: case.file.to_string(), ok: false, accepted_holes: 0, candidates: 0, verdict: String::new(), total_ms: 0.0 };
+    let mut out = ScanOutcome {
+        file: case.file.to_string(),
+        ok: false,
+        accepted_holes: 0,
+        candidates: 0,
+        verdict: String::new(),
+        total_ms: 0.0,
+    };
     let cloud = match crate::perception::io::read_cloud(&path, None, opts.max_points.0) {
         Ok(c) => c,
         Err(e) => {
@@ -333,32 +425,54 @@ pub fn evaluate_scan(dir: &Path, case: &ScanCase, opts: &DetectOptions) -> ScanO
     out.accepted_holes = det.holes.len();
     out.candidates = det.candidates.len();
     out.total_ms = det.timings_ms.total_ms;
-    let k = det.cloud.intrinsics.unwrap_or(crate::perception::cloud::Intrinsics::KINECT_V1);
+    let k = det
+        .cloud
+        .intrinsics
+        .unwrap_or(crate::perception::cloud::Intrinsics::KINECT_V1);
     if case.expect_none {
         out.ok = det.holes.is_empty();
-        out.verdict = if out.ok { "no hole accepted, as expected".into() } else { format!("{} false hole(s)", det.holes.len()) };
+        out.verdict = if out.ok {
+            "no hole accepted, as expected".into()
+        } else {
+            format!("{} false hole(s)", det.holes.len())
+        };
     } else if let Some((r, z)) = case.hole_region {
         let hit = det.holes.iter().find(|h| {
             let p = h.camera.reaching_point_pole;
             let u = k.fx * p[0] / p[2] + k.cx;
             let v = k.fy * p[1] / p[2] + k.cy;
-            u >= r[0] as Real && u <= r[1] as Real && v >= r[2] as Real && v <= r[3] as Real && p[2] >= z[0] && p[2] <= z[1]
+            u >= r[0] as Real
+                && u <= r[1] as Real
+                && v >= r[2] as Real
+                && v <= r[3] as Real
+                && p[2] >= z[0]
+                && p[2] <= z[1]
         });
         out.ok = hit.is_some();
         out.verdict = match hit {
-            Some(h) => format!("handle hole accepted (rank {}, width {:.0} mm)", h.id, h.width_m * 1e3),
+            Some(h) => format!(
+                "handle hole accepted (rank {}, width {:.0} mm)",
+                h.id,
+                h.width_m * 1e3
+            ),
             None => "handle hole not found".into(),
         };
     } else {
         out.ok = true;
-        out.verdict = format!("ran: {} accepted, {} candidates", det.holes.len(), det.candidates.len());
+        out.verdict = format!(
+            "ran: {} accepted, {} candidates",
+            det.holes.len(),
+            det.candidates.len()
+        );
     }
     out
 }
 
 /// Markdown table over the scans.
 pub fn scans_markdown(rows: &[ScanOutcome]) -> String {
-    let mut s = String::from("| scan | result | accepted holes | candidates | total ms |\n|---|---|---:|---:|---:|\n");
+    let mut s = String::from(
+        "| scan | result | accepted holes | candidates | total ms |\n|---|---|---:|---:|---:|\n",
+    );
     for r in rows {
         s.push_str(&format!(
             "| {} | {} {} | {} | {} | {:.1} |\n",

@@ -11,16 +11,12 @@
 //! - [`bench`]: repeated-run timing of the pipeline stages.
 //! - [`demo`]: the built-in scene the `holeplan demo` command runs.
 
-
-
-
 pub mod bench;
 pub mod demo;
 pub mod eval;
 pub mod geometry;
-pub mod synth;
 pub mod perception;
-
+pub mod synth;
 
 pub use perception::cloud::{Intrinsics, PointCloud};
 pub use perception::detect::{DetectOptions, Detection, Viewpoint, detect};

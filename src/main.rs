@@ -10,7 +10,11 @@ use holeplan::perception::io::read_cloud;
 use holeplan::{DetectOptions, Intrinsics, Viewpoint, detect};
 
 #[derive(Parser)]
-#[command(name = "holeplan", version, about = "Through-hole detection and finger-insertion planning")]
+#[command(
+    name = "holeplan",
+    version,
+    about = "Through-hole detection and finger-insertion planning"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -108,7 +112,14 @@ fn main() -> Result<()> {
             let opts = DetectOptions::default();
             let cloud = read_cloud(&a.cloud, k, opts.max_points.0)
                 .with_context(|| format!("reading {}", a.cloud.display()))?;
-            let det = detect(&cloud, &opts, &Viewpoint { base_from_camera: b, hand_camera: None })?;
+            let det = detect(
+                &cloud,
+                &opts,
+                &Viewpoint {
+                    base_from_camera: b,
+                    hand_camera: None,
+                },
+            )?;
             if let Some(p) = a.svg {
                 std::fs::write(&p, holeplan::perception::svg::render(&det))?;
             }
@@ -143,8 +154,14 @@ fn main() -> Result<()> {
                     .filter(|p| holeplan::perception::cloud::is_finite(p))
                     .map(|p| ([p[0] as f64, p[1] as f64, p[2] as f64], [200, 200, 200]))
                     .collect();
-                std::fs::write(a.out.join(format!("{seed}.ply")), holeplan::perception::io::ply::write_colored_ply(&pts))?;
-                std::fs::write(a.out.join(format!("{seed}.json")), serde_json::to_string_pretty(&scene)?)?;
+                std::fs::write(
+                    a.out.join(format!("{seed}.ply")),
+                    holeplan::perception::io::ply::write_colored_ply(&pts),
+                )?;
+                std::fs::write(
+                    a.out.join(format!("{seed}.json")),
+                    serde_json::to_string_pretty(&scene)?,
+                )?;
                 eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
             }
         }

@@ -108,7 +108,11 @@ pub fn angle_between(a: &Vec3, b: &Vec3) -> Real {
 
 /// Any unit vector perpendicular to `n` (which must be non-zero).
 pub fn any_perpendicular(n: &Vec3) -> Vec3 {
-    let helper = if n.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+    let helper = if n.x.abs() < 0.9 {
+        Vec3::x()
+    } else {
+        Vec3::y()
+    };
     n.cross(&helper).normalize()
 }
 

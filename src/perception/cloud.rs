@@ -147,17 +147,18 @@ impl PointCloud {
         if let Some(k) = &self.intrinsics {
             k.validate()?;
         }
-        // NaN marks a missing point; an infinite coordinate is an error. One branch-light pass:
-        // x - x is 0 for finite x and NaN for NaN or infinity.
+        // NaN marks a missing point; an infinite coordinate is an error. One branch-light pass.
         let mut finite = 0usize;
         let mut any_infinite = false;
         for p in &self.points {
-            let s = (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]);
-            finite += (s == 0.0) as usize;
+            finite += is_finite(p) as usize;
             any_infinite |= p[0].is_infinite() | p[1].is_infinite() | p[2].is_infinite();
         }
         if any_infinite
-            && let Some(i) = self.points.iter().position(|p| p.iter().any(|v| v.is_infinite()))
+            && let Some(i) = self
+                .points
+                .iter()
+                .position(|p| p.iter().any(|v| v.is_infinite()))
         {
             return Err(CloudError::InfiniteValue { index: i });
         }
@@ -389,7 +390,10 @@ mod tests {
         };
         let c = grid(k, 64, 48, 1.0);
         let f = c.effective_intrinsics().unwrap();
-        assert!((f.fx - 600.0).abs() < 0.1 && (f.cy - 20.0).abs() < 0.1, "{f:?}");
+        assert!(
+            (f.fx - 600.0).abs() < 0.1 && (f.cy - 20.0).abs() < 0.1,
+            "{f:?}"
+        );
     }
 
     #[test]

@@ -92,7 +92,11 @@ pub fn clusters_above(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) 
 
 /// Like [`clusters_above`], and also returns the label image: the cluster id of every pixel,
 /// `u32::MAX` elsewhere.
-pub fn clusters_and_labels(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) -> (Vec<Cluster>, Vec<u32>) {
+pub fn clusters_and_labels(
+    cloud: &PointCloud,
+    plane: &Plane,
+    opts: &ClusterOptions,
+) -> (Vec<Cluster>, Vec<u32>) {
     let (w, h) = (cloud.width, cloud.height);
     let n = cloud.points.len();
     // One pass: candidate pixels get compact ids (the union-find runs over them only).
@@ -242,10 +246,23 @@ mod tests {
         for v in 0..h {
             pts[v * w + 28] = [f32::NAN; 3];
         }
-        let c = PointCloud { points: pts, width: w, height: h, intrinsics: None };
-        let opts = ClusterOptions { min_points: 10, ..Default::default() };
+        let c = PointCloud {
+            points: pts,
+            width: w,
+            height: h,
+            intrinsics: None,
+        };
+        let opts = ClusterOptions {
+            min_points: 10,
+            ..Default::default()
+        };
         let cl = clusters_above(&c, &flat_plane(), &opts);
-        assert_eq!(cl.len(), 2, "{:?}", cl.iter().map(|c| c.size).collect::<Vec<_>>());
+        assert_eq!(
+            cl.len(),
+            2,
+            "{:?}",
+            cl.iter().map(|c| c.size).collect::<Vec<_>>()
+        );
         assert_eq!(cl[0].size, 17 * 16);
         assert_eq!(cl[1].size, 10 * 16);
         assert!((cl[1].height_range_m[0] - 0.1).abs() < 1e-5);

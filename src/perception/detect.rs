@@ -285,7 +285,10 @@ pub fn validate_options(o: &DetectOptions) -> Result<(), DetectError> {
     if let Some(u) = o.plane.up_in_camera
         && !(u.norm().is_finite() && u.norm() > 1e-9)
     {
-        return Err(bad("plane.up_in_camera", "must be a non-zero vector".into()));
+        return Err(bad(
+            "plane.up_in_camera",
+            "must be a non-zero vector".into(),
+        ));
     }
     Ok(())
 }

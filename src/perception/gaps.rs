@@ -217,7 +217,12 @@ mod tests {
             indices,
         };
         let clusters = vec![mk(0, c0, [0, 0, 3, 2]), mk(1, c1, [7, 0, 11, 2])];
-        let mut cloud = PointCloud { points: pts, width: w, height: h, intrinsics: None };
+        let mut cloud = PointCloud {
+            points: pts,
+            width: w,
+            height: h,
+            intrinsics: None,
+        };
         let mut label = vec![u32::MAX; w * h];
         for c in &clusters {
             for &i in &c.indices {

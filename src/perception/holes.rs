@@ -20,7 +20,9 @@
 use nalgebra::Matrix2;
 use serde::Serialize;
 
-use crate::geometry::{Iso3, Point, Real, Vec3, angle_between, any_perpendicular, p3, sym_eigen_ascending};
+use crate::geometry::{
+    Iso3, Point, Real, Vec3, angle_between, any_perpendicular, p3, sym_eigen_ascending,
+};
 use crate::perception::cloud::{PointCloud, is_finite};
 use crate::perception::mesh2d::{ClusterMesh, Loop};
 
@@ -251,13 +253,20 @@ pub fn robust_contour_normal(pts: &[Point], threshold_m: Real) -> Option<Vec3> {
             continue;
         }
         let n = n.normalize();
-        let count = pts.iter().filter(|p| (*p - pts[a]).dot(&n).abs() < threshold_m).count();
+        let count = pts
+            .iter()
+            .filter(|p| (*p - pts[a]).dot(&n).abs() < threshold_m)
+            .count();
         if best.as_ref().is_none_or(|b| count > b.0) {
             best = Some((count, n, pts[a]));
         }
     }
     let (_, n, p0) = best?;
-    let inl: Vec<Point> = pts.iter().copied().filter(|p| (p - p0).dot(&n).abs() < threshold_m).collect();
+    let inl: Vec<Point> = pts
+        .iter()
+        .copied()
+        .filter(|p| (p - p0).dot(&n).abs() < threshold_m)
+        .collect();
     pca_normal(&inl).or(Some(n))
 }
 
@@ -383,7 +392,7 @@ fn distance_transform(w: usize, h: usize, seeds: impl Iterator<Item = (usize, us
             d[v * w + u] = 0.0;
         }
     }
-    let (a, b) = (1.0f32, 1.4142f32);
+    let (a, b) = (1.0f32, std::f32::consts::SQRT_2);
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
@@ -444,7 +453,10 @@ fn thin_band(
         v1 = v1.max(p[1] as usize);
     }
     let pad = (band_px + thin_px) as usize + 1;
-    let (bu0, bv0) = (u0.saturating_sub(pad).max(mesh.u0), v0.saturating_sub(pad).max(mesh.v0));
+    let (bu0, bv0) = (
+        u0.saturating_sub(pad).max(mesh.u0),
+        v0.saturating_sub(pad).max(mesh.v0),
+    );
     let bu1 = (u1 + pad).min(mesh.u0 + mesh.lw - 1);
     let bv1 = (v1 + pad).min(mesh.v0 + mesh.lh - 1);
     if bu1 < bu0 || bv1 < bv0 {
@@ -482,8 +494,16 @@ fn thin_band(
         .iter()
         .filter(|l| l.signed_area_px > 0.0 && l.component == lp.component)
         .flat_map(|l| l.vertices.iter())
-        .map(|&g| ((g % cw) as i64, (g / cw) as i64, p3(ctx.cloud.points[g as usize])))
-        .filter(|&(u, v, _)| u >= bu0 as i64 && v >= bv0 as i64 && u <= bu1 as i64 && v <= bv1 as i64)
+        .map(|&g| {
+            (
+                (g % cw) as i64,
+                (g / cw) as i64,
+                p3(ctx.cloud.points[g as usize]),
+            )
+        })
+        .filter(|&(u, v, _)| {
+            u >= bu0 as i64 && v >= bv0 as i64 && u <= bu1 as i64 && v <= bv1 as i64
+        })
         .collect();
     let thin: Vec<usize> = (0..contour_px.len())
         .filter(|&k| {
@@ -510,7 +530,12 @@ fn thin_band(
     let d_hole = distance_transform(
         w,
         h,
-        thin.iter().map(|&k| (contour_px[k][0] as usize - bu0, contour_px[k][1] as usize - bv0)),
+        thin.iter().map(|&k| {
+            (
+                contour_px[k][0] as usize - bu0,
+                contour_px[k][1] as usize - bv0,
+            )
+        }),
     );
     let reach = (q + 1.0).min(band_px);
     let mut pts = Vec::new();
@@ -604,7 +629,10 @@ pub fn analyse_loop(
         best.iter().map(|b| b.1).sum::<Real>() / 3.0
     };
     // Classify what is seen inside the loop.
-    let poly_px: Vec<[i64; 2]> = contour_px.iter().map(|p| [p[0] as i64, p[1] as i64]).collect();
+    let poly_px: Vec<[i64; 2]> = contour_px
+        .iter()
+        .map(|p| [p[0] as i64, p[1] as i64])
+        .collect();
     let (mut total, mut nan, mut behind, mut front) = (0usize, 0usize, 0usize, 0usize);
     // Large holes are classified on a regular subsample of their pixels (every `stride`-th
     // row and column), enough for the fractions; `total` counts every pixel.
@@ -676,11 +704,20 @@ pub fn analyse_loop(
     }
     // Geometry.
     let (corner, newell, fit) = contour_normals(&pts);
-    let centroid = Point::from(pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real);
+    let centroid =
+        Point::from(pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real);
     let p_h = ctx.hand_camera;
     let orient = |n: Vec3| -> Vec3 {
-        let n = if n.norm() > 1e-12 { n.normalize() } else { Vec3::z() };
-        if n.dot(&(centroid - p_h)) < 0.0 { -n } else { n }
+        let n = if n.norm() > 1e-12 {
+            n.normalize()
+        } else {
+            Vec3::z()
+        };
+        if n.dot(&(centroid - p_h)) < 0.0 {
+            -n
+        } else {
+            n
+        }
     };
     let noise_m = 2.0 * crate::perception::mesh2d::kinect_sigma_m(centroid.z)
         + crate::perception::mesh2d::kinect_step_m(centroid.z);
@@ -693,9 +730,14 @@ pub fn analyse_loop(
     };
     let robust = orient(robust);
     let band_ok = band.len() >= 30;
-    let band_n = orient(if band_ok { pca_normal(&band).unwrap_or(robust) } else { robust });
-    let band_centroid = band_ok
-        .then(|| Point::from(band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real));
+    let band_n = orient(if band_ok {
+        pca_normal(&band).unwrap_or(robust)
+    } else {
+        robust
+    });
+    let band_centroid = band_ok.then(|| {
+        Point::from(band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real)
+    });
     // Auto: a hole ringed by thin material all round (a ring) takes the band's plane, which
     // has no grazing-edge bias; a hole bounded partly by a body (a mug handle) takes the plane
     // of the thin part of its contour, since the band there also catches the body.
@@ -720,7 +762,11 @@ pub fn analyse_loop(
         m2 += q * q.transpose();
     }
     let eig = nalgebra::SymmetricEigen::new(m2);
-    let k = if eig.eigenvalues[0] >= eig.eigenvalues[1] { 0 } else { 1 };
+    let k = if eig.eigenvalues[0] >= eig.eigenvalues[1] {
+        0
+    } else {
+        1
+    };
     let a = eig.eigenvectors.column(k);
     let long = (e0 * a[0] + e1 * a[1]).normalize();
     let short = n_hat.cross(&long);
@@ -744,9 +790,9 @@ pub fn analyse_loop(
         (Some(bc), Some(r)) if ring_like || o.normal_method == NormalMethod::BandFit => {
             bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
         }
-        _ if !thin_pts.is_empty() => {
-            Point::from(thin_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / thin_pts.len() as Real)
-        }
+        _ if !thin_pts.is_empty() => Point::from(
+            thin_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / thin_pts.len() as Real,
+        ),
         _ => centroid,
     };
     // The contour as the camera sees it on that plane: each contour pixel's ray meets the plane.
@@ -764,7 +810,9 @@ pub fn analyse_loop(
             }
         })
         .collect();
-    let plane_centre = Point::from(on_plane.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / on_plane.len() as Real);
+    let plane_centre = Point::from(
+        on_plane.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / on_plane.len() as Real,
+    );
     let poly: Vec<[Real; 2]> = on_plane
         .iter()
         .map(|p| {
@@ -782,7 +830,10 @@ pub fn analyse_loop(
     let ray = pole - Point::origin();
     let tilt = angle_between(&n_hat, &ray);
     let centre_arr = [pole.x, pole.y, pole.z];
-    let poly_img: Vec<[Real; 2]> = contour_px.iter().map(|p| [p[0] as Real, p[1] as Real]).collect();
+    let poly_img: Vec<[Real; 2]> = contour_px
+        .iter()
+        .map(|p| [p[0] as Real, p[1] as Real])
+        .collect();
     let apparent_width_m = pole_of_inaccessibility(&poly_img)
         .map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
         .unwrap_or(0.0);
@@ -813,7 +864,11 @@ pub fn analyse_loop(
     if width_m < o.min_width_m {
         return Err(reject(
             RejectReason::TooSmall,
-            format!("width {:.1} mm < {:.1} mm", width_m * 1e3, o.min_width_m * 1e3),
+            format!(
+                "width {:.1} mm < {:.1} mm",
+                width_m * 1e3,
+                o.min_width_m * 1e3
+            ),
             Some(width_m),
             Some(centre_arr),
         ));
@@ -892,7 +947,11 @@ pub fn transform_geometry(g: &HoleGeometry, t: &Iso3) -> HoleGeometry {
         long_axis: tv(&g.long_axis),
         cuboid: Cuboid {
             center: tp(&g.cuboid.center),
-            axes: [tv(&g.cuboid.axes[0]), tv(&g.cuboid.axes[1]), tv(&g.cuboid.axes[2])],
+            axes: [
+                tv(&g.cuboid.axes[0]),
+                tv(&g.cuboid.axes[1]),
+                tv(&g.cuboid.axes[2]),
+            ],
             extents_m: g.cuboid.extents_m,
         },
         contour: g.contour.iter().map(tp).collect(),
@@ -939,7 +998,10 @@ mod tests {
             .collect();
         hd.push([0.0, 0.0]);
         let (p, r) = pole_of_inaccessibility(&hd).unwrap();
-        assert!((r - 0.5).abs() < 2e-3 && (p[1] - 0.5).abs() < 5e-3, "{p:?} {r}");
+        assert!(
+            (r - 0.5).abs() < 2e-3 && (p[1] - 0.5).abs() < 5e-3,
+            "{p:?} {r}"
+        );
     }
 
     #[test]

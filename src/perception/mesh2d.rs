@@ -64,7 +64,8 @@ pub fn kinect_step_m(z: Real) -> Real {
 /// Longest admissible 3-D edge at depth `z` for pixel pitch `pitch` (radians per pixel).
 #[inline]
 pub fn max_edge_m(z: Real, pitch: Real, o: &MeshOptions) -> Real {
-    o.edge_spacing_factor * z * pitch + o.edge_noise_scale * (3.0 * kinect_sigma_m(z) + kinect_step_m(z))
+    o.edge_spacing_factor * z * pitch
+        + o.edge_noise_scale * (3.0 * kinect_sigma_m(z) + kinect_step_m(z))
 }
 
 /// A closed boundary loop.
@@ -367,13 +368,28 @@ mod tests {
                 }
             }
         }
-        (PointCloud { points: pts, width: w, height: w, intrinsics: None }, idx)
+        (
+            PointCloud {
+                points: pts,
+                width: w,
+                height: w,
+                intrinsics: None,
+            },
+            idx,
+        )
     }
 
     #[test]
     fn an_annulus_has_one_outer_and_one_inner_loop() {
         let (c, idx) = ring(20, 7..13);
-        let m = mesh_cluster(&c, &idx, [1, 1, 18, 18], 1.0 / 525.0, &[], &MeshOptions::default());
+        let m = mesh_cluster(
+            &c,
+            &idx,
+            [1, 1, 18, 18],
+            1.0 / 525.0,
+            &[],
+            &MeshOptions::default(),
+        );
         let outer: Vec<_> = m.loops.iter().filter(|l| l.signed_area_px > 0.0).collect();
         let inner: Vec<_> = m.loops.iter().filter(|l| l.signed_area_px < 0.0).collect();
         assert_eq!((outer.len(), inner.len()), (1, 1));
@@ -395,11 +411,27 @@ mod tests {
             for u in 0..w {
                 let z = if u < 6 { 1.0 } else { 1.2 };
                 idx.push((v * w + u) as u32);
-                pts.push([(u as f64 * pitch * z) as f32, (v as f64 * pitch * z) as f32, z as f32]);
+                pts.push([
+                    (u as f64 * pitch * z) as f32,
+                    (v as f64 * pitch * z) as f32,
+                    z as f32,
+                ]);
             }
         }
-        let c = PointCloud { points: pts, width: w, height: w, intrinsics: None };
-        let m = mesh_cluster(&c, &idx, [0, 0, 11, 11], pitch, &[], &MeshOptions::default());
+        let c = PointCloud {
+            points: pts,
+            width: w,
+            height: w,
+            intrinsics: None,
+        };
+        let m = mesh_cluster(
+            &c,
+            &idx,
+            [0, 0, 11, 11],
+            pitch,
+            &[],
+            &MeshOptions::default(),
+        );
         assert_eq!(m.component_sizes.len(), 2);
         assert_eq!(m.loops.len(), 2);
         assert!(m.loops.iter().all(|l| l.signed_area_px > 0.0));

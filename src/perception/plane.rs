@@ -10,7 +10,9 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use crate::geometry::{Iso3, Point, Real, Vec3, angle_between, any_perpendicular, sym_eigen_ascending};
+use crate::geometry::{
+    Iso3, Point, Real, Vec3, angle_between, any_perpendicular, sym_eigen_ascending,
+};
 use crate::perception::cloud::{PointCloud, is_finite};
 
 /// Options of the plane stage. Distances in metres, angles in radians.
@@ -137,7 +139,10 @@ fn orient(n: Vec3, d: Real) -> (Vec3, Real) {
 /// Returns a message when no plane with enough support exists.
 pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch, String> {
     let n_all = cloud.points.len();
-    let stride = ((n_all as Real / opts.sample_points.max(100) as Real).sqrt().floor() as usize).max(1);
+    let stride = ((n_all as Real / opts.sample_points.max(100) as Real)
+        .sqrt()
+        .floor() as usize)
+        .max(1);
     let (w, h) = if cloud.is_organized() {
         (cloud.width, cloud.height)
     } else {
@@ -181,7 +186,9 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             break;
         }
         let score_set: Vec<usize> = if idx.len() > 2000 {
-            (0..2000).map(|_| idx[rng.random_range(0..idx.len())]).collect()
+            (0..2000)
+                .map(|_| idx[rng.random_range(0..idx.len())])
+                .collect()
         } else {
             idx.clone()
         };
@@ -253,7 +260,11 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let best = found
         .iter()
         .enumerate()
-        .max_by(|(_, a), (_, b)| (a.2, a.1).partial_cmp(&(b.2, b.1)).unwrap_or(std::cmp::Ordering::Equal))
+        .max_by(|(_, a), (_, b)| {
+            (a.2, a.1)
+                .partial_cmp(&(b.2, b.1))
+                .unwrap_or(std::cmp::Ordering::Equal)
+        })
         .map(|(i, _)| i)
         .unwrap_or(0);
     if opts.up_in_camera.is_some() && !found[best].2 {
@@ -307,7 +318,11 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     // Plane frame: z = normal, x = the camera x axis projected on the plane.
     let x_axis = {
         let x = Vec3::x() - n * n.x;
-        if x.norm() > 1e-6 { x.normalize() } else { any_perpendicular(&n) }
+        if x.norm() > 1e-6 {
+            x.normalize()
+        } else {
+            any_perpendicular(&n)
+        }
     };
     let y_axis = n.cross(&x_axis);
     let origin = Point::from(-n * d);
@@ -328,7 +343,11 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             sq += dist * dist;
         }
     }
-    let rms_m = if xy.is_empty() { 0.0 } else { (sq / xy.len() as Real).sqrt() };
+    let rms_m = if xy.is_empty() {
+        0.0
+    } else {
+        (sq / xy.len() as Real).sqrt()
+    };
     let hull = convex_hull(&mut xy);
     Ok(PlaneSearch {
         table: Plane {
@@ -396,7 +415,12 @@ mod tests {
     /// A 160x120 organized view of a floor plane 1 m below a camera looking 45 degrees down,
     /// plus a wall, with Gaussian noise.
     fn scene(with_wall: bool) -> PointCloud {
-        let k = Intrinsics { fx: 130.0, fy: 130.0, cx: 79.5, cy: 59.5 };
+        let k = Intrinsics {
+            fx: 130.0,
+            fy: 130.0,
+            cx: 79.5,
+            cy: 59.5,
+        };
         let mut rng = Pcg64Mcg::seed_from_u64(1);
         let noise = Normal::new(0.0, 0.002).unwrap();
         let up = Vec3::new(0.0, -1.0, -1.0).normalize();
@@ -420,7 +444,12 @@ mod tests {
                 pts.push([p.x as f32, p.y as f32, p.z as f32]);
             }
         }
-        PointCloud { points: pts, width: 160, height: 120, intrinsics: Some(k) }
+        PointCloud {
+            points: pts,
+            width: 160,
+            height: 120,
+            intrinsics: Some(k),
+        }
     }
 
     #[test]
@@ -430,7 +459,11 @@ mod tests {
         let n = r.table.normal_vec();
         let up = Vec3::new(0.0, -1.0, -1.0).normalize();
         assert!(angle_between(&n, &up) < 0.5f64.to_radians(), "{n}");
-        assert!((r.table.offset_m - 1.0).abs() < 0.01, "{}", r.table.offset_m);
+        assert!(
+            (r.table.offset_m - 1.0).abs() < 0.01,
+            "{}",
+            r.table.offset_m
+        );
         assert!(r.table.rms_m < 0.006);
     }
 
@@ -438,11 +471,17 @@ mod tests {
     fn up_prior_prefers_the_horizontal_plane() {
         let c = scene(true);
         let up = Vec3::new(0.0, -1.0, -1.0).normalize();
-        let opts = PlaneOptions { up_in_camera: Some(up), ..Default::default() };
+        let opts = PlaneOptions {
+            up_in_camera: Some(up),
+            ..Default::default()
+        };
         let r = find_table(&c, &opts).unwrap();
         assert!(angle_between(&r.table.normal_vec(), &up) < 2f64.to_radians());
         // Asking for an up direction no plane has is a named error.
-        let opts = PlaneOptions { up_in_camera: Some(Vec3::x()), ..Default::default() };
+        let opts = PlaneOptions {
+            up_in_camera: Some(Vec3::x()),
+            ..Default::default()
+        };
         assert!(find_table(&c, &opts).unwrap_err().contains("up direction"));
     }
 

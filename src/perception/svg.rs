@@ -44,7 +44,10 @@ pub fn render(det: &Detection) -> String {
         w * 3,
         h * 3
     );
-    let _ = writeln!(s, r##"<rect x="{x}" y="{y}" width="{w}" height="{h}" fill="#fafafa"/>"##);
+    let _ = writeln!(
+        s,
+        r##"<rect x="{x}" y="{y}" width="{w}" height="{h}" fill="#fafafa"/>"##
+    );
     for cl in &det.loops {
         for o in &cl.outer {
             if o.len() >= 10 {
@@ -86,7 +89,10 @@ pub fn render(det: &Detection) -> String {
         );
         let g = &hole.camera;
         if let Some((pu, pv)) = project(&k, g.reaching_point_pole) {
-            let _ = writeln!(s, r##"<circle cx="{pu:.2}" cy="{pv:.2}" r="1.2" fill="#e02020"/>"##);
+            let _ = writeln!(
+                s,
+                r##"<circle cx="{pu:.2}" cy="{pv:.2}" r="1.2" fill="#e02020"/>"##
+            );
             let tip = [
                 g.reaching_point_pole[0] + 0.05 * g.normal[0],
                 g.reaching_point_pole[1] + 0.05 * g.normal[1],

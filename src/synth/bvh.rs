@@ -43,7 +43,12 @@ impl Bvh {
             })
             .collect();
         let mut order: Vec<u32> = (0..tri.len() as u32).collect();
-        let mut nodes = vec![Node { lo: [0.0; 3], hi: [0.0; 3], start: 0, count: 0 }];
+        let mut nodes = vec![Node {
+            lo: [0.0; 3],
+            hi: [0.0; 3],
+            start: 0,
+            count: 0,
+        }];
         let mut stack = vec![(0usize, 0usize, tri.len())];
         while let Some((ni, s, e)) = stack.pop() {
             let (mut lo, mut hi) = ([Real::MAX; 3], [Real::MIN; 3]);
@@ -75,8 +80,18 @@ impl Bvh {
                 centroid[a as usize][axis].total_cmp(&centroid[b as usize][axis])
             });
             let left = nodes.len();
-            nodes.push(Node { lo: [0.0; 3], hi: [0.0; 3], start: 0, count: 0 });
-            nodes.push(Node { lo: [0.0; 3], hi: [0.0; 3], start: 0, count: 0 });
+            nodes.push(Node {
+                lo: [0.0; 3],
+                hi: [0.0; 3],
+                start: 0,
+                count: 0,
+            });
+            nodes.push(Node {
+                lo: [0.0; 3],
+                hi: [0.0; 3],
+                start: 0,
+                count: 0,
+            });
             nodes[ni].start = left as u32;
             nodes[ni].count = 0;
             stack.push((left, s, mid));
@@ -129,7 +144,10 @@ impl Bvh {
                         && t < t_best
                     {
                         t_best = t;
-                        best = Some(Hit { t, triangle: ti as usize });
+                        best = Some(Hit {
+                            t,
+                            triangle: ti as usize,
+                        });
                     }
                 }
             } else if sp + 2 <= stack.len() {
@@ -174,17 +192,29 @@ mod tests {
     #[test]
     fn rays_hit_a_box_and_pass_through_a_ring() {
         let mut m = mesh::cuboid(0.1, 0.1, 0.1);
-        m.append(&mesh::torus(0.05, 0.01, None, 48, 16).transformed(&crate::geometry::Iso3::translation(0.0, 0.0, 1.0)));
+        m.append(
+            &mesh::torus(0.05, 0.01, None, 48, 16)
+                .transformed(&crate::geometry::Iso3::translation(0.0, 0.0, 1.0)),
+        );
         let b = Bvh::new(&m);
         let down = Vec3::new(0.0, 0.0, -1.0);
-        let h = b.cast(&Point::new(0.0, 0.0, 0.5), &down, 0.0, 10.0).unwrap();
+        let h = b
+            .cast(&Point::new(0.0, 0.0, 0.5), &down, 0.0, 10.0)
+            .unwrap();
         assert!((h.t - 0.4).abs() < 1e-9);
         // Through the ring's hole from above: hits the box top at z = 0.1.
-        let h = b.cast(&Point::new(0.0, 0.0, 2.0), &down, 0.0, 10.0).unwrap();
+        let h = b
+            .cast(&Point::new(0.0, 0.0, 2.0), &down, 0.0, 10.0)
+            .unwrap();
         assert!((h.t - 1.9).abs() < 1e-9);
         // On the ring's tube.
-        let h = b.cast(&Point::new(0.05, 0.0, 2.0), &down, 0.0, 10.0).unwrap();
+        let h = b
+            .cast(&Point::new(0.05, 0.0, 2.0), &down, 0.0, 10.0)
+            .unwrap();
         assert!((h.t - 0.99).abs() < 1e-3, "{}", h.t);
-        assert!(b.cast(&Point::new(0.5, 0.5, 2.0), &down, 0.0, 10.0).is_none());
+        assert!(
+            b.cast(&Point::new(0.5, 0.5, 2.0), &down, 0.0, 10.0)
+                .is_none()
+        );
     }
 }

@@ -72,16 +72,21 @@ pub fn render(
     let origin = Point::from(world_from_camera.translation.vector);
     let projector = world_from_camera * Point::from(model.projector_in_camera);
     let mut points = vec![[f32::NAN; 3]; w * h];
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(8);
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(8);
     let rows_per = h.div_ceil(threads);
     std::thread::scope(|s| {
         for (chunk_i, chunk) in points.chunks_mut(rows_per * w).enumerate() {
             s.spawn(move || {
                 for (r, row) in chunk.chunks_mut(w).enumerate() {
                     let v = chunk_i * rows_per + r;
-                    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ ((v as u64 + 1) * 0x9E37_79B9_7F4A_7C15));
+                    let mut rng =
+                        Pcg64Mcg::seed_from_u64(seed ^ ((v as u64 + 1) * 0x9E37_79B9_7F4A_7C15));
                     for (u, out) in row.iter_mut().enumerate() {
-                        let d_cam = Vec3::new((u as Real - k.cx) / k.fx, (v as Real - k.cy) / k.fy, 1.0);
+                        let d_cam =
+                            Vec3::new((u as Real - k.cx) / k.fx, (v as Real - k.cy) / k.fy, 1.0);
                         let d = world_from_camera.rotation * d_cam;
                         let Some((z, n)) = scene.cast(&origin, &d, 1e-4, 20.0) else {
                             continue;
@@ -94,7 +99,8 @@ pub fn render(
                             continue;
                         }
                         if inc > model.grazing_start_rad && model.noisy {
-                            let f = (inc - model.grazing_start_rad) / (model.grazing_end_rad - model.grazing_start_rad);
+                            let f = (inc - model.grazing_start_rad)
+                                / (model.grazing_end_rad - model.grazing_start_rad);
                             if rng.random::<Real>() < f {
                                 continue;
                             }
@@ -107,7 +113,9 @@ pub fn render(
                         let mut zq = z;
                         if model.noisy {
                             let sigma = kinect_sigma_m(z);
-                            let noise = Normal::new(0.0, sigma).map(|nd| nd.sample(&mut rng)).unwrap_or(0.0);
+                            let noise = Normal::new(0.0, sigma)
+                                .map(|nd| nd.sample(&mut rng))
+                                .unwrap_or(0.0);
                             zq = quantise(z + noise);
                         }
                         if !(model.min_range_m..=model.max_range_m).contains(&zq) {
@@ -120,7 +128,12 @@ pub fn render(
             });
         }
     });
-    PointCloud { points, width: w, height: h, intrinsics: Some(k) }
+    PointCloud {
+        points,
+        width: w,
+        height: h,
+        intrinsics: Some(k),
+    }
 }
 
 #[cfg(test)]
@@ -138,6 +151,10 @@ mod tests {
             (v[v.len() - 1] - v[1]) / (v.len() - 2) as Real
         };
         assert!((levels(1.0) - 0.00307).abs() < 0.0002, "{}", levels(1.0));
-        assert!((levels(2.0) - 4.0 * 0.00307).abs() < 0.001, "{}", levels(2.0));
+        assert!(
+            (levels(2.0) - 4.0 * 0.00307).abs() < 0.001,
+            "{}",
+            levels(2.0)
+        );
     }
 }

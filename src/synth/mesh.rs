@@ -16,8 +16,12 @@ impl TriMesh {
     pub fn append(&mut self, other: &TriMesh) {
         let off = self.vertices.len() as u32;
         self.vertices.extend_from_slice(&other.vertices);
-        self.triangles
-            .extend(other.triangles.iter().map(|t| [t[0] + off, t[1] + off, t[2] + off]));
+        self.triangles.extend(
+            other
+                .triangles
+                .iter()
+                .map(|t| [t[0] + off, t[1] + off, t[2] + off]),
+        );
     }
 
     /// The mesh moved by `pose`.
@@ -33,13 +37,21 @@ impl TriMesh {
         self.vertices.iter().map(|p| p.z).fold(Real::MAX, Real::min)
     }
 
-    fn quad_grid(&mut self, nu: usize, nv: usize, wrap_u: bool, wrap_v: bool, f: impl Fn(Real, Real) -> Point) {
+    fn quad_grid(
+        &mut self,
+        nu: usize,
+        nv: usize,
+        wrap_u: bool,
+        wrap_v: bool,
+        f: impl Fn(Real, Real) -> Point,
+    ) {
         let base = self.vertices.len() as u32;
         let cu = if wrap_u { nu } else { nu + 1 };
         let cv = if wrap_v { nv } else { nv + 1 };
         for i in 0..cu {
             for j in 0..cv {
-                self.vertices.push(f(i as Real / nu as Real, j as Real / nv as Real));
+                self.vertices
+                    .push(f(i as Real / nu as Real, j as Real / nv as Real));
             }
         }
         let id = |i: usize, j: usize| base + ((i % cu) * cv + (j % cv)) as u32;
@@ -55,7 +67,13 @@ impl TriMesh {
 
 /// A torus (or an arc of one) with axis z, major radius `big_r`, tube radius `small_r`.
 /// `arc` = (start, end) angles in radians around z; a full ring when `None`. Arcs get end caps.
-pub fn torus(big_r: Real, small_r: Real, arc: Option<(Real, Real)>, nu: usize, nv: usize) -> TriMesh {
+pub fn torus(
+    big_r: Real,
+    small_r: Real,
+    arc: Option<(Real, Real)>,
+    nu: usize,
+    nv: usize,
+) -> TriMesh {
     let mut m = TriMesh::default();
     let (a0, a1, wrap) = match arc {
         Some((a, b)) => (a, b, false),
@@ -65,7 +83,9 @@ pub fn torus(big_r: Real, small_r: Real, arc: Option<(Real, Real)>, nu: usize, n
         let rr = big_r + small_r * th.cos();
         Point::new(rr * phi.cos(), rr * phi.sin(), small_r * th.sin())
     };
-    m.quad_grid(nu, nv, wrap, true, |s, t| at(a0 + (a1 - a0) * s, std::f64::consts::TAU * t));
+    m.quad_grid(nu, nv, wrap, true, |s, t| {
+        at(a0 + (a1 - a0) * s, std::f64::consts::TAU * t)
+    });
     if !wrap {
         for phi in [a0, a1] {
             let c = Point::new(big_r * phi.cos(), big_r * phi.sin(), 0.0);
@@ -134,10 +154,23 @@ pub fn cuboid(sx: Real, sy: Real, sz: Real) -> TriMesh {
         Point::new(-x, y, sz),
     ];
     let t = [
-        [0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-        [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7],
+        [0, 2, 1],
+        [0, 3, 2],
+        [4, 5, 6],
+        [4, 6, 7],
+        [0, 1, 5],
+        [0, 5, 4],
+        [1, 2, 6],
+        [1, 6, 5],
+        [2, 3, 7],
+        [2, 7, 6],
+        [3, 0, 4],
+        [3, 4, 7],
     ];
-    TriMesh { vertices: v.to_vec(), triangles: t.to_vec() }
+    TriMesh {
+        vertices: v.to_vec(),
+        triangles: t.to_vec(),
+    }
 }
 
 /// A UV sphere of radius r centred at (0, 0, r).
@@ -146,7 +179,11 @@ pub fn sphere(r: Real, n: usize) -> TriMesh {
     m.quad_grid(2 * n, n, true, false, |s, t| {
         let a = std::f64::consts::TAU * s;
         let b = std::f64::consts::PI * (t - 0.5);
-        Point::new(r * b.cos() * a.cos(), r * b.cos() * a.sin(), r + r * b.sin())
+        Point::new(
+            r * b.cos() * a.cos(),
+            r * b.cos() * a.sin(),
+            r + r * b.sin(),
+        )
     });
     m
 }
@@ -154,7 +191,11 @@ pub fn sphere(r: Real, n: usize) -> TriMesh {
 /// Outward unit normal of triangle `t` (by vertex order).
 pub fn triangle_normal(m: &TriMesh, t: usize) -> Vec3 {
     let [a, b, c] = m.triangles[t];
-    let (a, b, c) = (m.vertices[a as usize], m.vertices[b as usize], m.vertices[c as usize]);
+    let (a, b, c) = (
+        m.vertices[a as usize],
+        m.vertices[b as usize],
+        m.vertices[c as usize],
+    );
     let n = (b - a).cross(&(c - a));
     let l = n.norm();
     if l > 0.0 { n / l } else { Vec3::z() }
@@ -165,9 +206,14 @@ pub fn triangle_normal(m: &TriMesh, t: usize) -> Vec3 {
 /// # Errors
 /// Any PLY parse error, as text.
 pub fn from_ply(bytes: &[u8]) -> Result<TriMesh, String> {
-    let d = crate::perception::io::ply::parse_ply(bytes, 10_000_000, true).map_err(|e| e.to_string())?;
+    let d = crate::perception::io::ply::parse_ply(bytes, 10_000_000, true)
+        .map_err(|e| e.to_string())?;
     Ok(TriMesh {
-        vertices: d.vertices.iter().map(|v| Point::new(v[0], v[1], v[2])).collect(),
+        vertices: d
+            .vertices
+            .iter()
+            .map(|v| Point::new(v[0], v[1], v[2]))
+            .collect(),
         triangles: d.triangles,
     })
 }

@@ -29,7 +29,8 @@ use crate::synth::mesh::{self, TriMesh, triangle_normal};
 
 /// The embedded real scanned meshes (YCB, CC BY 4.0; see `data/meshes/NOTICE.md`).
 pub const YCB_MUG_PLY: &[u8] = include_bytes!("../../data/meshes/ycb_025_mug_google16k.ply");
-pub const YCB_PITCHER_PLY: &[u8] = include_bytes!("../../data/meshes/ycb_019_pitcher_base_google16k.ply");
+pub const YCB_PITCHER_PLY: &[u8] =
+    include_bytes!("../../data/meshes/ycb_019_pitcher_base_google16k.ply");
 
 /// Object kinds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -82,7 +83,15 @@ pub struct Scene {
 
 fn pose7(p: &Iso3) -> [Real; 7] {
     let q = p.rotation.quaternion();
-    [p.translation.x, p.translation.y, p.translation.z, q.i, q.j, q.k, q.w]
+    [
+        p.translation.x,
+        p.translation.y,
+        p.translation.z,
+        q.i,
+        q.j,
+        q.k,
+        q.w,
+    ]
 }
 
 impl Scene {
@@ -136,8 +145,9 @@ impl RayTarget for SceneTarget {
 
 /// Rotation taking the z axis to `a`.
 fn rot_z_to(a: &Vec3) -> nalgebra::UnitQuaternion<Real> {
-    nalgebra::UnitQuaternion::rotation_between(&Vec3::z(), a)
-        .unwrap_or_else(|| nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::PI))
+    nalgebra::UnitQuaternion::rotation_between(&Vec3::z(), a).unwrap_or_else(|| {
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::PI)
+    })
 }
 
 /// A random unit vector within `max_angle` of `dir`, uniform in solid angle.
@@ -171,8 +181,16 @@ pub fn derive_handle_hole(m: &TriMesh) -> Option<(Point, Vec3, Real)> {
     let region = |yaw: Real, cell: Real| -> Option<(usize, Point, Real, Vec3)> {
         let axis = Vec3::new(yaw.cos(), yaw.sin(), 0.0);
         let across = Vec3::z().cross(&axis);
-        through_region(&bvh, &(centre - across * half), &across, &axis, 2.0 * half, zmax - zmin + 0.01, cell)
-            .map(|(n, c, w)| (n, c, w, axis))
+        through_region(
+            &bvh,
+            &(centre - across * half),
+            &across,
+            &axis,
+            2.0 * half,
+            zmax - zmin + 0.01,
+            cell,
+        )
+        .map(|(n, c, w)| (n, c, w, axis))
     };
     let mut best: Option<(usize, Real)> = None;
     for k in 0..18 {
@@ -211,7 +229,9 @@ fn through_region(
 ) -> Option<(usize, Point, Real)> {
     let nr = (width / cell) as usize;
     let nz = (height / cell) as usize;
-    let at = |i: usize, j: usize| origin + across * ((i as Real + 0.25) * cell) + Vec3::z() * ((j as Real + 0.25) * cell);
+    let at = |i: usize, j: usize| {
+        origin + across * ((i as Real + 0.25) * cell) + Vec3::z() * ((j as Real + 0.25) * cell)
+    };
     let mut miss = vec![false; nr * nz];
     for j in 0..nz {
         for i in 0..nr {
@@ -299,10 +319,13 @@ fn through_region(
 }
 
 /// Ground truth of the two scanned meshes, derived once per process.
-fn ycb_truth(kind: ObjectKind) -> Option<(TriMesh, Option<(Point, Vec3, Real)>)> {
+/// A scanned mesh and the hole derived from it: (centre, axis, width).
+type MeshTruth = Option<(TriMesh, Option<(Point, Vec3, Real)>)>;
+
+fn ycb_truth(kind: ObjectKind) -> MeshTruth {
     use std::sync::OnceLock;
-    static MUG: OnceLock<Option<(TriMesh, Option<(Point, Vec3, Real)>)>> = OnceLock::new();
-    static PITCHER: OnceLock<Option<(TriMesh, Option<(Point, Vec3, Real)>)>> = OnceLock::new();
+    static MUG: OnceLock<MeshTruth> = OnceLock::new();
+    static PITCHER: OnceLock<MeshTruth> = OnceLock::new();
     let (cell, bytes) = match kind {
         ObjectKind::YcbMug => (&MUG, YCB_MUG_PLY),
         _ => (&PITCHER, YCB_PITCHER_PLY),
@@ -330,7 +353,10 @@ fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real) {
     let poly: Vec<[Real; 2]> = (0..=256)
         .map(|k| {
             let a = -theta_w + 2.0 * theta_w * k as Real / 256.0;
-            [handle_c.x + inner_r * a.cos(), handle_c.z + inner_r * a.sin()]
+            [
+                handle_c.x + inner_r * a.cos(),
+                handle_c.z + inner_r * a.sin(),
+            ]
         })
         .collect();
     let (p, r) = pole_of_inaccessibility(&poly).unwrap_or(([handle_c.x, handle_c.z], 0.0));
@@ -340,18 +366,38 @@ fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real) {
 /// A pose for a mug-like object: half of the time upright with a random yaw, otherwise tipped
 /// so that its handle axis (`local_axis`) points within 55 degrees of the camera, with a random
 /// roll about that axis. Either way its lowest point rests on the table at (x, y).
-fn mug_pose(rng: &mut Pcg64Mcg, m: &TriMesh, local_axis: &Vec3, at: [Real; 3], cam: &Point) -> Iso3 {
+fn mug_pose(
+    rng: &mut Pcg64Mcg,
+    m: &TriMesh,
+    local_axis: &Vec3,
+    at: [Real; 3],
+    cam: &Point,
+) -> Iso3 {
     let rot = if rng.random_bool(0.5) {
-        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU))
+        nalgebra::UnitQuaternion::from_axis_angle(
+            &Vec3::z_axis(),
+            rng.random_range(0.0..std::f64::consts::TAU),
+        )
     } else {
         let to_cam = (cam - Point::new(at[0], at[1], at[2])).normalize();
         let a = cone_sample(rng, &to_cam, 55f64.to_radians());
-        let r1 = nalgebra::UnitQuaternion::rotation_between(local_axis, &a).unwrap_or_else(nalgebra::UnitQuaternion::identity);
-        let roll = nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(a), rng.random_range(0.0..std::f64::consts::TAU));
+        let r1 = nalgebra::UnitQuaternion::rotation_between(local_axis, &a)
+            .unwrap_or_else(nalgebra::UnitQuaternion::identity);
+        let roll = nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(a),
+            rng.random_range(0.0..std::f64::consts::TAU),
+        );
         roll * r1
     };
-    let z0 = m.vertices.iter().map(|p| (rot * p).z).fold(Real::MAX, Real::min);
-    Iso3::from_parts(nalgebra::Translation3::new(at[0], at[1], at[2] - z0 + 0.0005), rot)
+    let z0 = m
+        .vertices
+        .iter()
+        .map(|p| (rot * p).z)
+        .fold(Real::MAX, Real::min);
+    Iso3::from_parts(
+        nalgebra::Translation3::new(at[0], at[1], at[2] - z0 + 0.0005),
+        rot,
+    )
 }
 
 /// Generates scene `seed`.
@@ -366,11 +412,18 @@ pub fn generate(seed: u64) -> Scene {
     );
     let pitch: Real = rng.random_range(38.0f64..52.0).to_radians();
     let yaw: Real = rng.random_range(-8.0f64..8.0).to_radians();
-    let fwd = Vec3::new(pitch.cos() * yaw.cos(), pitch.cos() * yaw.sin(), -pitch.sin());
+    let fwd = Vec3::new(
+        pitch.cos() * yaw.cos(),
+        pitch.cos() * yaw.sin(),
+        -pitch.sin(),
+    );
     let right = Vec3::new(yaw.sin(), -yaw.cos(), 0.0);
     let down = fwd.cross(&right);
     let rot = nalgebra::Rotation3::from_basis_unchecked(&[right, down, fwd]);
-    let camera = Iso3::from_parts(nalgebra::Translation3::from(pos), nalgebra::UnitQuaternion::from_rotation_matrix(&rot));
+    let camera = Iso3::from_parts(
+        nalgebra::Translation3::from(pos),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    );
     let cam_p = Point::from(pos);
 
     let mut mesh = TriMesh::default();
@@ -387,7 +440,11 @@ pub fn generate(seed: u64) -> Scene {
         let t = m.transformed(pose);
         let n = t.vertices.len() as Real;
         let c = Point::from(t.vertices.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / n);
-        let r = t.vertices.iter().map(|p| (p - c).norm()).fold(0.0, Real::max);
+        let r = t
+            .vertices
+            .iter()
+            .map(|p| (p - c).norm())
+            .fold(0.0, Real::max);
         (t, c, r)
     };
     let target_center = Point::new(tx, ty, table_z);
@@ -426,7 +483,10 @@ pub fn generate(seed: u64) -> Scene {
             let handle = mug_handle(big_r, rh_tube);
             let to_mug = Iso3::from_parts(
                 nalgebra::Translation3::from(handle_c.coords),
-                nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
+                nalgebra::UnitQuaternion::from_axis_angle(
+                    &Vec3::x_axis(),
+                    std::f64::consts::FRAC_PI_2,
+                ),
             );
             m.append(&handle.transformed(&to_mug));
             let pose = mug_pose(&mut rng, &m, &Vec3::y(), [tx, ty, table_z], &cam_p);
@@ -442,8 +502,17 @@ pub fn generate(seed: u64) -> Scene {
                 base_from_object: pose7(&pose),
                 bound_center_base: [c.x, c.y, c.z],
                 bound_radius_m: r,
-                holes: vec![GtHole { center_base: [cb.x, cb.y, cb.z], axis_base: [ab.x, ab.y, ab.z], width_m: width }],
-                cavity: Some(([bottom.x, bottom.y, bottom.z], [up.x, up.y, up.z], rb, height)),
+                holes: vec![GtHole {
+                    center_base: [cb.x, cb.y, cb.z],
+                    axis_base: [ab.x, ab.y, ab.z],
+                    width_m: width,
+                }],
+                cavity: Some((
+                    [bottom.x, bottom.y, bottom.z],
+                    [up.x, up.y, up.z],
+                    rb,
+                    height,
+                )),
             });
         }
         ObjectKind::YcbMug | ObjectKind::YcbPitcher => {
@@ -456,7 +525,11 @@ pub fn generate(seed: u64) -> Scene {
                 .map(|(centre, axis, width)| {
                     let cb = pose * centre;
                     let ab = pose.rotation * axis;
-                    vec![GtHole { center_base: [cb.x, cb.y, cb.z], axis_base: [ab.x, ab.y, ab.z], width_m: width }]
+                    vec![GtHole {
+                        center_base: [cb.x, cb.y, cb.z],
+                        axis_base: [ab.x, ab.y, ab.z],
+                        width_m: width,
+                    }]
                 })
                 .unwrap_or_default();
             objects.push(GtObject {
@@ -482,7 +555,14 @@ pub fn generate(seed: u64) -> Scene {
             _ => ObjectKind::Cup,
         };
         let (m, cavity_rh) = match ck {
-            ObjectKind::Box => (mesh::cuboid(rng.random_range(0.04..0.12), rng.random_range(0.04..0.12), rng.random_range(0.03..0.15)), None),
+            ObjectKind::Box => (
+                mesh::cuboid(
+                    rng.random_range(0.04..0.12),
+                    rng.random_range(0.04..0.12),
+                    rng.random_range(0.03..0.15),
+                ),
+                None,
+            ),
             ObjectKind::Can => {
                 let r = rng.random_range(0.025..0.045);
                 (mesh::cylinder(r, rng.random_range(0.06..0.15), 64), None)
@@ -495,19 +575,31 @@ pub fn generate(seed: u64) -> Scene {
             }
         };
         let pose = Iso3::from_parts(
-            nalgebra::Translation3::new(rng.random_range(0.5..1.0), rng.random_range(-0.4..0.4), table_z),
-            nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU)),
+            nalgebra::Translation3::new(
+                rng.random_range(0.5..1.0),
+                rng.random_range(-0.4..0.4),
+                table_z,
+            ),
+            nalgebra::UnitQuaternion::from_axis_angle(
+                &Vec3::z_axis(),
+                rng.random_range(0.0..std::f64::consts::TAU),
+            ),
         );
         let (t, c, r) = place(&m, &pose);
         let clash = objects.iter().any(|o| {
-            let oc = Point::new(o.bound_center_base[0], o.bound_center_base[1], o.bound_center_base[2]);
+            let oc = Point::new(
+                o.bound_center_base[0],
+                o.bound_center_base[1],
+                o.bound_center_base[2],
+            );
             let gap = ((c.x - oc.x).powi(2) + (c.y - oc.y).powi(2)).sqrt();
             if gap < r + o.bound_radius_m + 0.02 {
                 return true;
             }
             // Angular separation seen from the camera.
             let a = crate::geometry::angle_between(&(c - cam_p), &(oc - cam_p));
-            let need = (r / (c - cam_p).norm()).asin() + (o.bound_radius_m / (oc - cam_p).norm()).asin();
+            let need =
+                (r / (c - cam_p).norm()).asin() + (o.bound_radius_m / (oc - cam_p).norm()).asin();
             a < need + 0.02
         });
         if clash {
@@ -526,6 +618,95 @@ pub fn generate(seed: u64) -> Scene {
     }
     Scene {
         seed,
+        base_from_camera: pose7(&camera),
+        table_z_m: table_z,
+        table_extent_m: [0.3, 1.6, -0.8, 0.8],
+        objects,
+        mesh,
+    }
+}
+
+/// The built-in scene of `holeplan demo`: the default camera pose exactly (camera at
+/// (0.043, 0, 0.557) looking forward and 45 degrees down), a 7 cm ring standing on the table
+/// and facing the camera, an upright mug with its handle to the side, facing the camera, and a box.
+pub fn demo_scene() -> Scene {
+    let table_z = -0.15;
+    let camera = crate::geometry::default_base_from_camera();
+    let cam_p = Point::from(camera.translation.vector);
+    let mut mesh = TriMesh::default();
+    let mut objects = Vec::new();
+    // Ring: R = 3.5 cm, tube 7 mm, axis towards the camera tilted 20 degrees sideways.
+    let (big_r, small_r) = (0.035, 0.007);
+    let at = Point::new(0.70, 0.12, table_z);
+    let to_cam = (cam_p - at).normalize();
+    let axis = (nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 20f64.to_radians())
+        * to_cam)
+        .normalize();
+    let lift = big_r * (1.0 - axis.z * axis.z).max(0.0).sqrt() + small_r + 0.001;
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(at.x, at.y, table_z + lift),
+        rot_z_to(&axis),
+    );
+    let ring = mesh::torus(big_r, small_r, None, 96, 28).transformed(&pose);
+    mesh.append(&ring);
+    objects.push(GtObject {
+        kind: ObjectKind::Ring,
+        base_from_object: pose7(&pose),
+        bound_center_base: [at.x, at.y, table_z + lift],
+        bound_radius_m: big_r + small_r,
+        holes: vec![GtHole {
+            center_base: [at.x, at.y, table_z + lift],
+            axis_base: [axis.x, axis.y, axis.z],
+            width_m: 2.0 * (big_r - small_r),
+        }],
+        cavity: None,
+    });
+    // Mug: body 4 cm radius, 10 cm tall, handle (R 3 cm, tube 5 mm) to the right, its hole facing the camera.
+    let (rb, height, tube, hr) = (0.04, 0.10, 0.005, 0.03);
+    let handle_c = Point::new(rb + 0.001, 0.0, 0.05);
+    let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
+    let to_mug = Iso3::from_parts(
+        nalgebra::Translation3::from(handle_c.coords),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
+    );
+    m.append(&mug_handle(hr, tube).transformed(&to_mug));
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(0.72, -0.10, table_z),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), -75f64.to_radians()),
+    );
+    mesh.append(&m.transformed(&pose));
+    let (centre, width) = mug_hole(rb, handle_c, hr - tube);
+    let cb = pose * centre;
+    let ab = pose.rotation * Vec3::y();
+    let bottom = pose * Point::origin();
+    objects.push(GtObject {
+        kind: ObjectKind::Mug,
+        base_from_object: pose7(&pose),
+        bound_center_base: [0.72, -0.10, table_z + 0.05],
+        bound_radius_m: 0.09,
+        holes: vec![GtHole {
+            center_base: [cb.x, cb.y, cb.z],
+            axis_base: [ab.x, ab.y, ab.z],
+            width_m: width,
+        }],
+        cavity: Some(([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], rb, height)),
+    });
+    // A box behind, between them.
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(0.95, 0.0, table_z),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 0.3),
+    );
+    mesh.append(&mesh::cuboid(0.10, 0.07, 0.12).transformed(&pose));
+    objects.push(GtObject {
+        kind: ObjectKind::Box,
+        base_from_object: pose7(&pose),
+        bound_center_base: [0.95, 0.0, table_z + 0.06],
+        bound_radius_m: 0.09,
+        holes: vec![],
+        cavity: None,
+    });
+    Scene {
+        seed: 0,
         base_from_camera: pose7(&camera),
         table_z_m: table_z,
         table_extent_m: [0.3, 1.6, -0.8, 0.8],
@@ -564,85 +745,5 @@ mod tests {
         assert_eq!(a.base_from_camera, b.base_from_camera);
         assert_eq!(a.mesh.vertices.len(), b.mesh.vertices.len());
         assert!(!a.objects.is_empty() && !a.objects[0].holes.is_empty());
-    }
-}
-
-/// The built-in scene of `holeplan demo`: the default camera pose exactly (camera at
-/// (0.043, 0, 0.557) looking forward and 45 degrees down), a 7 cm ring standing on the table
-/// and facing the camera, an upright mug with its handle to the side, facing the camera, and a box.
-pub fn demo_scene() -> Scene {
-    let table_z = -0.15;
-    let camera = crate::geometry::default_base_from_camera();
-    let cam_p = Point::from(camera.translation.vector);
-    let mut mesh = TriMesh::default();
-    let mut objects = Vec::new();
-    // Ring: R = 3.5 cm, tube 7 mm, axis towards the camera tilted 20 degrees sideways.
-    let (big_r, small_r) = (0.035, 0.007);
-    let at = Point::new(0.70, 0.12, table_z);
-    let to_cam = (cam_p - at).normalize();
-    let axis = (nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 20f64.to_radians()) * to_cam).normalize();
-    let lift = big_r * (1.0 - axis.z * axis.z).max(0.0).sqrt() + small_r + 0.001;
-    let pose = Iso3::from_parts(nalgebra::Translation3::new(at.x, at.y, table_z + lift), rot_z_to(&axis));
-    let ring = mesh::torus(big_r, small_r, None, 96, 28).transformed(&pose);
-    mesh.append(&ring);
-    objects.push(GtObject {
-        kind: ObjectKind::Ring,
-        base_from_object: pose7(&pose),
-        bound_center_base: [at.x, at.y, table_z + lift],
-        bound_radius_m: big_r + small_r,
-        holes: vec![GtHole {
-            center_base: [at.x, at.y, table_z + lift],
-            axis_base: [axis.x, axis.y, axis.z],
-            width_m: 2.0 * (big_r - small_r),
-        }],
-        cavity: None,
-    });
-    // Mug: body 4 cm radius, 10 cm tall, handle (R 3 cm, tube 5 mm) to the right, its hole facing the camera.
-    let (rb, height, tube, hr) = (0.04, 0.10, 0.005, 0.03);
-    let handle_c = Point::new(rb + 0.001, 0.0, 0.05);
-    let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
-    let to_mug = Iso3::from_parts(
-        nalgebra::Translation3::from(handle_c.coords),
-        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
-    );
-    m.append(&mug_handle(hr, tube).transformed(&to_mug));
-    let pose = Iso3::from_parts(
-        nalgebra::Translation3::new(0.72, -0.10, table_z),
-        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), -75f64.to_radians()),
-    );
-    mesh.append(&m.transformed(&pose));
-    let (centre, width) = mug_hole(rb, handle_c, hr - tube);
-    let cb = pose * centre;
-    let ab = pose.rotation * Vec3::y();
-    let bottom = pose * Point::origin();
-    objects.push(GtObject {
-        kind: ObjectKind::Mug,
-        base_from_object: pose7(&pose),
-        bound_center_base: [0.72, -0.10, table_z + 0.05],
-        bound_radius_m: 0.09,
-        holes: vec![GtHole { center_base: [cb.x, cb.y, cb.z], axis_base: [ab.x, ab.y, ab.z], width_m: width }],
-        cavity: Some(([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], rb, height)),
-    });
-    // A box behind, between them.
-    let pose = Iso3::from_parts(
-        nalgebra::Translation3::new(0.95, 0.0, table_z),
-        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 0.3),
-    );
-    mesh.append(&mesh::cuboid(0.10, 0.07, 0.12).transformed(&pose));
-    objects.push(GtObject {
-        kind: ObjectKind::Box,
-        base_from_object: pose7(&pose),
-        bound_center_base: [0.95, 0.0, table_z + 0.06],
-        bound_radius_m: 0.09,
-        holes: vec![],
-        cavity: None,
-    });
-    Scene {
-        seed: 0,
-        base_from_camera: pose7(&camera),
-        table_z_m: table_z,
-        table_extent_m: [0.3, 1.6, -0.8, 0.8],
-        objects,
-        mesh,
     }
 }

@@ -124,7 +124,10 @@ mod tests {
         assert_eq!((c.width, c.height), (3, 2));
         assert!(c.points[1][2].is_nan());
         let p = c.points[2];
-        assert!((p[2] - 2.0).abs() < 1e-6 && (p[0] - 0.02).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[2] - 2.0).abs() < 1e-6 && (p[0] - 0.02).abs() < 1e-6,
+            "{p:?}"
+        );
         assert!(parse_depth_png(b"not a png", k, 100).is_err());
         assert!(parse_depth_png(&png, k, 5).is_err());
         let bad = Intrinsics { fx: 0.0, ..k };

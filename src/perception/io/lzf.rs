@@ -89,7 +89,10 @@ mod tests {
     #[test]
     fn literal_roundtrip() {
         let data: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
-        assert_eq!(decompress(&encode_literals(&data), data.len()).unwrap(), data);
+        assert_eq!(
+            decompress(&encode_literals(&data), data.len()).unwrap(),
+            data
+        );
     }
 
     #[test]

@@ -490,7 +490,12 @@ mod tests {
         );
         // Compressed block whose sizes disagree with the header.
         let mut comp = write_pcd(&sample(), PcdEncoding::BinaryCompressed);
-        let at = comp.len() - (comp.len() - String::from_utf8_lossy(&comp).find("DATA binary_compressed\n").unwrap() - 23);
+        let at = comp.len()
+            - (comp.len()
+                - String::from_utf8_lossy(&comp)
+                    .find("DATA binary_compressed\n")
+                    .unwrap()
+                - 23);
         comp[at + 4] ^= 0x10;
         assert!(parse_pcd(&comp, 100).is_err());
     }

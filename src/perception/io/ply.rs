@@ -139,8 +139,7 @@ pub fn parse_ply(bytes: &[u8], max_points: usize, want_faces: bool) -> Result<Pl
         body_start += 1;
     }
     body_start = (body_start + 1).min(bytes.len());
-    let header =
-        std::str::from_utf8(&bytes[..hdr_end]).map_err(|_| err("header is not text"))?;
+    let header = std::str::from_utf8(&bytes[..hdr_end]).map_err(|_| err("header is not text"))?;
     let mut format = None;
     let mut elements: Vec<Element> = Vec::new();
     for line in header.lines().skip(1) {
@@ -214,7 +213,8 @@ pub fn parse_ply(bytes: &[u8], max_points: usize, want_faces: bool) -> Result<Pl
     ];
     let body = &bytes[body_start..];
     let text = if format == Format::Ascii {
-        std::str::from_utf8(body).map_err(|_| CloudError::BadValue("ascii body is not text".into()))?
+        std::str::from_utf8(body)
+            .map_err(|_| CloudError::BadValue("ascii body is not text".into()))?
     } else {
         ""
     };
@@ -297,7 +297,9 @@ pub fn parse_ply(bytes: &[u8], max_points: usize, want_faces: bool) -> Result<Pl
     if want_faces {
         let n = out.vertices.len() as u32;
         if out.triangles.iter().flatten().any(|&i| i >= n) {
-            return Err(CloudError::BadValue("face index past the vertex count".into()));
+            return Err(CloudError::BadValue(
+                "face index past the vertex count".into(),
+            ));
         }
     }
     Ok(out)
@@ -366,7 +368,11 @@ mod tests {
         let d = parse_ply(a.as_bytes(), 10, true).unwrap();
         assert_eq!(d.triangles, vec![[0, 1, 2], [0, 2, 3]]);
         assert!(matches!(
-            parse_ply(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n", 10, false),
+            parse_ply(
+                b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n",
+                10,
+                false
+            ),
             Err(CloudError::MissingField("y"))
         ));
         assert!(parse_ply(b"plx", 10, false).is_err());
