@@ -67,6 +67,7 @@ pub fn bench_cloud(
         total.push(t.elapsed().as_secs_f64() * 1e3);
         let tm = &d.timings_ms;
         for (k, v) in [
+            ("validate", tm.validate_ms),
             ("organize", tm.organize_ms),
             ("plane", tm.plane_ms),
             ("clusters", tm.clusters_ms),

@@ -128,6 +128,16 @@ impl PointCloud {
     /// # Errors
     /// [`CloudError`] naming the violated rule.
     pub fn validate(&self, max_points: usize) -> Result<usize, CloudError> {
+        self.validate_shape(max_points)?;
+        self.validate_values()
+    }
+
+    /// The cheap part of [`PointCloud::validate`]: sizes, limit and intrinsics, no pass over
+    /// the points.
+    ///
+    /// # Errors
+    /// [`CloudError`] naming the violated rule.
+    pub fn validate_shape(&self, max_points: usize) -> Result<(), CloudError> {
         if self.points.is_empty() {
             return Err(CloudError::Empty);
         }
@@ -147,13 +157,29 @@ impl PointCloud {
         if let Some(k) = &self.intrinsics {
             k.validate()?;
         }
-        // NaN marks a missing point; an infinite coordinate is an error. One branch-light pass.
+        Ok(())
+    }
+
+    /// The per-point part of [`PointCloud::validate`]: no infinite coordinate and at least one
+    /// finite point. Returns the number of finite points.
+    ///
+    /// # Errors
+    /// [`CloudError::InfiniteValue`] or [`CloudError::AllNan`].
+    pub fn validate_values(&self) -> Result<usize, CloudError> {
+        // NaN marks a missing point; an infinite coordinate is an error. One pass on the bit
+        // patterns (exponent all ones: NaN or infinity; mantissa zero too: infinity), which the
+        // compiler vectorizes.
+        const EXP: u32 = 0x7F80_0000;
         let mut finite = 0usize;
-        let mut any_infinite = false;
+        let mut infinite = 0u32;
         for p in &self.points {
-            finite += is_finite(p) as usize;
-            any_infinite |= p[0].is_infinite() | p[1].is_infinite() | p[2].is_infinite();
+            let a = p[0].to_bits() & 0x7FFF_FFFF;
+            let b = p[1].to_bits() & 0x7FFF_FFFF;
+            let c = p[2].to_bits() & 0x7FFF_FFFF;
+            finite += (a.max(b).max(c) < EXP) as usize;
+            infinite |= ((a == EXP) | (b == EXP) | (c == EXP)) as u32;
         }
+        let any_infinite = infinite != 0;
         if any_infinite
             && let Some(i) = self
                 .points
@@ -268,7 +294,7 @@ impl PointCloud {
 fn fit_intrinsics(cloud: &PointCloud) -> Option<Intrinsics> {
     let (mut su, mut sa, mut saa, mut sau, mut nu) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut sv, mut sb, mut sbb, mut sbv) = (0.0, 0.0, 0.0, 0.0);
-    let step = (cloud.points.len() / 20_000).max(1);
+    let step = (cloud.points.len() / 5_000).max(1);
     for i in (0..cloud.points.len()).step_by(step) {
         let p = &cloud.points[i];
         if !is_finite(p) || p[2] <= 0.0 {

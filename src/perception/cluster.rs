@@ -97,6 +97,24 @@ pub fn clusters_and_labels(
     plane: &Plane,
     opts: &ClusterOptions,
 ) -> (Vec<Cluster>, Vec<u32>) {
+    let (c, l, _) = clusters_labels_counts(cloud, plane, opts);
+    (c, l)
+}
+
+/// What the candidate pass saw of the cloud's values, so that no separate pass is needed to
+/// validate them: the number of finite points and whether any coordinate was infinite.
+#[derive(Debug, Clone, Copy)]
+pub struct ValueCounts {
+    pub finite: usize,
+    pub any_infinite: bool,
+}
+
+/// [`clusters_and_labels`], and the value counts of the same pass.
+pub fn clusters_labels_counts(
+    cloud: &PointCloud,
+    plane: &Plane,
+    opts: &ClusterOptions,
+) -> (Vec<Cluster>, Vec<u32>, ValueCounts) {
     let (w, h) = (cloud.width, cloud.height);
     let n = cloud.points.len();
     // One pass: candidate pixels get compact ids (the union-find runs over them only).
@@ -109,7 +127,14 @@ pub fn clusters_and_labels(
     let (lo, hi) = (opts.min_height_m as f32, opts.max_height_m as f32);
     let mut id = vec![u32::MAX; n];
     let mut pixels: Vec<u32> = Vec::new();
+    const EXP: u32 = 0x7F80_0000;
+    let (mut finite, mut infinite) = (0usize, 0u32);
     for (i, p) in cloud.points.iter().enumerate() {
+        let a = p[0].to_bits() & 0x7FFF_FFFF;
+        let b = p[1].to_bits() & 0x7FFF_FFFF;
+        let c = p[2].to_bits() & 0x7FFF_FFFF;
+        finite += (a.max(b).max(c) < EXP) as usize;
+        infinite |= ((a == EXP) | (b == EXP) | (c == EXP)) as u32;
         let ht = nx * p[0] + ny * p[1] + nz * p[2] + d;
         // NaN compares false, so missing points never pass.
         if ht >= lo && ht <= hi {
@@ -203,7 +228,8 @@ pub fn clusters_and_labels(
             id[p as usize] = k as u32;
         }
     }
-    (out, id)
+    let counts = ValueCounts { finite, any_infinite: infinite != 0 };
+    (out, id, counts)
 }
 
 #[cfg(test)]

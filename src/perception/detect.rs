@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use crate::geometry::{Iso3, Point, Real};
 use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
-use crate::perception::cluster::{Cluster, ClusterOptions, clusters_and_labels};
+use crate::perception::cluster::{Cluster, ClusterOptions, clusters_labels_counts};
 use crate::perception::error::DetectError;
 use crate::perception::gaps::{GapOptions, group_and_bridge};
 use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
@@ -47,6 +47,8 @@ pub struct Viewpoint {
 /// Per-stage wall time, milliseconds.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Timings {
+    /// Input checks (finite and infinite values, sizes).
+    pub validate_ms: Real,
     pub organize_ms: Real,
     pub plane_ms: Real,
     pub clusters_ms: Real,
@@ -121,10 +123,22 @@ pub fn detect_in_place(
 ) -> Result<Detection, DetectError> {
     validate_options(opts)?;
     let t_all = Instant::now();
-    let finite_points = cloud.validate(opts.max_points.0)?;
+    // Values are checked without a pass of their own where possible: an organized cloud is
+    // checked on the plane's sample first and fully in the cluster pass below; anything
+    // suspicious falls back to the full check for its precise error.
+    cloud.validate_shape(opts.max_points.0)?;
+    if !cloud.is_organized() || !sample_looks_valid(cloud) {
+        cloud.validate_values()?;
+    }
+    let validate_ms = ms(t_all);
     let (points_in, organized_input) = (cloud.points.len(), cloud.is_organized());
     let t = Instant::now();
-    if !(cloud.is_organized() && cloud.intrinsics.is_some()) {
+    if cloud.is_organized() {
+        // An organized grid stays as it is; intrinsics are fitted to it when missing.
+        if cloud.intrinsics.is_none() {
+            cloud.intrinsics = cloud.effective_intrinsics();
+        }
+    } else {
         *cloud = cloud.to_organized(opts.max_points.0)?;
     }
     let grid: &mut PointCloud = cloud;
@@ -142,7 +156,11 @@ pub fn detect_in_place(
     let plane_ms = ms(t);
 
     let t = Instant::now();
-    let (clusters, mut label) = clusters_and_labels(grid, &plane, &opts.cluster);
+    let (clusters, mut label, counts) = clusters_labels_counts(grid, &plane, &opts.cluster);
+    if counts.any_infinite {
+        grid.validate_values()?;
+    }
+    let finite_points = counts.finite;
     let clusters_ms = ms(t);
 
     let t = Instant::now();
@@ -230,6 +248,7 @@ pub fn detect_in_place(
         holes,
         candidates,
         timings_ms: Timings {
+            validate_ms,
             organize_ms,
             plane_ms,
             clusters_ms,
@@ -240,6 +259,21 @@ pub fn detect_in_place(
         loops,
         organized: None,
     })
+}
+
+/// True when the points on a coarse grid (every 8th row and column) hold at least one finite
+/// point and no infinite coordinate.
+fn sample_looks_valid(cloud: &PointCloud) -> bool {
+    let mut finite = false;
+    for row in cloud.points.chunks(cloud.width.max(1)).step_by(8) {
+        for p in row.iter().step_by(8) {
+            if p.iter().any(|v| v.is_infinite()) {
+                return false;
+            }
+            finite |= crate::perception::cloud::is_finite(p);
+        }
+    }
+    finite
 }
 
 fn bad(name: &'static str, message: String) -> DetectError {

@@ -316,7 +316,7 @@ pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> 
         Some(if inside { d } else { -d })
     };
     let signed = |q: [Real; 2]| signed_above(q, Real::MIN).unwrap_or(Real::MIN);
-    let steps = 12usize;
+    let steps = 10usize;
     let (mut cx, mut cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let (mut hx, mut hy) = (0.5 * (x1 - x0), 0.5 * (y1 - y0));
     let mut best = ([cx, cy], signed([cx, cy]));

@@ -275,12 +275,13 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         ));
     }
     let (n0, d0) = (found[best].0.n, found[best].0.d);
-    // Refine on every point of the cloud in one pass (accumulated moments).
-    let thr = opts.threshold_m;
-    let (mut s, mut ss, mut cnt) = (Vec3::zeros(), Matrix3::zeros(), 0usize);
-    let mut area = 0.0;
-    // Every second row and column: the fit is over-determined many times, and the inlier count
-    // and area are scaled back by 4.
+    // Refine on the whole cloud in one pass of accumulated moments, on every second row and
+    // column (the fit is over-determined many times over; the inlier count is scaled by 4).
+    // The test runs in f32, the sums in f64. The area comes from the sample.
+    let thr = opts.threshold_m as f32;
+    let (nx, ny, nz, dd) = (n0.x as f32, n0.y as f32, n0.z as f32, d0 as f32);
+    let mut m = [0.0f64; 9];
+    let mut cnt = 0usize;
     let step = if cloud.is_organized() { 2 } else { 1 };
     let rows: Box<dyn Iterator<Item = &[[f32; 3]]>> = if cloud.is_organized() {
         Box::new(cloud.points.chunks(cloud.width).step_by(step))
@@ -288,25 +289,38 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         Box::new(std::iter::once(cloud.points.as_slice()))
     };
     for p in rows.flat_map(|r| r.iter().step_by(step)) {
-        if !is_finite(p) {
-            continue;
-        }
-        let q = Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real);
-        if (n0.dot(&q) + d0).abs() < thr {
-            s += q;
-            ss += q * q.transpose();
+        let dist = nx * p[0] + ny * p[1] + nz * p[2] + dd;
+        // NaN fails the comparison.
+        if dist.abs() < thr {
+            let (x, y, z) = (p[0] as Real, p[1] as Real, p[2] as Real);
+            m[0] += x;
+            m[1] += y;
+            m[2] += z;
+            m[3] += x * x;
+            m[4] += x * y;
+            m[5] += x * z;
+            m[6] += y * y;
+            m[7] += y * z;
+            m[8] += z * z;
             cnt += 1;
-            let cos = (n0.dot(&q) / q.norm().max(1e-6)).abs().max(0.2);
-            let foot = q.z.max(1e-3) * pitch;
-            area += foot * foot / cos;
         }
     }
-    let scale = (step * step) as Real;
-    let cnt_scaled = (cnt as Real * scale) as usize;
-    area *= scale;
+    let cnt_scaled = cnt * step * step;
+    let area = found[best].1;
     let (n, d) = if cnt >= 3 {
-        let c = s / cnt as Real;
-        let cov = ss / cnt as Real - c * c.transpose();
+        let k = cnt as Real;
+        let c = Vec3::new(m[0] / k, m[1] / k, m[2] / k);
+        let cov = Matrix3::new(
+            m[3] / k - c.x * c.x,
+            m[4] / k - c.x * c.y,
+            m[5] / k - c.x * c.z,
+            m[4] / k - c.x * c.y,
+            m[6] / k - c.y * c.y,
+            m[7] / k - c.y * c.z,
+            m[5] / k - c.x * c.z,
+            m[7] / k - c.y * c.z,
+            m[8] / k - c.z * c.z,
+        );
         let (_, vecs) = sym_eigen_ascending(&cov);
         let n = vecs[0];
         orient(n, -n.dot(&c))
@@ -337,12 +351,15 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let mut sq = 0.0;
     for p in &sample {
         let dist = n.dot(&p.coords) + d;
-        if dist.abs() < thr {
+        if dist.abs() < opts.threshold_m {
             let q = plane_from_camera * p;
             xy.push([q.x, q.y]);
             sq += dist * dist;
         }
     }
+    // The hull needs the extent, not every point: at most about 600 of them.
+    let keep = (xy.len() / 600).max(1);
+    let mut xy: Vec<[Real; 2]> = xy.into_iter().step_by(keep).collect();
     let rms_m = if xy.is_empty() {
         0.0
     } else {

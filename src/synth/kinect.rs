@@ -82,8 +82,9 @@ pub fn render(
             s.spawn(move || {
                 for (r, row) in chunk.chunks_mut(w).enumerate() {
                     let v = chunk_i * rows_per + r;
-                    let mut rng =
-                        Pcg64Mcg::seed_from_u64(seed ^ ((v as u64 + 1) * 0x9E37_79B9_7F4A_7C15));
+                    let mut rng = Pcg64Mcg::seed_from_u64(
+                        seed ^ (v as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                    );
                     for (u, out) in row.iter_mut().enumerate() {
                         let d_cam =
                             Vec3::new((u as Real - k.cx) / k.fx, (v as Real - k.cy) / k.fy, 1.0);

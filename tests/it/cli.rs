@@ -1,0 +1,85 @@
+//! The command line: `detect` prints JSON with the documented top-level keys, `--svg` writes a
+//! picture, and a bad file is a clear error with a non-zero exit.
+
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_holeplan"))
+}
+
+#[test]
+fn detect_prints_the_schema_and_draws_an_svg() {
+    let dir = std::env::temp_dir().join(format!("holeplan-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let svg = dir.join("out.svg");
+    let out = bin()
+        .args([
+            "detect",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_test64.pcd"),
+            "--svg",
+        ])
+        .arg(&svg)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "cloud",
+        "plane",
+        "clusters",
+        "holes",
+        "candidates",
+        "timings_ms",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    let hole = &v["holes"][0];
+    for key in [
+        "id",
+        "cluster_id",
+        "width_m",
+        "area_m2",
+        "edge_count",
+        "score",
+        "camera",
+    ] {
+        assert!(hole.get(key).is_some(), "hole missing {key}");
+    }
+    for key in [
+        "reaching_point_pole",
+        "reaching_point_cuboid",
+        "normal",
+        "cuboid",
+        "contour",
+    ] {
+        assert!(hole["camera"].get(key).is_some(), "geometry missing {key}");
+    }
+    let picture = std::fs::read_to_string(&svg).unwrap();
+    assert!(picture.starts_with("<svg") && picture.contains("hole 0"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_truncated_file_is_a_named_error() {
+    let dir = std::env::temp_dir().join(format!("holeplan-cli-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/data/scans/mosd_learn33.pcd"
+    ))
+    .unwrap();
+    let bad = dir.join("cut.pcd");
+    std::fs::write(&bad, &bytes[..bytes.len() / 2]).unwrap();
+    let out = bin().arg("detect").arg(&bad).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("truncated") || err.contains("Truncated"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

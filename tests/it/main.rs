@@ -1,0 +1,6 @@
+//! Integration tests, built as one binary: one file per scenario.
+
+mod cli;
+mod properties;
+mod scans;
+mod synthetic;

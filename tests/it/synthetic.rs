@@ -1,0 +1,140 @@
+//! Synthetic scenes with ground truth: the false-hole trap inside open mugs, a ring found
+//! accurately, reproducibility.
+
+use holeplan::geometry::{Iso3, Point, Vec3, angle_between, default_base_from_camera};
+use holeplan::synth::kinect::{KinectModel, render};
+use holeplan::synth::mesh;
+use holeplan::synth::scene::{GtObject, ObjectKind, Scene, demo_scene, generate};
+use holeplan::{DetectOptions, Viewpoint, detect};
+
+fn scene_of(objects: Vec<(mesh::TriMesh, Iso3)>) -> Scene {
+    let camera = default_base_from_camera();
+    let mut all = mesh::TriMesh::default();
+    let mut gt = Vec::new();
+    for (m, pose) in objects {
+        all.append(&m.transformed(&pose));
+        gt.push(GtObject {
+            kind: ObjectKind::Cup,
+            base_from_object: [0.0; 7],
+            bound_center_base: [pose.translation.x, pose.translation.y, pose.translation.z],
+            bound_radius_m: 0.1,
+            holes: vec![],
+            cavity: None,
+        });
+    }
+    let q = camera.rotation.quaternion();
+    Scene {
+        seed: 0,
+        base_from_camera: [
+            camera.translation.x,
+            camera.translation.y,
+            camera.translation.z,
+            q.i,
+            q.j,
+            q.k,
+            q.w,
+        ],
+        table_z_m: -0.15,
+        table_extent_m: [0.3, 1.6, -0.8, 0.8],
+        objects: gt,
+        mesh: all,
+    }
+}
+
+#[test]
+fn no_false_hole_inside_open_mugs_and_cups() {
+    // Open cups of several sizes seen from 45 degrees above: dropping z would open a false
+    // hole between the front rim and the inner wall; perspective projection and the
+    // seen-through test must not.
+    let mut objects = Vec::new();
+    for (k, (r, h)) in [(0.035, 0.09), (0.045, 0.11), (0.05, 0.07)]
+        .iter()
+        .enumerate()
+    {
+        let pose = Iso3::translation(0.65 + 0.08 * k as f64, -0.2 + 0.2 * k as f64, -0.15);
+        objects.push((mesh::cup(*r, *h, 0.004, 0.006, 96), pose));
+    }
+    let scene = scene_of(objects);
+    let camera = scene.camera();
+    for seed in 1..4 {
+        let cloud = render(&scene.target(), &camera, &KinectModel::default(), seed);
+        let det = detect(
+            &cloud,
+            &DetectOptions::default(),
+            &Viewpoint {
+                base_from_camera: Some(camera),
+                hand_camera: None,
+            },
+        )
+        .unwrap();
+        assert_eq!(det.clusters.len(), 3, "seed {seed}");
+        assert!(
+            det.holes.is_empty(),
+            "seed {seed}: {} false holes",
+            det.holes.len()
+        );
+    }
+}
+
+#[test]
+fn the_demo_ring_is_found_within_millimetres() {
+    let scene = demo_scene();
+    let camera = scene.camera();
+    let cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
+    let det = detect(
+        &cloud,
+        &DetectOptions::default(),
+        &Viewpoint {
+            base_from_camera: Some(camera),
+            hand_camera: None,
+        },
+    )
+    .unwrap();
+    let gt = &scene.objects[0].holes[0];
+    let c = Point::from(Vec3::from(gt.center_base));
+    let a = Vec3::from(gt.axis_base);
+    let h = det
+        .holes
+        .iter()
+        .find(|h| {
+            (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
+                < 0.01
+        })
+        .expect("ring hole found");
+    let n = Vec3::from(h.base.as_ref().unwrap().normal);
+    assert!(
+        angle_between(&n, &a)
+            .min(angle_between(&-n, &a))
+            .to_degrees()
+            < 3.0
+    );
+    assert!(
+        (h.width_m - gt.width_m).abs() < 0.005,
+        "{} vs {}",
+        h.width_m,
+        gt.width_m
+    );
+    // Equation 1: the normal points away from the camera (p_h = camera origin).
+    let cam_p = Point::from(camera.translation.vector);
+    assert!(n.dot(&(c - cam_p)) > 0.0);
+}
+
+#[test]
+fn synthetic_scenes_and_detections_are_reproducible() {
+    let a = generate(1003);
+    let b = generate(1003);
+    let ca = render(&a.target(), &a.camera(), &KinectModel::default(), 1003);
+    let cb = render(&b.target(), &b.camera(), &KinectModel::default(), 1003);
+    assert!(
+        ca.points
+            .iter()
+            .zip(&cb.points)
+            .all(|(p, q)| p.iter().zip(q).all(|(x, y)| x.to_bits() == y.to_bits()))
+    );
+    let da = detect(&ca, &DetectOptions::default(), &Viewpoint::default()).unwrap();
+    let db = detect(&cb, &DetectOptions::default(), &Viewpoint::default()).unwrap();
+    assert_eq!(da.holes.len(), db.holes.len());
+    for (x, y) in da.holes.iter().zip(&db.holes) {
+        assert_eq!(x.camera.reaching_point_pole, y.camera.reaching_point_pole);
+    }
+}
