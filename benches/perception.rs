@@ -3,11 +3,10 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 
-use holeplan::perception::detect::detect_in_place;
 use holeplan::perception::plane::{PlaneOptions, find_table};
 use holeplan::synth::kinect::{KinectModel, render};
 use holeplan::synth::scene::generate;
-use holeplan::{DetectOptions, PointCloud, Viewpoint};
+use holeplan::{DetectOptions, PointCloud, Viewpoint, detect};
 
 fn synthetic() -> PointCloud {
     let scene = generate(holeplan::eval::BENCHMARK_FIRST_SEED);
@@ -26,13 +25,7 @@ fn bench(c: &mut Criterion) {
     let opts = DetectOptions::default();
     for (name, cloud) in [("synthetic_640x480", synthetic()), ("mosd_test64", scan())] {
         c.bench_function(&format!("detect/{name}"), |b| {
-            b.iter_batched(
-                || cloud.clone(),
-                |mut work| {
-                    detect_in_place(&mut work, &opts, &Viewpoint::default()).expect("detects")
-                },
-                criterion::BatchSize::LargeInput,
-            )
+            b.iter(|| detect(&cloud, &opts, &Viewpoint::default()).expect("detects"))
         });
         let organized = cloud.to_organized(1 << 23).expect("organizes");
         c.bench_function(&format!("plane/{name}"), |b| {

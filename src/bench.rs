@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
-use crate::perception::detect::{DetectOptions, Viewpoint, detect, detect_in_place};
+use crate::perception::detect::{DetectOptions, Viewpoint, detect};
 use crate::perception::error::DetectError;
 
 /// Summary statistics of one stage, milliseconds.
@@ -60,10 +60,8 @@ pub fn bench_cloud(
     let mut per: std::collections::BTreeMap<String, Vec<Real>> = Default::default();
     let mut total = Vec::new();
     for _ in 0..reps.max(1) {
-        // The service decodes into a buffer it owns; the copy stands for that and is not timed.
-        let mut work = cloud.clone();
         let t = Instant::now();
-        let d = detect_in_place(&mut work, &opts, view)?;
+        let d = detect(cloud, &opts, view)?;
         total.push(t.elapsed().as_secs_f64() * 1e3);
         let tm = &d.timings_ms;
         for (k, v) in [

@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use crate::geometry::{Point, Real, Vec3, angle_between};
-use crate::perception::detect::{DetectOptions, Detection, Viewpoint, detect_in_place};
+use crate::perception::detect::{DetectOptions, Detection, Viewpoint, detect};
 use crate::perception::error::DetectError;
 use crate::synth::kinect::{KinectModel, render};
 use crate::synth::scene::demo_scene;
@@ -38,12 +38,12 @@ pub struct DemoReport {
 pub fn run() -> Result<(DemoReport, Detection), DetectError> {
     let scene = demo_scene();
     let camera = scene.camera();
-    let mut cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
+    let cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
     let view = Viewpoint {
         base_from_camera: Some(camera),
         hand_camera: None,
     };
-    let det = detect_in_place(&mut cloud, &DetectOptions::default(), &view)?;
+    let det = detect(&cloud, &DetectOptions::default(), &view)?;
     let mut holes = Vec::new();
     for o in &scene.objects {
         for gt in &o.holes {

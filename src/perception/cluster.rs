@@ -126,22 +126,47 @@ pub fn clusters_labels_counts(
     );
     let (lo, hi) = (opts.min_height_m as f32, opts.max_height_m as f32);
     let mut id = vec![u32::MAX; n];
-    let mut pixels: Vec<u32> = Vec::new();
     const EXP: u32 = 0x7F80_0000;
-    let (mut finite, mut infinite) = (0usize, 0u32);
-    for (i, p) in cloud.points.iter().enumerate() {
-        let a = p[0].to_bits() & 0x7FFF_FFFF;
-        let b = p[1].to_bits() & 0x7FFF_FFFF;
-        let c = p[2].to_bits() & 0x7FFF_FFFF;
-        finite += (a.max(b).max(c) < EXP) as usize;
-        infinite |= ((a == EXP) | (b == EXP) | (c == EXP)) as u32;
-        let ht = nx * p[0] + ny * p[1] + nz * p[2] + d;
-        // NaN compares false, so missing points never pass.
-        if ht >= lo && ht <= hi {
-            id[i] = pixels.len() as u32;
-            pixels.push(i as u32);
+    // The pass over every point, on two threads for large clouds (one half each: the pass is
+    // bound by memory, and each core's cache takes half). Each half lists its candidate
+    // pixels; ids are made global after.
+    let scan = |points: &[[f32; 3]], ids: &mut [u32], offset: usize| -> (Vec<u32>, usize, bool) {
+        let mut pixels = Vec::new();
+        let (mut finite, mut infinite) = (0usize, 0u32);
+        for (k, p) in points.iter().enumerate() {
+            let a = p[0].to_bits() & 0x7FFF_FFFF;
+            let b = p[1].to_bits() & 0x7FFF_FFFF;
+            let c = p[2].to_bits() & 0x7FFF_FFFF;
+            finite += (a.max(b).max(c) < EXP) as usize;
+            infinite |= ((a == EXP) | (b == EXP) | (c == EXP)) as u32;
+            let ht = nx * p[0] + ny * p[1] + nz * p[2] + d;
+            // NaN compares false, so missing points never pass.
+            if ht >= lo && ht <= hi {
+                ids[k] = pixels.len() as u32;
+                pixels.push((offset + k) as u32);
+            }
         }
+        (pixels, finite, infinite != 0)
+    };
+    let half = if n >= 100_000 { n / 2 } else { n };
+    let (ids_a, ids_b) = id.split_at_mut(half);
+    let (pts_a, pts_b) = cloud.points.split_at(half);
+    let ((mut pixels, fa, ia), (pb, fb, ib)) = if pts_b.is_empty() {
+        (scan(pts_a, ids_a, 0), (Vec::new(), 0, false))
+    } else {
+        std::thread::scope(|sc| {
+            let h = sc.spawn(|| scan(pts_b, ids_b, half));
+            let ra = scan(pts_a, ids_a, 0);
+            let rb = h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+            (ra, rb)
+        })
+    };
+    let base = pixels.len() as u32;
+    for &q in &pb {
+        id[q as usize] += base;
     }
+    pixels.extend_from_slice(&pb);
+    let (finite, infinite) = (fa + fb, ia || ib);
     let tol2 = (opts.tolerance_m * opts.tolerance_m) as f32;
     let mut uf = UnionFind {
         parent: (0..pixels.len() as u32).collect(),
@@ -228,7 +253,10 @@ pub fn clusters_labels_counts(
             id[p as usize] = k as u32;
         }
     }
-    let counts = ValueCounts { finite, any_infinite: infinite != 0 };
+    let counts = ValueCounts {
+        finite,
+        any_infinite: infinite,
+    };
     (out, id, counts)
 }
 

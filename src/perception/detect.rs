@@ -10,6 +10,7 @@ use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
 use crate::perception::cluster::{Cluster, ClusterOptions, clusters_labels_counts};
 use crate::perception::error::DetectError;
 use crate::perception::gaps::{GapOptions, group_and_bridge};
+use crate::perception::grid::Grid;
 use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
 use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
 use crate::perception::plane::{Plane, PlaneOptions, find_table};
@@ -97,7 +98,8 @@ fn ms(t: Instant) -> Real {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// Runs detection on a cloud in the camera optical frame.
+/// Runs detection on a cloud in the camera optical frame. The cloud is only read; an
+/// unorganized cloud is first rasterized into a grid (see [`PointCloud::to_organized`]).
 ///
 /// # Errors
 /// [`DetectError::Cloud`] for invalid clouds, [`DetectError::NoPlane`] when no table is found,
@@ -107,24 +109,10 @@ pub fn detect(
     opts: &DetectOptions,
     view: &Viewpoint,
 ) -> Result<Detection, DetectError> {
-    let mut work = cloud.clone();
-    detect_in_place(&mut work, opts, view)
-}
-
-/// [`detect`] on a cloud the caller owns: no copy is made. Only pixels without depth are ever
-/// written (the bridge pixels of `gaps`); an unorganized cloud is replaced by its grid.
-///
-/// # Errors
-/// As [`detect`].
-pub fn detect_in_place(
-    cloud: &mut PointCloud,
-    opts: &DetectOptions,
-    view: &Viewpoint,
-) -> Result<Detection, DetectError> {
     validate_options(opts)?;
     let t_all = Instant::now();
     // Values are checked without a pass of their own where possible: an organized cloud is
-    // checked on the plane's sample first and fully in the cluster pass below; anything
+    // checked on a coarse sample first and fully in the cluster pass below; anything
     // suspicious falls back to the full check for its precise error.
     cloud.validate_shape(opts.max_points.0)?;
     if !cloud.is_organized() || !sample_looks_valid(cloud) {
@@ -133,16 +121,16 @@ pub fn detect_in_place(
     let validate_ms = ms(t_all);
     let (points_in, organized_input) = (cloud.points.len(), cloud.is_organized());
     let t = Instant::now();
-    if cloud.is_organized() {
-        // An organized grid stays as it is; intrinsics are fitted to it when missing.
-        if cloud.intrinsics.is_none() {
-            cloud.intrinsics = cloud.effective_intrinsics();
-        }
+    let owned;
+    let grid: &PointCloud = if cloud.is_organized() {
+        cloud
     } else {
-        *cloud = cloud.to_organized(opts.max_points.0)?;
-    }
-    let grid: &mut PointCloud = cloud;
-    let k = grid.intrinsics.unwrap_or(Intrinsics::KINECT_V1);
+        owned = cloud.to_organized(opts.max_points.0)?;
+        &owned
+    };
+    let intrinsics = grid.effective_intrinsics();
+
+    let k = intrinsics.unwrap_or(Intrinsics::KINECT_V1);
     let pitch = 1.0 / (k.fx * k.fy).sqrt();
     let organize_ms = ms(t);
 
@@ -151,7 +139,7 @@ pub fn detect_in_place(
     if let (Some(b), None) = (view.base_from_camera, popts.up_in_camera) {
         popts.up_in_camera = Some(b.rotation.inverse() * crate::geometry::Vec3::z());
     }
-    let search = find_table(&*grid, &popts).map_err(DetectError::NoPlane)?;
+    let search = find_table(grid, &popts).map_err(DetectError::NoPlane)?;
     let plane = search.table;
     let plane_ms = ms(t);
 
@@ -164,13 +152,14 @@ pub fn detect_in_place(
     let clusters_ms = ms(t);
 
     let t = Instant::now();
-    let groups = group_and_bridge(grid, &clusters, &mut label, &opts.gaps);
-    let grid: &PointCloud = grid;
+    let mut view_grid = Grid::new(grid);
+    let groups = group_and_bridge(&mut view_grid, &clusters, &mut label, &opts.gaps);
+    let bridged = &view_grid;
     let mut mesh_ms = ms(t);
 
     let hand_camera = view.hand_camera.unwrap_or_else(Point::origin);
     let ctx = HoleContext {
-        cloud: grid,
+        cloud: bridged,
         pitch,
         hand_camera,
         base_from_camera: view.base_from_camera,
@@ -182,8 +171,7 @@ pub fn detect_in_place(
     let mut loops = Vec::new();
     for g in &groups {
         let t = Instant::now();
-        let bridges = &g.indices[g.indices.len() - g.bridges..];
-        let mesh = mesh_cluster(grid, &g.indices, g.pixel_bbox, pitch, bridges, &opts.mesh);
+        let mesh = mesh_cluster(bridged, &g.indices, g.pixel_bbox, pitch, &opts.mesh);
         mesh_ms += ms(t);
         let t = Instant::now();
         let to_px = |l: &crate::perception::mesh2d::Loop| -> Vec<[u32; 2]> {
@@ -241,7 +229,7 @@ pub fn detect_in_place(
             width: grid.width,
             height: grid.height,
             organized_input,
-            intrinsics: grid.intrinsics,
+            intrinsics,
         },
         plane,
         clusters,

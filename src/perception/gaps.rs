@@ -10,11 +10,12 @@
 //! - each such run of missing pixels between two pixels of one group is filled with points
 //!   interpolated between its ends ("bridge" pixels). Bridges only ever replace NaN: a gap
 //!   across measured background is never closed, so a real hole stays open to what is seen
-//!   through it.
+//!   through it. Bridges go into the [`Grid`] overlay; the cloud is not written.
 
 use crate::geometry::Real;
-use crate::perception::cloud::{PointCloud, is_finite};
+use crate::perception::cloud::is_finite;
 use crate::perception::cluster::Cluster;
+use crate::perception::grid::Grid;
 
 /// Options of gap joining.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -59,7 +60,7 @@ fn find(p: &mut [usize], mut x: usize) -> usize {
 /// Walks from pixel `i` along `d` over at most `max_gap` NaN pixels; returns the first
 /// labelled pixel reached and the number of NaN pixels crossed.
 fn walk(
-    cloud: &PointCloud,
+    cloud: &Grid<'_>,
     label: &[u32],
     i: usize,
     d: (isize, isize),
@@ -76,7 +77,7 @@ fn walk(
         if label[j] != u32::MAX {
             return Some((j, (k - 1) as usize));
         }
-        if is_finite(&cloud.points[j]) {
+        if is_finite(&cloud.point(j)) {
             return None;
         }
     }
@@ -87,7 +88,7 @@ fn walk(
 /// `label` is the cluster label image (see `cluster::clusters_and_labels`); bridge pixels
 /// take the label of the pixel they were filled from.
 pub fn group_and_bridge(
-    cloud: &mut PointCloud,
+    cloud: &mut Grid<'_>,
     clusters: &[Cluster],
     label: &mut [u32],
     opts: &GapOptions,
@@ -100,7 +101,7 @@ pub fn group_and_bridge(
             for d in FORWARD {
                 if let Some((j, _)) = walk(cloud, label, i, d, opts.max_gap_px) {
                     let (a, b) = (label[i] as usize, label[j] as usize);
-                    if a != b && (cloud.points[i][2] - cloud.points[j][2]).abs() < step {
+                    if a != b && (cloud.point(i)[2] - cloud.point(j)[2]).abs() < step {
                         let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
                         if ra != rb {
                             parent[ra.max(rb)] = ra.min(rb);
@@ -151,18 +152,21 @@ pub fn group_and_bridge(
                 if g != gid(&mut parent, label[j]) {
                     continue;
                 }
-                let (pi, pj) = (cloud.points[i], cloud.points[j]);
+                let (pi, pj) = (cloud.point(i), cloud.point(j));
                 for k in 1..=gap {
                     let t = k as f32 / (gap + 1) as f32;
                     let q = (i as isize + (d.1 * w + d.0) * k as isize) as usize;
-                    if is_finite(&cloud.points[q]) {
+                    if is_finite(&cloud.point(q)) {
                         continue;
                     }
-                    cloud.points[q] = [
-                        pi[0] + t * (pj[0] - pi[0]),
-                        pi[1] + t * (pj[1] - pi[1]),
-                        pi[2] + t * (pj[2] - pi[2]),
-                    ];
+                    cloud.add_bridge(
+                        q,
+                        [
+                            pi[0] + t * (pj[0] - pi[0]),
+                            pi[1] + t * (pj[1] - pi[1]),
+                            pi[2] + t * (pj[2] - pi[2]),
+                        ],
+                    );
                     label[q] = label[i];
                     bridge.push((q, g as u32));
                 }
@@ -180,7 +184,6 @@ pub fn group_and_bridge(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::perception::cloud::PointCloud;
 
     #[test]
     fn a_nan_strip_between_two_clusters_is_bridged_and_background_is_not() {
@@ -217,12 +220,13 @@ mod tests {
             indices,
         };
         let clusters = vec![mk(0, c0, [0, 0, 3, 2]), mk(1, c1, [7, 0, 11, 2])];
-        let mut cloud = PointCloud {
+        let base = crate::perception::cloud::PointCloud {
             points: pts,
             width: w,
             height: h,
             intrinsics: None,
         };
+        let mut cloud = Grid::new(&base);
         let mut label = vec![u32::MAX; w * h];
         for c in &clusters {
             for &i in &c.indices {
@@ -234,7 +238,7 @@ mod tests {
         assert_eq!(g[0].cluster_ids, vec![0, 1]);
         // Rows 0 and 1 are bridged (3 pixels each); row 2's background stays as it is.
         assert_eq!(g[0].bridges, 6);
-        assert_eq!(cloud.points[2 * w + 5][2], 1.3);
-        assert!((cloud.points[5][0] - 0.010).abs() < 1e-6);
+        assert_eq!(cloud.point(2 * w + 5)[2], 1.3);
+        assert!((cloud.point(5)[0] - 0.010).abs() < 1e-6);
     }
 }

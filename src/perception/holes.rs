@@ -23,7 +23,8 @@ use serde::Serialize;
 use crate::geometry::{
     Iso3, Point, Real, Vec3, angle_between, any_perpendicular, p3, sym_eigen_ascending,
 };
-use crate::perception::cloud::{PointCloud, is_finite};
+use crate::perception::cloud::is_finite;
+use crate::perception::grid::Grid;
 use crate::perception::mesh2d::{ClusterMesh, Loop};
 
 /// How the insertion direction is computed from the contour.
@@ -181,7 +182,7 @@ pub struct Candidate {
 
 /// Inputs shared by every loop of one detection.
 pub struct HoleContext<'a> {
-    pub cloud: &'a PointCloud,
+    pub cloud: &'a Grid<'a>,
     pub pitch: Real,
     /// p_h, the hand start in the camera frame (the camera origin when unknown).
     pub hand_camera: Point,
@@ -498,7 +499,7 @@ fn thin_band(
             (
                 (g % cw) as i64,
                 (g / cw) as i64,
-                p3(ctx.cloud.points[g as usize]),
+                p3(ctx.cloud.point(g as usize)),
             )
         })
         .filter(|&(u, v, _)| {
@@ -518,7 +519,7 @@ fn thin_band(
             else {
                 return false;
             };
-            let here = p3(ctx.cloud.points[lp.vertices[k] as usize]);
+            let here = p3(ctx.cloud.point(lp.vertices[k] as usize));
             let pixel_m = here.z * ctx.pitch;
             let image_m = ((d2 as Real).sqrt() + 1.0) * pixel_m;
             (here - p).norm() <= 1.5 * image_m + 0.004
@@ -546,14 +547,14 @@ fn thin_band(
                 && d_outer[i] <= thin_limit
                 && mesh.component_of(u + bu0, v + bv0) == Some(lp.component)
             {
-                pts.push(p3(ctx.cloud.points[(v + bv0) * ctx.cloud.width + u + bu0]));
+                pts.push(p3(ctx.cloud.point((v + bv0) * ctx.cloud.width + u + bu0)));
             }
         }
     }
     let mut widths: Vec<Real> = thin
         .iter()
         .map(|&k| {
-            let z = ctx.cloud.points[lp.vertices[k] as usize][2] as Real;
+            let z = ctx.cloud.point(lp.vertices[k] as usize)[2] as Real;
             (widths_px[k] as Real + 1.0) * z * ctx.pitch
         })
         .collect();
@@ -601,7 +602,7 @@ pub fn analyse_loop(
     let pts: Vec<Point> = lp
         .vertices
         .iter()
-        .map(|&g| p3(ctx.cloud.points[g as usize]))
+        .map(|&g| p3(ctx.cloud.point(g as usize)))
         .collect();
     let contour_centre = {
         let c = pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real;
@@ -656,7 +657,7 @@ pub fn analyse_loop(
         if u % stride != 0 || v % stride != 0 {
             return;
         }
-        let p = &ctx.cloud.points[v * w + u];
+        let p = &ctx.cloud.point(v * w + u);
         if !is_finite(p) {
             nan += 1;
         } else if p[2] as Real > local_depth(u, v) + o.behind_margin_m {

@@ -18,7 +18,7 @@
 //! far left as possible so that it follows one face.
 
 use crate::geometry::Real;
-use crate::perception::cloud::PointCloud;
+use crate::perception::grid::Grid;
 
 /// Neighbour directions (du, dv), counter-clockwise in (u, v) taken as (x, y).
 pub const DIRS: [(i32, i32); 8] = [
@@ -125,11 +125,10 @@ fn dir_index(du: i32, dv: i32) -> usize {
 
 /// Triangulates one cluster (global pixel indices) and extracts its boundary loops.
 pub fn mesh_cluster(
-    cloud: &PointCloud,
+    cloud: &Grid<'_>,
     indices: &[u32],
     pixel_bbox: [usize; 4],
     pitch: Real,
-    bridges: &[u32],
     opts: &MeshOptions,
 ) -> ClusterMesh {
     let w = cloud.width;
@@ -138,18 +137,16 @@ pub fn mesh_cluster(
     let lh = pixel_bbox[3] - v0 + 1;
     let mut inside = vec![false; lw * lh];
     let mut bridge = vec![false; lw * lh];
+    // Local copy of the points (the bridge overlay applied once).
+    let mut local = vec![[f32::NAN; 3]; lw * lh];
     for &g in indices {
         let (u, v) = (g as usize % w, g as usize / w);
-        inside[(v - v0) * lw + (u - u0)] = true;
+        let l = (v - v0) * lw + (u - u0);
+        inside[l] = true;
+        bridge[l] = cloud.is_bridge(g as usize);
+        local[l] = cloud.point(g as usize);
     }
-    for &g in bridges {
-        let (u, v) = (g as usize % w, g as usize / w);
-        bridge[(v - v0) * lw + (u - u0)] = true;
-    }
-    let pt = |l: usize| -> &[f32; 3] {
-        let (lu, lv) = (l % lw, l / lw);
-        &cloud.points[(lv + v0) * w + lu + u0]
-    };
+    let pt = |l: usize| -> &[f32; 3] { &local[l] };
     let ok = |a: usize, b: usize| -> bool {
         if !inside[a] || !inside[b] {
             return false;
@@ -350,6 +347,7 @@ pub fn mesh_cluster(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::perception::cloud::PointCloud;
 
     /// A flat square ring (annulus of pixels) at z = 1 m.
     fn ring(w: usize, hole: std::ops::Range<usize>) -> (PointCloud, Vec<u32>) {
@@ -383,11 +381,10 @@ mod tests {
     fn an_annulus_has_one_outer_and_one_inner_loop() {
         let (c, idx) = ring(20, 7..13);
         let m = mesh_cluster(
-            &c,
+            &Grid::new(&c),
             &idx,
             [1, 1, 18, 18],
             1.0 / 525.0,
-            &[],
             &MeshOptions::default(),
         );
         let outer: Vec<_> = m.loops.iter().filter(|l| l.signed_area_px > 0.0).collect();
@@ -425,11 +422,10 @@ mod tests {
             intrinsics: None,
         };
         let m = mesh_cluster(
-            &c,
+            &Grid::new(&c),
             &idx,
             [0, 0, 11, 11],
             pitch,
-            &[],
             &MeshOptions::default(),
         );
         assert_eq!(m.component_sizes.len(), 2);

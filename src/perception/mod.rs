@@ -7,6 +7,7 @@
 //! - `cluster`: objects above the table, Euclidean clusters on the grid.
 //! - `gaps`: joining loose ends: grouping clusters and bridging gaps of missing depth.
 //! - `mesh2d`: the perspective-projected planar mesh of a cluster and its boundary loops.
+//! - `grid`: a read-only view of the cloud with the bridge pixels over it.
 //! - `holes`: hole candidates, the seen-through test, reaching points, normal and size.
 //! - `detect`: the pipeline over all of the above.
 //! - `svg`: a picture of what was found.
@@ -17,6 +18,7 @@ pub mod cluster;
 pub mod detect;
 pub mod error;
 pub mod gaps;
+pub mod grid;
 pub mod holes;
 pub mod io;
 pub mod mesh2d;

@@ -62,7 +62,7 @@ pub struct Plane {
     pub normal: [Real; 3],
     /// Offset in metres: the camera's height above the plane.
     pub offset_m: Real,
-    /// Number of inliers over the whole cloud (counted on every second row and column).
+    /// Number of inliers, estimated from the sample for the whole cloud.
     pub inliers: usize,
     /// Area covered by inliers, m^2 (sum of pixel footprints).
     pub area_m2: Real,
@@ -274,60 +274,17 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             angle_between(&found[best].0.n, &up).to_degrees()
         ));
     }
-    let (n0, d0) = (found[best].0.n, found[best].0.d);
-    // Refine on the whole cloud in one pass of accumulated moments, on every second row and
-    // column (the fit is over-determined many times over; the inlier count is scaled by 4).
-    // The test runs in f32, the sums in f64. The area comes from the sample.
-    let thr = opts.threshold_m as f32;
-    let (nx, ny, nz, dd) = (n0.x as f32, n0.y as f32, n0.z as f32, d0 as f32);
-    let mut m = [0.0f64; 9];
-    let mut cnt = 0usize;
-    let step = if cloud.is_organized() { 2 } else { 1 };
-    let rows: Box<dyn Iterator<Item = &[[f32; 3]]>> = if cloud.is_organized() {
-        Box::new(cloud.points.chunks(cloud.width).step_by(step))
-    } else {
-        Box::new(std::iter::once(cloud.points.as_slice()))
-    };
-    for p in rows.flat_map(|r| r.iter().step_by(step)) {
-        let dist = nx * p[0] + ny * p[1] + nz * p[2] + dd;
-        // NaN fails the comparison.
-        if dist.abs() < thr {
-            let (x, y, z) = (p[0] as Real, p[1] as Real, p[2] as Real);
-            m[0] += x;
-            m[1] += y;
-            m[2] += z;
-            m[3] += x * x;
-            m[4] += x * y;
-            m[5] += x * z;
-            m[6] += y * y;
-            m[7] += y * z;
-            m[8] += z * z;
-            cnt += 1;
-        }
-    }
-    let cnt_scaled = cnt * step * step;
+    // The plane is the least-squares fit on the sample's inliers (refined twice above): with
+    // thousands of points its normal is good to a few thousandths of a degree, so a pass over
+    // the whole cloud would only cost time. Counts are scaled to the whole cloud.
+    let (n, d) = (found[best].0.n, found[best].0.d);
     let area = found[best].1;
-    let (n, d) = if cnt >= 3 {
-        let k = cnt as Real;
-        let c = Vec3::new(m[0] / k, m[1] / k, m[2] / k);
-        let cov = Matrix3::new(
-            m[3] / k - c.x * c.x,
-            m[4] / k - c.x * c.y,
-            m[5] / k - c.x * c.z,
-            m[4] / k - c.x * c.y,
-            m[6] / k - c.y * c.y,
-            m[7] / k - c.y * c.z,
-            m[5] / k - c.x * c.z,
-            m[7] / k - c.y * c.z,
-            m[8] / k - c.z * c.z,
-        );
-        let (_, vecs) = sym_eigen_ascending(&cov);
-        let n = vecs[0];
-        orient(n, -n.dot(&c))
-    } else {
-        (n0, d0)
-    };
-    let (n, d) = if n.dot(&n0) < 0.0 { (-n, -d) } else { (n, d) };
+    let sample_inliers = sample
+        .iter()
+        .filter(|p| (n.dot(&p.coords) + d).abs() < opts.threshold_m)
+        .count();
+    // Each sample point stands for a stride x stride block of pixels.
+    let cnt_scaled = sample_inliers * stride * stride;
     let (n, d) = orient(n, d);
     // Plane frame: z = normal, x = the camera x axis projected on the plane.
     let x_axis = {
