@@ -294,7 +294,7 @@ impl PointCloud {
 fn fit_intrinsics(cloud: &PointCloud) -> Option<Intrinsics> {
     let (mut su, mut sa, mut saa, mut sau, mut nu) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut sv, mut sb, mut sbb, mut sbv) = (0.0, 0.0, 0.0, 0.0);
-    let step = (cloud.points.len() / 5_000).max(1);
+    let step = (cloud.points.len() / 1_500).max(1);
     for i in (0..cloud.points.len()).step_by(step) {
         let p = &cloud.points[i];
         if !is_finite(p) || p[2] <= 0.0 {

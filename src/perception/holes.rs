@@ -343,6 +343,13 @@ pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> 
     (best.1 > 0.0).then_some(best)
 }
 
+/// Every k-th vertex of a polygon, so that at most about `max` remain (contours are dense at
+/// one vertex per pixel; the pole search does not need them all).
+fn decimate(poly: &[[Real; 2]], max: usize) -> Vec<[Real; 2]> {
+    let k = poly.len().div_ceil(max.max(3)).max(1);
+    poly.iter().step_by(k).copied().collect()
+}
+
 fn polygon_area(poly: &[[Real; 2]]) -> Real {
     let n = poly.len();
     let mut a = 0.0;
@@ -613,9 +620,11 @@ pub fn analyse_loop(
     // mean depth of its three nearest contour vertices (in the image), so a tilted hole or a
     // ring standing on the table is judged locally, and a cup's bottom (level with its own
     // contour) is not taken for the table behind a hole.
+    let keep = (contour_px.len() / 64).max(1);
     let contour_uvz: Vec<(Real, Real, Real)> = contour_px
         .iter()
         .zip(&pts)
+        .step_by(keep)
         .map(|(px, p)| (px[0] as Real, px[1] as Real, p.z))
         .collect();
     let local_depth = |u: usize, v: usize| -> Real {
@@ -823,7 +832,7 @@ pub fn analyse_loop(
         .collect();
     let area_m2 = polygon_area(&poly).abs();
     let pixel_m = z_ref * ctx.pitch;
-    let (pole, width_m) = match pole_of_inaccessibility(&poly) {
+    let (pole, width_m) = match pole_of_inaccessibility(&decimate(&poly, 96)) {
         // Contour pixels lie on the material; the true edge is half a pixel farther out.
         Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + pixel_m),
         None => (plane_centre, 0.0),
@@ -835,7 +844,7 @@ pub fn analyse_loop(
         .iter()
         .map(|p| [p[0] as Real, p[1] as Real])
         .collect();
-    let apparent_width_m = pole_of_inaccessibility(&poly_img)
+    let apparent_width_m = pole_of_inaccessibility(&decimate(&poly_img, 96))
         .map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
         .unwrap_or(0.0);
     if tilt > o.max_tilt_rad {
