@@ -192,7 +192,9 @@ fn main() -> Result<()> {
         Command::Eval(a) => {
             let opts = DetectOptions::default();
             let r = holeplan::eval::evaluate_synthetic(a.scenes, a.first_seed, &opts);
-            println!("{}", holeplan::eval::synth_markdown(&r));
+            if a.scenes > 0 {
+                println!("{}", holeplan::eval::synth_markdown(&r));
+            }
             let rows: Vec<_> = holeplan::eval::SCANS
                 .iter()
                 .map(|c| holeplan::eval::evaluate_scan(&a.scans, c, &opts))
@@ -200,6 +202,14 @@ fn main() -> Result<()> {
             println!("{}", holeplan::eval::scans_markdown(&rows));
             if let Some(p) = a.json {
                 std::fs::write(p, serde_json::to_string_pretty(&r)?)?;
+            }
+            let failed: Vec<&str> = rows
+                .iter()
+                .filter(|r| !r.ok)
+                .map(|r| r.file.as_str())
+                .collect();
+            if !failed.is_empty() {
+                anyhow::bail!("scan checks failed: {}", failed.join(", "));
             }
         }
     }
