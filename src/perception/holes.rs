@@ -535,10 +535,23 @@ fn thin_band(
     if thin.len() < 5 {
         return (Vec::new(), None, Vec::new());
     }
+    // Seeds of the band: thin vertices whose neighbours four steps either way along the loop
+    // are thin too, so that the band stays off the junctions where a handle meets a body.
+    let m = contour_px.len();
+    let mut is_thin = vec![false; m];
+    for &k in &thin {
+        is_thin[k] = true;
+    }
+    let core: Vec<usize> = thin
+        .iter()
+        .copied()
+        .filter(|&k| (1..=4).all(|o| is_thin[(k + o) % m] && is_thin[(k + m - o) % m]))
+        .collect();
+    let seeds = if core.len() >= 5 { &core } else { &thin };
     let d_hole = distance_transform(
         w,
         h,
-        thin.iter().map(|&k| {
+        seeds.iter().map(|&k| {
             (
                 contour_px[k][0] as usize - bu0,
                 contour_px[k][1] as usize - bv0,
@@ -752,7 +765,7 @@ pub fn analyse_loop(
     // has no grazing-edge bias; a hole bounded partly by a body (a mug handle) takes the plane
     // of the thin part of its contour, since the band there also catches the body.
     let ring_like = band_ok && thin.len() as Real >= 0.85 * pts.len() as Real;
-    let auto_n = if ring_like { band_n } else { robust };
+    let auto_n = if ring_like || band_ok { band_n } else { robust };
     let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
     let n_hat = match o.normal_method {
         NormalMethod::CornerSum => corner,
