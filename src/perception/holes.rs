@@ -810,7 +810,7 @@ pub fn analyse_loop(
     // visible surface of a tube of radius r lies on average pi/4 r in front of its centre
     // line), else through the thin part of the contour, else through the whole contour.
     let plane_point = match (band_centroid, tube_radius_m) {
-        (Some(bc), Some(r)) if ring_like || o.normal_method == NormalMethod::BandFit => {
+        (Some(bc), Some(r)) if ring_like || band_ok => {
             bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
         }
         _ if !thin_pts.is_empty() => Point::from(
