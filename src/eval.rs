@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use crate::geometry::{Point, Real, Vec3, angle_between};
 use crate::perception::detect::{DetectOptions, Viewpoint, detect};
-use crate::synth::kinect::{KinectModel, render};
+use crate::synth::kinect::{KinectModel, RayTarget, render};
 use crate::synth::scene::{ObjectKind, generate};
 
 /// The first seed of the benchmark set (fixed before tuning).
@@ -30,6 +30,9 @@ pub struct HoleOutcome {
     pub width_m: Real,
     pub facing_deg: Real,
     pub distance_m: Real,
+    /// Fraction of the true hole's inscribed disc through which the camera sees past the
+    /// object (nothing hit up to 1 cm behind the disc).
+    pub seen_through_fraction: Real,
     pub detected: bool,
     pub center_error_m: Option<Real>,
     pub cuboid_center_error_m: Option<Real>,
@@ -74,6 +77,29 @@ fn axis_error_deg(n: &[Real; 3], axis: &Vec3) -> Real {
         .to_degrees()
 }
 
+/// Fraction of sample points on the disc (centre `c`, normal `axis`, radius `r`) whose camera
+/// ray meets nothing until 1 cm behind the disc.
+fn disc_visibility(target: &dyn RayTarget, cam: &Point, c: &Point, axis: &Vec3, r: Real) -> Real {
+    let e1 = crate::geometry::any_perpendicular(axis);
+    let e2 = axis.cross(&e1);
+    let mut samples = vec![*c];
+    for ring in [0.3, 0.6, 0.9] {
+        for k in 0..16 {
+            let a = k as Real / 16.0 * std::f64::consts::TAU;
+            samples.push(c + (e1 * a.cos() + e2 * a.sin()) * (ring * r));
+        }
+    }
+    let open = samples
+        .iter()
+        .filter(|q| {
+            let d = *q - cam;
+            let len = d.norm();
+            target.cast(cam, &d, 1e-6, 1.0 + 0.01 / len).is_none()
+        })
+        .count();
+    open as Real / samples.len() as Real
+}
+
 /// Runs detection on `scenes` synthetic scenes starting at `first_seed`.
 pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) -> SynthReport {
     let model = KinectModel::default();
@@ -85,7 +111,8 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
     for seed in first_seed..first_seed + scenes as u64 {
         let scene = generate(seed);
         let camera = scene.camera();
-        let cloud = render(&scene.target(), &camera, &model, seed);
+        let target = scene.target();
+        let cloud = render(&target, &camera, &model, seed);
         let det = match detect(
             &cloud,
             opts,
@@ -145,6 +172,13 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     width_m: gt.width_m,
                     facing_deg: facing,
                     distance_m: dist,
+                    seen_through_fraction: disc_visibility(
+                        &target,
+                        &cam_p,
+                        &c,
+                        &axis,
+                        0.5 * gt.width_m,
+                    ),
                     detected: false,
                     center_error_m: None,
                     cuboid_center_error_m: None,
@@ -258,6 +292,10 @@ pub fn synth_markdown(r: &SynthReport) -> String {
     type Filter = Box<dyn Fn(&HoleOutcome) -> bool>;
     let rows: Vec<(&str, Filter)> = vec![
         ("all in-spec holes", Box::new(|h: &HoleOutcome| h.in_spec)),
+        (
+            "in spec and at least half seen through",
+            Box::new(|h: &HoleOutcome| h.in_spec && h.seen_through_fraction >= 0.5),
+        ),
         (
             "ring (in spec)",
             Box::new(|h: &HoleOutcome| h.in_spec && h.kind == ObjectKind::Ring),

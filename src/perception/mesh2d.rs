@@ -15,7 +15,8 @@
 //! Boundary edges (used by one triangle only) are chained into closed loops with the triangles
 //! on the left: outer loops run counter-clockwise (positive area in (u, v)), inner loops
 //! clockwise. Loops are closed by construction on a grid; at pinch vertices the chain turns as
-//! far left as possible so that it follows one face.
+//! far right as possible so that it follows one empty region (a hole touching the outside at a
+//! single vertex stays a hole).
 
 use crate::geometry::Real;
 use crate::perception::grid::Grid;
@@ -45,7 +46,7 @@ pub struct MeshOptions {
 impl Default for MeshOptions {
     fn default() -> Self {
         MeshOptions {
-            edge_spacing_factor: 4.0,
+            edge_spacing_factor: 6.0,
             edge_noise_scale: 1.0,
         }
     }
@@ -268,12 +269,14 @@ pub fn mesh_cluster(
             }
         }
     }
+    // Turn as far right as possible (a U-turn last): the chain then follows one empty region,
+    // so a hole that touches the outside at a single vertex keeps a loop of its own.
     let turn_score = |kin: usize, kout: usize| -> i32 {
         let t = ((kout + 8 - kin) % 8) as i32;
         match t {
-            0..=3 => t,
+            0..=3 => -t,
             4 => -4,
-            _ => t - 8,
+            _ => 8 - t,
         }
     };
     let mut loops = Vec::new();
