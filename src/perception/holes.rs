@@ -78,7 +78,7 @@ impl Default for HoleOptions {
     fn default() -> Self {
         HoleOptions {
             min_loop_edges: 10,
-            min_interior_pixels: 8,
+            min_interior_pixels: 5,
             behind_margin_m: 0.005,
             min_seen_through_fraction: 0.8,
             accept_unmeasured: false,
