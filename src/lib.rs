@@ -6,6 +6,7 @@
 //! - [`geometry`]: aliases, poses and frame conventions shared by everything.
 //! - [`perception`]: cloud readers, table plane, clusters, planar mesh, holes, the detection
 //!   pipeline and its SVG picture.
+//! - [`robot`]: the URDF robot model (Baxter embedded), kinematics, inverse kinematics.
 //! - [`synth`]: synthetic scenes with ground truth (a ray-cast Kinect v1 model).
 //! - [`eval`]: the accuracy benchmark over synthetic scenes and the real scans.
 //! - [`bench`]: repeated-run timing of the pipeline stages.
@@ -16,6 +17,7 @@ pub mod demo;
 pub mod eval;
 pub mod geometry;
 pub mod perception;
+pub mod robot;
 pub mod synth;
 
 pub use perception::cloud::{Intrinsics, PointCloud};

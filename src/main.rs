@@ -32,7 +32,40 @@ enum Command {
     },
     /// Write synthetic scenes with ground truth: SEED.pcd (binary_compressed), SEED.ply and SEED.json.
     Synth(SynthArgs),
-    /// Benchmarks (`perception`).
+    /// Forward kinematics of an arm: link poses in the base frame, as JSON.
+    Fk {
+        #[arg(long, default_value = "left")]
+        arm: String,
+        /// Seven joint values s0,s1,e0,e1,w0,w1,w2 (radians).
+        #[arg(long, allow_hyphen_values = true)]
+        joints: String,
+        /// Only this link (default: every link of the chain).
+        #[arg(long)]
+        link: Option<String>,
+        /// Another URDF instead of the embedded Baxter.
+        #[arg(long)]
+        urdf: Option<PathBuf>,
+    },
+    /// Inverse kinematics of an arm for a tip pose in the base frame, as JSON.
+    Ik {
+        #[arg(long, default_value = "left")]
+        arm: String,
+        /// Target pose x,y,z,qx,qy,qz,qw of {arm}_gripper in the base frame.
+        #[arg(long, allow_hyphen_values = true)]
+        pose: String,
+        /// Seed joint values (default: the middle of each range).
+        #[arg(long, allow_hyphen_values = true)]
+        seed: Option<String>,
+        /// Time budget, milliseconds.
+        #[arg(long, default_value_t = 5.0)]
+        timeout_ms: f64,
+        /// Leave the roll about the gripper's z axis free.
+        #[arg(long)]
+        free_roll: bool,
+        #[arg(long)]
+        urdf: Option<PathBuf>,
+    },
+    /// Benchmarks (`perception`, `ik`).
     Bench {
         #[command(subcommand)]
         what: BenchCommand,
@@ -43,6 +76,17 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// The TRAC-IK README protocol: random joint vectors within limits, FK, solve from the
+    /// mid-range seed at 1e-5 with a 5 ms timeout; solve rate, mean and median microseconds.
+    Ik {
+        /// left, right or both.
+        #[arg(long, default_value = "both")]
+        arm: String,
+        #[arg(long, default_value_t = 10_000)]
+        samples: usize,
+        #[arg(long, default_value_t = 5.0)]
+        timeout_ms: f64,
+    },
     /// Per-stage median ms of detection over repeated runs, as JSON.
     Perception {
         /// Cloud file; without it, synthetic scene --seed (640x480) is used.
@@ -101,6 +145,30 @@ struct DetectArgs {
     /// Print JSON (the default; kept for scripts that pass it).
     #[arg(long)]
     json: bool,
+}
+
+fn load_model(urdf: Option<&std::path::Path>) -> Result<holeplan::robot::model::RobotModel> {
+    Ok(match urdf {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let meshes = holeplan::robot::urdf::MeshSource { directory: p.parent().map(|d| d.to_path_buf()) };
+            holeplan::robot::urdf::model_from_urdf(&text, &meshes)?
+        }
+        None => holeplan::robot::urdf::baxter()?,
+    })
+}
+
+fn arm_chain(model: &holeplan::robot::model::RobotModel, arm: &str) -> Result<holeplan::robot::fk::Kinematics> {
+    if arm != "left" && arm != "right" {
+        return Err(holeplan::robot::error::RobotError::UnknownArm(arm.to_string()).into());
+    }
+    Ok(holeplan::robot::fk::Kinematics::new(model, "base", &format!("{arm}_gripper"))?)
+}
+
+fn parse_list(text: &str, what: &str) -> Result<Vec<f64>> {
+    text.split(',')
+        .map(|s| s.trim().parse::<f64>().with_context(|| format!("{what}: {s:?} is not a number")))
+        .collect()
 }
 
 fn main() -> Result<()> {
@@ -165,7 +233,55 @@ fn main() -> Result<()> {
                 eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
             }
         }
+        Command::Fk { arm, joints, link, urdf } => {
+            let model = load_model(urdf.as_deref())?;
+            let k = arm_chain(&model, &arm)?;
+            let q = parse_list(&joints, "joints")?;
+            let poses = k.link_poses(&q)?;
+            let mut names = k.link_names.clone();
+            names.push(format!("{arm}_gripper"));
+            let out: Vec<serde_json::Value> = names
+                .iter()
+                .zip(&poses)
+                .filter(|(n, _)| link.as_deref().is_none_or(|l| l == n.as_str()))
+                .map(|(n, p)| serde_json::json!({"link": n, "base_from_link": holeplan::geometry::PoseJson::from(p)}))
+                .collect();
+            if out.is_empty() {
+                anyhow::bail!("link {:?} is not on the {arm} arm's chain (links: {})", link.unwrap_or_default(), names.join(", "));
+            }
+            println!("{}", serde_json::to_string_pretty(&serde_json::json!({"arm": arm, "joints": k.joint_names, "positions_rad": q, "links": out}))?);
+        }
+        Command::Ik { arm, pose, seed, timeout_ms, free_roll, urdf } => {
+            let model = load_model(urdf.as_deref())?;
+            let k = arm_chain(&model, &arm)?;
+            let target = parse_pose(&pose)?;
+            let seed = match seed {
+                Some(s) => parse_list(&s, "seed")?,
+                None => k.mid_range(),
+            };
+            let opts = holeplan::robot::ik::IkOptions {
+                timeout_s: timeout_ms / 1e3,
+                free_axis_in_tool: free_roll.then(holeplan::geometry::Vec3::z),
+                ..Default::default()
+            };
+            let sol = holeplan::robot::ik::solve(&k, &target, &seed, &opts)?;
+            println!("{}", serde_json::to_string_pretty(&serde_json::json!({"arm": arm, "joints": k.joint_names, "solution": sol}))?);
+        }
         Command::Bench { what } => match what {
+            BenchCommand::Ik { arm, samples, timeout_ms } => {
+                let model = holeplan::robot::urdf::baxter()?;
+                let arms: Vec<&str> = match arm.as_str() {
+                    "both" => vec!["left", "right"],
+                    a => vec![a],
+                };
+                let opts = holeplan::robot::ik::IkOptions { timeout_s: timeout_ms / 1e3, ..Default::default() };
+                let mut out = Vec::new();
+                for a in arms {
+                    let k = arm_chain(&model, a)?;
+                    out.push(holeplan::robot::ik::bench(&k, &format!("base -> {a}_gripper"), samples, &opts, 42));
+                }
+                println!("{}", serde_json::to_string_pretty(&out)?);
+            }
             BenchCommand::Perception { cloud, seed, reps } => {
                 let r = match cloud {
                     Some(p) => holeplan::bench::bench_file(&p, reps).map_err(anyhow::Error::msg)?,

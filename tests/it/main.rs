@@ -1,6 +1,7 @@
 //! Integration tests, built as one binary: one file per scenario.
 
 mod cli;
+mod kinematics;
 mod properties;
 mod scans;
 mod synthetic;
