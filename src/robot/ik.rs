@@ -129,34 +129,63 @@ pub fn solve(kin: &Kinematics, target: &Iso3, seed: &[Real], opts: &IkOptions) -
             if enorm < best.0 {
                 best = (enorm, q, e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm());
             }
-            // J J^T (6x6); with a free axis the rotation rows see only the swing part, which
-            // `error` already measures; the Jacobian is used as is.
-            let mut jjt = Matrix6::<Real>::zeros();
-            for c in &jac[..n] {
-                let v = Vector6::from_column_slice(c);
-                jjt += v * v.transpose();
-            }
+            // Levenberg-Marquardt step with an active set for the joint limits: joints that the
+            // step would push past a limit are put on the limit and left out, and the others
+            // are solved again for what remains of the error, so they make up for it.
             let mut accepted = false;
             for _ in 0..6 {
-                let mut a = jjt;
-                for d in 0..6 {
-                    a[(d, d)] += lambda;
+                let mut free_mask = [true; MAX_DOF];
+                let mut qn = q;
+                let mut e_rem = e;
+                let mut ok = true;
+                for _pass in 0..3 {
+                    let mut jjt = Matrix6::<Real>::zeros();
+                    for (i, c) in jac[..n].iter().enumerate() {
+                        if free_mask[i] {
+                            let v = Vector6::from_column_slice(c);
+                            jjt += v * v.transpose();
+                        }
+                    }
+                    for d in 0..6 {
+                        jjt[(d, d)] += lambda;
+                    }
+                    let Some(ch) = jjt.cholesky() else {
+                        ok = false;
+                        break;
+                    };
+                    let y = ch.solve(&e_rem);
+                    let mut newly_clamped = false;
+                    let mut trial = qn;
+                    for (i, c) in jac[..n].iter().enumerate() {
+                        if free_mask[i] {
+                            trial[i] += Vector6::from_column_slice(c).dot(&y);
+                        }
+                    }
+                    for i in 0..n {
+                        let l = &kin.limits[i];
+                        if free_mask[i] && (trial[i] < l.lower || trial[i] > l.upper) {
+                            let to = trial[i].clamp(l.lower, l.upper);
+                            // Take this joint's motion up to the limit out of the error.
+                            let moved = to - qn[i];
+                            e_rem -= Vector6::from_column_slice(&jac[i]) * moved;
+                            qn[i] = to;
+                            free_mask[i] = false;
+                            newly_clamped = true;
+                        }
+                    }
+                    if !newly_clamped {
+                        qn = trial;
+                        break;
+                    }
                 }
-                let Some(ch) = a.cholesky() else {
+                if !ok {
                     lambda *= 10.0;
                     continue;
-                };
-                let y = ch.solve(&e);
-                let mut qn = q;
-                for (i, c) in jac[..n].iter().enumerate() {
-                    let col = Vector6::from_column_slice(c);
-                    qn[i] += col.dot(&y);
                 }
                 clamp_to_limits(kin, &mut qn[..n]);
                 let pn = kin.tip_pose_unchecked(&qn[..n]) * opts.tool;
                 let en = error(&pn, target, free);
-                let enn = en.norm_squared();
-                if enn < enorm {
+                if en.norm_squared() < enorm {
                     q = qn;
                     lambda = (lambda * 0.25).max(1e-9);
                     accepted = true;
