@@ -150,24 +150,38 @@ struct DetectArgs {
 fn load_model(urdf: Option<&std::path::Path>) -> Result<holeplan::robot::model::RobotModel> {
     Ok(match urdf {
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let meshes = holeplan::robot::urdf::MeshSource { directory: p.parent().map(|d| d.to_path_buf()) };
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let meshes = holeplan::robot::urdf::MeshSource {
+                directory: p.parent().map(|d| d.to_path_buf()),
+            };
             holeplan::robot::urdf::model_from_urdf(&text, &meshes)?
         }
         None => holeplan::robot::urdf::baxter()?,
     })
 }
 
-fn arm_chain(model: &holeplan::robot::model::RobotModel, arm: &str) -> Result<holeplan::robot::fk::Kinematics> {
+fn arm_chain(
+    model: &holeplan::robot::model::RobotModel,
+    arm: &str,
+) -> Result<holeplan::robot::fk::Kinematics> {
     if arm != "left" && arm != "right" {
         return Err(holeplan::robot::error::RobotError::UnknownArm(arm.to_string()).into());
     }
-    Ok(holeplan::robot::fk::Kinematics::new(model, "base", &format!("{arm}_gripper"))?)
+    Ok(holeplan::robot::fk::Kinematics::new(
+        model,
+        "base",
+        &format!("{arm}_gripper"),
+    )?)
 }
 
 fn parse_list(text: &str, what: &str) -> Result<Vec<f64>> {
     text.split(',')
-        .map(|s| s.trim().parse::<f64>().with_context(|| format!("{what}: {s:?} is not a number")))
+        .map(|s| {
+            s.trim()
+                .parse::<f64>()
+                .with_context(|| format!("{what}: {s:?} is not a number"))
+        })
         .collect()
 }
 
@@ -233,7 +247,12 @@ fn main() -> Result<()> {
                 eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
             }
         }
-        Command::Fk { arm, joints, link, urdf } => {
+        Command::Fk {
+            arm,
+            joints,
+            link,
+            urdf,
+        } => {
             let model = load_model(urdf.as_deref())?;
             let k = arm_chain(&model, &arm)?;
             let q = parse_list(&joints, "joints")?;
@@ -247,11 +266,27 @@ fn main() -> Result<()> {
                 .map(|(n, p)| serde_json::json!({"link": n, "base_from_link": holeplan::geometry::PoseJson::from(p)}))
                 .collect();
             if out.is_empty() {
-                anyhow::bail!("link {:?} is not on the {arm} arm's chain (links: {})", link.unwrap_or_default(), names.join(", "));
+                anyhow::bail!(
+                    "link {:?} is not on the {arm} arm's chain (links: {})",
+                    link.unwrap_or_default(),
+                    names.join(", ")
+                );
             }
-            println!("{}", serde_json::to_string_pretty(&serde_json::json!({"arm": arm, "joints": k.joint_names, "positions_rad": q, "links": out}))?);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(
+                    &serde_json::json!({"arm": arm, "joints": k.joint_names, "positions_rad": q, "links": out})
+                )?
+            );
         }
-        Command::Ik { arm, pose, seed, timeout_ms, free_roll, urdf } => {
+        Command::Ik {
+            arm,
+            pose,
+            seed,
+            timeout_ms,
+            free_roll,
+            urdf,
+        } => {
             let model = load_model(urdf.as_deref())?;
             let k = arm_chain(&model, &arm)?;
             let target = parse_pose(&pose)?;
@@ -265,20 +300,38 @@ fn main() -> Result<()> {
                 ..Default::default()
             };
             let sol = holeplan::robot::ik::solve(&k, &target, &seed, &opts)?;
-            println!("{}", serde_json::to_string_pretty(&serde_json::json!({"arm": arm, "joints": k.joint_names, "solution": sol}))?);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(
+                    &serde_json::json!({"arm": arm, "joints": k.joint_names, "solution": sol})
+                )?
+            );
         }
         Command::Bench { what } => match what {
-            BenchCommand::Ik { arm, samples, timeout_ms } => {
+            BenchCommand::Ik {
+                arm,
+                samples,
+                timeout_ms,
+            } => {
                 let model = holeplan::robot::urdf::baxter()?;
                 let arms: Vec<&str> = match arm.as_str() {
                     "both" => vec!["left", "right"],
                     a => vec![a],
                 };
-                let opts = holeplan::robot::ik::IkOptions { timeout_s: timeout_ms / 1e3, ..Default::default() };
+                let opts = holeplan::robot::ik::IkOptions {
+                    timeout_s: timeout_ms / 1e3,
+                    ..Default::default()
+                };
                 let mut out = Vec::new();
                 for a in arms {
                     let k = arm_chain(&model, a)?;
-                    out.push(holeplan::robot::ik::bench(&k, &format!("base -> {a}_gripper"), samples, &opts, 42));
+                    out.push(holeplan::robot::ik::bench(
+                        &k,
+                        &format!("base -> {a}_gripper"),
+                        samples,
+                        &opts,
+                        42,
+                    ));
                 }
                 println!("{}", serde_json::to_string_pretty(&out)?);
             }

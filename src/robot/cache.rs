@@ -20,7 +20,12 @@ pub struct ModelCache {
 impl ModelCache {
     /// A cache holding at most `capacity` models (at least one).
     pub fn new(capacity: usize) -> Self {
-        ModelCache { capacity: capacity.max(1), entries: Mutex::new(VecDeque::new()), hits: AtomicU64::new(0), misses: AtomicU64::new(0) }
+        ModelCache {
+            capacity: capacity.max(1),
+            entries: Mutex::new(VecDeque::new()),
+            hits: AtomicU64::new(0),
+            misses: AtomicU64::new(0),
+        }
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, VecDeque<Arc<RobotModel>>> {
@@ -48,7 +53,11 @@ impl ModelCache {
     ///
     /// # Errors
     /// Any URDF error of [`model_from_urdf`].
-    pub fn get_or_load(&self, urdf: &str, meshes: &MeshSource) -> Result<Arc<RobotModel>, RobotError> {
+    pub fn get_or_load(
+        &self,
+        urdf: &str,
+        meshes: &MeshSource,
+    ) -> Result<Arc<RobotModel>, RobotError> {
         let id = urdf_id(urdf);
         if let Some(m) = self.get(&id) {
             return Ok(m);
@@ -67,7 +76,11 @@ impl ModelCache {
 
     /// (hits, misses, models held).
     pub fn stats(&self) -> (u64, u64, usize) {
-        (self.hits.load(Ordering::Relaxed), self.misses.load(Ordering::Relaxed), self.lock().len())
+        (
+            self.hits.load(Ordering::Relaxed),
+            self.misses.load(Ordering::Relaxed),
+            self.lock().len(),
+        )
     }
 }
 

@@ -21,7 +21,9 @@ pub enum RobotError {
     NonFiniteJoint { index: usize },
     #[error("unknown arm {0:?}: expected left or right")]
     UnknownArm(String),
-    #[error("IK did not converge in {iterations} iterations ({elapsed_us} us): residual {residual_m:.3e} m, {residual_rad:.3e} rad")]
+    #[error(
+        "IK did not converge in {iterations} iterations ({elapsed_us} us): residual {residual_m:.3e} m, {residual_rad:.3e} rad"
+    )]
     IkNotConverged {
         iterations: usize,
         elapsed_us: u64,

@@ -45,7 +45,10 @@ impl Kinematics {
         if chain.active.len() > MAX_DOF {
             return Err(RobotError::BadJoint {
                 joint: tip.into(),
-                message: format!("chain has {} movable joints, at most {MAX_DOF}", chain.active.len()),
+                message: format!(
+                    "chain has {} movable joints, at most {MAX_DOF}",
+                    chain.active.len()
+                ),
             });
         }
         let mut segments = Vec::new();
@@ -59,13 +62,23 @@ impl Kinematics {
             if jt.kind == JointKind::Fixed {
                 continue;
             }
-            segments.push(Segment { origin: acc, axis: model.axis(j), prismatic: jt.kind == JointKind::Prismatic });
+            segments.push(Segment {
+                origin: acc,
+                axis: model.axis(j),
+                prismatic: jt.kind == JointKind::Prismatic,
+            });
             acc = Iso3::identity();
             limits.push(jt.limits);
             joint_names.push(jt.name.clone());
             link_names.push(model.links[jt.child].name.clone());
         }
-        Ok(Kinematics { segments, tip: acc, limits, joint_names, link_names })
+        Ok(Kinematics {
+            segments,
+            tip: acc,
+            limits,
+            joint_names,
+            link_names,
+        })
     }
 
     /// Number of movable joints.
@@ -75,7 +88,10 @@ impl Kinematics {
 
     fn check(&self, q: &[Real]) -> Result<(), RobotError> {
         if q.len() != self.dof() {
-            return Err(RobotError::WrongJointCount { expected: self.dof(), got: q.len() });
+            return Err(RobotError::WrongJointCount {
+                expected: self.dof(),
+                got: q.len(),
+            });
         }
         if let Some(i) = q.iter().position(|v| !v.is_finite()) {
             return Err(RobotError::NonFiniteJoint { index: i });
@@ -88,7 +104,10 @@ impl Kinematics {
         if s.prismatic {
             Iso3::from_parts(Translation3::from(s.axis * q), UnitQuaternion::identity())
         } else {
-            Iso3::from_parts(Translation3::identity(), UnitQuaternion::from_scaled_axis(s.axis * q))
+            Iso3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_scaled_axis(s.axis * q),
+            )
         }
     }
 
@@ -143,7 +162,11 @@ impl Kinematics {
         let p = end.translation.vector;
         for i in 0..self.dof() {
             let (z, o) = (axes[i], origins[i]);
-            let (v, w) = if self.segments[i].prismatic { (z, Vec3::zeros()) } else { (z.cross(&(p - o)), z) };
+            let (v, w) = if self.segments[i].prismatic {
+                (z, Vec3::zeros())
+            } else {
+                (z.cross(&(p - o)), z)
+            };
             jac[i] = [v.x, v.y, v.z, w.x, w.y, w.z];
         }
         end
@@ -164,7 +187,13 @@ impl Kinematics {
     pub fn mid_range(&self) -> Vec<Real> {
         self.limits
             .iter()
-            .map(|l| if l.lower.is_finite() && l.upper.is_finite() { 0.5 * (l.lower + l.upper) } else { 0.0 })
+            .map(|l| {
+                if l.lower.is_finite() && l.upper.is_finite() {
+                    0.5 * (l.lower + l.upper)
+                } else {
+                    0.0
+                }
+            })
             .collect()
     }
 }

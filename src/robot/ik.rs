@@ -90,10 +90,18 @@ fn clamp_to_limits(kin: &Kinematics, q: &mut [Real]) {
 /// # Errors
 /// [`RobotError::WrongJointCount`] / [`RobotError::NonFiniteJoint`] for a bad seed,
 /// [`RobotError::IkNotConverged`] when the budget runs out.
-pub fn solve(kin: &Kinematics, target: &Iso3, seed: &[Real], opts: &IkOptions) -> Result<IkSolution, RobotError> {
+pub fn solve(
+    kin: &Kinematics,
+    target: &Iso3,
+    seed: &[Real],
+    opts: &IkOptions,
+) -> Result<IkSolution, RobotError> {
     let n = kin.dof();
     if seed.len() != n {
-        return Err(RobotError::WrongJointCount { expected: n, got: seed.len() });
+        return Err(RobotError::WrongJointCount {
+            expected: n,
+            got: seed.len(),
+        });
     }
     if let Some(i) = seed.iter().position(|v| !v.is_finite()) {
         return Err(RobotError::NonFiniteJoint { index: i });
@@ -127,7 +135,12 @@ pub fn solve(kin: &Kinematics, target: &Iso3, seed: &[Real], opts: &IkOptions) -
                 });
             }
             if enorm < best.0 {
-                best = (enorm, q, e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm());
+                best = (
+                    enorm,
+                    q,
+                    e.fixed_rows::<3>(0).norm(),
+                    e.fixed_rows::<3>(3).norm(),
+                );
             }
             // Levenberg-Marquardt step with an active set for the joint limits: joints that the
             // step would push past a limit are put on the limit and left out, and the others
@@ -206,7 +219,11 @@ pub fn solve(kin: &Kinematics, target: &Iso3, seed: &[Real], opts: &IkOptions) -
         // Restart from a random configuration inside the limits.
         restarts += 1;
         for (v, l) in q[..n].iter_mut().zip(&kin.limits) {
-            let (lo, hi) = if l.lower.is_finite() && l.upper.is_finite() { (l.lower, l.upper) } else { (-std::f64::consts::PI, std::f64::consts::PI) };
+            let (lo, hi) = if l.lower.is_finite() && l.upper.is_finite() {
+                (l.lower, l.upper)
+            } else {
+                (-std::f64::consts::PI, std::f64::consts::PI)
+            };
             *v = rng.random_range(lo..=hi);
         }
     }
@@ -235,15 +252,28 @@ pub struct IkBench {
 
 /// Uniformly random joint vectors within limits, FK to a pose, solve from the mid-range seed.
 /// Times include failures (at the full timeout), as TRAC-IK's table does.
-pub fn bench(kin: &Kinematics, name: &str, samples: usize, opts: &IkOptions, rng_seed: u64) -> IkBench {
+pub fn bench(
+    kin: &Kinematics,
+    name: &str,
+    samples: usize,
+    opts: &IkOptions,
+    rng_seed: u64,
+) -> IkBench {
     let mut rng = Pcg64Mcg::seed_from_u64(rng_seed);
     let seed = kin.mid_range();
     let mut times = Vec::with_capacity(samples);
     let mut solved = 0;
     for s in 0..samples {
-        let q: Vec<Real> = kin.limits.iter().map(|l| rng.random_range(l.lower..=l.upper)).collect();
+        let q: Vec<Real> = kin
+            .limits
+            .iter()
+            .map(|l| rng.random_range(l.lower..=l.upper))
+            .collect();
         let target = kin.tip_pose_unchecked(&q) * opts.tool;
-        let o = IkOptions { rng_seed: s as u64 + 1, ..opts.clone() };
+        let o = IkOptions {
+            rng_seed: s as u64 + 1,
+            ..opts.clone()
+        };
         let t = Instant::now();
         let r = solve(kin, &target, &seed, &o);
         times.push(t.elapsed().as_secs_f64() * 1e6);
@@ -253,7 +283,12 @@ pub fn bench(kin: &Kinematics, name: &str, samples: usize, opts: &IkOptions, rng
     }
     let mean = times.iter().sum::<Real>() / times.len().max(1) as Real;
     times.sort_by(Real::total_cmp);
-    let at = |p: Real| times.get(((times.len() as Real - 1.0) * p).round() as usize).copied().unwrap_or(Real::NAN);
+    let at = |p: Real| {
+        times
+            .get(((times.len() as Real - 1.0) * p).round() as usize)
+            .copied()
+            .unwrap_or(Real::NAN)
+    };
     IkBench {
         chain: name.to_string(),
         samples,
@@ -278,9 +313,16 @@ mod tests {
         for arm in ["left", "right"] {
             let k = Kinematics::new(&m, "base", &format!("{arm}_gripper")).unwrap();
             let mut rng = Pcg64Mcg::seed_from_u64(9);
-            let opts = IkOptions { timeout_s: 0.05, ..Default::default() };
+            let opts = IkOptions {
+                timeout_s: 0.05,
+                ..Default::default()
+            };
             for _ in 0..40 {
-                let q: Vec<Real> = k.limits.iter().map(|l| rng.random_range(l.lower..=l.upper)).collect();
+                let q: Vec<Real> = k
+                    .limits
+                    .iter()
+                    .map(|l| rng.random_range(l.lower..=l.upper))
+                    .collect();
                 let target = k.tip_pose(&q).unwrap();
                 let s = solve(&k, &target, &k.mid_range(), &opts).unwrap();
                 for (v, l) in s.q.iter().zip(&k.limits) {
@@ -299,17 +341,41 @@ mod tests {
         let k = Kinematics::new(&m, "base", "left_gripper").unwrap();
         let q = [0.2, -0.4, 0.1, 1.2, 0.3, 0.9, -0.2];
         let target = k.tip_pose(&q).unwrap();
-        let twisted = Iso3::from_parts(target.translation, target.rotation * nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 1.0));
-        let opts = IkOptions { free_axis_in_tool: Some(Vec3::z()), timeout_s: 0.05, ..Default::default() };
+        let twisted = Iso3::from_parts(
+            target.translation,
+            target.rotation * nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 1.0),
+        );
+        let opts = IkOptions {
+            free_axis_in_tool: Some(Vec3::z()),
+            timeout_s: 0.05,
+            ..Default::default()
+        };
         let s = solve(&k, &twisted, &k.mid_range(), &opts).unwrap();
         let got = k.tip_pose(&s.q).unwrap();
         assert!((got.translation.vector - target.translation.vector).norm() < 2e-5);
-        assert!(crate::geometry::angle_between(&(got.rotation * Vec3::z()), &(twisted.rotation * Vec3::z())) < 2e-5);
-        assert!(matches!(solve(&k, &target, &[0.0; 3], &opts), Err(RobotError::WrongJointCount { .. })));
-        assert!(matches!(solve(&k, &target, &[f64::NAN; 7], &opts), Err(RobotError::NonFiniteJoint { .. })));
+        assert!(
+            crate::geometry::angle_between(
+                &(got.rotation * Vec3::z()),
+                &(twisted.rotation * Vec3::z())
+            ) < 2e-5
+        );
+        assert!(matches!(
+            solve(&k, &target, &[0.0; 3], &opts),
+            Err(RobotError::WrongJointCount { .. })
+        ));
+        assert!(matches!(
+            solve(&k, &target, &[f64::NAN; 7], &opts),
+            Err(RobotError::NonFiniteJoint { .. })
+        ));
         // Out of reach: a named failure, not a hang.
         let far = Iso3::translation(5.0, 0.0, 0.0);
-        let o = IkOptions { timeout_s: 0.002, ..Default::default() };
-        assert!(matches!(solve(&k, &far, &k.mid_range(), &o), Err(RobotError::IkNotConverged { .. })));
+        let o = IkOptions {
+            timeout_s: 0.002,
+            ..Default::default()
+        };
+        assert!(matches!(
+            solve(&k, &far, &k.mid_range(), &o),
+            Err(RobotError::IkNotConverged { .. })
+        ));
     }
 }

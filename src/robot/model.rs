@@ -45,11 +45,21 @@ pub struct Joint {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Shape {
-    Box { size_m: [Real; 3] },
-    Cylinder { radius_m: Real, length_m: Real },
-    Sphere { radius_m: Real },
+    Box {
+        size_m: [Real; 3],
+    },
+    Cylinder {
+        radius_m: Real,
+        length_m: Real,
+    },
+    Sphere {
+        radius_m: Real,
+    },
     /// A triangle mesh (vertices in metres, scaled), used as its convex hull.
-    Mesh { source: String, vertices: usize },
+    Mesh {
+        source: String,
+        vertices: usize,
+    },
 }
 
 /// One collision shape of a link.
@@ -98,9 +108,24 @@ pub struct Chain {
 impl RobotModel {
     /// Builds the model from parts (see `urdf::model_from_urdf`).
     pub(crate) fn new(name: String, id: String, links: Vec<Link>, joints: Vec<Joint>) -> Self {
-        let link_index = links.iter().enumerate().map(|(i, l)| (l.name.clone(), i)).collect();
-        let joint_index = joints.iter().enumerate().map(|(i, j)| (j.name.clone(), i)).collect();
-        RobotModel { name, id, links, joints, link_index, joint_index }
+        let link_index = links
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (l.name.clone(), i))
+            .collect();
+        let joint_index = joints
+            .iter()
+            .enumerate()
+            .map(|(i, j)| (j.name.clone(), i))
+            .collect();
+        RobotModel {
+            name,
+            id,
+            links,
+            joints,
+            link_index,
+            joint_index,
+        }
     }
 
     /// Index of a link by name.
@@ -118,19 +143,35 @@ impl RobotModel {
     /// # Errors
     /// A missing link or a tip that is not below the base.
     pub fn chain(&self, base: &str, tip: &str) -> Result<Chain, RobotError> {
-        let b = self.link(base).ok_or_else(|| RobotError::MissingLink(base.into()))?;
-        let mut cur = self.link(tip).ok_or_else(|| RobotError::MissingLink(tip.into()))?;
+        let b = self
+            .link(base)
+            .ok_or_else(|| RobotError::MissingLink(base.into()))?;
+        let mut cur = self
+            .link(tip)
+            .ok_or_else(|| RobotError::MissingLink(tip.into()))?;
         let mut joints = Vec::new();
         while cur != b {
             let Some(j) = self.links[cur].parent_joint else {
-                return Err(RobotError::NoChain { base: base.into(), tip: tip.into() });
+                return Err(RobotError::NoChain {
+                    base: base.into(),
+                    tip: tip.into(),
+                });
             };
             joints.push(j);
             cur = self.joints[j].parent;
         }
         joints.reverse();
-        let active = joints.iter().copied().filter(|&j| self.joints[j].kind != JointKind::Fixed).collect();
-        Ok(Chain { base: base.into(), tip: tip.into(), joints, active })
+        let active = joints
+            .iter()
+            .copied()
+            .filter(|&j| self.joints[j].kind != JointKind::Fixed)
+            .collect();
+        Ok(Chain {
+            base: base.into(),
+            tip: tip.into(),
+            joints,
+            active,
+        })
     }
 
     /// Axis of a joint as a vector.

@@ -15,8 +15,14 @@ use crate::robot::model::{Collision, Joint, JointKind, Limits, Link, RobotModel,
 /// tips), from RethinkRobotics/baxter_common (BSD 3-clause, see `data/baxter/LICENSE.baxter_common`).
 pub const BAXTER_URDF: &str = include_str!("../../data/baxter/baxter_electric_gripper.urdf");
 const BAXTER_MESHES: [(&str, &[u8]); 2] = [
-    ("base_link_collision", include_bytes!("../../data/baxter/meshes/torso/base_link_collision.STL")),
-    ("pedestal_link_collision", include_bytes!("../../data/baxter/meshes/base/pedestal_link_collision.STL")),
+    (
+        "base_link_collision",
+        include_bytes!("../../data/baxter/meshes/torso/base_link_collision.STL"),
+    ),
+    (
+        "pedestal_link_collision",
+        include_bytes!("../../data/baxter/meshes/base/pedestal_link_collision.STL"),
+    ),
 ];
 
 /// Where meshes that are not embedded are looked up.
@@ -28,7 +34,10 @@ pub struct MeshSource {
 fn iso(p: &urdf_rs::Pose) -> Iso3 {
     let [x, y, z] = p.xyz.0;
     let [r, pi, ya] = p.rpy.0;
-    Iso3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, pi, ya))
+    Iso3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(r, pi, ya),
+    )
 }
 
 /// Vertices of an STL file (binary or ASCII), scaled.
@@ -45,19 +54,35 @@ pub fn stl_vertices(bytes: &[u8], scale: [Real; 3]) -> Result<Vec<[f32; 3]>, Str
         for t in 0..n {
             let r = &bytes[84 + 50 * t + 12..84 + 50 * t + 48];
             for v in 0..3 {
-                let f = |k: usize| f32::from_le_bytes([r[12 * v + 4 * k], r[12 * v + 4 * k + 1], r[12 * v + 4 * k + 2], r[12 * v + 4 * k + 3]]);
-                out.push([f(0) * scale[0] as f32, f(1) * scale[1] as f32, f(2) * scale[2] as f32]);
+                let f = |k: usize| {
+                    f32::from_le_bytes([
+                        r[12 * v + 4 * k],
+                        r[12 * v + 4 * k + 1],
+                        r[12 * v + 4 * k + 2],
+                        r[12 * v + 4 * k + 3],
+                    ])
+                };
+                out.push([
+                    f(0) * scale[0] as f32,
+                    f(1) * scale[1] as f32,
+                    f(2) * scale[2] as f32,
+                ]);
             }
         }
         return Ok(out);
     }
-    let text = std::str::from_utf8(bytes).map_err(|_| "STL is neither binary nor text".to_string())?;
+    let text =
+        std::str::from_utf8(bytes).map_err(|_| "STL is neither binary nor text".to_string())?;
     for line in text.lines() {
         let t: Vec<&str> = line.split_whitespace().collect();
         if t.first() == Some(&"vertex") && t.len() == 4 {
             let v: Result<Vec<f32>, _> = t[1..].iter().map(|s| s.parse::<f32>()).collect();
             let v = v.map_err(|_| format!("bad vertex line {line:?}"))?;
-            out.push([v[0] * scale[0] as f32, v[1] * scale[1] as f32, v[2] * scale[2] as f32]);
+            out.push([
+                v[0] * scale[0] as f32,
+                v[1] * scale[1] as f32,
+                v[2] * scale[2] as f32,
+            ]);
         }
     }
     if out.is_empty() {
@@ -66,21 +91,37 @@ pub fn stl_vertices(bytes: &[u8], scale: [Real; 3]) -> Result<Vec<[f32; 3]>, Str
     Ok(out)
 }
 
-fn mesh_vertices(filename: &str, scale: [Real; 3], src: &MeshSource) -> Result<Vec<[f32; 3]>, RobotError> {
-    let stem = Path::new(filename).file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+fn mesh_vertices(
+    filename: &str,
+    scale: [Real; 3],
+    src: &MeshSource,
+) -> Result<Vec<[f32; 3]>, RobotError> {
+    let stem = Path::new(filename)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or_default();
     if filename.starts_with("package://")
         && let Some((_, bytes)) = BAXTER_MESHES.iter().find(|(n, _)| *n == stem)
     {
-        return stl_vertices(bytes, scale).map_err(|e| RobotError::MalformedUrdf(format!("mesh {filename}: {e}")));
+        return stl_vertices(bytes, scale)
+            .map_err(|e| RobotError::MalformedUrdf(format!("mesh {filename}: {e}")));
     }
     let Some(dir) = &src.directory else {
         return Err(RobotError::UnresolvedMesh(filename.into()));
     };
-    let rel = filename.strip_prefix("package://").unwrap_or(filename).trim_start_matches("file://");
+    let rel = filename
+        .strip_prefix("package://")
+        .unwrap_or(filename)
+        .trim_start_matches("file://");
     let path = dir.join(rel);
-    let path = if path.exists() { path } else { dir.join(Path::new(rel).file_name().unwrap_or_default()) };
+    let path = if path.exists() {
+        path
+    } else {
+        dir.join(Path::new(rel).file_name().unwrap_or_default())
+    };
     let bytes = std::fs::read(&path).map_err(|_| RobotError::UnresolvedMesh(filename.into()))?;
-    stl_vertices(&bytes, scale).map_err(|e| RobotError::MalformedUrdf(format!("mesh {filename}: {e}")))
+    stl_vertices(&bytes, scale)
+        .map_err(|e| RobotError::MalformedUrdf(format!("mesh {filename}: {e}")))
 }
 
 /// SHA-256 of a URDF text, hex: the model id.
@@ -96,21 +137,30 @@ pub fn urdf_id(text: &str) -> String {
 /// or a mesh that cannot be resolved (a link whose meshes cannot be found but which has
 /// primitive shapes keeps those, with the mesh dropped).
 pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, RobotError> {
-    let robot = urdf_rs::read_from_string(text).map_err(|e| RobotError::MalformedUrdf(e.to_string()))?;
+    let robot =
+        urdf_rs::read_from_string(text).map_err(|e| RobotError::MalformedUrdf(e.to_string()))?;
     let mut links: Vec<Link> = Vec::with_capacity(robot.links.len());
     let mut index = std::collections::HashMap::new();
     for l in &robot.links {
         if index.insert(l.name.clone(), links.len()).is_some() {
-            return Err(RobotError::MalformedUrdf(format!("link {:?} is defined twice", l.name)));
+            return Err(RobotError::MalformedUrdf(format!(
+                "link {:?} is defined twice",
+                l.name
+            )));
         }
         let mut collisions = Vec::new();
-        let has_primitive = l.collision.iter().any(|c| !matches!(c.geometry, urdf_rs::Geometry::Mesh { .. }));
+        let has_primitive = l
+            .collision
+            .iter()
+            .any(|c| !matches!(c.geometry, urdf_rs::Geometry::Mesh { .. }));
         for c in &l.collision {
             let shape = match &c.geometry {
                 urdf_rs::Geometry::Box { size } => Shape::Box { size_m: size.0 },
-                urdf_rs::Geometry::Cylinder { radius, length } | urdf_rs::Geometry::Capsule { radius, length } => {
-                    Shape::Cylinder { radius_m: *radius, length_m: *length }
-                }
+                urdf_rs::Geometry::Cylinder { radius, length }
+                | urdf_rs::Geometry::Capsule { radius, length } => Shape::Cylinder {
+                    radius_m: *radius,
+                    length_m: *length,
+                },
                 urdf_rs::Geometry::Sphere { radius } => Shape::Sphere { radius_m: *radius },
                 urdf_rs::Geometry::Mesh { filename, scale } => {
                     let s = scale.as_ref().map(|v| v.0).unwrap_or([1.0; 3]);
@@ -118,7 +168,10 @@ pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, Ro
                         Ok(v) => {
                             collisions.push(Collision {
                                 link_from_shape: iso(&c.origin),
-                                shape: Shape::Mesh { source: filename.clone(), vertices: v.len() },
+                                shape: Shape::Mesh {
+                                    source: filename.clone(),
+                                    vertices: v.len(),
+                                },
                                 mesh_vertices: v,
                             });
                             continue;
@@ -128,24 +181,42 @@ pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, Ro
                     }
                 }
             };
-            collisions.push(Collision { link_from_shape: iso(&c.origin), shape, mesh_vertices: Vec::new() });
+            collisions.push(Collision {
+                link_from_shape: iso(&c.origin),
+                shape,
+                mesh_vertices: Vec::new(),
+            });
         }
-        links.push(Link { name: l.name.clone(), parent_joint: None, collisions });
+        links.push(Link {
+            name: l.name.clone(),
+            parent_joint: None,
+            collisions,
+        });
     }
     let mut joints = Vec::with_capacity(robot.joints.len());
     for j in &robot.joints {
-        let parent = *index.get(&j.parent.link).ok_or_else(|| RobotError::MissingLink(j.parent.link.clone()))?;
-        let child = *index.get(&j.child.link).ok_or_else(|| RobotError::MissingLink(j.child.link.clone()))?;
+        let parent = *index
+            .get(&j.parent.link)
+            .ok_or_else(|| RobotError::MissingLink(j.parent.link.clone()))?;
+        let child = *index
+            .get(&j.child.link)
+            .ok_or_else(|| RobotError::MissingLink(j.child.link.clone()))?;
         let kind = match &j.joint_type {
             urdf_rs::JointType::Revolute => JointKind::Revolute,
             urdf_rs::JointType::Continuous => JointKind::Continuous,
             urdf_rs::JointType::Prismatic => JointKind::Prismatic,
             urdf_rs::JointType::Fixed => JointKind::Fixed,
             other => {
-                return Err(RobotError::BadJoint { joint: j.name.clone(), message: format!("{other:?} joints are not supported") });
+                return Err(RobotError::BadJoint {
+                    joint: j.name.clone(),
+                    message: format!("{other:?} joints are not supported"),
+                });
             }
         };
-        let bad = |m: String| RobotError::BadJoint { joint: j.name.clone(), message: m };
+        let bad = |m: String| RobotError::BadJoint {
+            joint: j.name.clone(),
+            message: m,
+        };
         let axis = Vec3::from(j.axis.xyz.0);
         if kind != JointKind::Fixed && !(axis.norm().is_finite() && axis.norm() > 1e-9) {
             return Err(bad("axis is zero or not finite".into()));
@@ -160,7 +231,9 @@ pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, Ro
             return Err(bad("a limit is NaN".into()));
         }
         if lower > upper {
-            return Err(bad(format!("lower limit {lower} is above upper limit {upper}")));
+            return Err(bad(format!(
+                "lower limit {lower} is above upper limit {upper}"
+            )));
         }
         let o = iso(&j.origin);
         if !(o.translation.vector.iter().all(|v| v.is_finite())) {
@@ -168,10 +241,17 @@ pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, Ro
         }
         if let Some(prev) = links[child].parent_joint {
             let _ = prev;
-            return Err(RobotError::NotATree { link: links[child].name.clone(), count: 2 });
+            return Err(RobotError::NotATree {
+                link: links[child].name.clone(),
+                count: 2,
+            });
         }
         links[child].parent_joint = Some(joints.len());
-        let axis = if kind == JointKind::Fixed { Vec3::z() } else { axis.normalize() };
+        let axis = if kind == JointKind::Fixed {
+            Vec3::z()
+        } else {
+            axis.normalize()
+        };
         joints.push(Joint {
             name: j.name.clone(),
             kind,
@@ -179,10 +259,20 @@ pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, Ro
             child,
             parent_from_joint: o,
             axis: [axis.x, axis.y, axis.z],
-            limits: Limits { lower, upper, velocity: l.velocity, effort: l.effort },
+            limits: Limits {
+                lower,
+                upper,
+                velocity: l.velocity,
+                effort: l.effort,
+            },
         });
     }
-    Ok(RobotModel::new(robot.name.clone(), urdf_id(text), links, joints))
+    Ok(RobotModel::new(
+        robot.name.clone(),
+        urdf_id(text),
+        links,
+        joints,
+    ))
 }
 
 /// The embedded Baxter model.
@@ -202,28 +292,61 @@ mod tests {
         let m = baxter().unwrap();
         for arm in ["left", "right"] {
             let c = m.chain("base", &format!("{arm}_gripper")).unwrap();
-            let names: Vec<&str> = c.active.iter().map(|&j| m.joints[j].name.as_str()).collect();
-            let expect: Vec<String> = ["s0", "s1", "e0", "e1", "w0", "w1", "w2"].iter().map(|s| format!("{arm}_{s}")).collect();
+            let names: Vec<&str> = c
+                .active
+                .iter()
+                .map(|&j| m.joints[j].name.as_str())
+                .collect();
+            let expect: Vec<String> = ["s0", "s1", "e0", "e1", "w0", "w1", "w2"]
+                .iter()
+                .map(|s| format!("{arm}_{s}"))
+                .collect();
             assert_eq!(names, expect);
         }
         let torso = m.link("torso").unwrap();
-        assert!(m.links[torso].collisions.iter().any(|c| matches!(c.shape, Shape::Mesh { .. }) && !c.mesh_vertices.is_empty()));
+        assert!(
+            m.links[torso]
+                .collisions
+                .iter()
+                .any(|c| matches!(c.shape, Shape::Mesh { .. }) && !c.mesh_vertices.is_empty())
+        );
         assert_eq!(m.id.len(), 64);
     }
 
     #[test]
     fn bad_urdfs_name_the_problem() {
-        assert!(matches!(model_from_urdf("<robot", &MeshSource::default()), Err(RobotError::MalformedUrdf(_))));
+        assert!(matches!(
+            model_from_urdf("<robot", &MeshSource::default()),
+            Err(RobotError::MalformedUrdf(_))
+        ));
         let nan = r#"<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/><limit lower="NaN" upper="1" effort="1" velocity="1"/></joint></robot>"#;
-        assert!(matches!(model_from_urdf(nan, &MeshSource::default()), Err(RobotError::BadJoint { .. })));
+        assert!(matches!(
+            model_from_urdf(nan, &MeshSource::default()),
+            Err(RobotError::BadJoint { .. })
+        ));
         let missing = r#"<robot name="r"><link name="a"/><joint name="j" type="fixed"><parent link="a"/><child link="zz"/></joint></robot>"#;
-        assert_eq!(model_from_urdf(missing, &MeshSource::default()).unwrap_err(), RobotError::MissingLink("zz".into()));
+        assert_eq!(
+            model_from_urdf(missing, &MeshSource::default()).unwrap_err(),
+            RobotError::MissingLink("zz".into())
+        );
         let two = r#"<robot name="r"><link name="a"/><link name="b"/><link name="c"/><joint name="j1" type="fixed"><parent link="a"/><child link="c"/></joint><joint name="j2" type="fixed"><parent link="b"/><child link="c"/></joint></robot>"#;
-        assert!(matches!(model_from_urdf(two, &MeshSource::default()), Err(RobotError::NotATree { .. })));
+        assert!(matches!(
+            model_from_urdf(two, &MeshSource::default()),
+            Err(RobotError::NotATree { .. })
+        ));
         let mesh = r#"<robot name="r"><link name="a"><collision><geometry><mesh filename="package://x/y.stl"/></geometry></collision></link></robot>"#;
-        assert_eq!(model_from_urdf(mesh, &MeshSource::default()).unwrap_err(), RobotError::UnresolvedMesh("package://x/y.stl".into()));
+        assert_eq!(
+            model_from_urdf(mesh, &MeshSource::default()).unwrap_err(),
+            RobotError::UnresolvedMesh("package://x/y.stl".into())
+        );
         let m = baxter().unwrap();
-        assert!(matches!(m.chain("left_gripper", "base"), Err(RobotError::NoChain { .. })));
-        assert!(matches!(m.chain("base", "nope"), Err(RobotError::MissingLink(_))));
+        assert!(matches!(
+            m.chain("left_gripper", "base"),
+            Err(RobotError::NoChain { .. })
+        ));
+        assert!(matches!(
+            m.chain("base", "nope"),
+            Err(RobotError::MissingLink(_))
+        ));
     }
 }

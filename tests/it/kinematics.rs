@@ -7,7 +7,11 @@ use holeplan::robot::urdf::baxter;
 
 #[test]
 fn forward_kinematics_matches_the_reference_to_1e_8() {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/baxter_fk_reference.json")).unwrap();
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/baxter_fk_reference.json"
+    ))
+    .unwrap();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let m = baxter().unwrap();
     let cases = v["cases"].as_array().unwrap();
@@ -16,14 +20,39 @@ fn forward_kinematics_matches_the_reference_to_1e_8() {
     for c in cases {
         let tip = c["tip_link"].as_str().unwrap();
         let k = Kinematics::new(&m, "base", tip).unwrap();
-        let names: Vec<&str> = c["joint_names"].as_array().unwrap().iter().map(|n| n.as_str().unwrap()).collect();
-        assert_eq!(names, k.joint_names.iter().map(String::as_str).collect::<Vec<_>>());
-        let q: Vec<f64> = c["positions_rad"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-        let p: Vec<f64> = c["position_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-        let r: Vec<f64> = c["quaternion_xyzw"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let names: Vec<&str> = c["joint_names"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|n| n.as_str().unwrap())
+            .collect();
+        assert_eq!(
+            names,
+            k.joint_names.iter().map(String::as_str).collect::<Vec<_>>()
+        );
+        let q: Vec<f64> = c["positions_rad"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let p: Vec<f64> = c["position_m"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let r: Vec<f64> = c["quaternion_xyzw"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
         let t = k.tip_pose(&q).unwrap();
         let dp = (t.translation.vector - nalgebra::Vector3::new(p[0], p[1], p[2])).norm();
-        let qr = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r[3], r[0], r[1], r[2]));
+        let qr = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            r[3], r[0], r[1], r[2],
+        ));
         let da = t.rotation.angle_to(&qr);
         worst_m = worst_m.max(dp);
         worst_rad = worst_rad.max(da);
@@ -38,7 +67,16 @@ fn ik_round_trip_through_fk() {
     let k = Kinematics::new(&m, "base", "right_gripper").unwrap();
     let q = [0.08, -1.0, 1.19, 1.94, -0.67, 1.03, 0.50];
     let target = k.tip_pose(&q).unwrap();
-    let s = solve(&k, &target, &k.mid_range(), &IkOptions { timeout_s: 0.05, ..Default::default() }).unwrap();
+    let s = solve(
+        &k,
+        &target,
+        &k.mid_range(),
+        &IkOptions {
+            timeout_s: 0.05,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let got = k.tip_pose(&s.q).unwrap();
     assert!((got.translation.vector - target.translation.vector).norm() < 2e-5);
 }
