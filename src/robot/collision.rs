@@ -487,6 +487,70 @@ impl Environment {
     }
 }
 
+impl Environment {
+    /// The scene of a detection in the base frame: the table as a 2 cm slab under the plane over
+    /// the plane's extent, every cluster but `target` as its base-frame bounding box grown by
+    /// `padding_m`, and the target cluster's points (every `stride`-th) with `target_padding_m`.
+    pub fn from_detection(
+        det: &crate::perception::detect::Detection,
+        cloud: &crate::perception::cloud::PointCloud,
+        base_from_camera: &Iso3,
+        target: Option<usize>,
+        padding_m: Real,
+        target_padding_m: Real,
+    ) -> Environment {
+        let mut env = Environment::default();
+        let plane = &det.plane;
+        let hull = &plane.extent_hull_in_plane;
+        if !hull.is_empty() {
+            let (mut x0, mut x1, mut y0, mut y1) = (Real::MAX, Real::MIN, Real::MAX, Real::MIN);
+            for p in hull {
+                x0 = x0.min(p[0]);
+                x1 = x1.max(p[0]);
+                y0 = y0.min(p[1]);
+                y1 = y1.max(p[1]);
+            }
+            let centre = Iso3::translation(0.5 * (x0 + x1), 0.5 * (y0 + y1), -0.01);
+            env.add_box(
+                base_from_camera * plane.camera_from_plane * centre,
+                [x1 - x0, y1 - y0, 0.02],
+                0.0,
+            );
+        }
+        let mut target_points = Vec::new();
+        for c in &det.clusters {
+            let pts = c
+                .indices
+                .iter()
+                .map(|&i| base_from_camera * crate::geometry::p3(cloud.points[i as usize]));
+            if Some(c.id) == target {
+                let stride = (c.indices.len() / 2000).max(1);
+                target_points.extend(pts.step_by(stride));
+                continue;
+            }
+            let (mut lo, mut hi) = ([Real::MAX; 3], [Real::MIN; 3]);
+            for p in pts {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+            }
+            let centre = Iso3::translation(
+                0.5 * (lo[0] + hi[0]),
+                0.5 * (lo[1] + hi[1]),
+                0.5 * (lo[2] + hi[2]),
+            );
+            env.add_box(
+                centre,
+                [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
+                padding_m,
+            );
+        }
+        env.set_points(target_points, target_padding_m);
+        env
+    }
+}
+
 /// A full joint vector for the model with the given named values (others zero).
 pub fn joint_values(model: &RobotModel, named: &[(&str, Real)]) -> JointValues {
     let mut q = vec![0.0; model.joints.len()];
