@@ -65,6 +65,14 @@ enum Command {
         #[arg(long)]
         urdf: Option<PathBuf>,
     },
+    /// The gripper of an arm: passable cross-section and insertion tool frame, as JSON.
+    Gripper {
+        #[arg(long, default_value = "left")]
+        arm: String,
+        /// Each finger's travel from closed, metres (0 = closed, at most 0.0208).
+        #[arg(long, default_value_t = 0.0)]
+        opening_m: f64,
+    },
     /// Benchmarks (`perception`, `ik`).
     Bench {
         #[command(subcommand)]
@@ -86,6 +94,10 @@ enum BenchCommand {
         samples: usize,
         #[arg(long, default_value_t = 5.0)]
         timeout_ms: f64,
+        /// Solve for the insertion tool frame (closed fingers, 25 mm from the root) instead of
+        /// `{arm}_gripper`.
+        #[arg(long)]
+        tool: bool,
     },
     /// Per-stage median ms of detection over repeated runs, as JSON.
     Perception {
@@ -307,31 +319,57 @@ fn main() -> Result<()> {
                 )?
             );
         }
+        Command::Gripper { arm, opening_m } => {
+            let model = holeplan::robot::urdf::baxter()?;
+            let cs = holeplan::robot::gripper::cross_section(&model, &arm, opening_m)?;
+            let tool = holeplan::robot::gripper::tool_in_tip(
+                &model,
+                &arm,
+                opening_m,
+                holeplan::robot::gripper::DEFAULT_TOOL_DISTANCE_M,
+            )?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(
+                    &serde_json::json!({"cross_section": cs, "gripper_from_tool": holeplan::geometry::PoseJson::from(&tool)})
+                )?
+            );
+        }
         Command::Bench { what } => match what {
             BenchCommand::Ik {
                 arm,
                 samples,
                 timeout_ms,
+                tool,
             } => {
                 let model = holeplan::robot::urdf::baxter()?;
                 let arms: Vec<&str> = match arm.as_str() {
                     "both" => vec!["left", "right"],
                     a => vec![a],
                 };
-                let opts = holeplan::robot::ik::IkOptions {
-                    timeout_s: timeout_ms / 1e3,
-                    ..Default::default()
-                };
                 let mut out = Vec::new();
                 for a in arms {
                     let k = arm_chain(&model, a)?;
-                    out.push(holeplan::robot::ik::bench(
-                        &k,
-                        &format!("base -> {a}_gripper"),
-                        samples,
-                        &opts,
-                        42,
-                    ));
+                    let (frame, tool_pose) = if tool {
+                        let t = holeplan::robot::gripper::tool_in_tip(
+                            &model,
+                            a,
+                            0.0,
+                            holeplan::robot::gripper::DEFAULT_TOOL_DISTANCE_M,
+                        )?;
+                        (format!("base -> {a} insertion tool frame"), t)
+                    } else {
+                        (
+                            format!("base -> {a}_gripper"),
+                            holeplan::geometry::Iso3::identity(),
+                        )
+                    };
+                    let opts = holeplan::robot::ik::IkOptions {
+                        timeout_s: timeout_ms / 1e3,
+                        tool: tool_pose,
+                        ..Default::default()
+                    };
+                    out.push(holeplan::robot::ik::bench(&k, &frame, samples, &opts, 42));
                 }
                 println!("{}", serde_json::to_string_pretty(&out)?);
             }
