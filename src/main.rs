@@ -73,6 +73,12 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         opening_m: f64,
     },
+    /// Build Baxter's allowed-collision matrix from random samples and compare it with the
+    /// hand-checked list of hpp-baxter's SRDF, as JSON.
+    Acm {
+        #[arg(long, default_value_t = 2000)]
+        samples: usize,
+    },
     /// Benchmarks (`perception`, `ik`).
     Bench {
         #[command(subcommand)]
@@ -333,6 +339,53 @@ fn main() -> Result<()> {
                 serde_json::to_string_pretty(
                     &serde_json::json!({"cross_section": cs, "gripper_from_tool": holeplan::geometry::PoseJson::from(&tool)})
                 )?
+            );
+        }
+        Command::Acm { samples } => {
+            use holeplan::robot::collision::{
+                AllowReason, BAXTER_SRDF, CollisionModel, srdf_disabled_pairs,
+            };
+            let model = holeplan::robot::urdf::baxter()?;
+            let t = std::time::Instant::now();
+            let cm = CollisionModel::new(&model, samples, 3);
+            let build_ms = t.elapsed().as_secs_f64() * 1e3;
+            let name = |l: usize| model.links[l].name.clone();
+            let ours: std::collections::BTreeSet<(String, String)> = cm
+                .allowed
+                .iter()
+                .map(|&(a, b, _)| {
+                    let (x, y) = (name(a), name(b));
+                    if x < y { (x, y) } else { (y, x) }
+                })
+                .collect();
+            let geometric: std::collections::BTreeSet<String> = model
+                .links
+                .iter()
+                .filter(|l| !l.collisions.is_empty())
+                .map(|l| l.name.clone())
+                .collect();
+            let srdf: std::collections::BTreeSet<(String, String)> =
+                srdf_disabled_pairs(BAXTER_SRDF)
+                    .into_iter()
+                    .filter(|p| geometric.contains(&p.0) && geometric.contains(&p.1))
+                    .map(|p| if p.0 < p.1 { (p.0, p.1) } else { (p.1, p.0) })
+                    .collect();
+            let both = ours.intersection(&srdf).count();
+            let count = |r: AllowReason| cm.allowed.iter().filter(|x| x.2 == r).count();
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({
+                    "samples": samples,
+                    "build_ms": build_ms,
+                    "links_with_geometry": geometric.len(),
+                    "allowed_pairs": ours.len(),
+                    "by_reason": {"adjacent": count(AllowReason::Adjacent), "default": count(AllowReason::Default), "never": count(AllowReason::Never), "always": count(AllowReason::Always)},
+                    "checked_shape_pairs": cm.checked_pairs(),
+                    "srdf_pairs_between_links_with_geometry": srdf.len(),
+                    "in_both": both,
+                    "ours_not_in_srdf": ours.difference(&srdf).cloned().collect::<Vec<_>>(),
+                    "srdf_not_in_ours": srdf.difference(&ours).cloned().collect::<Vec<_>>(),
+                }))?
             );
         }
         Command::Bench { what } => match what {

@@ -391,6 +391,81 @@ impl CollisionModel {
         out
     }
 
+    /// True when `q` has no self-collision and none of `links` touches the environment.
+    pub fn is_free(
+        &self,
+        model: &RobotModel,
+        q: &[Real],
+        links: &[usize],
+        env: &Environment,
+    ) -> bool {
+        self.self_collisions(model, q).is_empty()
+            && self.environment_collisions(model, q, links, env).is_empty()
+    }
+
+    /// Smallest distance (metres, 0 when touching) between the shapes of `links` and the
+    /// environment's boxes and padded points, with the link's name.
+    pub fn min_environment_distance(
+        &self,
+        model: &RobotModel,
+        q: &[Real],
+        links: &[usize],
+        env: &Environment,
+    ) -> Option<(Real, String)> {
+        let poses = self.link_poses(model, q);
+        let mut best: Option<(Real, String)> = None;
+        for (s, ls) in self.shapes.iter().enumerate() {
+            if !links.contains(&ls.link) {
+                continue;
+            }
+            let pose = self.shape_pose(s, &poses);
+            let d = env.distance(&pose, ls.shape.as_ref());
+            if best.as_ref().is_none_or(|b| d < b.0) {
+                best = Some((d, model.links[ls.link].name.clone()));
+            }
+        }
+        best
+    }
+
+    /// Checks the straight joint-space segment from `q0` to `q1` at steps of at most
+    /// `resolution_rad` (largest joint change per step). Returns the fraction of the segment
+    /// before the first colliding state and what collides there, or `Ok` when all are free.
+    ///
+    /// # Errors
+    /// `(fraction, colliding link names)` at the first colliding state.
+    pub fn segment_free(
+        &self,
+        model: &RobotModel,
+        q0: &[Real],
+        q1: &[Real],
+        resolution_rad: Real,
+        links: &[usize],
+        env: &Environment,
+    ) -> Result<(), (Real, Vec<String>)> {
+        let span = q0
+            .iter()
+            .zip(q1)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, Real::max);
+        let steps = ((span / resolution_rad.max(1e-6)).ceil() as usize).max(1);
+        for k in 0..=steps {
+            let t = k as Real / steps as Real;
+            let q: Vec<Real> = q0.iter().zip(q1).map(|(a, b)| a + t * (b - a)).collect();
+            let mut hit: Vec<String> = self
+                .self_collisions(model, &q)
+                .into_iter()
+                .flat_map(|(a, b)| [a, b])
+                .collect();
+            hit.extend(self.environment_collisions(model, &q, links, env));
+            if !hit.is_empty() {
+                hit.sort();
+                hit.dedup();
+                return Err((t, hit));
+            }
+        }
+        Ok(())
+    }
+
     /// Number of collision shapes.
     pub fn shape_count(&self) -> usize {
         self.shapes.len()
@@ -441,6 +516,23 @@ impl Environment {
     /// Number of shapes (boxes, and points as one shape each).
     pub fn shape_count(&self) -> usize {
         self.boxes.len() + self.points.len()
+    }
+
+    /// Distance from a posed shape to the nearest box or padded point (0 when touching).
+    fn distance(&self, pose: &Iso3, shape: &dyn parry3d_f64::shape::Shape) -> Real {
+        let pp = to_pose(pose);
+        let mut best = Real::MAX;
+        for (bp, cub, _) in &self.boxes {
+            if let Ok(d) = parry3d_f64::query::distance(&pp, shape, &to_pose(bp), cub) {
+                best = best.min(d.distance.max(0.0));
+            }
+        }
+        for p in &self.points {
+            let d = shape.distance_to_point(&pp, Vector::new(p.x, p.y, p.z), true)
+                - self.point_padding_m;
+            best = best.min(d.max(0.0));
+        }
+        best
     }
 
     fn hits(&self, pose: &Iso3, shape: &dyn parry3d_f64::shape::Shape, radius: Real) -> bool {
@@ -615,7 +707,13 @@ mod tests {
     #[test]
     fn environment_boxes_and_padded_points() {
         let m = baxter().unwrap();
-        let cm = CollisionModel::new(&m, 0, 3);
+        let mut cm = CollisionModel::new(&m, 300, 3);
+        let user: Vec<(String, String)> = srdf_disabled_pairs(BAXTER_SRDF)
+            .into_iter()
+            .filter(|p| p.2 == "User")
+            .map(|p| (p.0, p.1))
+            .collect();
+        cm.allow_pairs(&m, &user, AllowReason::User);
         let left: Vec<usize> = (0..m.links.len())
             .filter(|&l| {
                 m.links[l].name.starts_with("left_") || m.links[l].name.starts_with("l_gripper")
@@ -629,7 +727,19 @@ mod tests {
         let mut env = Environment::default();
         env.add_box(Iso3::translation(0.8, 0.0, -0.5), [0.6, 1.2, 0.05], 0.0);
         assert!(cm.environment_collisions(&m, &q, &left, &env).is_empty());
+        let (d, _) = cm.min_environment_distance(&m, &q, &left, &env).unwrap();
+        assert!(d > 0.05, "{d}");
         env.set_points(vec![Point::new(g.x, g.y, g.z)], 0.003);
         assert!(!cm.environment_collisions(&m, &q, &left, &env).is_empty());
+        assert!(!cm.is_free(&m, &q, &left, &env));
+        assert_eq!(
+            cm.min_environment_distance(&m, &q, &left, &env).unwrap().0,
+            0.0
+        );
+        // A segment that swings the arm into the point is caught part way, naming the link.
+        let mut q0 = q.clone();
+        q0[m.joint("left_s0").unwrap()] = 0.8;
+        let err = cm.segment_free(&m, &q0, &q, 0.02, &left, &env).unwrap_err();
+        assert!(err.0 > 0.0 && err.0 <= 1.0 && !err.1.is_empty(), "{err:?}");
     }
 }

@@ -31,6 +31,22 @@ pub struct IkOptions {
     pub rng_seed: u64,
     /// Iterations per attempt before a restart.
     pub iterations_per_attempt: usize,
+    /// Which solution to return: the first found, or the best by a criterion among those found
+    /// within the time budget (the search then runs for the whole budget).
+    pub prefer: Preference,
+}
+
+/// Solution preference (as TRAC-IK's Speed / Distance / Manipulation modes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Preference {
+    /// The first solution (fastest).
+    #[default]
+    First,
+    /// The solution closest to the seed (sum of squared joint differences).
+    NearSeed,
+    /// The solution farthest from the joint limits (largest smallest normalised margin).
+    FarFromLimits,
 }
 
 impl Default for IkOptions {
@@ -42,6 +58,7 @@ impl Default for IkOptions {
             free_axis_in_tool: None,
             rng_seed: 1,
             iterations_per_attempt: 60,
+            prefer: Preference::First,
         }
     }
 }
@@ -116,6 +133,19 @@ pub fn solve(
     let mut best = (Real::MAX, [0.0; MAX_DOF], 0.0, 0.0);
     let (mut iterations, mut restarts) = (0usize, 0usize);
     let tol = opts.tolerance;
+    let cost = |q: &[Real]| -> Real {
+        match opts.prefer {
+            Preference::First => 0.0,
+            Preference::NearSeed => q.iter().zip(seed).map(|(a, b)| (a - b) * (a - b)).sum(),
+            Preference::FarFromLimits => -q
+                .iter()
+                .zip(&kin.limits)
+                .filter(|(_, l)| l.lower.is_finite() && l.upper.is_finite())
+                .map(|(v, l)| ((v - l.lower).min(l.upper - v) / (l.upper - l.lower)).max(0.0))
+                .fold(Real::MAX, Real::min),
+        }
+    };
+    let mut found: Option<(Real, IkSolution)> = None;
     loop {
         let mut lambda = 1e-3;
         let mut pose = kin.jacobian_into(&q[..n], &opts.tool, &mut jac);
@@ -125,14 +155,22 @@ pub fn solve(
             iterations += 1;
             if e.iter().all(|v| v.abs() < tol) {
                 let (rm, rr) = (e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm());
-                return Ok(IkSolution {
+                let sol = IkSolution {
                     q: q[..n].to_vec(),
                     iterations,
                     restarts,
                     elapsed_us: start.elapsed().as_micros() as u64,
                     residual_m: rm,
                     residual_rad: rr,
-                });
+                };
+                if opts.prefer == Preference::First {
+                    return Ok(sol);
+                }
+                let c = cost(&sol.q);
+                if found.as_ref().is_none_or(|f| c < f.0) {
+                    found = Some((c, sol));
+                }
+                break;
             }
             if enorm < best.0 {
                 best = (
@@ -226,6 +264,12 @@ pub fn solve(
             };
             *v = rng.random_range(lo..=hi);
         }
+    }
+    if let Some((_, mut sol)) = found {
+        sol.elapsed_us = start.elapsed().as_micros() as u64;
+        sol.iterations = iterations;
+        sol.restarts = restarts;
+        return Ok(sol);
     }
     let _ = best.1;
     Err(RobotError::IkNotConverged {
@@ -333,6 +377,55 @@ mod tests {
                 assert!(got.rotation.angle_to(&target.rotation) < 2e-5);
             }
         }
+    }
+
+    #[test]
+    fn preferences_pick_among_solutions() {
+        let m = baxter().unwrap();
+        let k = Kinematics::new(&m, "base", "left_gripper").unwrap();
+        let q = [0.2, -0.4, 0.1, 1.2, 0.3, 0.9, -0.2];
+        let target = k.tip_pose(&q).unwrap();
+        let margin = |q: &[Real]| {
+            q.iter()
+                .zip(&k.limits)
+                .map(|(v, l)| ((v - l.lower).min(l.upper - v)) / (l.upper - l.lower))
+                .fold(Real::MAX, Real::min)
+        };
+        let first = solve(
+            &k,
+            &target,
+            &k.mid_range(),
+            &IkOptions {
+                timeout_s: 0.02,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let far = solve(
+            &k,
+            &target,
+            &k.mid_range(),
+            &IkOptions {
+                timeout_s: 0.02,
+                prefer: Preference::FarFromLimits,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(margin(&far.q) >= margin(&first.q) - 1e-12);
+        let near = solve(
+            &k,
+            &target,
+            &q,
+            &IkOptions {
+                timeout_s: 0.02,
+                prefer: Preference::NearSeed,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let d: Real = near.q.iter().zip(&q).map(|(a, b)| (a - b).abs()).sum();
+        assert!(d < 1e-3, "{d}");
     }
 
     #[test]
