@@ -667,16 +667,22 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn baxter_self_collision_zero_untucked_and_crossed_forearms() {
-        let m = baxter().unwrap();
-        let mut cm = CollisionModel::new(&m, 300, 3);
+    /// The matrix from 300 samples plus the SRDF's hand-made pairs.
+    fn baxter_collision_model(m: &RobotModel) -> CollisionModel {
+        let mut cm = CollisionModel::new(m, 300, 3);
         let user: Vec<(String, String)> = srdf_disabled_pairs(BAXTER_SRDF)
             .into_iter()
             .filter(|p| p.2 == "User")
             .map(|p| (p.0, p.1))
             .collect();
-        cm.allow_pairs(&m, &user, AllowReason::User);
+        cm.allow_pairs(m, &user, AllowReason::User);
+        cm
+    }
+
+    #[test]
+    fn baxter_self_collision_zero_untucked_and_crossed_forearms() {
+        let m = baxter().unwrap();
+        let cm = baxter_collision_model(&m);
         let named = |a: Vec<(String, Real)>| -> JointValues {
             let v: Vec<(&str, Real)> = a.iter().map(|(n, x)| (n.as_str(), *x)).collect();
             joint_values(&m, &v)
@@ -707,13 +713,7 @@ mod tests {
     #[test]
     fn environment_boxes_and_padded_points() {
         let m = baxter().unwrap();
-        let mut cm = CollisionModel::new(&m, 300, 3);
-        let user: Vec<(String, String)> = srdf_disabled_pairs(BAXTER_SRDF)
-            .into_iter()
-            .filter(|p| p.2 == "User")
-            .map(|p| (p.0, p.1))
-            .collect();
-        cm.allow_pairs(&m, &user, AllowReason::User);
+        let cm = baxter_collision_model(&m);
         let left: Vec<usize> = (0..m.links.len())
             .filter(|&l| {
                 m.links[l].name.starts_with("left_") || m.links[l].name.starts_with("l_gripper")

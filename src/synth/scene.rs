@@ -345,6 +345,20 @@ fn mug_handle(big_r: Real, tube: Real) -> TriMesh {
     mesh::torus(big_r, tube, Some((-half, half)), 64, 20)
 }
 
+/// The procedural mug: an open cylinder shell (radius `rb`, 5 mm wall, 6 mm bottom) with a
+/// torus-arc handle (major radius `big_r`, tube `tube`) centred 1 mm outside the wall at height
+/// `hc`, in the mug's x-z plane. Returns the mesh and the handle's centre.
+fn procedural_mug(rb: Real, height: Real, tube: Real, big_r: Real, hc: Real) -> (TriMesh, Point) {
+    let handle_c = Point::new(rb + 0.001, 0.0, hc);
+    let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
+    let to_mug = Iso3::from_parts(
+        nalgebra::Translation3::from(handle_c.coords),
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
+    );
+    m.append(&mug_handle(big_r, tube).transformed(&to_mug));
+    (m, handle_c)
+}
+
 /// GT of the procedural mug's handle hole in the mug frame.
 fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real) {
     // Region: inside the circle (centre handle_c in the x-z plane, radius inner_r) with x > rb:
@@ -478,17 +492,7 @@ pub fn generate(seed: u64) -> Scene {
             let rh_tube = rng.random_range(0.004..0.006);
             let big_r = rng.random_range(0.026..0.036f64);
             let hc = height * rng.random_range(0.45..0.6);
-            let handle_c = Point::new(rb + 0.001, 0.0, hc);
-            let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
-            let handle = mug_handle(big_r, rh_tube);
-            let to_mug = Iso3::from_parts(
-                nalgebra::Translation3::from(handle_c.coords),
-                nalgebra::UnitQuaternion::from_axis_angle(
-                    &Vec3::x_axis(),
-                    std::f64::consts::FRAC_PI_2,
-                ),
-            );
-            m.append(&handle.transformed(&to_mug));
+            let (m, handle_c) = procedural_mug(rb, height, rh_tube, big_r, hc);
             let pose = mug_pose(&mut rng, &m, &Vec3::y(), [tx, ty, table_z], &cam_p);
             let (t, c, r) = place(&m, &pose);
             mesh.append(&t);
@@ -663,13 +667,7 @@ pub fn demo_scene() -> Scene {
     });
     // Mug: body 4 cm radius, 10 cm tall, handle (R 3 cm, tube 5 mm) to the right, its hole facing the camera.
     let (rb, height, tube, hr) = (0.04, 0.10, 0.005, 0.03);
-    let handle_c = Point::new(rb + 0.001, 0.0, 0.05);
-    let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
-    let to_mug = Iso3::from_parts(
-        nalgebra::Translation3::from(handle_c.coords),
-        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
-    );
-    m.append(&mug_handle(hr, tube).transformed(&to_mug));
+    let (m, handle_c) = procedural_mug(rb, height, tube, hr, 0.05);
     let pose = Iso3::from_parts(
         nalgebra::Translation3::new(0.72, -0.10, table_z),
         nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), -75f64.to_radians()),
@@ -722,13 +720,7 @@ mod tests {
     #[test]
     fn mesh_derivation_agrees_with_the_procedural_mug() {
         let (rb, height, tube, big_r, hc) = (0.04, 0.1, 0.005, 0.032, 0.05);
-        let handle_c = Point::new(rb + 0.001, 0.0, hc);
-        let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
-        let to_mug = Iso3::from_parts(
-            nalgebra::Translation3::from(handle_c.coords),
-            nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
-        );
-        m.append(&mug_handle(big_r, tube).transformed(&to_mug));
+        let (m, handle_c) = procedural_mug(rb, height, tube, big_r, hc);
         let (c_an, w_an) = mug_hole(rb, handle_c, big_r - tube);
         let (c, axis, w) = derive_handle_hole(&m).unwrap();
         assert!((c - c_an).norm() < 0.0015, "{c} vs {c_an}");
