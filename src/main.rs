@@ -72,6 +72,9 @@ enum Command {
         /// Each finger's travel from closed, metres (0 = closed, at most 0.0208).
         #[arg(long, default_value_t = 0.0)]
         opening_m: f64,
+        /// Another URDF instead of the embedded Baxter.
+        #[arg(long)]
+        urdf: Option<PathBuf>,
     },
     /// Build Baxter's allowed-collision matrix from random samples and compare it with the
     /// hand-checked list of hpp-baxter's SRDF, as JSON.
@@ -104,6 +107,9 @@ enum BenchCommand {
         /// `{arm}_gripper`.
         #[arg(long)]
         tool: bool,
+        /// Another URDF instead of the embedded Baxter.
+        #[arg(long)]
+        urdf: Option<PathBuf>,
     },
     /// Per-stage median ms of detection over repeated runs, as JSON.
     Perception {
@@ -203,8 +209,18 @@ fn parse_list(text: &str, what: &str) -> Result<Vec<f64>> {
         .collect()
 }
 
-fn main() -> Result<()> {
-    let cli = Cli::parse();
+fn main() -> std::process::ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // The message and its causes, without a backtrace: these are input errors.
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Detect(a) => {
             let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
@@ -325,8 +341,12 @@ fn main() -> Result<()> {
                 )?
             );
         }
-        Command::Gripper { arm, opening_m } => {
-            let model = holeplan::robot::urdf::baxter()?;
+        Command::Gripper {
+            arm,
+            opening_m,
+            urdf,
+        } => {
+            let model = load_model(urdf.as_deref())?;
             let cs = holeplan::robot::gripper::cross_section(&model, &arm, opening_m)?;
             let tool = holeplan::robot::gripper::tool_in_tip(
                 &model,
@@ -394,8 +414,9 @@ fn main() -> Result<()> {
                 samples,
                 timeout_ms,
                 tool,
+                urdf,
             } => {
-                let model = holeplan::robot::urdf::baxter()?;
+                let model = load_model(urdf.as_deref())?;
                 let arms: Vec<&str> = match arm.as_str() {
                     "both" => vec!["left", "right"],
                     a => vec![a],
