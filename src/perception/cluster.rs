@@ -130,23 +130,25 @@ pub fn clusters_labels_counts(
     // The pass over every point, on two threads for large clouds (one half each: the pass is
     // bound by memory, and each core's cache takes half). Each half lists its candidate
     // pixels; ids are made global after.
+    // The height is finite exactly when all three coordinates are (a NaN or infinite
+    // coordinate makes it NaN or infinite), so it also counts finite points; only points with
+    // a non-finite height are looked at for an infinite coordinate.
     let scan = |points: &[[f32; 3]], ids: &mut [u32], offset: usize| -> (Vec<u32>, usize, bool) {
         let mut pixels = Vec::new();
-        let (mut finite, mut infinite) = (0usize, 0u32);
+        let (mut finite, mut infinite) = (0usize, false);
         for (k, p) in points.iter().enumerate() {
-            let a = p[0].to_bits() & 0x7FFF_FFFF;
-            let b = p[1].to_bits() & 0x7FFF_FFFF;
-            let c = p[2].to_bits() & 0x7FFF_FFFF;
-            finite += (a.max(b).max(c) < EXP) as usize;
-            infinite |= ((a == EXP) | (b == EXP) | (c == EXP)) as u32;
             let ht = nx * p[0] + ny * p[1] + nz * p[2] + d;
-            // NaN compares false, so missing points never pass.
-            if ht >= lo && ht <= hi {
-                ids[k] = pixels.len() as u32;
-                pixels.push((offset + k) as u32);
+            if ht.is_finite() {
+                finite += 1;
+                if ht >= lo && ht <= hi {
+                    ids[k] = pixels.len() as u32;
+                    pixels.push((offset + k) as u32);
+                }
+            } else {
+                infinite |= p.iter().any(|v| v.to_bits() & 0x7FFF_FFFF == EXP);
             }
         }
-        (pixels, finite, infinite != 0)
+        (pixels, finite, infinite)
     };
     let half = if n >= 100_000 { n / 2 } else { n };
     let (ids_a, ids_b) = id.split_at_mut(half);
