@@ -9,6 +9,23 @@ use holeplan::geometry::parse_pose;
 use holeplan::perception::io::read_cloud;
 use holeplan::{DetectOptions, Intrinsics, Viewpoint, detect};
 
+/// Prints a line on stdout; a reader that has gone (a closed pipe, as with `| head`) ends
+/// the output quietly instead of panicking.
+fn write_out(text: String) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}") {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
+        r => Ok(r?),
+    }
+}
+
+macro_rules! out {
+    ($($arg:tt)*) => {
+        write_out(format!($($arg)*))?
+    };
+}
+
 #[derive(Parser)]
 #[command(
     name = "holeplan",
@@ -240,14 +257,14 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::write(&p, holeplan::perception::svg::render(&det))?;
             }
             let _ = a.json;
-            println!("{}", serde_json::to_string_pretty(&det)?);
+            out!("{}", serde_json::to_string_pretty(&det)?);
         }
         Command::Demo { svg } => {
             let (report, det) = holeplan::demo::run()?;
             if let Some(p) = svg {
                 std::fs::write(&p, holeplan::perception::svg::render(&det))?;
             }
-            println!("{}", serde_json::to_string_pretty(&report)?);
+            out!("{}", serde_json::to_string_pretty(&report)?);
         }
         Command::Synth(a) => {
             std::fs::create_dir_all(&a.out)?;
@@ -306,7 +323,7 @@ fn run(cli: Cli) -> Result<()> {
                     names.join(", ")
                 );
             }
-            println!(
+            out!(
                 "{}",
                 serde_json::to_string_pretty(
                     &serde_json::json!({"arm": arm, "joints": k.joint_names, "positions_rad": q, "links": out})
@@ -334,7 +351,7 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let sol = holeplan::robot::ik::solve(&k, &target, &seed, &opts)?;
-            println!(
+            out!(
                 "{}",
                 serde_json::to_string_pretty(
                     &serde_json::json!({"arm": arm, "joints": k.joint_names, "solution": sol})
@@ -354,7 +371,7 @@ fn run(cli: Cli) -> Result<()> {
                 opening_m,
                 holeplan::robot::gripper::DEFAULT_TOOL_DISTANCE_M,
             )?;
-            println!(
+            out!(
                 "{}",
                 serde_json::to_string_pretty(
                     &serde_json::json!({"cross_section": cs, "gripper_from_tool": holeplan::geometry::PoseJson::from(&tool)})
@@ -392,7 +409,7 @@ fn run(cli: Cli) -> Result<()> {
                     .collect();
             let both = ours.intersection(&srdf).count();
             let count = |r: AllowReason| cm.allowed.iter().filter(|x| x.2 == r).count();
-            println!(
+            out!(
                 "{}",
                 serde_json::to_string_pretty(&serde_json::json!({
                     "samples": samples,
@@ -445,7 +462,7 @@ fn run(cli: Cli) -> Result<()> {
                     };
                     out.push(holeplan::robot::ik::bench(&k, &frame, samples, &opts, 42));
                 }
-                println!("{}", serde_json::to_string_pretty(&out)?);
+                out!("{}", serde_json::to_string_pretty(&out)?);
             }
             BenchCommand::Perception { cloud, seed, reps } => {
                 let r = match cloud {
@@ -467,20 +484,20 @@ fn run(cli: Cli) -> Result<()> {
                         )?
                     }
                 };
-                println!("{}", serde_json::to_string_pretty(&r)?);
+                out!("{}", serde_json::to_string_pretty(&r)?);
             }
         },
         Command::Eval(a) => {
             let opts = DetectOptions::default();
             let r = holeplan::eval::evaluate_synthetic(a.scenes, a.first_seed, &opts);
             if a.scenes > 0 {
-                println!("{}", holeplan::eval::synth_markdown(&r));
+                out!("{}", holeplan::eval::synth_markdown(&r));
             }
             let rows: Vec<_> = holeplan::eval::SCANS
                 .iter()
                 .map(|c| holeplan::eval::evaluate_scan(&a.scans, c, &opts))
                 .collect();
-            println!("{}", holeplan::eval::scans_markdown(&rows));
+            out!("{}", holeplan::eval::scans_markdown(&rows));
             if let Some(p) = a.json {
                 std::fs::write(p, serde_json::to_string_pretty(&r)?)?;
             }
