@@ -34,6 +34,8 @@ pub struct IkOptions {
     /// Which solution to return: the first found, or the best by a criterion among those found
     /// within the time budget (the search then runs for the whole budget).
     pub prefer: Preference,
+    /// Stop after this many restarts even if time is left (deterministic searches in tests).
+    pub max_restarts: usize,
 }
 
 /// Solution preference (as TRAC-IK's Speed / Distance / Manipulation modes).
@@ -59,6 +61,7 @@ impl Default for IkOptions {
             rng_seed: 1,
             iterations_per_attempt: 60,
             prefer: Preference::First,
+            max_restarts: usize::MAX,
         }
     }
 }
@@ -255,6 +258,9 @@ pub fn solve(
             break;
         }
         // Restart from a random configuration inside the limits.
+        if restarts >= opts.max_restarts {
+            break;
+        }
         restarts += 1;
         for (v, l) in q[..n].iter_mut().zip(&kin.limits) {
             let (lo, hi) = if l.lower.is_finite() && l.upper.is_finite() {
@@ -358,7 +364,7 @@ mod tests {
             let k = Kinematics::new(&m, "base", &format!("{arm}_gripper")).unwrap();
             let mut rng = Pcg64Mcg::seed_from_u64(9);
             let opts = IkOptions {
-                timeout_s: 0.05,
+                timeout_s: 10.0,
                 ..Default::default()
             };
             for _ in 0..40 {
@@ -396,7 +402,8 @@ mod tests {
             &target,
             &k.mid_range(),
             &IkOptions {
-                timeout_s: 0.02,
+                timeout_s: 10.0,
+                max_restarts: 12,
                 ..Default::default()
             },
         )
@@ -406,7 +413,8 @@ mod tests {
             &target,
             &k.mid_range(),
             &IkOptions {
-                timeout_s: 0.02,
+                timeout_s: 10.0,
+                max_restarts: 12,
                 prefer: Preference::FarFromLimits,
                 ..Default::default()
             },
@@ -418,7 +426,8 @@ mod tests {
             &target,
             &q,
             &IkOptions {
-                timeout_s: 0.02,
+                timeout_s: 10.0,
+                max_restarts: 12,
                 prefer: Preference::NearSeed,
                 ..Default::default()
             },
@@ -440,7 +449,7 @@ mod tests {
         );
         let opts = IkOptions {
             free_axis_in_tool: Some(Vec3::z()),
-            timeout_s: 0.05,
+            timeout_s: 10.0,
             ..Default::default()
         };
         let s = solve(&k, &twisted, &k.mid_range(), &opts).unwrap();

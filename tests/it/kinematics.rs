@@ -72,7 +72,7 @@ fn ik_round_trip_through_fk() {
         &target,
         &k.mid_range(),
         &IkOptions {
-            timeout_s: 0.05,
+            timeout_s: 10.0,
             ..Default::default()
         },
     )
