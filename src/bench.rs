@@ -63,15 +63,13 @@ pub fn bench_cloud(
         let t = Instant::now();
         let d = detect(cloud, &opts, view)?;
         total.push(t.elapsed().as_secs_f64() * 1e3);
-        let tm = &d.timings_ms;
-        for (k, v) in [
-            ("validate", tm.validate_ms),
-            ("organize", tm.organize_ms),
-            ("plane", tm.plane_ms),
-            ("clusters", tm.clusters_ms),
-            ("mesh", tm.mesh_ms),
-            ("holes", tm.holes_ms),
-        ] {
+        // The end-to-end time is measured here; the stages come from the detection.
+        for (k, v) in d
+            .timings_ms
+            .named()
+            .into_iter()
+            .filter(|(k, _)| *k != "total")
+        {
             per.entry(k.to_string()).or_default().push(v);
         }
     }

@@ -31,11 +31,12 @@ pub struct DemoReport {
     pub timings_ms: crate::perception::detect::Timings,
 }
 
-/// Renders the demo scene, detects, and compares with the ground truth.
+/// Renders the demo scene, detects, and compares with the ground truth; `keep_outlines` keeps
+/// what the SVG picture needs.
 ///
 /// # Errors
 /// Only if detection fails on the built-in scene.
-pub fn run() -> Result<(DemoReport, Detection), DetectError> {
+pub fn run(keep_outlines: bool) -> Result<(DemoReport, Detection), DetectError> {
     let scene = demo_scene();
     let camera = scene.camera();
     let cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
@@ -43,7 +44,11 @@ pub fn run() -> Result<(DemoReport, Detection), DetectError> {
         base_from_camera: Some(camera),
         hand_camera: None,
     };
-    let det = detect(&cloud, &DetectOptions::default(), &view)?;
+    let opts = DetectOptions {
+        keep_outlines,
+        ..Default::default()
+    };
+    let det = detect(&cloud, &opts, &view)?;
     let mut holes = Vec::new();
     for o in &scene.objects {
         for gt in &o.holes {

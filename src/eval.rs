@@ -127,14 +127,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                 continue;
             }
         };
-        let t = &det.timings_ms;
-        for (k, v) in [
-            ("plane", t.plane_ms),
-            ("clusters", t.clusters_ms),
-            ("mesh", t.mesh_ms),
-            ("holes", t.holes_ms),
-            ("total", t.total_ms),
-        ] {
+        for (k, v) in det.timings_ms.named() {
             stage.entry(k.to_string()).or_default().push(v);
         }
         let cam_p = Point::from(camera.translation.vector);

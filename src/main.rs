@@ -242,7 +242,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Detect(a) => {
             let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
             let b = a.base_from_camera.as_deref().map(parse_pose).transpose()?;
-            let opts = DetectOptions::default();
+            let opts = DetectOptions {
+                keep_outlines: a.svg.is_some(),
+                ..Default::default()
+            };
             let cloud = read_cloud(&a.cloud, k, opts.max_points.0)
                 .with_context(|| format!("reading {}", a.cloud.display()))?;
             let det = detect(
@@ -260,7 +263,7 @@ fn run(cli: Cli) -> Result<()> {
             out!("{}", serde_json::to_string_pretty(&det)?);
         }
         Command::Demo { svg } => {
-            let (report, det) = holeplan::demo::run()?;
+            let (report, det) = holeplan::demo::run(svg.is_some())?;
             if let Some(p) = svg {
                 std::fs::write(&p, holeplan::perception::svg::render(&det))?;
             }

@@ -24,6 +24,9 @@ pub struct DetectOptions {
     pub gaps: GapOptions,
     pub mesh: MeshOptions,
     pub hole: HoleOptions,
+    /// Keep each cluster's outer outline in the result (for the SVG picture); off by default,
+    /// since most callers do not draw.
+    pub keep_outlines: bool,
 }
 
 /// Point limit of one cloud (default [`DEFAULT_MAX_POINTS`]).
@@ -58,6 +61,21 @@ pub struct Timings {
     pub total_ms: Real,
 }
 
+impl Timings {
+    /// The stages by name, in pipeline order (`total` last).
+    pub fn named(&self) -> [(&'static str, Real); 7] {
+        [
+            ("validate", self.validate_ms),
+            ("organize", self.organize_ms),
+            ("plane", self.plane_ms),
+            ("clusters", self.clusters_ms),
+            ("mesh", self.mesh_ms),
+            ("holes", self.holes_ms),
+            ("total", self.total_ms),
+        ]
+    }
+}
+
 /// A cloud's vital statistics.
 #[derive(Debug, Clone, Serialize)]
 pub struct CloudSummary {
@@ -69,12 +87,12 @@ pub struct CloudSummary {
     pub intrinsics: Option<Intrinsics>,
 }
 
-/// Loops of one cluster in pixel coordinates, kept for drawing.
+/// Outer outlines of one object group in pixel coordinates, kept for drawing (see
+/// [`DetectOptions::keep_outlines`]; holes and candidates carry their own contours).
 #[derive(Debug, Clone, Serialize)]
 pub struct ClusterLoops {
     pub cluster_id: usize,
     pub outer: Vec<Vec<[u32; 2]>>,
-    pub inner: Vec<Vec<[u32; 2]>>,
 }
 
 /// What detection found.
@@ -183,14 +201,14 @@ pub fn detect(
         let mut cl = ClusterLoops {
             cluster_id: g.cluster_ids[0],
             outer: Vec::new(),
-            inner: Vec::new(),
         };
         for lp in &mesh.loops {
             if lp.signed_area_px > 0.0 {
-                cl.outer.push(to_px(lp));
+                if opts.keep_outlines && lp.vertices.len() >= opts.hole.min_loop_edges {
+                    cl.outer.push(to_px(lp));
+                }
                 continue;
             }
-            cl.inner.push(to_px(lp));
             // The hole belongs to the cluster that holds most of its contour.
             let mut votes = std::collections::BTreeMap::new();
             for &v in &lp.vertices {
@@ -214,7 +232,9 @@ pub fn detect(
                 }
             }
         }
-        loops.push(cl);
+        if !cl.outer.is_empty() {
+            loops.push(cl);
+        }
         holes_ms += ms(t);
     }
     holes.sort_by(|a, b| b.score.total_cmp(&a.score));

@@ -50,7 +50,7 @@ pub fn render(det: &Detection) -> String {
     );
     for cl in &det.loops {
         for o in &cl.outer {
-            if o.len() >= 10 {
+            {
                 let _ = writeln!(
                     s,
                     r##"<path d="{}" fill="#c8c8d8" fill-opacity="0.6" stroke="#556" stroke-width="0.4"/>"##,
