@@ -4,13 +4,12 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 
 use holeplan::perception::plane::{PlaneOptions, find_table};
-use holeplan::synth::kinect::{KinectModel, render};
 use holeplan::synth::scene::generate;
 use holeplan::{DetectOptions, PointCloud, Viewpoint, detect};
 
 fn synthetic() -> PointCloud {
     let scene = generate(holeplan::eval::BENCHMARK_FIRST_SEED);
-    render(&scene.target(), &scene.camera(), &KinectModel::default(), 1)
+    scene.render(1)
 }
 
 fn scan() -> PointCloud {

@@ -9,7 +9,6 @@ use holeplan::robot::collision::{CollisionModel, Environment, joint_values};
 use holeplan::robot::fk::Kinematics;
 use holeplan::robot::ik::{IkOptions, solve};
 use holeplan::robot::urdf::baxter;
-use holeplan::synth::kinect::{KinectModel, render};
 use holeplan::synth::scene::generate;
 use holeplan::{DetectOptions, Viewpoint, detect};
 
@@ -42,14 +41,11 @@ fn bench(c: &mut Criterion) {
     // A full-arm check against the scene of a synthetic 640x480 cloud.
     let scene = generate(holeplan::eval::BENCHMARK_FIRST_SEED);
     let camera = scene.camera();
-    let cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
+    let cloud = scene.render(1);
     let det = detect(
         &cloud,
         &DetectOptions::default(),
-        &Viewpoint {
-            base_from_camera: Some(camera),
-            hand_camera: None,
-        },
+        &Viewpoint::from_camera(camera),
     )
     .expect("detects");
     let target = det.holes.first().map(|h| h.cluster_id);

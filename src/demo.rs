@@ -6,7 +6,6 @@ use serde::Serialize;
 use crate::geometry::{Point, Real, Vec3, angle_between};
 use crate::perception::detect::{DetectOptions, Detection, Viewpoint, detect};
 use crate::perception::error::DetectError;
-use crate::synth::kinect::{KinectModel, render};
 use crate::synth::scene::demo_scene;
 
 /// One true hole of the demo scene and what was found for it.
@@ -39,11 +38,8 @@ pub struct DemoReport {
 pub fn run(keep_outlines: bool) -> Result<(DemoReport, Detection), DetectError> {
     let scene = demo_scene();
     let camera = scene.camera();
-    let cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
-    let view = Viewpoint {
-        base_from_camera: Some(camera),
-        hand_camera: None,
-    };
+    let cloud = scene.render(1);
+    let view = Viewpoint::from_camera(camera);
     let opts = DetectOptions {
         keep_outlines,
         ..Default::default()

@@ -113,14 +113,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
         let camera = scene.camera();
         let target = scene.target();
         let cloud = render(&target, &camera, &model, seed);
-        let det = match detect(
-            &cloud,
-            opts,
-            &Viewpoint {
-                base_from_camera: Some(camera),
-                hand_camera: None,
-            },
-        ) {
+        let det = match detect(&cloud, opts, &Viewpoint::from_camera(camera)) {
             Ok(d) => d,
             Err(e) => {
                 failures.push(format!("seed {seed}: {e}"));

@@ -273,12 +273,7 @@ fn run(cli: Cli) -> Result<()> {
             std::fs::create_dir_all(&a.out)?;
             for seed in a.first_seed..a.first_seed + a.count {
                 let scene = holeplan::synth::scene::generate(seed);
-                let cloud = holeplan::synth::kinect::render(
-                    &scene.target(),
-                    &scene.camera(),
-                    &holeplan::synth::kinect::KinectModel::default(),
-                    seed,
-                );
+                let cloud = scene.render(seed);
                 let pcd = holeplan::perception::io::pcd::write_pcd(
                     &cloud,
                     holeplan::perception::io::pcd::PcdEncoding::BinaryCompressed,
@@ -472,12 +467,7 @@ fn run(cli: Cli) -> Result<()> {
                     Some(p) => holeplan::bench::bench_file(&p, reps).map_err(anyhow::Error::msg)?,
                     None => {
                         let scene = holeplan::synth::scene::generate(seed);
-                        let c = holeplan::synth::kinect::render(
-                            &scene.target(),
-                            &scene.camera(),
-                            &holeplan::synth::kinect::KinectModel::default(),
-                            seed,
-                        );
+                        let c = scene.render(seed);
                         holeplan::bench::bench_cloud(
                             &format!("synthetic scene {seed} (640x480)"),
                             &c,

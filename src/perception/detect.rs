@@ -48,6 +48,16 @@ pub struct Viewpoint {
     pub hand_camera: Option<Point>,
 }
 
+impl Viewpoint {
+    /// A known camera pose; the hand start is the camera origin.
+    pub fn from_camera(base_from_camera: Iso3) -> Self {
+        Viewpoint {
+            base_from_camera: Some(base_from_camera),
+            hand_camera: None,
+        }
+    }
+}
+
 /// Per-stage wall time, milliseconds.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Timings {

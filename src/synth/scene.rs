@@ -102,6 +102,17 @@ impl Scene {
             .unwrap_or_else(|_| crate::geometry::default_base_from_camera())
     }
 
+    /// The scene as the default Kinect v1 sees it from the scene's camera (`noise_seed` seeds
+    /// the sensor noise).
+    pub fn render(&self, noise_seed: u64) -> crate::perception::cloud::PointCloud {
+        crate::synth::kinect::render(
+            &self.target(),
+            &self.camera(),
+            &crate::synth::kinect::KinectModel::default(),
+            noise_seed,
+        )
+    }
+
     /// The ray target for rendering.
     pub fn target(&self) -> SceneTarget {
         SceneTarget {

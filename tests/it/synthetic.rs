@@ -2,7 +2,6 @@
 //! accurately, reproducibility.
 
 use holeplan::geometry::{Iso3, Point, Vec3, angle_between, default_base_from_camera};
-use holeplan::synth::kinect::{KinectModel, render};
 use holeplan::synth::mesh;
 use holeplan::synth::scene::{GtObject, ObjectKind, Scene, demo_scene, generate};
 use holeplan::{DetectOptions, Viewpoint, detect};
@@ -57,14 +56,11 @@ fn no_false_hole_inside_open_mugs_and_cups() {
     let scene = scene_of(objects);
     let camera = scene.camera();
     for seed in 1..4 {
-        let cloud = render(&scene.target(), &camera, &KinectModel::default(), seed);
+        let cloud = scene.render(seed);
         let det = detect(
             &cloud,
             &DetectOptions::default(),
-            &Viewpoint {
-                base_from_camera: Some(camera),
-                hand_camera: None,
-            },
+            &Viewpoint::from_camera(camera),
         )
         .unwrap();
         assert_eq!(det.clusters.len(), 3, "seed {seed}");
@@ -80,14 +76,11 @@ fn no_false_hole_inside_open_mugs_and_cups() {
 fn the_demo_ring_is_found_within_millimetres() {
     let scene = demo_scene();
     let camera = scene.camera();
-    let cloud = render(&scene.target(), &camera, &KinectModel::default(), 1);
+    let cloud = scene.render(1);
     let det = detect(
         &cloud,
         &DetectOptions::default(),
-        &Viewpoint {
-            base_from_camera: Some(camera),
-            hand_camera: None,
-        },
+        &Viewpoint::from_camera(camera),
     )
     .unwrap();
     let gt = &scene.objects[0].holes[0];
@@ -123,8 +116,8 @@ fn the_demo_ring_is_found_within_millimetres() {
 fn synthetic_scenes_and_detections_are_reproducible() {
     let a = generate(1003);
     let b = generate(1003);
-    let ca = render(&a.target(), &a.camera(), &KinectModel::default(), 1003);
-    let cb = render(&b.target(), &b.camera(), &KinectModel::default(), 1003);
+    let ca = a.render(1003);
+    let cb = b.render(1003);
     assert!(
         ca.points
             .iter()
