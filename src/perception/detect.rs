@@ -118,8 +118,6 @@ pub struct Detection {
     pub timings_ms: Timings,
     #[serde(skip)]
     pub loops: Vec<ClusterLoops>,
-    #[serde(skip)]
-    pub organized: Option<PointCloud>,
 }
 
 fn ms(t: Instant) -> Real {
@@ -275,7 +273,6 @@ pub fn detect(
             total_ms,
         },
         loops,
-        organized: None,
     })
 }
 
