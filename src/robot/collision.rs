@@ -237,8 +237,12 @@ impl CollisionModel {
                 }
             }
         }
-        let shapes_of =
-            |l: usize| -> Vec<usize> { (0..n).filter(|&s| self.shapes[s].link == l).collect() };
+        // Shapes of each link, listed once (the sampling loop asks for them for every pair).
+        let mut by_link: Vec<Vec<usize>> = vec![Vec::new(); model.links.len()];
+        for s in 0..n {
+            by_link[self.shapes[s].link].push(s);
+        }
+        let shapes_of = |l: usize| -> &[usize] { &by_link[l] };
         // Candidate link pairs, then sampling.
         let mut link_pairs: Vec<(usize, usize)> = Vec::new();
         let links: Vec<usize> = {
@@ -295,8 +299,8 @@ impl CollisionModel {
             } else if samples > 0 && hits[k] == samples {
                 reasons.push((a, b, AllowReason::Always));
             } else {
-                for sa in shapes_of(a) {
-                    for sb in shapes_of(b) {
+                for &sa in shapes_of(a) {
+                    for &sb in shapes_of(b) {
                         self.pairs.push((sa, sb));
                     }
                 }
