@@ -7,6 +7,7 @@
 //! - [`perception`]: cloud readers, table plane, clusters, planar mesh, holes, the detection
 //!   pipeline and its SVG picture.
 //! - [`robot`]: the URDF robot model (Baxter embedded), kinematics, inverse kinematics.
+//! - [`planning`]: approach, insertion and lift of one finger through a hole; checked trajectories.
 //! - [`synth`]: synthetic scenes with ground truth (a ray-cast Kinect v1 model).
 //! - [`eval`]: the accuracy benchmark over synthetic scenes and the real scans.
 //! - [`bench`]: repeated-run timing of the pipeline stages.
@@ -17,6 +18,7 @@ pub mod demo;
 pub mod eval;
 pub mod geometry;
 pub mod perception;
+pub mod planning;
 pub mod robot;
 pub mod synth;
 

@@ -128,6 +128,21 @@ enum BenchCommand {
         #[arg(long)]
         urdf: Option<PathBuf>,
     },
+    /// RRT-Connect on the 7-D problem shared with OMPL (range 2.485 rad, edges checked every
+    /// 0.124 rad): solved count, median and p90 solve time, validity checks, per seed.
+    Rrt {
+        /// Problem JSON (default: the embedded copy of `data/bench/arm_problem.json`).
+        #[arg(long)]
+        problem: Option<PathBuf>,
+        /// Number of seeds, from --first-seed on.
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        #[arg(long, default_value_t = 1)]
+        first_seed: u64,
+        /// Per-query limit, seconds.
+        #[arg(long, default_value_t = 10.0)]
+        timeout_s: f64,
+    },
     /// Per-stage median ms of detection over repeated runs, as JSON.
     Perception {
         /// Cloud file; without it, synthetic scene --seed (640x480) is used.
@@ -461,6 +476,23 @@ fn run(cli: Cli) -> Result<()> {
                     out.push(holeplan::robot::ik::bench(&k, &frame, samples, &opts, 42));
                 }
                 out!("{}", serde_json::to_string_pretty(&out)?);
+            }
+            BenchCommand::Rrt {
+                problem,
+                seeds,
+                first_seed,
+                timeout_s,
+            } => {
+                use holeplan::planning::arm_problem::{ARM_PROBLEM_JSON, ArmProblem, bench};
+                let text = match problem {
+                    Some(p) => std::fs::read_to_string(&p)
+                        .with_context(|| format!("reading {}", p.display()))?,
+                    None => ARM_PROBLEM_JSON.to_string(),
+                };
+                let p = ArmProblem::from_json(&text).map_err(anyhow::Error::msg)?;
+                let seeds: Vec<u64> = (first_seed..first_seed + seeds).collect();
+                let runs = bench(&p, &seeds, timeout_s);
+                out!("{}", serde_json::to_string_pretty(&runs)?);
             }
             BenchCommand::Perception { cloud, seed, reps } => {
                 let r = match cloud {
