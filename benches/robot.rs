@@ -5,7 +5,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 
-use holeplan::robot::collision::{CollisionModel, Environment, joint_values};
+use holeplan::robot::collision::{CollisionModel, EnvPaddings, Environment, joint_values};
 use holeplan::robot::fk::Kinematics;
 use holeplan::robot::ik::{IkOptions, solve};
 use holeplan::robot::urdf::baxter;
@@ -49,7 +49,17 @@ fn bench(c: &mut Criterion) {
     )
     .expect("detects");
     let target = det.holes.first().map(|h| h.cluster_id);
-    let env = Environment::from_detection(&det, &cloud, &camera, target, 0.01, 0.003);
+    let env = Environment::from_detection(
+        &det,
+        &cloud,
+        &camera,
+        target,
+        &EnvPaddings {
+            table_m: 0.0,
+            objects_m: 0.01,
+            target_m: Some(0.003),
+        },
+    );
     let cm = CollisionModel::new(&m, 300, 3);
     let left: Vec<usize> = (0..m.links.len())
         .filter(|&l| {

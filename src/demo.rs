@@ -1,11 +1,13 @@
 //! `holeplan demo`: the whole chain on the built-in synthetic scene (see
-//! `synth::scene::demo_scene`), with the found holes compared to the scene's ground truth.
+//! `synth::scene::demo_scene`): detection, with the found holes compared to the scene's ground
+//! truth, then the insertion plan from Baxter's untucked pose, summarised.
 
 use serde::Serialize;
 
 use crate::geometry::{Point, Real, Vec3, angle_between};
 use crate::perception::detect::{DetectOptions, Detection, Viewpoint, detect};
-use crate::perception::error::DetectError;
+use crate::planning::plan::{PlanInput, PlanOptions, Planner, plan};
+use crate::planning::state::RobotState;
 use crate::synth::scene::demo_scene;
 
 /// One true hole of the demo scene and what was found for it.
@@ -28,14 +30,35 @@ pub struct DemoReport {
     pub candidates: usize,
     pub holes: Vec<DemoHole>,
     pub timings_ms: crate::perception::detect::Timings,
+    pub plan: DemoPlan,
+}
+
+/// The plan's summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoPlan {
+    pub ok: bool,
+    pub arm: Option<String>,
+    pub hole_id: Option<usize>,
+    pub duration_s: Option<Real>,
+    pub points: Option<usize>,
+    pub segments: Vec<(String, usize, usize)>,
+    pub check_passed: Option<bool>,
+    pub insertion_clearance_mm: Option<Real>,
+    pub arm_reason: Option<String>,
+    pub failure: Option<String>,
+    pub timings_ms: Option<crate::planning::plan::PlanTimings>,
+    /// Planner set-up (collision model and its allowed-collision matrix), once per robot model.
+    pub planner_setup_ms: Real,
 }
 
 /// Renders the demo scene, detects, and compares with the ground truth; `keep_outlines` keeps
 /// what the SVG picture needs.
 ///
 /// # Errors
-/// Only if detection fails on the built-in scene.
-pub fn run(keep_outlines: bool) -> Result<(DemoReport, Detection), DetectError> {
+/// Only if detection fails on the built-in scene or the embedded robot does not load.
+pub fn run(
+    keep_outlines: bool,
+) -> Result<(DemoReport, Detection), Box<dyn std::error::Error + Send + Sync>> {
     let scene = demo_scene();
     let camera = scene.camera();
     let cloud = scene.render(1);
@@ -78,8 +101,55 @@ pub fn run(keep_outlines: bool) -> Result<(DemoReport, Detection), DetectError> 
             });
         }
     }
+    let t = std::time::Instant::now();
+    let model = crate::robot::urdf::baxter()?;
+    let planner = Planner::new(std::sync::Arc::new(model));
+    let planner_setup_ms = t.elapsed().as_secs_f64() * 1e3;
+    let state = RobotState::baxter_untucked();
+    let input = PlanInput {
+        detection: &det,
+        cloud: &cloud,
+        base_from_camera: camera,
+        state: &state,
+    };
+    let plan = match plan(&planner, &input, &PlanOptions::default(), None) {
+        Ok(o) => DemoPlan {
+            ok: true,
+            arm: Some(o.plan.arm.clone()),
+            hole_id: Some(o.plan.hole.id),
+            duration_s: Some(o.plan.duration_s),
+            points: Some(o.plan.trajectory.points.len()),
+            segments: o
+                .plan
+                .segments
+                .iter()
+                .map(|s| (s.name.to_string(), s.first_point, s.last_point))
+                .collect(),
+            check_passed: Some(o.plan.check.passed),
+            insertion_clearance_mm: Some(o.plan.insertion.min_clearance_m * 1e3),
+            arm_reason: Some(o.arm_reason),
+            failure: None,
+            timings_ms: Some(o.plan.timings_ms),
+            planner_setup_ms,
+        },
+        Err(e) => DemoPlan {
+            ok: false,
+            arm: None,
+            hole_id: None,
+            duration_s: None,
+            points: None,
+            segments: vec![],
+            check_passed: None,
+            insertion_clearance_mm: None,
+            arm_reason: None,
+            failure: Some(e.to_string()),
+            timings_ms: None,
+            planner_setup_ms,
+        },
+    };
     Ok((
         DemoReport {
+            plan,
             points: det.cloud.points,
             clusters: det.clusters.len(),
             holes_accepted: det.holes.len(),

@@ -47,6 +47,9 @@ enum Command {
         #[arg(long)]
         svg: Option<PathBuf>,
     },
+    /// Plan the insertion of a finger through the best hole: JSON with the holes, the chosen hole
+    /// and arm, the trajectory, its segments, the check report and timings.
+    Plan(PlanArgs),
     /// Write synthetic scenes with ground truth: SEED.pcd (binary_compressed), SEED.ply and SEED.json.
     Synth(SynthArgs),
     /// Forward kinematics of an arm: link poses in the base frame, as JSON.
@@ -203,6 +206,44 @@ struct DetectArgs {
     json: bool,
 }
 
+#[derive(clap::Args)]
+struct PlanArgs {
+    cloud: PathBuf,
+    /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw.
+    #[arg(long, allow_hyphen_values = true)]
+    base_from_camera: String,
+    /// Pinhole intrinsics fx,fy,cx,cy in pixels (depth PNG, or to organize a cloud).
+    #[arg(long)]
+    intrinsics: Option<String>,
+    /// Joint positions NAME=VALUE,... over Baxter's untucked pose (extra joints are ignored).
+    #[arg(long, allow_hyphen_values = true)]
+    joints: Option<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    arm: holeplan::planning::plan::ArmChoice,
+    #[arg(long, value_enum, default_value = "closed")]
+    opening: holeplan::planning::plan::Opening,
+    #[arg(long, value_enum, default_value = "pole")]
+    reaching_point: holeplan::planning::plan::ReachingPoint,
+    /// Plan only this hole id.
+    #[arg(long)]
+    hole: Option<usize>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 0.5)]
+    velocity_scaling: f64,
+    #[arg(long, default_value_t = 0.5)]
+    acceleration_scaling: f64,
+    #[arg(long, default_value_t = 0.10)]
+    lift_height_m: f64,
+    /// Write the detection picture.
+    #[arg(long)]
+    svg: Option<PathBuf>,
+    /// Write the cloud (grey), the hole contour (red) and the tool path (green), base frame, as
+    /// one coloured PLY.
+    #[arg(long)]
+    ply: Option<PathBuf>,
+}
+
 fn load_model(urdf: Option<&std::path::Path>) -> Result<holeplan::robot::model::RobotModel> {
     Ok(match urdf {
         Some(p) => {
@@ -277,8 +318,88 @@ fn run(cli: Cli) -> Result<()> {
             let _ = a.json;
             out!("{}", serde_json::to_string_pretty(&det)?);
         }
+        Command::Plan(a) => {
+            use holeplan::planning::plan::{HoleChoice, PlanInput, PlanOptions, Planner, plan};
+            use holeplan::planning::state::RobotState;
+            let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
+            let base_from_camera = parse_pose(&a.base_from_camera).context("--base-from-camera")?;
+            let state = match &a.joints {
+                Some(t) => RobotState::parse(t)?.over(&RobotState::baxter_untucked()),
+                None => RobotState::baxter_untucked(),
+            };
+            let dopts = DetectOptions {
+                keep_outlines: a.svg.is_some(),
+                ..Default::default()
+            };
+            let cloud = read_cloud(&a.cloud, k, dopts.max_points.0)
+                .with_context(|| format!("reading {}", a.cloud.display()))?;
+            let det = detect(&cloud, &dopts, &Viewpoint::from_camera(base_from_camera))?;
+            if let Some(p) = &a.svg {
+                std::fs::write(p, holeplan::perception::svg::render(&det))?;
+            }
+            let planner = Planner::new(std::sync::Arc::new(holeplan::robot::urdf::baxter()?));
+            let opts = PlanOptions {
+                arm: a.arm,
+                opening: a.opening,
+                reaching_point: a.reaching_point,
+                hole: a.hole.map_or(HoleChoice::Best, HoleChoice::Index),
+                seed: a.seed,
+                velocity_scaling: a.velocity_scaling,
+                acceleration_scaling: a.acceleration_scaling,
+                lift_height_m: a.lift_height_m,
+                ..Default::default()
+            };
+            let input = PlanInput {
+                detection: &det,
+                cloud: &cloud,
+                base_from_camera,
+                state: &state,
+            };
+            let result = plan(&planner, &input, &opts, None);
+            if let (Some(p), Ok(o)) = (&a.ply, &result) {
+                std::fs::write(
+                    p,
+                    holeplan::planning::plan::scene_ply(
+                        &planner,
+                        &cloud,
+                        &base_from_camera,
+                        &det,
+                        &o.plan,
+                    ),
+                )?;
+            }
+            let holes_json = serde_json::to_value(&det.holes)?;
+            match result {
+                Ok(o) => out!(
+                    "{}",
+                    serde_json::to_string_pretty(&serde_json::json!({
+                        "ok": true,
+                        "holes": holes_json,
+                        "candidates": det.candidates.len(),
+                        "perception_ms": det.timings_ms,
+                        "plan": o.plan,
+                        "alternatives": o.alternatives.len(),
+                        "attempts": o.attempts,
+                        "arm_reason": o.arm_reason,
+                    }))?
+                ),
+                Err(e) => {
+                    out!(
+                        "{}",
+                        serde_json::to_string_pretty(&serde_json::json!({
+                            "ok": false,
+                            "holes": holes_json,
+                            "perception_ms": det.timings_ms,
+                            "failure": e,
+                        }))?
+                    );
+                    anyhow::bail!("no plan: {e}");
+                }
+            }
+        }
         Command::Demo { svg } => {
-            let (report, det) = holeplan::demo::run(svg.is_some())?;
+            let (report, det) =
+                holeplan::demo::run(svg.is_some()).map_err(|e| anyhow::anyhow!(e))?;
             if let Some(p) = svg {
                 std::fs::write(&p, holeplan::perception::svg::render(&det))?;
             }

@@ -4,6 +4,14 @@
 //!
 //! - `rrt`: RRT-Connect and shortcut smoothing in a joint box.
 //! - `arm_problem`: the 7-D benchmark problem shared with OMPL's RRTConnect.
+//! - `state`: the robot state as Baxter publishes it, to joint vectors.
+//! - `timing`: time parameterisation and the ROS `JointTrajectory` shape.
+//! - `check`: the checker every plan passes.
+//! - `plan`: goal frames, roll, approach, insertion, lift: the whole plan.
 
 pub mod arm_problem;
+pub mod check;
+pub mod plan;
 pub mod rrt;
+pub mod state;
+pub mod timing;

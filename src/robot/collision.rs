@@ -423,7 +423,7 @@ impl CollisionModel {
                 continue;
             }
             let pose = self.shape_pose(s, &poses);
-            let d = env.distance(&pose, ls.shape.as_ref());
+            let d = env.distance(&pose, ls.shape.as_ref(), ls.radius_m);
             if best.as_ref().is_none_or(|b| d < b.0) {
                 best = Some((d, model.links[ls.link].name.clone()));
             }
@@ -489,6 +489,9 @@ pub struct Environment {
 
 const GRID_M: Real = 0.05;
 
+/// How far beyond a shape's bounding sphere distances to points are looked for, metres.
+pub const POINT_REACH_M: Real = 0.05;
+
 impl Environment {
     /// Adds a box with its centre pose and full extents, grown by `padding_m` on every side.
     pub fn add_box(&mut self, base_from_box: Iso3, size_m: [Real; 3], padding_m: Real) {
@@ -522,8 +525,10 @@ impl Environment {
         self.boxes.len() + self.points.len()
     }
 
-    /// Distance from a posed shape to the nearest box or padded point (0 when touching).
-    fn distance(&self, pose: &Iso3, shape: &dyn parry3d_f64::shape::Shape) -> Real {
+    /// Distance from a posed shape (within `radius` of its origin) to the nearest box or padded
+    /// point (0 when touching). Points farther than [`POINT_REACH_M`] beyond the radius are not
+    /// looked at: the answer is then at most that.
+    fn distance(&self, pose: &Iso3, shape: &dyn parry3d_f64::shape::Shape, radius: Real) -> Real {
         let pp = to_pose(pose);
         let mut best = Real::MAX;
         for (bp, cub, _) in &self.boxes {
@@ -531,10 +536,31 @@ impl Environment {
                 best = best.min(d.distance.max(0.0));
             }
         }
-        for p in &self.points {
-            let d = shape.distance_to_point(&pp, Vector::new(p.x, p.y, p.z), true)
-                - self.point_padding_m;
-            best = best.min(d.max(0.0));
+        if self.points.is_empty() {
+            return best;
+        }
+        best = best.min(POINT_REACH_M);
+        let c = pose.translation.vector;
+        let reach = radius + self.point_padding_m + POINT_REACH_M;
+        let lo = |v: Real| ((v - reach) / GRID_M).floor() as i64;
+        let hi = |v: Real| ((v + reach) / GRID_M).floor() as i64;
+        for ix in lo(c.x)..=hi(c.x) {
+            for iy in lo(c.y)..=hi(c.y) {
+                for iz in lo(c.z)..=hi(c.z) {
+                    let Some(list) = self.grid.get(&(ix, iy, iz)) else {
+                        continue;
+                    };
+                    for &i in list {
+                        let p = self.points[i as usize];
+                        if (p.coords - c).norm() - radius - self.point_padding_m >= best {
+                            continue;
+                        }
+                        let d = shape.distance_to_point(&pp, Vector::new(p.x, p.y, p.z), true)
+                            - self.point_padding_m;
+                        best = best.min(d.max(0.0));
+                    }
+                }
+            }
         }
         best
     }
@@ -583,17 +609,28 @@ impl Environment {
     }
 }
 
+/// Paddings of the obstacles taken from a detection, metres.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct EnvPaddings {
+    /// Added to the table slab on every side.
+    pub table_m: Real,
+    /// Added to every other object's bounding box.
+    pub objects_m: Real,
+    /// Radius of the target object's points; `None` leaves the target out (the lift, which
+    /// carries it).
+    pub target_m: Option<Real>,
+}
+
 impl Environment {
     /// The scene of a detection in the base frame: the table as a 2 cm slab under the plane over
-    /// the plane's extent, every cluster but `target` as its base-frame bounding box grown by
-    /// `padding_m`, and the target cluster's points (every `stride`-th) with `target_padding_m`.
+    /// the plane's extent, every cluster but `target` as its base-frame bounding box, and the
+    /// target cluster's points (at most about 2000 of them), each grown by its padding.
     pub fn from_detection(
         det: &crate::perception::detect::Detection,
         cloud: &crate::perception::cloud::PointCloud,
         base_from_camera: &Iso3,
         target: Option<usize>,
-        padding_m: Real,
-        target_padding_m: Real,
+        pad: &EnvPaddings,
     ) -> Environment {
         let mut env = Environment::default();
         let plane = &det.plane;
@@ -610,7 +647,7 @@ impl Environment {
             env.add_box(
                 base_from_camera * plane.camera_from_plane * centre,
                 [x1 - x0, y1 - y0, 0.02],
-                0.0,
+                pad.table_m,
             );
         }
         let mut target_points = Vec::new();
@@ -620,8 +657,10 @@ impl Environment {
                 .iter()
                 .map(|&i| base_from_camera * crate::geometry::p3(cloud.points[i as usize]));
             if Some(c.id) == target {
-                let stride = (c.indices.len() / 2000).max(1);
-                target_points.extend(pts.step_by(stride));
+                if pad.target_m.is_some() {
+                    let stride = (c.indices.len() / 2000).max(1);
+                    target_points.extend(pts.step_by(stride));
+                }
                 continue;
             }
             let (mut lo, mut hi) = ([Real::MAX; 3], [Real::MIN; 3]);
@@ -639,10 +678,10 @@ impl Environment {
             env.add_box(
                 centre,
                 [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
-                padding_m,
+                pad.objects_m,
             );
         }
-        env.set_points(target_points, target_padding_m);
+        env.set_points(target_points, pad.target_m.unwrap_or(0.0));
         env
     }
 }

@@ -181,6 +181,66 @@ pub fn tool_in_tip(
     Ok(base_from_tip.inverse() * base_from_tool)
 }
 
+/// The finger joints (model joint index, value) that give the opening: each finger's travel,
+/// clamped to its range.
+///
+/// # Errors
+/// No gripper on that arm.
+pub fn finger_joint_values(
+    model: &RobotModel,
+    arm: &str,
+    opening_m: Real,
+) -> Result<Vec<(usize, Real)>, RobotError> {
+    let (_, fs) = fingers(model, arm)?;
+    Ok(fs
+        .iter()
+        .map(|f| {
+            let j = &model.joints[f.joint];
+            let v = if j.limits.upper > 0.0 {
+                opening_m.min(j.limits.upper)
+            } else {
+                (-opening_m).max(j.limits.lower)
+            };
+            (f.joint, v)
+        })
+        .collect())
+}
+
+/// The largest opening (each finger's full travel), metres.
+///
+/// # Errors
+/// No gripper on that arm.
+pub fn max_opening_m(model: &RobotModel, arm: &str) -> Result<Real, RobotError> {
+    let (_, fs) = fingers(model, arm)?;
+    Ok(fs
+        .iter()
+        .map(|f| {
+            let l = model.joints[f.joint].limits;
+            l.upper.abs().max(l.lower.abs())
+        })
+        .fold(Real::MAX, Real::min))
+}
+
+/// Finger length from the root (where the fingers leave the gripper base) to the farthest tip,
+/// metres, along the fingers.
+///
+/// # Errors
+/// No gripper on that arm.
+pub fn finger_length_m(model: &RobotModel, arm: &str) -> Result<Real, RobotError> {
+    let (_, fs) = fingers(model, arm)?;
+    let frames = finger_frames(model, &fs, 0.0);
+    let root_z = frames[0].translation.z.min(frames[1].translation.z);
+    let mut tip_z = root_z;
+    for (k, f) in fs.iter().enumerate() {
+        for (p, s) in &f.shapes {
+            if let Some((_, z)) = footprint(&(frames[k] * p), s) {
+                tip_z = tip_z.max(z[1]);
+            }
+        }
+    }
+    Ok(tip_z - root_z)
+}
+
 /// The passable cross-section for an opening: closed, both fingers; open, one finger.
 ///
 /// # Errors

@@ -642,21 +642,25 @@ pub fn generate(seed: u64) -> Scene {
 }
 
 /// The built-in scene of `holeplan demo`: the default camera pose exactly (camera at
-/// (0.043, 0, 0.557) looking forward and 45 degrees down), a 7 cm ring standing on the table
-/// and facing the camera, an upright mug with its handle to the side, facing the camera, and a box.
+/// (0.043, 0, 0.557) looking forward and 45 degrees down), a 12 cm hoop standing on the table,
+/// its axis 25 degrees above horizontal, an upright mug with its handle to the side, facing the camera, and a box.
 pub fn demo_scene() -> Scene {
     let table_z = -0.15;
     let camera = crate::geometry::default_base_from_camera();
     let cam_p = Point::from(camera.translation.vector);
     let mut mesh = TriMesh::default();
     let mut objects = Vec::new();
-    // Ring: R = 3.5 cm, tube 7 mm, axis towards the camera tilted 20 degrees sideways.
-    let (big_r, small_r) = (0.035, 0.007);
+    // Ring (a hoop such as a bag handle): R = 6 cm, tube 8 mm, standing on the table with its
+    // axis 25 degrees above horizontal, towards the camera turned 15 degrees sideways: a finger
+    // can pass it sloping down without reaching the table.
+    let (big_r, small_r) = (0.06, 0.008);
     let at = Point::new(0.70, 0.12, table_z);
-    let to_cam = (cam_p - at).normalize();
-    let axis = (nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 20f64.to_radians())
-        * to_cam)
-        .normalize();
+    let to_cam = cam_p - at;
+    let flat = Vec3::new(to_cam.x, to_cam.y, 0.0).normalize();
+    let flat =
+        nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 15f64.to_radians()) * flat;
+    let tilt = 25f64.to_radians();
+    let axis = (flat * tilt.cos() + Vec3::z() * tilt.sin()).normalize();
     let lift = big_r * (1.0 - axis.z * axis.z).max(0.0).sqrt() + small_r + 0.001;
     let pose = Iso3::from_parts(
         nalgebra::Translation3::new(at.x, at.y, table_z + lift),

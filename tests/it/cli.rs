@@ -83,3 +83,34 @@ fn a_truncated_file_is_a_named_error() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn plan_prints_a_failure_code_and_exits_non_zero_on_a_scan_without_hole() {
+    let scan = concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_learn33.pcd");
+    let out = Command::new(env!("CARGO_BIN_EXE_holeplan"))
+        .args([
+            "plan",
+            scan,
+            "--base-from-camera",
+            "0.043,0,0.557,-0.653281,0.653281,-0.270598,0.270598",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["ok"], false);
+    assert_eq!(v["failure"]["code"], "no_hole");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no plan"));
+}
+
+#[test]
+fn bench_rrt_solves_the_first_seed() {
+    let out = Command::new(env!("CARGO_BIN_EXE_holeplan"))
+        .args(["bench", "rrt", "--seeds", "1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v[0]["queries"], 50);
+    assert_eq!(v[0]["solved"], 50);
+}

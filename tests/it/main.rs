@@ -2,6 +2,7 @@
 
 mod cli;
 mod kinematics;
+mod planning;
 mod properties;
 mod scans;
 mod synthetic;

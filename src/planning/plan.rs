@@ -1,0 +1,1520 @@
+//! The insertion plan (paper section 3.2.3): for the best hole (then the next ones) and an arm
+//! (or both), the goal frames p_l, n_hat (sign by the paper's equation 1 from the real hand) and
+//! p_w = p_l - a n_hat; the roll about n_hat (wide side of the fingers along the hole's long axis,
+//! sampled around it; reachable, collision free, farthest from the joint limits); the approach
+//! by RRT-Connect; the straight Cartesian insertion; the hooking lift; time parameterisation; and
+//! the checker. Every failure carries a [`FailureCode`] and a message with the numbers.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use nalgebra::{Rotation3, UnitQuaternion};
+use serde::Serialize;
+
+use crate::geometry::{Iso3, Point, PoseJson, Real, Vec3};
+use crate::perception::cloud::PointCloud;
+use crate::perception::detect::Detection;
+use crate::perception::holes::Hole;
+use crate::planning::check::{CheckArm, CheckReport, CheckSegment, check};
+use crate::planning::rrt::{self, RrtFailure, RrtOptions};
+use crate::planning::state::{Clamped, RobotState, StateError, full_joint_vector};
+use crate::planning::timing::{self, Header, JointTrajectory, Limits};
+use crate::robot::collision::{
+    AllowReason, BAXTER_SRDF, CollisionModel, EnvPaddings, Environment, srdf_disabled_pairs,
+};
+use crate::robot::fk::Kinematics;
+use crate::robot::gripper::{self, CrossSection, Inserted};
+use crate::robot::ik::{self, IkOptions};
+use crate::robot::model::RobotModel;
+
+/// Which arm plans.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmChoice {
+    Left,
+    Right,
+    /// Both are tried; the plan of shorter duration is kept.
+    #[default]
+    Auto,
+}
+
+/// The gripper opening during insertion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Opening {
+    /// Fingers closed, acting as one hook.
+    #[default]
+    Closed,
+    /// Fully open; the first finger (`*_l_finger`) goes through, the other stays outside.
+    OneFinger,
+}
+
+/// Which reaching point of the hole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ReachingPoint {
+    /// Pole of inaccessibility: the point of the hole farthest from its rim.
+    #[default]
+    Pole,
+    /// Centre of the circumscribed cuboid (the paper's choice).
+    Cuboid,
+}
+
+/// Which hole is tried first.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum HoleChoice {
+    /// Best-ranked first, then the next ones.
+    #[default]
+    Best,
+    /// Only this hole id.
+    Index(usize),
+    /// The hole whose reaching point is nearest this base-frame point first.
+    Nearest([Real; 3]),
+}
+
+/// Every option of planning; `Default` gives the documented defaults.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanOptions {
+    pub arm: ArmChoice,
+    pub opening: Opening,
+    pub reaching_point: ReachingPoint,
+    pub hole: HoleChoice,
+    /// Holes tried at most.
+    pub max_holes: usize,
+    /// p_w = p_l - a n_hat; `None`: finger length + 5 cm.
+    pub approach_distance_m: Option<Real>,
+    pub lift_height_m: Real,
+    /// The hole must be wider than the cross-section by this on each side.
+    pub width_margin_m: Real,
+    /// Paddings: the table, other objects (boxes), the target's points during the approach and
+    /// during the insertion.
+    pub table_padding_m: Real,
+    /// The table's padding during the insertion and the lift (the fingertips may pass close to
+    /// a table whose plane is measured to a millimetre or two).
+    pub insert_table_padding_m: Real,
+    pub object_padding_m: Real,
+    pub approach_target_padding_m: Real,
+    pub insert_target_padding_m: Real,
+    /// Cartesian step of insertion and lift, metres.
+    pub cartesian_step_m: Real,
+    /// Largest change of any joint between two Cartesian steps (MoveIt's jump threshold).
+    pub max_joint_jump_rad: Real,
+    /// Rolls sampled on each side of the aligned one, and their spacing.
+    pub roll_samples_each_side: usize,
+    pub roll_step_deg: Real,
+    /// A hole axis within this of vertical is not lifted.
+    pub min_lift_axis_angle_deg: Real,
+    /// Make a hole too vertical to lift a failure instead of an insertion-only plan.
+    pub require_lift: bool,
+    pub velocity_scaling: Real,
+    pub acceleration_scaling: Real,
+    /// Acceleration limits per arm joint (s0..w2), rad/s^2; `None`: 1 for s0-e1, 2 for w0-w2.
+    pub acceleration_limits: Option<Vec<Real>>,
+    pub seed: u64,
+    /// Budget of the approach search per attempt, seconds.
+    pub approach_time_s: Real,
+    /// Robot state joints may be this far past a limit (then clamped), radians.
+    pub joint_tolerance_rad: Real,
+    /// Edges of the approach are checked at this resolution (L2, radians).
+    pub collision_resolution_rad: Real,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        PlanOptions {
+            arm: ArmChoice::Auto,
+            opening: Opening::Closed,
+            reaching_point: ReachingPoint::Pole,
+            hole: HoleChoice::Best,
+            max_holes: 3,
+            approach_distance_m: None,
+            lift_height_m: 0.10,
+            width_margin_m: 0.005,
+            table_padding_m: 0.01,
+            insert_table_padding_m: 0.004,
+            object_padding_m: 0.02,
+            approach_target_padding_m: 0.01,
+            insert_target_padding_m: 0.003,
+            cartesian_step_m: 0.005,
+            max_joint_jump_rad: 0.15,
+            roll_samples_each_side: 4,
+            roll_step_deg: 20.0,
+            min_lift_axis_angle_deg: 30.0,
+            require_lift: false,
+            velocity_scaling: 0.5,
+            acceleration_scaling: 0.5,
+            acceleration_limits: None,
+            seed: 1,
+            approach_time_s: 2.0,
+            joint_tolerance_rad: 0.01,
+            collision_resolution_rad: 0.02,
+        }
+    }
+}
+
+/// Machine-readable failure reasons.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailureCode {
+    InvalidRobotState,
+    InvalidOptions,
+    NoHole,
+    HoleTooNarrow,
+    Unreachable,
+    StartInCollision,
+    ApproachNotFound,
+    InsertionBlocked,
+    LiftBlocked,
+    HoleTooVertical,
+    CheckFailed,
+    Cancelled,
+}
+
+/// One (hole, arm) tried, and why it failed.
+#[derive(Debug, Clone, Serialize)]
+pub struct Attempt {
+    pub hole_id: usize,
+    pub arm: String,
+    pub code: Option<FailureCode>,
+    pub message: String,
+}
+
+/// A failed plan.
+#[derive(Debug, Clone, Serialize, thiserror::Error)]
+#[error("{code:?}: {message}")]
+pub struct PlanFailure {
+    pub code: FailureCode,
+    pub message: String,
+    pub attempts: Vec<Attempt>,
+}
+
+/// One labelled part of the trajectory.
+#[derive(Debug, Clone, Serialize)]
+pub struct SegmentInfo {
+    pub name: &'static str,
+    /// Point index range, inclusive.
+    pub first_point: usize,
+    pub last_point: usize,
+    /// Tool pose at the segment's end, base frame.
+    pub tool_pose_end: PoseJson,
+}
+
+/// The gripper command that goes with the plan (before the approach).
+#[derive(Debug, Clone, Serialize)]
+pub struct GripperCommand {
+    pub arm: String,
+    /// Each finger's travel from closed, metres.
+    pub opening_m: Real,
+    /// Baxter's gripper position: 0 closed to 100 open.
+    pub position_percent: Real,
+    pub inserted: Inserted,
+}
+
+/// The insertion's numbers.
+#[derive(Debug, Clone, Serialize)]
+pub struct InsertionReport {
+    pub fraction_achieved: Real,
+    /// Smallest distance from the fingers and gripper base to the insertion's obstacles (the
+    /// target's points grown by their padding, the table, other objects) along the insertion,
+    /// metres; 0 means the padding is touched, 0.05 or more is reported as 0.05.
+    pub min_clearance_m: Real,
+    pub steps: usize,
+}
+
+/// The hole as planned.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlannedHole {
+    pub id: usize,
+    pub reaching_point_base: [Real; 3],
+    /// n_hat, sign from the hand start by equation 1.
+    pub normal_base: [Real; 3],
+    pub waypoint_base: [Real; 3],
+    pub width_m: Real,
+    /// Roll of the tool about n_hat relative to the aligned roll, degrees.
+    pub roll_offset_deg: Real,
+}
+
+/// A successful plan.
+#[derive(Debug, Clone, Serialize)]
+pub struct Plan {
+    pub arm: String,
+    pub hole: PlannedHole,
+    pub gripper: GripperCommand,
+    pub trajectory: JointTrajectory,
+    pub segments: Vec<SegmentInfo>,
+    pub insertion: InsertionReport,
+    /// Why the lift is missing, when it is.
+    pub lift_skipped: Option<String>,
+    pub check: CheckReport,
+    pub clamped: Vec<Clamped>,
+    pub duration_s: Real,
+    pub approach_waypoints: usize,
+    pub approach_checks: u64,
+    pub timings_ms: PlanTimings,
+}
+
+/// Wall time of the planning stages, milliseconds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PlanTimings {
+    pub goals_ms: Real,
+    pub insertion_ms: Real,
+    pub approach_ms: Real,
+    pub timing_ms: Real,
+    pub check_ms: Real,
+    pub total_ms: Real,
+}
+
+/// What `plan` returns on success: the chosen plan, every attempt, and the reason for the arm.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanOutcome {
+    pub plan: Plan,
+    /// Other successful plans (with `auto`, the other arm's).
+    pub alternatives: Vec<Plan>,
+    pub attempts: Vec<Attempt>,
+    pub arm_reason: String,
+}
+
+/// The robot side of planning, built once per model and shared (the collision model's
+/// allowed-collision matrix takes about 0.1 s to sample).
+pub struct Planner {
+    pub model: Arc<RobotModel>,
+    pub collision: Arc<CollisionModel>,
+}
+
+impl Planner {
+    /// Builds the collision model (2000 samples, seed 7) plus the hand-made pairs of Baxter's
+    /// SRDF (applied where the link names exist).
+    pub fn new(model: Arc<RobotModel>) -> Self {
+        let mut cm = CollisionModel::new(&model, 2000, 7);
+        let user: Vec<(String, String)> = srdf_disabled_pairs(BAXTER_SRDF)
+            .into_iter()
+            .filter(|p| p.2 == "User")
+            .map(|p| (p.0, p.1))
+            .collect();
+        cm.allow_pairs(&model, &user, AllowReason::User);
+        Planner {
+            model,
+            collision: Arc::new(cm),
+        }
+    }
+}
+
+/// Everything about one arm for one plan.
+struct ArmSetup {
+    name: String,
+    kin: Kinematics,
+    tool: Iso3,
+    cross: CrossSection,
+    opening_m: Real,
+    /// Model joint index of each arm joint.
+    joint_index: Vec<usize>,
+    /// Links moved by the arm (checked against the environment).
+    links: Vec<usize>,
+    /// Finger links (clearance).
+    finger_links: Vec<usize>,
+    finger_length_m: Real,
+    velocity: Vec<Real>,
+    acceleration: Vec<Real>,
+}
+
+fn arm_setup(model: &RobotModel, arm: &str, opts: &PlanOptions) -> Result<ArmSetup, String> {
+    let e = |x: crate::robot::error::RobotError| format!("{arm} arm: {x}");
+    let kin = Kinematics::new(model, "base", &format!("{arm}_gripper")).map_err(e)?;
+    let opening_m = match opts.opening {
+        Opening::Closed => 0.0,
+        Opening::OneFinger => gripper::max_opening_m(model, arm).map_err(e)?,
+    };
+    let tool =
+        gripper::tool_in_tip(model, arm, opening_m, gripper::DEFAULT_TOOL_DISTANCE_M).map_err(e)?;
+    let cross = gripper::cross_section(model, arm, opening_m).map_err(e)?;
+    let joint_index: Vec<usize> = kin
+        .joint_names
+        .iter()
+        .map(|n| model.joint(n).expect("chain joints exist"))
+        .collect();
+    // Links below the arm's first joint.
+    let mut links = vec![model.joints[joint_index[0]].child];
+    let mut k = 0;
+    while k < links.len() {
+        let l = links[k];
+        for j in &model.joints {
+            if j.parent == l {
+                links.push(j.child);
+            }
+        }
+        k += 1;
+    }
+    let gripper_base = model.link(&format!("{arm}_gripper_base"));
+    let finger_links: Vec<usize> = links
+        .iter()
+        .copied()
+        .filter(|&l| {
+            let n = &model.links[l].name;
+            n.contains("finger") || Some(l) == gripper_base
+        })
+        .collect();
+    let acceleration = match &opts.acceleration_limits {
+        Some(a) if a.len() == kin.dof() => a.clone(),
+        Some(a) => {
+            return Err(format!(
+                "acceleration_limits has {} values, the {arm} arm {} joints",
+                a.len(),
+                kin.dof()
+            ));
+        }
+        None => kin
+            .joint_names
+            .iter()
+            .map(|n| timing::default_acceleration(n))
+            .collect(),
+    };
+    let velocity = kin.limits.iter().map(|l| l.velocity).collect();
+    Ok(ArmSetup {
+        name: arm.to_string(),
+        finger_length_m: gripper::finger_length_m(model, arm).map_err(e)?,
+        kin,
+        tool,
+        cross,
+        opening_m,
+        joint_index,
+        links,
+        finger_links,
+        velocity,
+        acceleration,
+    })
+}
+
+/// Validates the options.
+///
+/// # Errors
+/// The first option out of range, by name.
+pub fn validate_options(o: &PlanOptions) -> Result<(), String> {
+    let pos = |v: Real, name: &str| -> Result<(), String> {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(format!("{name} must be a positive number, got {v}"))
+        }
+    };
+    let nonneg = |v: Real, name: &str| -> Result<(), String> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(format!("{name} must be zero or positive, got {v}"))
+        }
+    };
+    pos(o.cartesian_step_m, "cartesian_step_m")?;
+    pos(o.max_joint_jump_rad, "max_joint_jump_rad")?;
+    pos(o.approach_time_s, "approach_time_s")?;
+    pos(o.collision_resolution_rad, "collision_resolution_rad")?;
+    pos(o.roll_step_deg, "roll_step_deg")?;
+    nonneg(o.lift_height_m, "lift_height_m")?;
+    nonneg(o.width_margin_m, "width_margin_m")?;
+    nonneg(o.table_padding_m, "table_padding_m")?;
+    nonneg(o.insert_table_padding_m, "insert_table_padding_m")?;
+    nonneg(o.object_padding_m, "object_padding_m")?;
+    nonneg(o.approach_target_padding_m, "approach_target_padding_m")?;
+    nonneg(o.insert_target_padding_m, "insert_target_padding_m")?;
+    nonneg(o.joint_tolerance_rad, "joint_tolerance_rad")?;
+    if let Some(a) = o.approach_distance_m {
+        pos(a, "approach_distance_m")?;
+    }
+    for (v, n) in [
+        (o.velocity_scaling, "velocity_scaling"),
+        (o.acceleration_scaling, "acceleration_scaling"),
+    ] {
+        if !(v > 0.0 && v <= 1.0) {
+            return Err(format!("{n} must be in (0, 1], got {v}"));
+        }
+    }
+    if let Some(a) = &o.acceleration_limits
+        && a.iter().any(|v| !(v.is_finite() && *v > 0.0))
+    {
+        return Err("acceleration_limits must all be positive numbers".into());
+    }
+    if o.max_holes == 0 {
+        return Err("max_holes must be at least 1".into());
+    }
+    Ok(())
+}
+
+fn v3(a: [Real; 3]) -> Vec3 {
+    Vec3::new(a[0], a[1], a[2])
+}
+
+/// Tool orientation with z along `n` and the tool axis `long_in_tool` (x or y) along the part
+/// of `long` perpendicular to `n`, turned by `roll` about `n`.
+fn tool_rotation(n: &Vec3, long: &Vec3, long_is_y: bool, roll: Real) -> UnitQuaternion<Real> {
+    let mut l = long - n * n.dot(long);
+    if l.norm() < 1e-6 {
+        l = crate::geometry::any_perpendicular(n);
+    }
+    let l = l.normalize();
+    let l = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(*n), roll) * l;
+    let (x, y) = if long_is_y {
+        (l.cross(n), l)
+    } else {
+        (l, n.cross(&l))
+    };
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[x, y, *n]))
+}
+
+/// Checks one Cartesian step (previous joints, next joints): what collides, if anything.
+type StepCheck<'a> = dyn FnMut(&[Real], &[Real]) -> Result<(), String> + 'a;
+
+/// Straight-line Cartesian path at constant orientation from the pose of `q0` (tool frame) to
+/// `target` position, in steps of at most `step_m`, each by IK from the previous solution.
+/// Returns the joint path (starting at q0) and the fraction achieved.
+fn cartesian(
+    arm: &ArmSetup,
+    q0: &[Real],
+    rot: &UnitQuaternion<Real>,
+    from: &Vec3,
+    to: &Vec3,
+    opts: &PlanOptions,
+    valid: &mut StepCheck,
+) -> (Vec<Vec<Real>>, Real, String) {
+    let dist = (to - from).norm();
+    let steps = ((dist / opts.cartesian_step_m).ceil() as usize).max(1);
+    let mut path = vec![q0.to_vec()];
+    let ik_opts = IkOptions {
+        timeout_s: 0.02,
+        tool: arm.tool,
+        max_restarts: 0,
+        iterations_per_attempt: 100,
+        ..Default::default()
+    };
+    for k in 1..=steps {
+        let t = k as Real / steps as Real;
+        let p = from + (to - from) * t;
+        let target = Iso3::from_parts(nalgebra::Translation3::from(p), *rot);
+        let prev = path.last().expect("path starts with q0").clone();
+        let done = (k - 1) as Real / steps as Real;
+        let sol = match ik::solve(&arm.kin, &target, &prev, &ik_opts) {
+            Ok(s) => s,
+            Err(e) => return (path, done, format!("IK failed at {:.0} %: {e}", 100.0 * t)),
+        };
+        let jump = sol
+            .q
+            .iter()
+            .zip(&prev)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, Real::max);
+        if jump > opts.max_joint_jump_rad {
+            return (
+                path,
+                done,
+                format!(
+                    "joint jump of {jump:.3} rad at {:.0} % (limit {} rad)",
+                    100.0 * t,
+                    opts.max_joint_jump_rad
+                ),
+            );
+        }
+        if let Err(what) = valid(&prev, &sol.q) {
+            return (
+                path,
+                done,
+                format!("collision at {:.0} %: {what}", 100.0 * t),
+            );
+        }
+        path.push(sol.q);
+    }
+    (path, 1.0, String::new())
+}
+
+/// Whether the passable cross-section (w x l) grown by `margin_m` on every side fits the hole,
+/// modelled as the ellipse of its long extent and its width (inscribed circle): the hole must
+/// be at least w + 2 margin wide, and the grown rectangle, long sides along the long axis (the
+/// roll aligns them), must lie inside the ellipse: (l/L)^2 + (w/W)^2 <= 1. For a round hole this
+/// is "the diagonal fits the diameter"; for a half-disc it is exact.
+///
+/// # Errors
+/// Why not, with the numbers.
+pub fn cross_section_fits(hole: &Hole, cross: &CrossSection, margin_m: Real) -> Result<(), String> {
+    let w = cross.width_m + 2.0 * margin_m;
+    let l = cross.length_m + 2.0 * margin_m;
+    let big_w = hole.width_m;
+    let big_l = hole.camera.cuboid.extents_m[0].max(big_w);
+    if big_w < w {
+        return Err(format!(
+            "{:.1} mm wide, narrower than {:.1} mm ({:.1} mm + {:.1} mm on each side)",
+            big_w * 1e3,
+            w * 1e3,
+            cross.width_m * 1e3,
+            margin_m * 1e3
+        ));
+    }
+    let fill = (l / big_l).powi(2) + (w / big_w).powi(2);
+    if fill <= 1.0 {
+        return Ok(());
+    }
+    Err(format!(
+        "{:.1} x {:.1} mm, too small for {:.1} x {:.1} mm ({:.1} x {:.1} mm + {:.1} mm on each side)",
+        big_w * 1e3,
+        big_l * 1e3,
+        w * 1e3,
+        l * 1e3,
+        cross.width_m * 1e3,
+        cross.length_m * 1e3,
+        margin_m * 1e3
+    ))
+}
+
+/// A fully evaluated roll: joints at p_w, the insertion and lift paths.
+struct RollPlan {
+    roll_offset_deg: Real,
+    rot: UnitQuaternion<Real>,
+    q_w: Vec<Real>,
+    insert: Vec<Vec<Real>>,
+    lift: Option<Vec<Vec<Real>>>,
+    margin: Real,
+}
+
+fn limit_margin(kin: &Kinematics, q: &[Real]) -> Real {
+    q.iter()
+        .zip(&kin.limits)
+        .map(|(v, l)| ((v - l.lower).min(l.upper - v) / (l.upper - l.lower)).max(0.0))
+        .fold(Real::MAX, Real::min)
+}
+
+struct Envs {
+    approach: Environment,
+    insert: Environment,
+    lift: Environment,
+}
+
+/// Plans one hole with one arm.
+#[allow(clippy::too_many_arguments)]
+fn plan_one(
+    planner: &Planner,
+    arm: &ArmSetup,
+    hole: &Hole,
+    envs: &Envs,
+    q_full: &[Real],
+    clamped: &[Clamped],
+    opts: &PlanOptions,
+    cancel: Option<&AtomicBool>,
+) -> Result<Plan, (FailureCode, String)> {
+    let t_start = Instant::now();
+    let model = &*planner.model;
+    let cm = &*planner.collision;
+    let mut timings = PlanTimings::default();
+    let Some(geo) = &hole.base else {
+        return Err((
+            FailureCode::InvalidOptions,
+            "the hole has no base-frame geometry (base_from_camera missing)".into(),
+        ));
+    };
+    // Does the cross-section fit, with the margin on every side?
+    if let Err(why) = cross_section_fits(hole, &arm.cross, opts.width_margin_m) {
+        return Err((
+            FailureCode::HoleTooNarrow,
+            format!(
+                "hole {}: {why} for the {} arm's {}",
+                hole.id,
+                arm.name,
+                match arm.cross.inserted {
+                    Inserted::Pair => "closed fingers",
+                    Inserted::OneFinger => "open finger",
+                }
+            ),
+        ));
+    }
+    let q0: Vec<Real> = arm.joint_index.iter().map(|&j| q_full[j]).collect();
+    let p_h = (arm.kin.tip_pose_unchecked(&q0) * arm.tool)
+        .translation
+        .vector;
+    let p_l = v3(match opts.reaching_point {
+        ReachingPoint::Pole => geo.reaching_point_pole,
+        ReachingPoint::Cuboid => geo.reaching_point_cuboid,
+    });
+    let n_r = v3(geo.normal);
+    let n = if (p_l - p_h).dot(&n_r) >= 0.0 {
+        n_r
+    } else {
+        -n_r
+    }
+    .normalize();
+    let a = opts
+        .approach_distance_m
+        .unwrap_or(arm.finger_length_m + 0.05);
+    let p_w = p_l - n * a;
+    let up = Vec3::z();
+    let axis_from_vertical = n.dot(&up).abs().min(1.0).acos().to_degrees();
+    let lift_dir = if axis_from_vertical < opts.min_lift_axis_angle_deg {
+        if opts.require_lift {
+            return Err((
+                FailureCode::HoleTooVertical,
+                format!(
+                    "hole axis is {axis_from_vertical:.1} deg from vertical (a lift needs at least {} deg)",
+                    opts.min_lift_axis_angle_deg
+                ),
+            ));
+        }
+        None
+    } else {
+        Some((up - n * n.dot(&up)).normalize())
+    };
+    let full = |q_arm: &[Real]| -> Vec<Real> {
+        let mut q = q_full.to_vec();
+        for (k, &j) in arm.joint_index.iter().enumerate() {
+            q[j] = q_arm[k];
+        }
+        q
+    };
+    // The start must be free.
+    let start_full = full(&q0);
+    let self_hits = cm.self_collisions(model, &start_full);
+    let env_hits = cm.environment_collisions(model, &start_full, &arm.links, &envs.approach);
+    if !self_hits.is_empty() || !env_hits.is_empty() {
+        let mut names: Vec<String> = self_hits.iter().map(|(a, b)| format!("{a}-{b}")).collect();
+        names.extend(env_hits.iter().map(|l| format!("{l}-environment")));
+        return Err((
+            FailureCode::StartInCollision,
+            format!(
+                "the {} arm's current state is in collision: {}",
+                arm.name,
+                names.join(", ")
+            ),
+        ));
+    }
+    // Rolls: the wide side along the hole's long axis, then offsets on each side, and the same
+    // turned by 180 degrees.
+    let b = arm.cross.bounds_m;
+    let long_is_y = (b[3] - b[2]) >= (b[1] - b[0]);
+    let long = v3(geo.long_axis);
+    let mut offsets = vec![0.0];
+    for k in 1..=opts.roll_samples_each_side {
+        let d = k as Real * opts.roll_step_deg;
+        offsets.push(d);
+        offsets.push(-d);
+    }
+    let offsets: Vec<Real> = offsets
+        .iter()
+        .copied()
+        .chain(offsets.iter().map(|o| o + 180.0))
+        .collect();
+    let ik_opts = IkOptions {
+        timeout_s: 0.05,
+        tool: arm.tool,
+        max_restarts: 40,
+        rng_seed: opts.seed,
+        ..Default::default()
+    };
+    let mut candidates = Vec::new();
+    let mut unreachable = 0;
+    let mut in_collision = 0;
+    let mut collision_example = String::new();
+    for &off in &offsets {
+        let rot = tool_rotation(&n, &long, long_is_y, off.to_radians());
+        let target = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
+        let Ok(sol) = ik::solve(&arm.kin, &target, &q0, &ik_opts) else {
+            unreachable += 1;
+            continue;
+        };
+        // The pose at p_l must be reachable too.
+        let target_l = Iso3::from_parts(nalgebra::Translation3::from(p_l), rot);
+        if ik::solve(&arm.kin, &target_l, &sol.q, &ik_opts).is_err() {
+            unreachable += 1;
+            continue;
+        }
+        let fq = full(&sol.q);
+        let mut hits: Vec<String> = cm
+            .self_collisions(model, &fq)
+            .into_iter()
+            .map(|(a, b)| format!("{a}-{b}"))
+            .collect();
+        hits.extend(
+            cm.environment_collisions(model, &fq, &arm.links, &envs.approach)
+                .into_iter()
+                .map(|l| format!("{l}-environment")),
+        );
+        if !hits.is_empty() {
+            in_collision += 1;
+            if collision_example.is_empty() {
+                collision_example = hits.join(", ");
+            }
+            continue;
+        }
+        candidates.push((off, rot, sol.q.clone(), limit_margin(&arm.kin, &sol.q)));
+    }
+    timings.goals_ms = t_start.elapsed().as_secs_f64() * 1e3;
+    if candidates.is_empty() {
+        return Err((
+            FailureCode::Unreachable,
+            format!(
+                "the {} arm reaches no roll of the pre-insertion pose at ({:.3}, {:.3}, {:.3}) m: {} of {} rolls have no IK solution, {} are in collision{}",
+                arm.name,
+                p_w.x,
+                p_w.y,
+                p_w.z,
+                unreachable,
+                offsets.len(),
+                in_collision,
+                if collision_example.is_empty() {
+                    String::new()
+                } else {
+                    format!(" (e.g. {collision_example})")
+                }
+            ),
+        ));
+    }
+    candidates.sort_by(|x, y| y.3.total_cmp(&x.3));
+    // Insertion and lift for the rolls, best margin first; the first that works is kept.
+    let t_ins = Instant::now();
+    let mut best_partial: Option<(Real, String, FailureCode)> = None;
+    let mut chosen: Option<RollPlan> = None;
+    for (off, rot, q_w, margin) in &candidates {
+        if cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed)) {
+            return Err((FailureCode::Cancelled, "cancelled during insertion".into()));
+        }
+        let mut valid_insert = |a: &[Real], b: &[Real]| {
+            cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.insert)
+                .map_err(|e| e.1.join(", "))
+        };
+        let (insert, frac, why) = cartesian(arm, q_w, rot, &p_w, &p_l, opts, &mut valid_insert);
+        if frac < 1.0 {
+            if best_partial.as_ref().is_none_or(|b| frac > b.0) {
+                best_partial = Some((frac, why, FailureCode::InsertionBlocked));
+            }
+            continue;
+        }
+        let lift = match lift_dir {
+            None => None,
+            Some(d) => {
+                let q_l = insert.last().expect("insertion has points").clone();
+                let mut valid_lift = |a: &[Real], b: &[Real]| {
+                    cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.lift)
+                        .map_err(|e| e.1.join(", "))
+                };
+                let to = p_l + d * opts.lift_height_m;
+                let (lp, lf, lwhy) = cartesian(arm, &q_l, rot, &p_l, &to, opts, &mut valid_lift);
+                if lf < 1.0 {
+                    if best_partial
+                        .as_ref()
+                        .is_none_or(|b| b.2 == FailureCode::InsertionBlocked)
+                    {
+                        best_partial = Some((
+                            lf,
+                            format!("lift blocked at {:.0} %: {lwhy}", 100.0 * lf),
+                            FailureCode::LiftBlocked,
+                        ));
+                    }
+                    continue;
+                }
+                Some(lp)
+            }
+        };
+        chosen = Some(RollPlan {
+            roll_offset_deg: *off,
+            rot: *rot,
+            q_w: q_w.clone(),
+            insert,
+            lift,
+            margin: *margin,
+        });
+        break;
+    }
+    timings.insertion_ms = t_ins.elapsed().as_secs_f64() * 1e3;
+    let Some(roll) = chosen else {
+        let (frac, why, code) =
+            best_partial.unwrap_or((0.0, String::new(), FailureCode::InsertionBlocked));
+        let msg = if code == FailureCode::InsertionBlocked {
+            format!("insertion blocked at fraction {frac:.2} for every roll tried ({why})")
+        } else {
+            why
+        };
+        return Err((code, msg));
+    };
+    let _ = roll.margin;
+    // Approach: direct if free, else RRT-Connect, then shortcut.
+    let t_app = Instant::now();
+    let lower: Vec<Real> = arm.kin.limits.iter().map(|l| l.lower).collect();
+    let upper: Vec<Real> = arm.kin.limits.iter().map(|l| l.upper).collect();
+    let mut checks = 0u64;
+    let mut valid = |q: &[Real]| cm.is_free(model, &full(q), &arm.links, &envs.approach);
+    let approach: Vec<Vec<Real>> = if rrt::motion_valid(
+        &q0,
+        &roll.q_w,
+        opts.collision_resolution_rad,
+        &mut valid,
+        &mut checks,
+    ) {
+        vec![q0.clone(), roll.q_w.clone()]
+    } else {
+        let ropts = RrtOptions {
+            range_rad: 0.2
+                * lower
+                    .iter()
+                    .zip(&upper)
+                    .map(|(a, b)| (b - a) * (b - a))
+                    .sum::<Real>()
+                    .sqrt(),
+            resolution_rad: opts.collision_resolution_rad,
+            seed: opts.seed,
+            timeout_s: opts.approach_time_s,
+            shortcut_attempts: 100,
+        };
+        match rrt::plan(&q0, &roll.q_w, &lower, &upper, &ropts, &mut valid, cancel) {
+            Ok(r) => {
+                checks += r.search_checks + r.smooth_checks;
+                r.path
+            }
+            Err((RrtFailure::Cancelled, _)) => {
+                return Err((
+                    FailureCode::Cancelled,
+                    "cancelled during the approach".into(),
+                ));
+            }
+            Err((f, c)) => {
+                return Err((
+                    FailureCode::ApproachNotFound,
+                    format!(
+                        "no collision-free approach for the {} arm within {} s ({f}, {c} checks)",
+                        arm.name, opts.approach_time_s
+                    ),
+                ));
+            }
+        }
+    };
+    timings.approach_ms = t_app.elapsed().as_secs_f64() * 1e3;
+    // Time parameterisation: each approach edge rest to rest, insertion and lift run through.
+    let t_time = Instant::now();
+    let mut runs: Vec<Vec<Vec<Real>>> = approach.windows(2).map(|w| w.to_vec()).collect();
+    let n_approach_runs = runs.len();
+    runs.push(roll.insert.clone());
+    if let Some(l) = &roll.lift {
+        runs.push(l.clone());
+    }
+    let limits = Limits {
+        velocity: arm.velocity.clone(),
+        acceleration: arm.acceleration.clone(),
+        velocity_scaling: opts.velocity_scaling,
+        acceleration_scaling: opts.acceleration_scaling,
+    };
+    let (points, starts) = timing::parameterize(&runs, &limits, 0.1);
+    timings.timing_ms = t_time.elapsed().as_secs_f64() * 1e3;
+    // Segment ranges: the approach ends where the insertion's run starts.
+    let insert_first = starts[n_approach_runs].saturating_sub(1);
+    let approach_last = insert_first;
+    let (insert_last, lift_range) = if roll.lift.is_some() {
+        let lift_first = starts[n_approach_runs + 1].saturating_sub(1);
+        (lift_first, Some((lift_first, points.len() - 1)))
+    } else {
+        (points.len() - 1, None)
+    };
+    let target_l = Iso3::from_parts(nalgebra::Translation3::from(p_l), roll.rot);
+    let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), roll.rot);
+    let mut segs = vec![
+        CheckSegment {
+            name: "approach",
+            first: 0,
+            last: approach_last,
+            env: &envs.approach,
+            tool_target: Some(target_w),
+        },
+        CheckSegment {
+            name: "insert",
+            first: insert_first,
+            last: insert_last,
+            env: &envs.insert,
+            tool_target: Some(target_l),
+        },
+    ];
+    if let (Some((f, l)), Some(d)) = (lift_range, lift_dir) {
+        segs.push(CheckSegment {
+            name: "lift",
+            first: f,
+            last: l,
+            env: &envs.lift,
+            tool_target: Some(Iso3::from_parts(
+                nalgebra::Translation3::from(p_l + d * opts.lift_height_m),
+                roll.rot,
+            )),
+        });
+    }
+    let t_check = Instant::now();
+    let arm_check = CheckArm {
+        model,
+        collision: cm,
+        kin: &arm.kin,
+        tool: arm.tool,
+        joint_index: &arm.joint_index,
+        base_q: q_full,
+        links: &arm.links,
+        velocity_limits: &arm.velocity,
+        acceleration_limits: &arm.acceleration,
+    };
+    let report = check(&arm_check, &q0, &points, &segs);
+    timings.check_ms = t_check.elapsed().as_secs_f64() * 1e3;
+    if !report.passed {
+        return Err((
+            FailureCode::CheckFailed,
+            format!("the plan failed its check: {}", report.failures()),
+        ));
+    }
+    // Clearance along the insertion.
+    let mut min_clear = Real::MAX;
+    for q in &roll.insert {
+        if let Some((d, _)) =
+            cm.min_environment_distance(model, &full(q), &arm.finger_links, &envs.insert)
+        {
+            min_clear = min_clear.min(d);
+        }
+    }
+    let segments: Vec<SegmentInfo> = segs
+        .iter()
+        .map(|s| SegmentInfo {
+            name: s.name,
+            first_point: s.first,
+            last_point: s.last,
+            tool_pose_end: PoseJson::from(
+                &(arm.kin.tip_pose_unchecked(&points[s.last].positions) * arm.tool),
+            ),
+        })
+        .collect();
+    let duration_s = points.last().map_or(0.0, |p| p.time_from_start_s);
+    let max_open = gripper::max_opening_m(model, &arm.name).unwrap_or(1.0);
+    timings.total_ms = t_start.elapsed().as_secs_f64() * 1e3;
+    Ok(Plan {
+        arm: arm.name.clone(),
+        hole: PlannedHole {
+            id: hole.id,
+            reaching_point_base: [p_l.x, p_l.y, p_l.z],
+            normal_base: [n.x, n.y, n.z],
+            waypoint_base: [p_w.x, p_w.y, p_w.z],
+            width_m: hole.width_m,
+            roll_offset_deg: roll.roll_offset_deg,
+        },
+        gripper: GripperCommand {
+            arm: arm.name.clone(),
+            opening_m: arm.opening_m,
+            position_percent: 100.0 * arm.opening_m / max_open,
+            inserted: arm.cross.inserted,
+        },
+        trajectory: JointTrajectory {
+            header: Header {
+                frame_id: "base".into(),
+            },
+            joint_names: arm.kin.joint_names.clone(),
+            points,
+        },
+        segments,
+        insertion: InsertionReport {
+            fraction_achieved: 1.0,
+            min_clearance_m: min_clear,
+            steps: roll.insert.len() - 1,
+        },
+        lift_skipped: lift_dir.is_none().then(|| {
+            format!(
+                "hole axis {axis_from_vertical:.1} deg from vertical (< {} deg): cannot be hooked by a lift",
+                opts.min_lift_axis_angle_deg
+            )
+        }),
+        check: report,
+        clamped: clamped.to_vec(),
+        duration_s,
+        approach_waypoints: approach.len(),
+        approach_checks: checks,
+        timings_ms: timings,
+    })
+}
+
+/// The inputs of a plan besides the options.
+pub struct PlanInput<'a> {
+    pub detection: &'a Detection,
+    pub cloud: &'a PointCloud,
+    pub base_from_camera: Iso3,
+    pub state: &'a RobotState,
+}
+
+/// Plans the insertion: holes in the order the options say (at most `max_holes`), each with the
+/// chosen arm or both; the first hole that gives a plan wins.
+///
+/// # Errors
+/// [`PlanFailure`] with the code of the last failure and every attempt.
+pub fn plan(
+    planner: &Planner,
+    input: &PlanInput,
+    opts: &PlanOptions,
+    cancel: Option<&AtomicBool>,
+) -> Result<PlanOutcome, PlanFailure> {
+    let fail = |code, message: String, attempts: Vec<Attempt>| PlanFailure {
+        code,
+        message,
+        attempts,
+    };
+    validate_options(opts).map_err(|m| fail(FailureCode::InvalidOptions, m, vec![]))?;
+    let model = &*planner.model;
+    let arms: Vec<&str> = match opts.arm {
+        ArmChoice::Left => vec!["left"],
+        ArmChoice::Right => vec!["right"],
+        ArmChoice::Auto => vec!["left", "right"],
+    };
+    let mut setups = Vec::new();
+    for a in &arms {
+        setups.push(
+            arm_setup(model, a, opts).map_err(|m| fail(FailureCode::InvalidOptions, m, vec![]))?,
+        );
+    }
+    // Every planned arm's joints are required; the others take what the state gives.
+    let required: Vec<String> = setups
+        .iter()
+        .flat_map(|s| s.kin.joint_names.clone())
+        .collect();
+    let (mut q_full, clamped) =
+        full_joint_vector(model, input.state, &required, opts.joint_tolerance_rad)
+            .map_err(|e: StateError| fail(FailureCode::InvalidRobotState, e.to_string(), vec![]))?;
+    let det = input.detection;
+    if det.holes.is_empty() {
+        return Err(fail(
+            FailureCode::NoHole,
+            format!(
+                "no accepted hole ({} candidates rejected)",
+                det.candidates.len()
+            ),
+            vec![],
+        ));
+    }
+    // Hole order.
+    let mut order: Vec<&Hole> = det.holes.iter().collect();
+    match opts.hole {
+        HoleChoice::Best => {}
+        HoleChoice::Index(i) => {
+            order.retain(|h| h.id == i);
+            if order.is_empty() {
+                return Err(fail(
+                    FailureCode::NoHole,
+                    format!("no hole with id {i} ({} accepted)", det.holes.len()),
+                    vec![],
+                ));
+            }
+        }
+        HoleChoice::Nearest(p) => {
+            let p = Point::new(p[0], p[1], p[2]);
+            let d = |h: &Hole| {
+                h.base
+                    .as_ref()
+                    .map(|g| (Point::from(v3(g.reaching_point_pole)) - p).norm())
+                    .unwrap_or(Real::MAX)
+            };
+            order.sort_by(|a, b| d(a).total_cmp(&d(b)));
+        }
+    }
+    order.truncate(opts.max_holes);
+    let mut attempts = Vec::new();
+    let mut last = (FailureCode::NoHole, String::new());
+    for hole in order {
+        let env = |table_m, target_m| {
+            Environment::from_detection(
+                det,
+                input.cloud,
+                &input.base_from_camera,
+                Some(hole.cluster_id),
+                &EnvPaddings {
+                    table_m,
+                    objects_m: opts.object_padding_m,
+                    target_m,
+                },
+            )
+        };
+        let envs = Envs {
+            approach: env(opts.table_padding_m, Some(opts.approach_target_padding_m)),
+            insert: env(
+                opts.insert_table_padding_m,
+                Some(opts.insert_target_padding_m),
+            ),
+            lift: env(opts.insert_table_padding_m, None),
+        };
+        let mut plans = Vec::new();
+        for s in &setups {
+            // Fingers at the insertion opening.
+            if let Ok(fv) = gripper::finger_joint_values(model, &s.name, s.opening_m) {
+                for (j, v) in fv {
+                    q_full[j] = v;
+                }
+            }
+            match plan_one(planner, s, hole, &envs, &q_full, &clamped, opts, cancel) {
+                Ok(p) => {
+                    attempts.push(Attempt {
+                        hole_id: hole.id,
+                        arm: s.name.clone(),
+                        code: None,
+                        message: format!("planned: {:.2} s", p.duration_s),
+                    });
+                    plans.push(p);
+                }
+                Err((code, message)) => {
+                    if code == FailureCode::Cancelled {
+                        return Err(fail(code, message, attempts));
+                    }
+                    attempts.push(Attempt {
+                        hole_id: hole.id,
+                        arm: s.name.clone(),
+                        code: Some(code),
+                        message: message.clone(),
+                    });
+                    last = (code, format!("hole {}, {} arm: {message}", hole.id, s.name));
+                }
+            }
+        }
+        if !plans.is_empty() {
+            plans.sort_by(|a, b| a.duration_s.total_cmp(&b.duration_s));
+            let best = plans.remove(0);
+            let arm_reason = match (opts.arm, plans.first()) {
+                (ArmChoice::Auto, Some(other)) => format!(
+                    "both arms planned; the {} arm's plan is shorter ({:.2} s against {:.2} s)",
+                    best.arm, best.duration_s, other.duration_s
+                ),
+                (ArmChoice::Auto, None) => format!(
+                    "only the {} arm planned (the other: {})",
+                    best.arm,
+                    attempts
+                        .iter()
+                        .rev()
+                        .find(|a| a.hole_id == hole.id && a.code.is_some())
+                        .map_or("not tried".to_string(), |a| a.message.clone())
+                ),
+                _ => format!("the {} arm was requested", best.arm),
+            };
+            return Ok(PlanOutcome {
+                plan: best,
+                alternatives: plans,
+                attempts,
+                arm_reason,
+            });
+        }
+    }
+    Err(fail(last.0, last.1, attempts))
+}
+
+/// One coloured ASCII PLY in the base frame: the cloud (grey), the planned hole's contour (red)
+/// and the tool path of the plan (green, sampled densely along each interval).
+pub fn scene_ply(
+    planner: &Planner,
+    cloud: &PointCloud,
+    base_from_camera: &Iso3,
+    det: &Detection,
+    plan: &Plan,
+) -> String {
+    let mut pts: Vec<(Point, [u8; 3])> = Vec::new();
+    for p in &cloud.points {
+        if crate::perception::cloud::is_finite(p) {
+            pts.push((base_from_camera * crate::geometry::p3(*p), [170, 170, 170]));
+        }
+    }
+    if let Some(h) = det.holes.iter().find(|h| h.id == plan.hole.id)
+        && let Some(g) = &h.base
+    {
+        for c in &g.contour {
+            pts.push((Point::new(c[0], c[1], c[2]), [230, 30, 30]));
+        }
+    }
+    if let (Ok(kin), Ok(tool)) = (
+        Kinematics::new(&planner.model, "base", &format!("{}_gripper", plan.arm)),
+        gripper::tool_in_tip(
+            &planner.model,
+            &plan.arm,
+            plan.gripper.opening_m,
+            gripper::DEFAULT_TOOL_DISTANCE_M,
+        ),
+    ) {
+        for w in plan.trajectory.points.windows(2) {
+            for k in 0..10 {
+                let t = k as Real / 10.0;
+                let q: Vec<Real> = w[0]
+                    .positions
+                    .iter()
+                    .zip(&w[1].positions)
+                    .map(|(a, b)| a + t * (b - a))
+                    .collect();
+                let p = (kin.tip_pose_unchecked(&q) * tool).translation.vector;
+                pts.push((Point::from(p), [30, 200, 30]));
+            }
+        }
+    }
+    let mut out = format!(
+        "ply\nformat ascii 1.0\ncomment holeplan plan, base frame, metres\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        pts.len()
+    );
+    for (p, c) in pts {
+        out.push_str(&format!(
+            "{:.5} {:.5} {:.5} {} {} {}\n",
+            p.x, p.y, p.z, c[0], c[1], c[2]
+        ));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::detect::{DetectOptions, Viewpoint, detect};
+    use crate::planning::check::CheckReport;
+    use std::sync::OnceLock;
+
+    struct Fixture {
+        planner: Planner,
+        cloud: PointCloud,
+        det: Detection,
+        camera: Iso3,
+    }
+
+    fn fixture() -> &'static Fixture {
+        static F: OnceLock<Fixture> = OnceLock::new();
+        F.get_or_init(|| {
+            let scene = crate::synth::scene::demo_scene();
+            let camera = scene.camera();
+            let cloud = scene.render(1);
+            let det = detect(
+                &cloud,
+                &DetectOptions::default(),
+                &Viewpoint::from_camera(camera),
+            )
+            .unwrap();
+            let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
+            Fixture {
+                planner,
+                cloud,
+                det,
+                camera,
+            }
+        })
+    }
+
+    fn demo_plan(opts: &PlanOptions) -> Result<PlanOutcome, PlanFailure> {
+        let f = fixture();
+        let state = RobotState::baxter_untucked();
+        plan(
+            &f.planner,
+            &PlanInput {
+                detection: &f.det,
+                cloud: &f.cloud,
+                base_from_camera: f.camera,
+                state: &state,
+            },
+            opts,
+            None,
+        )
+    }
+
+    /// Re-checks a plan's trajectory after `mutate`.
+    fn recheck(
+        p: &Plan,
+        mutate: impl Fn(&mut Vec<crate::planning::timing::TrajectoryPoint>),
+        env_box: Option<(Iso3, [Real; 3])>,
+        shift_goal_m: Real,
+    ) -> CheckReport {
+        let f = fixture();
+        let opts = PlanOptions::default();
+        let arm = arm_setup(&f.planner.model, &p.arm, &opts).unwrap();
+        let state = RobotState::baxter_untucked();
+        let (mut q_full, _) =
+            full_joint_vector(&f.planner.model, &state, &arm.kin.joint_names, 0.01).unwrap();
+        for (j, v) in gripper::finger_joint_values(&f.planner.model, &p.arm, 0.0).unwrap() {
+            q_full[j] = v;
+        }
+        let mut env = Environment::default();
+        if let Some((pose, size)) = env_box {
+            env.add_box(pose, size, 0.0);
+        }
+        let mut pts = p.trajectory.points.clone();
+        let start = pts[0].positions.clone();
+        mutate(&mut pts);
+        let last = pts.len() - 1;
+        let end = arm
+            .kin
+            .tip_pose_unchecked(&p.trajectory.points[last].positions)
+            * arm.tool;
+        let target = Iso3::translation(shift_goal_m, 0.0, 0.0) * end;
+        let segs = [CheckSegment {
+            name: "all",
+            first: 0,
+            last,
+            env: &env,
+            tool_target: Some(target),
+        }];
+        let ca = CheckArm {
+            model: &f.planner.model,
+            collision: &f.planner.collision,
+            kin: &arm.kin,
+            tool: arm.tool,
+            joint_index: &arm.joint_index,
+            base_q: &q_full,
+            links: &arm.links,
+            velocity_limits: &arm.velocity,
+            acceleration_limits: &arm.acceleration,
+        };
+        check(&ca, &start, &pts, &segs)
+    }
+
+    fn failed(r: &CheckReport) -> Vec<&'static str> {
+        r.items
+            .iter()
+            .filter(|i| !i.passed)
+            .map(|i| i.name)
+            .collect()
+    }
+
+    #[test]
+    fn demo_plan_is_checked_labelled_and_deterministic() {
+        let o = demo_plan(&PlanOptions::default()).unwrap();
+        let p = &o.plan;
+        assert!(p.check.passed, "{}", p.check.failures());
+        let names: Vec<&str> = p.segments.iter().map(|s| s.name).collect();
+        assert_eq!(names, ["approach", "insert", "lift"]);
+        assert_eq!(
+            p.trajectory.joint_names,
+            ["s0", "s1", "e0", "e1", "w0", "w1", "w2"].map(|j| format!("{}_{j}", p.arm))
+        );
+        // Segments join end to end over every point.
+        assert_eq!(p.segments[0].first_point, 0);
+        for w in p.segments.windows(2) {
+            assert_eq!(w[0].last_point, w[1].first_point);
+        }
+        assert_eq!(
+            p.segments.last().unwrap().last_point,
+            p.trajectory.points.len() - 1
+        );
+        // The lift pulls up and never along n_hat.
+        let lift = &p.segments[2];
+        let ins = &p.segments[1];
+        let a = Vec3::from(ins.tool_pose_end.translation_m);
+        let b = Vec3::from(lift.tool_pose_end.translation_m);
+        let n = Vec3::from(p.hole.normal_base);
+        assert!((b - a).z > 0.05 && (b - a).dot(&n).abs() < 1e-3);
+        // Same seed, same plan.
+        let o2 = demo_plan(&PlanOptions::default()).unwrap();
+        let q = |o: &PlanOutcome| -> Vec<Vec<Real>> {
+            o.plan
+                .trajectory
+                .points
+                .iter()
+                .map(|p| p.positions.clone())
+                .collect()
+        };
+        assert_eq!(q(&o), q(&o2));
+        // The untouched trajectory passes the re-check too.
+        let r = recheck(p, |_| {}, None, 0.0);
+        assert!(r.passed, "{}", r.failures());
+    }
+
+    #[test]
+    fn checker_catches_each_violation() {
+        let o = demo_plan(&PlanOptions::default()).unwrap();
+        let p = &o.plan;
+        let mid = p.trajectory.points.len() / 2;
+        let r = recheck(p, |pts| pts[mid].positions[3] = 3.5, None, 0.0);
+        assert!(failed(&r).contains(&"joint_limits"), "{:?}", failed(&r));
+        let r = recheck(p, |pts| pts[mid].velocities[0] = 5.0, None, 0.0);
+        assert!(failed(&r).contains(&"velocity_limits"), "{:?}", failed(&r));
+        let r = recheck(p, |pts| pts[mid].accelerations[6] = 9.0, None, 0.0);
+        assert!(
+            failed(&r).contains(&"acceleration_limits"),
+            "{:?}",
+            failed(&r)
+        );
+        let r = recheck(p, |pts| pts[mid].positions[0] += 0.05, None, 0.0);
+        assert!(failed(&r).contains(&"continuity"), "{:?}", failed(&r));
+        let r = recheck(
+            p,
+            |pts| {
+                let t = pts[mid].time_from_start_s;
+                pts[mid + 1].time_from_start_s = t;
+            },
+            None,
+            0.0,
+        );
+        assert!(failed(&r).contains(&"time_increases"), "{:?}", failed(&r));
+        let r = recheck(p, |pts| pts[0].positions[1] += 0.01, None, 0.0);
+        assert!(
+            failed(&r).contains(&"starts_at_current_state"),
+            "{:?}",
+            failed(&r)
+        );
+        let r = recheck(
+            p,
+            |pts| pts.last_mut().unwrap().velocities[2] = 0.1,
+            None,
+            0.0,
+        );
+        assert!(
+            failed(&r).contains(&"starts_and_ends_at_rest"),
+            "{:?}",
+            failed(&r)
+        );
+        // A box where the tool ends.
+        let end = Vec3::from(p.segments[2].tool_pose_end.translation_m);
+        let r = recheck(
+            p,
+            |_| {},
+            Some((Iso3::translation(end.x, end.y, end.z), [0.1, 0.1, 0.1])),
+            0.0,
+        );
+        assert!(failed(&r).contains(&"collision_free"), "{:?}", failed(&r));
+        let r = recheck(p, |_| {}, None, 0.003);
+        assert_eq!(failed(&r), ["goal_pose"]);
+    }
+
+    #[test]
+    fn refusals_carry_codes_and_numbers() {
+        // Every hole too narrow for a 10 cm margin.
+        let e = demo_plan(&PlanOptions {
+            width_margin_m: 0.1,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert_eq!(e.code, FailureCode::HoleTooNarrow);
+        assert!(e.message.contains("mm"), "{}", e.message);
+        assert!(e.attempts.len() >= 2);
+        // A bad robot state.
+        let f = fixture();
+        let state = RobotState::parse("left_s0=0.0").unwrap();
+        let e = plan(
+            &f.planner,
+            &PlanInput {
+                detection: &f.det,
+                cloud: &f.cloud,
+                base_from_camera: f.camera,
+                state: &state,
+            },
+            &PlanOptions::default(),
+            None,
+        )
+        .unwrap_err();
+        assert_eq!(e.code, FailureCode::InvalidRobotState);
+        assert!(e.message.contains("left_s1"), "{}", e.message);
+        // Bad options.
+        let e = demo_plan(&PlanOptions {
+            velocity_scaling: 0.0,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert_eq!(e.code, FailureCode::InvalidOptions);
+        // Too vertical to lift when a lift is required.
+        let e = demo_plan(&PlanOptions {
+            min_lift_axis_angle_deg: 89.0,
+            require_lift: true,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert!(
+            e.attempts
+                .iter()
+                .any(|a| a.hole_id == 0 && a.code == Some(FailureCode::HoleTooVertical)),
+            "{:?}",
+            e.attempts
+        );
+        // Without the requirement, the plan ends after the insertion and says why.
+        let o = demo_plan(&PlanOptions {
+            min_lift_axis_angle_deg: 89.0,
+            ..Default::default()
+        })
+        .unwrap();
+        assert!(o.plan.lift_skipped.is_some());
+        assert_eq!(o.plan.segments.len(), 2);
+    }
+}

@@ -1,0 +1,370 @@
+//! Time parameterisation of joint-space paths into a trajectory a Baxter can execute, and the
+//! ROS `trajectory_msgs/JointTrajectory` it maps onto field for field.
+//!
+//! A path is a list of runs, each a polyline of joint vectors that starts and ends at rest. Along
+//! a run the path parameter s (Euclidean arc length in joint space) follows a trapezoidal
+//! profile whose peak speed and acceleration keep every joint within its scaled velocity and
+//! acceleration limits: the speed bound per edge is min_j v_j / |t_j| for the edge tangent t; at
+//! an interior vertex the turn of the tangent over the neighbouring half-edges bounds the speed
+//! too (the centripetal part of the acceleration), with half of each joint's acceleration budget
+//! given to the tangential part and half to the turns. Runs of the approach are single edges
+//! (RRT-Connect's corners are stopped at); the insertion and the lift are dense polylines from
+//! Cartesian steps, run through without stopping.
+
+use serde::Serialize;
+
+use crate::geometry::Real;
+
+/// Velocity and acceleration limits of each joint (rad/s, rad/s^2) and their scaling.
+#[derive(Debug, Clone, Serialize)]
+pub struct Limits {
+    pub velocity: Vec<Real>,
+    pub acceleration: Vec<Real>,
+    pub velocity_scaling: Real,
+    pub acceleration_scaling: Real,
+}
+
+/// Default acceleration limit for a joint the URDF gives none for: 1 rad/s^2 for Baxter's
+/// shoulder and elbow joints (s0, s1, e0, e1), 2 rad/s^2 for the wrist (w0, w1, w2) and any
+/// other joint name.
+pub fn default_acceleration(joint_name: &str) -> Real {
+    let short = joint_name.rsplit('_').next().unwrap_or(joint_name);
+    match short {
+        "s0" | "s1" | "e0" | "e1" => 1.0,
+        _ => 2.0,
+    }
+}
+
+/// ROS `builtin_interfaces/Duration` (ROS 1: `secs`, `nsecs`).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct RosDuration {
+    pub secs: i32,
+    pub nsecs: i32,
+}
+
+impl RosDuration {
+    pub fn from_secs(t: Real) -> Self {
+        let secs = t.floor();
+        let mut nsecs = ((t - secs) * 1e9).round();
+        let mut secs = secs as i32;
+        if nsecs >= 1e9 {
+            secs += 1;
+            nsecs -= 1e9;
+        }
+        RosDuration {
+            secs,
+            nsecs: nsecs as i32,
+        }
+    }
+}
+
+/// One point of `trajectory_msgs/JointTrajectoryPoint`.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrajectoryPoint {
+    pub positions: Vec<Real>,
+    pub velocities: Vec<Real>,
+    pub accelerations: Vec<Real>,
+    /// Empty: Baxter's joint trajectory action server ignores it.
+    pub effort: Vec<Real>,
+    pub time_from_start: RosDuration,
+    /// The same time as seconds (not a ROS field; for plotting and checks).
+    pub time_from_start_s: Real,
+}
+
+/// `std_msgs/Header` as far as a plan fills it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Header {
+    pub frame_id: String,
+}
+
+/// `trajectory_msgs/JointTrajectory`.
+#[derive(Debug, Clone, Serialize)]
+pub struct JointTrajectory {
+    pub header: Header,
+    pub joint_names: Vec<String>,
+    pub points: Vec<TrajectoryPoint>,
+}
+
+/// A rest-to-rest trapezoid on s: (peak speed, acceleration, total length).
+#[derive(Debug, Clone, Copy)]
+struct Trapezoid {
+    v: Real,
+    a: Real,
+    t_acc: Real,
+    t_cruise: Real,
+    length: Real,
+}
+
+impl Trapezoid {
+    fn new(length: Real, v_max: Real, a_max: Real) -> Self {
+        let t_full = v_max / a_max;
+        let d_full = v_max * t_full; // accelerate and decelerate fully
+        if d_full >= length {
+            // Triangle: never reaches v_max.
+            let t_acc = (length / a_max).sqrt();
+            Trapezoid {
+                v: a_max * t_acc,
+                a: a_max,
+                t_acc,
+                t_cruise: 0.0,
+                length,
+            }
+        } else {
+            Trapezoid {
+                v: v_max,
+                a: a_max,
+                t_acc: t_full,
+                t_cruise: (length - d_full) / v_max,
+                length,
+            }
+        }
+    }
+    fn duration(&self) -> Real {
+        2.0 * self.t_acc + self.t_cruise
+    }
+    /// (s, s_dot, s_ddot) at time t.
+    fn at(&self, t: Real) -> (Real, Real, Real) {
+        let t = t.clamp(0.0, self.duration());
+        let d_acc = 0.5 * self.a * self.t_acc * self.t_acc;
+        if t <= self.t_acc {
+            (0.5 * self.a * t * t, self.a * t, self.a)
+        } else if t <= self.t_acc + self.t_cruise {
+            (d_acc + self.v * (t - self.t_acc), self.v, 0.0)
+        } else {
+            let td = t - self.t_acc - self.t_cruise;
+            let s = d_acc + self.v * self.t_cruise + self.v * td - 0.5 * self.a * td * td;
+            (s.min(self.length), (self.v - self.a * td).max(0.0), -self.a)
+        }
+    }
+    /// Time at which s is reached.
+    fn time_of(&self, s: Real) -> Real {
+        let d_acc = 0.5 * self.a * self.t_acc * self.t_acc;
+        if s <= d_acc {
+            (2.0 * s / self.a).sqrt()
+        } else if s <= d_acc + self.v * self.t_cruise {
+            self.t_acc + (s - d_acc) / self.v
+        } else {
+            let rem = (self.length - s).max(0.0);
+            self.duration() - (2.0 * rem / self.a).sqrt()
+        }
+    }
+}
+
+fn sub(a: &[Real], b: &[Real]) -> Vec<Real> {
+    a.iter().zip(b).map(|(x, y)| x - y).collect()
+}
+
+fn norm(a: &[Real]) -> Real {
+    a.iter().map(|x| x * x).sum::<Real>().sqrt()
+}
+
+/// Where runs start in the output: the index of each run's first point.
+pub type RunStarts = Vec<usize>;
+
+/// Times a path of runs. `max_dt_s` bounds the spacing of the points of single-edge runs (a
+/// controller interpolates between points). Returns the points and the index of each run's
+/// first point. Runs shorter than 1e-9 rad add nothing.
+pub fn parameterize(
+    runs: &[Vec<Vec<Real>>],
+    limits: &Limits,
+    max_dt_s: Real,
+) -> (Vec<TrajectoryPoint>, RunStarts) {
+    let dof = limits.velocity.len();
+    let vmax: Vec<Real> = limits
+        .velocity
+        .iter()
+        .map(|v| v * limits.velocity_scaling)
+        .collect();
+    let amax: Vec<Real> = limits
+        .acceleration
+        .iter()
+        .map(|a| a * limits.acceleration_scaling)
+        .collect();
+    let mut points: Vec<TrajectoryPoint> = Vec::new();
+    let mut starts = Vec::new();
+    let mut t0 = 0.0;
+    let push = |points: &mut Vec<TrajectoryPoint>, q: Vec<Real>, v: Vec<Real>, a: Vec<Real>, t| {
+        points.push(TrajectoryPoint {
+            positions: q,
+            velocities: v,
+            accelerations: a,
+            effort: Vec::new(),
+            time_from_start: RosDuration::from_secs(t),
+            time_from_start_s: t,
+        })
+    };
+    for run in runs {
+        starts.push(points.len());
+        // Drop repeated waypoints.
+        let mut w: Vec<&Vec<Real>> = Vec::new();
+        for q in run {
+            if w.last().is_none_or(|p| norm(&sub(q, p)) > 1e-9) {
+                w.push(q);
+            }
+        }
+        if w.len() < 2 {
+            if points.is_empty()
+                && let Some(q) = run.first()
+            {
+                push(&mut points, q.clone(), vec![0.0; dof], vec![0.0; dof], t0);
+            }
+            continue;
+        }
+        let m = w.len() - 1;
+        let lens: Vec<Real> = (0..m).map(|i| norm(&sub(w[i + 1], w[i]))).collect();
+        let tangents: Vec<Vec<Real>> = (0..m)
+            .map(|i| sub(w[i + 1], w[i]).iter().map(|d| d / lens[i]).collect())
+            .collect();
+        let mut s_cum = vec![0.0; m + 1];
+        for i in 0..m {
+            s_cum[i + 1] = s_cum[i] + lens[i];
+        }
+        let mut v_s = Real::MAX;
+        let mut a_s = Real::MAX;
+        for t in &tangents {
+            for j in 0..dof {
+                if t[j].abs() > 1e-12 {
+                    v_s = v_s.min(vmax[j] / t[j].abs());
+                    a_s = a_s.min(0.5 * amax[j] / t[j].abs());
+                }
+            }
+        }
+        // Turns at interior vertices.
+        let mut turn: Vec<Vec<Real>> = vec![vec![0.0; dof]; m + 1];
+        for i in 1..m {
+            let ds = 0.5 * (lens[i - 1] + lens[i]);
+            for j in 0..dof {
+                let de = tangents[i][j] - tangents[i - 1][j];
+                turn[i][j] = de / ds;
+                if de.abs() > 1e-12 {
+                    v_s = v_s.min((0.5 * amax[j] * ds / de.abs()).sqrt());
+                }
+            }
+        }
+        let prof = Trapezoid::new(s_cum[m], v_s, a_s);
+        // Sample times: every vertex, the profile's phase boundaries, and for single edges
+        // uniform steps of at most max_dt_s.
+        let mut times: Vec<Real> = s_cum.iter().map(|&s| prof.time_of(s)).collect();
+        times.push(prof.t_acc);
+        times.push(prof.t_acc + prof.t_cruise);
+        if m == 1 {
+            let n = (prof.duration() / max_dt_s).ceil() as usize;
+            for k in 1..n {
+                times.push(prof.duration() * k as Real / n as Real);
+            }
+        }
+        times.sort_by(Real::total_cmp);
+        times.dedup_by(|b, a| (*b - *a).abs() < 1e-6);
+        if let Some(last) = times.last_mut() {
+            *last = prof.duration();
+        }
+        for (k, &t) in times.iter().enumerate() {
+            if k == 0 && !points.is_empty() {
+                continue; // the previous run's last point is this run's start, at rest
+            }
+            let (s, sd, sdd) = prof.at(t);
+            // Which edge, or which vertex.
+            let vertex = s_cum.iter().position(|&x| (x - s).abs() < 1e-9);
+            let (q, v, a) = if let Some(i) = vertex {
+                let tan: Vec<Real> = if i == 0 {
+                    tangents[0].clone()
+                } else if i == m {
+                    tangents[m - 1].clone()
+                } else {
+                    (0..dof)
+                        .map(|j| 0.5 * (tangents[i - 1][j] + tangents[i][j]))
+                        .collect()
+                };
+                let q = w[i].clone();
+                let v: Vec<Real> = tan.iter().map(|x| x * sd).collect();
+                let a: Vec<Real> = (0..dof)
+                    .map(|j| tan[j] * sdd + turn[i][j] * sd * sd)
+                    .collect();
+                (q, v, a)
+            } else {
+                let i = s_cum.partition_point(|&x| x <= s).clamp(1, m) - 1;
+                let u = s - s_cum[i];
+                let q: Vec<Real> = (0..dof).map(|j| w[i][j] + u * tangents[i][j]).collect();
+                let v: Vec<Real> = tangents[i].iter().map(|x| x * sd).collect();
+                let a: Vec<Real> = tangents[i].iter().map(|x| x * sdd).collect();
+                (q, v, a)
+            };
+            push(&mut points, q, v, a, t0 + t);
+        }
+        // End of a run: exactly at rest on its last waypoint.
+        if let Some(p) = points.last_mut() {
+            p.positions = w[m].clone();
+            p.velocities = vec![0.0; dof];
+            p.accelerations = vec![0.0; dof];
+        }
+        t0 += prof.duration();
+    }
+    (points, starts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> Limits {
+        Limits {
+            velocity: vec![1.0, 2.0],
+            acceleration: vec![1.0, 2.0],
+            velocity_scaling: 1.0,
+            acceleration_scaling: 1.0,
+        }
+    }
+
+    #[test]
+    fn trapezoid_respects_limits_and_lands_at_rest() {
+        let runs = vec![vec![vec![0.0, 0.0], vec![2.0, 0.5]]];
+        let (pts, starts) = parameterize(&runs, &limits(), 0.05);
+        assert_eq!(starts, vec![0]);
+        assert_eq!(pts[0].positions, vec![0.0, 0.0]);
+        assert_eq!(pts.last().unwrap().positions, vec![2.0, 0.5]);
+        assert!(pts[0].velocities.iter().all(|v| *v == 0.0));
+        assert!(pts.last().unwrap().velocities.iter().all(|v| *v == 0.0));
+        for p in &pts {
+            assert!(p.velocities[0].abs() <= 1.0 + 1e-9 && p.velocities[1].abs() <= 2.0 + 1e-9);
+            assert!(p.accelerations[0].abs() <= 1.0 + 1e-9);
+        }
+        for w in pts.windows(2) {
+            let dt = w[1].time_from_start_s - w[0].time_from_start_s;
+            assert!(dt > 0.0 && dt <= 0.05 + 1e-9);
+            // Positions follow the velocities (exact inside a constant-acceleration phase).
+            let mean = 0.5 * (w[0].velocities[0] + w[1].velocities[0]);
+            assert!((w[1].positions[0] - w[0].positions[0] - mean * dt).abs() < 1e-9);
+        }
+        // Joint 0 needs 2 rad at 1 rad/s^2 (half budget: 0.5): a triangle of 2 * sqrt(2/0.5) s.
+        let t = pts.last().unwrap().time_from_start_s;
+        assert!((t - 4.0).abs() < 1e-6, "{t}");
+        assert_eq!(
+            RosDuration::from_secs(4.25),
+            RosDuration {
+                secs: 4,
+                nsecs: 250_000_000
+            }
+        );
+    }
+
+    #[test]
+    fn dense_runs_pass_through_every_vertex_without_stopping() {
+        let arc: Vec<Vec<Real>> = (0..=20)
+            .map(|k| {
+                let a = k as Real * 0.05;
+                vec![a.cos(), a.sin()]
+            })
+            .collect();
+        let runs = vec![vec![vec![1.0, -0.5], vec![1.0, 0.0]], arc.clone()];
+        let (pts, starts) = parameterize(&runs, &limits(), 0.1);
+        assert_eq!(starts.len(), 2);
+        for q in &arc {
+            assert!(pts.iter().any(|p| p.positions == *q));
+        }
+        // Moving through the middle of the arc.
+        let mid = pts.iter().find(|p| p.positions == arc[10]).unwrap();
+        assert!(mid.velocities.iter().any(|v| v.abs() > 1e-3));
+        let times: Vec<Real> = pts.iter().map(|p| p.time_from_start_s).collect();
+        assert!(times.windows(2).all(|w| w[1] > w[0]));
+    }
+}

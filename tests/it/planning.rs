@@ -1,0 +1,53 @@
+//! Planning on the real scan fixtures: with the documented default camera pose (camera at
+//! (0.043, 0, 0.557) in Baxter's base frame, looking forward and 45 degrees down) and Baxter
+//! untucked, each scan either gives a checked plan or fails with a reason code and a message.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use holeplan::geometry::default_base_from_camera;
+use holeplan::perception::io::read_cloud;
+use holeplan::planning::plan::{PlanInput, PlanOptions, Planner, plan};
+use holeplan::planning::state::RobotState;
+use holeplan::{DetectOptions, Viewpoint, detect};
+
+#[test]
+fn every_scan_plans_or_fails_with_a_reason() {
+    let planner = Planner::new(Arc::new(holeplan::robot::urdf::baxter().unwrap()));
+    let camera = default_base_from_camera();
+    let state = RobotState::baxter_untucked();
+    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans"));
+    let mut seen = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("pcd") {
+            continue;
+        }
+        seen += 1;
+        let cloud = read_cloud(&path, None, 2_000_000).unwrap();
+        let det = detect(
+            &cloud,
+            &DetectOptions::default(),
+            &Viewpoint::from_camera(camera),
+        )
+        .unwrap();
+        let input = PlanInput {
+            detection: &det,
+            cloud: &cloud,
+            base_from_camera: camera,
+            state: &state,
+        };
+        match plan(&planner, &input, &PlanOptions::default(), None) {
+            Ok(o) => assert!(o.plan.check.passed, "{}", path.display()),
+            Err(e) => {
+                assert!(!e.message.is_empty(), "{}", path.display());
+                // A hole that was found is listed among the attempts with its reason.
+                if !det.holes.is_empty() {
+                    assert!(!e.attempts.is_empty(), "{}", path.display());
+                    assert!(e.attempts.iter().all(|a| a.code.is_some()));
+                }
+            }
+        }
+    }
+    assert_eq!(seen, 5);
+}
