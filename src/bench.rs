@@ -1,4 +1,5 @@
-//! Repeated-run timing of the perception stages (`holeplan bench perception`): per-stage
+//! Repeated-run timing of the perception stages (`holeplan bench perception`) and of the whole
+//! chain with planning (`holeplan bench plan`): per-stage
 //! median, min and max milliseconds over a number of runs after one warm-up, on a cloud file
 //! or on a synthetic 640x480 scene. Reading the file is timed separately and excluded from the
 //! total, as in the Open3D peer script.
@@ -114,4 +115,87 @@ pub fn bench_file(path: &Path, reps: usize) -> Result<PerceptionBench, String> {
         Some(read),
     )
     .map_err(|e| e.to_string())
+}
+
+/// The `holeplan bench plan` output: perception and planning stages of the whole chain.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanBench {
+    pub scene: String,
+    pub reps: usize,
+    pub planned: usize,
+    pub stages: std::collections::BTreeMap<String, StageStats>,
+    /// Perception plus planning, end to end, median.
+    pub total_median_ms: Real,
+    /// Building the planner (collision model and allowed-collision matrix), once per model.
+    pub planner_setup_ms: Real,
+}
+
+/// Times `reps` runs of detection plus planning on the demo scene (640x480, default camera,
+/// Baxter untucked), after one warm-up; per-stage medians. The planner is built once, as a
+/// server does.
+///
+/// # Errors
+/// A message when the scene cannot be planned at all.
+pub fn bench_plan(reps: usize) -> Result<PlanBench, String> {
+    use crate::planning::plan::{PlanInput, PlanOptions, Planner, plan};
+    use crate::planning::state::RobotState;
+    let scene = crate::synth::scene::demo_scene();
+    let camera = scene.camera();
+    let cloud = scene.render(1);
+    let t = Instant::now();
+    let model = crate::robot::urdf::baxter().map_err(|e| e.to_string())?;
+    let planner = Planner::new(std::sync::Arc::new(model));
+    let planner_setup_ms = t.elapsed().as_secs_f64() * 1e3;
+    let state = RobotState::baxter_untucked();
+    let opts = PlanOptions::default();
+    let view = Viewpoint::from_camera(camera);
+    let mut per: std::collections::BTreeMap<String, Vec<Real>> = Default::default();
+    let mut planned = 0;
+    for rep in 0..=reps {
+        let t0 = Instant::now();
+        let det = detect(&cloud, &DetectOptions::default(), &view).map_err(|e| e.to_string())?;
+        let input = PlanInput {
+            detection: &det,
+            cloud: &cloud,
+            base_from_camera: camera,
+            state: &state,
+        };
+        let r = plan(&planner, &input, &opts, None);
+        let total = t0.elapsed().as_secs_f64() * 1e3;
+        if rep == 0 {
+            r.map_err(|e| format!("the demo scene does not plan: {e}"))?;
+            continue;
+        }
+        let Ok(o) = r else { continue };
+        planned += 1;
+        for (k, v) in det.timings_ms.named() {
+            per.entry(format!("perception.{k}")).or_default().push(v);
+        }
+        let t = &o.plan.timings_ms;
+        for (k, v) in [
+            ("goals_and_rolls", t.goals_ms),
+            ("insertion_and_lift", t.insertion_ms),
+            ("approach", t.approach_ms),
+            ("time_parameterisation", t.timing_ms),
+            ("check", t.check_ms),
+            ("total_chosen_arm", t.total_ms),
+        ] {
+            per.entry(format!("plan.{k}")).or_default().push(v);
+        }
+        per.entry("plan.total_both_arms".into())
+            .or_default()
+            .push(total - det.timings_ms.total_ms);
+        per.entry("total".into()).or_default().push(total);
+    }
+    let total_median_ms = per
+        .get("total")
+        .map_or(Real::NAN, |v| stats(v.clone()).median_ms);
+    Ok(PlanBench {
+        scene: "demo scene (640x480, default camera, Baxter untucked)".into(),
+        reps,
+        planned,
+        stages: per.into_iter().map(|(k, v)| (k, stats(v))).collect(),
+        total_median_ms,
+        planner_setup_ms,
+    })
 }

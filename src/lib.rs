@@ -10,12 +10,14 @@
 //! - [`planning`]: approach, insertion and lift of one finger through a hole; checked trajectories.
 //! - [`synth`]: synthetic scenes with ground truth (a ray-cast Kinect v1 model).
 //! - [`eval`]: the accuracy benchmark over synthetic scenes and the real scans.
+//! - [`eval_insertion`]: the insertion benchmark in simulation, judged on the ground truth.
 //! - [`bench`]: repeated-run timing of the pipeline stages.
 //! - [`demo`]: the built-in scene the `holeplan demo` command runs.
 
 pub mod bench;
 pub mod demo;
 pub mod eval;
+pub mod eval_insertion;
 pub mod geometry;
 pub mod perception;
 pub mod planning;

@@ -102,7 +102,7 @@ enum Command {
         #[arg(long, default_value_t = 2000)]
         samples: usize,
     },
-    /// Benchmarks (`perception`, `ik`).
+    /// Benchmarks (`perception`, `ik`, `plan`, `rrt`).
     Bench {
         #[command(subcommand)]
         what: BenchCommand,
@@ -130,6 +130,11 @@ enum BenchCommand {
         /// Another URDF instead of the embedded Baxter.
         #[arg(long)]
         urdf: Option<PathBuf>,
+    },
+    /// Perception plus planning on the demo scene: per-stage median ms, as JSON.
+    Plan {
+        #[arg(long, default_value_t = 20)]
+        reps: usize,
     },
     /// RRT-Connect on the 7-D problem shared with OMPL (range 2.485 rad, edges checked every
     /// 0.124 rad): solved count, median and p90 solve time, validity checks, per seed.
@@ -187,6 +192,17 @@ struct EvalArgs {
     /// Write the per-hole outcomes as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Also run the insertion benchmark over this many scenes (0: none).
+    #[arg(long, default_value_t = 0)]
+    insertion: usize,
+    #[arg(long, default_value_t = holeplan::eval_insertion::INSERTION_FIRST_SEED)]
+    insertion_first_seed: u64,
+    /// Gripper opening of the insertion benchmark.
+    #[arg(long, value_enum, default_value = "closed")]
+    opening: holeplan::planning::plan::Opening,
+    /// Write the insertion rows as JSON.
+    #[arg(long)]
+    insertion_json: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -598,6 +614,10 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 out!("{}", serde_json::to_string_pretty(&out)?);
             }
+            BenchCommand::Plan { reps } => {
+                let r = holeplan::bench::bench_plan(reps).map_err(anyhow::Error::msg)?;
+                out!("{}", serde_json::to_string_pretty(&r)?);
+            }
             BenchCommand::Rrt {
                 problem,
                 seeds,
@@ -646,6 +666,18 @@ fn run(cli: Cli) -> Result<()> {
             out!("{}", holeplan::eval::scans_markdown(&rows));
             if let Some(p) = a.json {
                 std::fs::write(p, serde_json::to_string_pretty(&r)?)?;
+            }
+            if a.insertion > 0 {
+                let opts = holeplan::planning::plan::PlanOptions {
+                    opening: a.opening,
+                    ..Default::default()
+                };
+                let rows =
+                    holeplan::eval_insertion::evaluate(a.insertion, a.insertion_first_seed, &opts);
+                out!("{}", holeplan::eval_insertion::markdown(&rows));
+                if let Some(p) = a.insertion_json {
+                    std::fs::write(p, serde_json::to_string_pretty(&rows)?)?;
+                }
             }
             let failed: Vec<&str> = rows
                 .iter()

@@ -272,7 +272,11 @@ pub fn check(
         }
         if s.first == s.last {
             let q = full(&points[s.first].positions);
-            if !arm.collision.is_free(arm.model, &q, arm.links, s.env) {
+            if arm
+                .collision
+                .moving_hits(arm.model, &q, arm.links, s.env)
+                .is_some()
+            {
                 col_fail.get_or_insert(format!("{}: point {} in collision", s.name, s.first));
             }
         }

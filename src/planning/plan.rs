@@ -525,6 +525,39 @@ fn cartesian(
     (path, 1.0, String::new())
 }
 
+/// What the plan aims at, base frame: a detected hole, or (for evaluation) a true one.
+#[derive(Debug, Clone, Serialize)]
+pub struct Goal {
+    pub id: usize,
+    /// Reaching point p_l, metres.
+    pub reaching_point: [Real; 3],
+    /// Hole axis n_r (either sign; equation 1 picks it).
+    pub normal: [Real; 3],
+    /// Unit long axis of the hole.
+    pub long_axis: [Real; 3],
+    /// Inscribed circle diameter and extent along the long axis, metres.
+    pub width_m: Real,
+    pub length_m: Real,
+}
+
+impl Goal {
+    /// The goal of a detected hole (`None` without base-frame geometry).
+    pub fn from_hole(hole: &Hole, rule: ReachingPoint) -> Option<Goal> {
+        let g = hole.base.as_ref()?;
+        Some(Goal {
+            id: hole.id,
+            reaching_point: match rule {
+                ReachingPoint::Pole => g.reaching_point_pole,
+                ReachingPoint::Cuboid => g.reaching_point_cuboid,
+            },
+            normal: g.normal,
+            long_axis: g.long_axis,
+            width_m: hole.width_m,
+            length_m: hole.camera.cuboid.extents_m[0].max(hole.width_m),
+        })
+    }
+}
+
 /// Whether the passable cross-section (w x l) grown by `margin_m` on every side fits the hole,
 /// modelled as the ellipse of its long extent and its width (inscribed circle): the hole must
 /// be at least w + 2 margin wide, and the grown rectangle, long sides along the long axis (the
@@ -533,11 +566,11 @@ fn cartesian(
 ///
 /// # Errors
 /// Why not, with the numbers.
-pub fn cross_section_fits(hole: &Hole, cross: &CrossSection, margin_m: Real) -> Result<(), String> {
+pub fn cross_section_fits(goal: &Goal, cross: &CrossSection, margin_m: Real) -> Result<(), String> {
     let w = cross.width_m + 2.0 * margin_m;
     let l = cross.length_m + 2.0 * margin_m;
-    let big_w = hole.width_m;
-    let big_l = hole.camera.cuboid.extents_m[0].max(big_w);
+    let big_w = goal.width_m;
+    let big_l = goal.length_m.max(big_w);
     if big_w < w {
         return Err(format!(
             "{:.1} mm wide, narrower than {:.1} mm ({:.1} mm + {:.1} mm on each side)",
@@ -580,10 +613,11 @@ fn limit_margin(kin: &Kinematics, q: &[Real]) -> Real {
         .fold(Real::MAX, Real::min)
 }
 
-struct Envs {
-    approach: Environment,
-    insert: Environment,
-    lift: Environment,
+/// The obstacles of each segment.
+pub struct Envs {
+    pub approach: Environment,
+    pub insert: Environment,
+    pub lift: Environment,
 }
 
 /// Plans one hole with one arm.
@@ -591,7 +625,7 @@ struct Envs {
 fn plan_one(
     planner: &Planner,
     arm: &ArmSetup,
-    hole: &Hole,
+    hole: &Goal,
     envs: &Envs,
     q_full: &[Real],
     clamped: &[Clamped],
@@ -602,12 +636,6 @@ fn plan_one(
     let model = &*planner.model;
     let cm = &*planner.collision;
     let mut timings = PlanTimings::default();
-    let Some(geo) = &hole.base else {
-        return Err((
-            FailureCode::InvalidOptions,
-            "the hole has no base-frame geometry (base_from_camera missing)".into(),
-        ));
-    };
     // Does the cross-section fit, with the margin on every side?
     if let Err(why) = cross_section_fits(hole, &arm.cross, opts.width_margin_m) {
         return Err((
@@ -627,11 +655,8 @@ fn plan_one(
     let p_h = (arm.kin.tip_pose_unchecked(&q0) * arm.tool)
         .translation
         .vector;
-    let p_l = v3(match opts.reaching_point {
-        ReachingPoint::Pole => geo.reaching_point_pole,
-        ReachingPoint::Cuboid => geo.reaching_point_cuboid,
-    });
-    let n_r = v3(geo.normal);
+    let p_l = v3(hole.reaching_point);
+    let n_r = v3(hole.normal);
     let n = if (p_l - p_h).dot(&n_r) >= 0.0 {
         n_r
     } else {
@@ -685,7 +710,7 @@ fn plan_one(
     // turned by 180 degrees.
     let b = arm.cross.bounds_m;
     let long_is_y = (b[3] - b[2]) >= (b[1] - b[0]);
-    let long = v3(geo.long_axis);
+    let long = v3(hole.long_axis);
     let mut offsets = vec![0.0];
     for k in 1..=opts.roll_samples_each_side {
         let d = k as Real * opts.roll_step_deg;
@@ -835,7 +860,10 @@ fn plan_one(
     let lower: Vec<Real> = arm.kin.limits.iter().map(|l| l.lower).collect();
     let upper: Vec<Real> = arm.kin.limits.iter().map(|l| l.upper).collect();
     let mut checks = 0u64;
-    let mut valid = |q: &[Real]| cm.is_free(model, &full(q), &arm.links, &envs.approach);
+    let mut valid = |q: &[Real]| {
+        cm.moving_hits(model, &full(q), &arm.links, &envs.approach)
+            .is_none()
+    };
     let approach: Vec<Vec<Real>> = if rrt::motion_valid(
         &q0,
         &roll.q_w,
@@ -1042,6 +1070,93 @@ pub fn plan(
     opts: &PlanOptions,
     cancel: Option<&AtomicBool>,
 ) -> Result<PlanOutcome, PlanFailure> {
+    let fail = |code, message: String| PlanFailure {
+        code,
+        message,
+        attempts: vec![],
+    };
+    validate_options(opts).map_err(|m| fail(FailureCode::InvalidOptions, m))?;
+    let det = input.detection;
+    if det.holes.is_empty() {
+        return Err(fail(
+            FailureCode::NoHole,
+            format!(
+                "no accepted hole ({} candidates rejected)",
+                det.candidates.len()
+            ),
+        ));
+    }
+    // Hole order.
+    let mut order: Vec<&Hole> = det.holes.iter().collect();
+    match opts.hole {
+        HoleChoice::Best => {}
+        HoleChoice::Index(i) => {
+            order.retain(|h| h.id == i);
+            if order.is_empty() {
+                return Err(fail(
+                    FailureCode::NoHole,
+                    format!("no hole with id {i} ({} accepted)", det.holes.len()),
+                ));
+            }
+        }
+        HoleChoice::Nearest(p) => {
+            let p = Point::new(p[0], p[1], p[2]);
+            let d = |h: &Hole| {
+                h.base
+                    .as_ref()
+                    .map(|g| (Point::from(v3(g.reaching_point_pole)) - p).norm())
+                    .unwrap_or(Real::MAX)
+            };
+            order.sort_by(|a, b| d(a).total_cmp(&d(b)));
+        }
+    }
+    order.truncate(opts.max_holes);
+    let mut targets = Vec::new();
+    for hole in order {
+        let Some(goal) = Goal::from_hole(hole, opts.reaching_point) else {
+            return Err(fail(
+                FailureCode::InvalidOptions,
+                "holes have no base-frame geometry (base_from_camera missing)".into(),
+            ));
+        };
+        let env = |table_m, target_m| {
+            Environment::from_detection(
+                det,
+                input.cloud,
+                &input.base_from_camera,
+                Some(hole.cluster_id),
+                &EnvPaddings {
+                    table_m,
+                    objects_m: opts.object_padding_m,
+                    target_m,
+                },
+            )
+        };
+        let envs = Envs {
+            approach: env(opts.table_padding_m, Some(opts.approach_target_padding_m)),
+            insert: env(
+                opts.insert_table_padding_m,
+                Some(opts.insert_target_padding_m),
+            ),
+            lift: env(opts.insert_table_padding_m, None),
+        };
+        targets.push((goal, envs));
+    }
+    plan_goals(planner, &targets, input.state, opts, cancel)
+}
+
+/// Plans towards goals in order, each with its obstacles, with the chosen arm or both; the
+/// first goal that gives a plan wins. (The evaluation calls this with true holes too.)
+///
+/// # Errors
+/// [`PlanFailure`] with the code of the last failure and every attempt.
+pub fn plan_goals(
+    planner: &Planner,
+    targets: &[(Goal, Envs)],
+    state: &RobotState,
+    opts: &PlanOptions,
+    cancel: Option<&AtomicBool>,
+) -> Result<PlanOutcome, PlanFailure> {
     let fail = |code, message: String, attempts: Vec<Attempt>| PlanFailure {
         code,
         message,
@@ -1066,69 +1181,18 @@ pub fn plan(
         .flat_map(|s| s.kin.joint_names.clone())
         .collect();
     let (mut q_full, clamped) =
-        full_joint_vector(model, input.state, &required, opts.joint_tolerance_rad)
+        full_joint_vector(model, state, &required, opts.joint_tolerance_rad)
             .map_err(|e: StateError| fail(FailureCode::InvalidRobotState, e.to_string(), vec![]))?;
-    let det = input.detection;
-    if det.holes.is_empty() {
+    if targets.is_empty() {
         return Err(fail(
             FailureCode::NoHole,
-            format!(
-                "no accepted hole ({} candidates rejected)",
-                det.candidates.len()
-            ),
+            "no hole to plan for".into(),
             vec![],
         ));
     }
-    // Hole order.
-    let mut order: Vec<&Hole> = det.holes.iter().collect();
-    match opts.hole {
-        HoleChoice::Best => {}
-        HoleChoice::Index(i) => {
-            order.retain(|h| h.id == i);
-            if order.is_empty() {
-                return Err(fail(
-                    FailureCode::NoHole,
-                    format!("no hole with id {i} ({} accepted)", det.holes.len()),
-                    vec![],
-                ));
-            }
-        }
-        HoleChoice::Nearest(p) => {
-            let p = Point::new(p[0], p[1], p[2]);
-            let d = |h: &Hole| {
-                h.base
-                    .as_ref()
-                    .map(|g| (Point::from(v3(g.reaching_point_pole)) - p).norm())
-                    .unwrap_or(Real::MAX)
-            };
-            order.sort_by(|a, b| d(a).total_cmp(&d(b)));
-        }
-    }
-    order.truncate(opts.max_holes);
     let mut attempts = Vec::new();
     let mut last = (FailureCode::NoHole, String::new());
-    for hole in order {
-        let env = |table_m, target_m| {
-            Environment::from_detection(
-                det,
-                input.cloud,
-                &input.base_from_camera,
-                Some(hole.cluster_id),
-                &EnvPaddings {
-                    table_m,
-                    objects_m: opts.object_padding_m,
-                    target_m,
-                },
-            )
-        };
-        let envs = Envs {
-            approach: env(opts.table_padding_m, Some(opts.approach_target_padding_m)),
-            insert: env(
-                opts.insert_table_padding_m,
-                Some(opts.insert_target_padding_m),
-            ),
-            lift: env(opts.insert_table_padding_m, None),
-        };
+    for (hole, envs) in targets {
         let mut plans = Vec::new();
         for s in &setups {
             // Fingers at the insertion opening.
@@ -1137,7 +1201,7 @@ pub fn plan(
                     q_full[j] = v;
                 }
             }
-            match plan_one(planner, s, hole, &envs, &q_full, &clamped, opts, cancel) {
+            match plan_one(planner, s, hole, envs, &q_full, &clamped, opts, cancel) {
                 Ok(p) => {
                     attempts.push(Attempt {
                         hole_id: hole.id,

@@ -431,9 +431,55 @@ impl CollisionModel {
         best
     }
 
+    /// What collides at `q` for a motion of `links` only: self-collision pairs with at least one
+    /// shape on a moving link (pairs between still links cannot change), and the moving links
+    /// against the environment. Link poses are computed once. `None` when free.
+    pub fn moving_hits(
+        &self,
+        model: &RobotModel,
+        q: &[Real],
+        links: &[usize],
+        env: &Environment,
+    ) -> Option<Vec<String>> {
+        let poses = self.link_poses(model, q);
+        let mut moving = vec![false; model.links.len()];
+        for &l in links {
+            if let Some(m) = moving.get_mut(l) {
+                *m = true;
+            }
+        }
+        let mut hit: Vec<String> = Vec::new();
+        for &(a, b) in &self.pairs {
+            let (la, lb) = (self.shapes[a].link, self.shapes[b].link);
+            if !(moving[la] || moving[lb]) {
+                continue;
+            }
+            if self.pair_hits(a, b, &poses) {
+                hit.push(model.links[la].name.clone());
+                hit.push(model.links[lb].name.clone());
+                break;
+            }
+        }
+        if hit.is_empty() {
+            for (s, ls) in self.shapes.iter().enumerate() {
+                if !moving[ls.link] {
+                    continue;
+                }
+                let pose = self.shape_pose(s, &poses);
+                if env.hits(&pose, ls.shape.as_ref(), ls.radius_m) {
+                    hit.push(model.links[ls.link].name.clone());
+                    hit.push("environment".into());
+                    break;
+                }
+            }
+        }
+        if hit.is_empty() { None } else { Some(hit) }
+    }
+
     /// Checks the straight joint-space segment from `q0` to `q1` at steps of at most
-    /// `resolution_rad` (largest joint change per step). Returns the fraction of the segment
-    /// before the first colliding state and what collides there, or `Ok` when all are free.
+    /// `resolution_rad` (largest joint change per step), for a motion of `links` (see
+    /// [`CollisionModel::moving_hits`]). Returns the fraction of the segment before the first
+    /// colliding state and what collides there, or `Ok` when all are free.
     ///
     /// # Errors
     /// `(fraction, colliding link names)` at the first colliding state.
@@ -452,22 +498,28 @@ impl CollisionModel {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, Real::max);
         let steps = ((span / resolution_rad.max(1e-6)).ceil() as usize).max(1);
+        let mut q = q0.to_vec();
         for k in 0..=steps {
             let t = k as Real / steps as Real;
-            let q: Vec<Real> = q0.iter().zip(q1).map(|(a, b)| a + t * (b - a)).collect();
-            let mut hit: Vec<String> = self
-                .self_collisions(model, &q)
-                .into_iter()
-                .flat_map(|(a, b)| [a, b])
-                .collect();
-            hit.extend(self.environment_collisions(model, &q, links, env));
-            if !hit.is_empty() {
+            for (v, (a, b)) in q.iter_mut().zip(q0.iter().zip(q1)) {
+                *v = a + t * (b - a);
+            }
+            if let Some(mut hit) = self.moving_hits(model, &q, links, env) {
                 hit.sort();
                 hit.dedup();
                 return Err((t, hit));
             }
         }
         Ok(())
+    }
+
+    /// The collision shapes of a link: (link_from_shape, shape, bounding radius).
+    pub fn link_shapes(&self, link: usize) -> Vec<(Iso3, SharedShape, Real)> {
+        self.shapes
+            .iter()
+            .filter(|s| s.link == link)
+            .map(|s| (s.link_from_shape, s.shape.clone(), s.radius_m))
+            .collect()
     }
 
     /// Number of collision shapes.
@@ -569,6 +621,18 @@ impl Environment {
         let pp = to_pose(pose);
         for (bp, cub, r) in &self.boxes {
             if (bp.translation.vector - pose.translation.vector).norm() > r + radius {
+                continue;
+            }
+            // The shape's bounding sphere against the box itself (the table's bounding sphere
+            // is a metre across and rejects nothing).
+            let local = bp.inverse_transform_point(&Point::from(pose.translation.vector));
+            let h = cub.half_extents;
+            let out = nalgebra::Vector3::new(
+                (local.x.abs() - h.x).max(0.0),
+                (local.y.abs() - h.y).max(0.0),
+                (local.z.abs() - h.z).max(0.0),
+            );
+            if out.norm() > radius {
                 continue;
             }
             if parry3d_f64::query::intersection_test(&pp, shape, &to_pose(bp), cub)
