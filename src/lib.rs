@@ -22,6 +22,7 @@ pub mod geometry;
 pub mod perception;
 pub mod planning;
 pub mod robot;
+pub mod service;
 pub mod synth;
 
 pub use perception::cloud::{Intrinsics, PointCloud};

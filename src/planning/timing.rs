@@ -196,10 +196,10 @@ pub fn parameterize(
     for run in runs {
         starts.push(points.len());
         // Drop repeated waypoints.
-        let mut w: Vec<&Vec<Real>> = Vec::new();
+        let mut w: Vec<Vec<Real>> = Vec::new();
         for q in run {
             if w.last().is_none_or(|p| norm(&sub(q, p)) > 1e-9) {
-                w.push(q);
+                w.push(q.clone());
             }
         }
         if w.len() < 2 {
@@ -210,96 +210,161 @@ pub fn parameterize(
             }
             continue;
         }
-        let m = w.len() - 1;
-        let lens: Vec<Real> = (0..m).map(|i| norm(&sub(w[i + 1], w[i]))).collect();
-        let tangents: Vec<Vec<Real>> = (0..m)
-            .map(|i| sub(w[i + 1], w[i]).iter().map(|d| d / lens[i]).collect())
-            .collect();
-        let mut s_cum = vec![0.0; m + 1];
-        for i in 0..m {
-            s_cum[i + 1] = s_cum[i] + lens[i];
-        }
-        let mut v_s = Real::MAX;
-        let mut a_s = Real::MAX;
-        for t in &tangents {
-            for j in 0..dof {
-                if t[j].abs() > 1e-12 {
-                    v_s = v_s.min(vmax[j] / t[j].abs());
-                    a_s = a_s.min(0.5 * amax[j] / t[j].abs());
+        // Pieces rest to rest: a run is split at a vertex where the velocity, averaged over the
+        // turn, would not account for the motion to the next point.
+        let mut pieces = std::collections::VecDeque::from([w]);
+        while let Some(piece) = pieces.pop_front() {
+            let (samples, duration) = time_piece(&piece, &vmax, &amax, max_dt_s);
+            if let Some(k) = inconsistent_vertex(&samples) {
+                let (head, tail) = (piece[..=k].to_vec(), piece[k..].to_vec());
+                pieces.push_front(tail);
+                pieces.push_front(head);
+                continue;
+            }
+            for (i, smp) in samples.into_iter().enumerate() {
+                if i == 0 && !points.is_empty() {
+                    continue; // the previous piece's last point is this one's start, at rest
                 }
+                push(&mut points, smp.q, smp.v, smp.a, t0 + smp.t);
             }
+            t0 += duration;
         }
-        // Turns at interior vertices.
-        let mut turn: Vec<Vec<Real>> = vec![vec![0.0; dof]; m + 1];
-        for i in 1..m {
-            let ds = 0.5 * (lens[i - 1] + lens[i]);
-            for j in 0..dof {
-                let de = tangents[i][j] - tangents[i - 1][j];
-                turn[i][j] = de / ds;
-                if de.abs() > 1e-12 {
-                    v_s = v_s.min((0.5 * amax[j] * ds / de.abs()).sqrt());
-                }
-            }
-        }
-        let prof = Trapezoid::new(s_cum[m], v_s, a_s);
-        // Sample times: every vertex, the profile's phase boundaries, and for single edges
-        // uniform steps of at most max_dt_s.
-        let mut times: Vec<Real> = s_cum.iter().map(|&s| prof.time_of(s)).collect();
-        times.push(prof.t_acc);
-        times.push(prof.t_acc + prof.t_cruise);
-        if m == 1 {
-            let n = (prof.duration() / max_dt_s).ceil() as usize;
-            for k in 1..n {
-                times.push(prof.duration() * k as Real / n as Real);
-            }
-        }
-        times.sort_by(Real::total_cmp);
-        times.dedup_by(|b, a| (*b - *a).abs() < 1e-6);
-        if let Some(last) = times.last_mut() {
-            *last = prof.duration();
-        }
-        for (k, &t) in times.iter().enumerate() {
-            if k == 0 && !points.is_empty() {
-                continue; // the previous run's last point is this run's start, at rest
-            }
-            let (s, sd, sdd) = prof.at(t);
-            // Which edge, or which vertex.
-            let vertex = s_cum.iter().position(|&x| (x - s).abs() < 1e-9);
-            let (q, v, a) = if let Some(i) = vertex {
-                let tan: Vec<Real> = if i == 0 {
-                    tangents[0].clone()
-                } else if i == m {
-                    tangents[m - 1].clone()
-                } else {
-                    (0..dof)
-                        .map(|j| 0.5 * (tangents[i - 1][j] + tangents[i][j]))
-                        .collect()
-                };
-                let q = w[i].clone();
-                let v: Vec<Real> = tan.iter().map(|x| x * sd).collect();
-                let a: Vec<Real> = (0..dof)
-                    .map(|j| tan[j] * sdd + turn[i][j] * sd * sd)
-                    .collect();
-                (q, v, a)
-            } else {
-                let i = s_cum.partition_point(|&x| x <= s).clamp(1, m) - 1;
-                let u = s - s_cum[i];
-                let q: Vec<Real> = (0..dof).map(|j| w[i][j] + u * tangents[i][j]).collect();
-                let v: Vec<Real> = tangents[i].iter().map(|x| x * sd).collect();
-                let a: Vec<Real> = tangents[i].iter().map(|x| x * sdd).collect();
-                (q, v, a)
-            };
-            push(&mut points, q, v, a, t0 + t);
-        }
-        // End of a run: exactly at rest on its last waypoint.
-        if let Some(p) = points.last_mut() {
-            p.positions = w[m].clone();
-            p.velocities = vec![0.0; dof];
-            p.accelerations = vec![0.0; dof];
-        }
-        t0 += prof.duration();
     }
     (points, starts)
+}
+
+/// One sample of a piece: position, velocity, acceleration, time from the piece's start, and
+/// the waypoint it sits on, if any.
+struct Sample {
+    q: Vec<Real>,
+    v: Vec<Real>,
+    a: Vec<Real>,
+    t: Real,
+    vertex: Option<usize>,
+}
+
+/// Largest mismatch between the motion over an interval and the mean of its end velocities
+/// that a piece may have before it is split (rad): three quarters of what the checker allows.
+/// Vertex velocities follow the averaged tangent, so a gentle curve shows a mismatch of the
+/// order of the step times the turn; a kink (an IK branch change) shows much more.
+const SPLIT_MISMATCH_RAD: Real = 0.75 * crate::planning::check::tol::CONTINUITY_RAD;
+
+/// The interior waypoint next to the first interval whose motion its velocities do not explain.
+fn inconsistent_vertex(samples: &[Sample]) -> Option<usize> {
+    let last_vertex = samples.iter().filter_map(|s| s.vertex).max().unwrap_or(0);
+    for w in samples.windows(2) {
+        let dt = w[1].t - w[0].t;
+        let bad = (0..w[0].q.len()).any(|j| {
+            let dq = w[1].q[j] - w[0].q[j];
+            (dq - 0.5 * (w[0].v[j] + w[1].v[j]) * dt).abs() > SPLIT_MISMATCH_RAD
+        });
+        if bad {
+            let interior = |v: Option<usize>| v.filter(|&k| k > 0 && k < last_vertex);
+            return interior(w[0].vertex).or(interior(w[1].vertex));
+        }
+    }
+    None
+}
+
+/// Times one rest-to-rest piece (a polyline of at least two distinct waypoints).
+fn time_piece(
+    w: &[Vec<Real>],
+    vmax: &[Real],
+    amax: &[Real],
+    max_dt_s: Real,
+) -> (Vec<Sample>, Real) {
+    let dof = vmax.len();
+    let m = w.len() - 1;
+    let lens: Vec<Real> = (0..m).map(|i| norm(&sub(&w[i + 1], &w[i]))).collect();
+    let tangents: Vec<Vec<Real>> = (0..m)
+        .map(|i| sub(&w[i + 1], &w[i]).iter().map(|d| d / lens[i]).collect())
+        .collect();
+    let mut s_cum = vec![0.0; m + 1];
+    for i in 0..m {
+        s_cum[i + 1] = s_cum[i] + lens[i];
+    }
+    let mut v_s = Real::MAX;
+    let mut a_s = Real::MAX;
+    for t in &tangents {
+        for j in 0..dof {
+            if t[j].abs() > 1e-12 {
+                v_s = v_s.min(vmax[j] / t[j].abs());
+                a_s = a_s.min(0.5 * amax[j] / t[j].abs());
+            }
+        }
+    }
+    // Turns at interior vertices.
+    let mut turn: Vec<Vec<Real>> = vec![vec![0.0; dof]; m + 1];
+    for i in 1..m {
+        let ds = 0.5 * (lens[i - 1] + lens[i]);
+        for j in 0..dof {
+            let de = tangents[i][j] - tangents[i - 1][j];
+            turn[i][j] = de / ds;
+            if de.abs() > 1e-12 {
+                v_s = v_s.min((0.5 * amax[j] * ds / de.abs()).sqrt());
+            }
+        }
+    }
+    let prof = Trapezoid::new(s_cum[m], v_s, a_s);
+    // Sample times: every vertex, the profile's phase boundaries, and for single edges
+    // uniform steps of at most max_dt_s.
+    let mut times: Vec<Real> = s_cum.iter().map(|&s| prof.time_of(s)).collect();
+    times.push(prof.t_acc);
+    times.push(prof.t_acc + prof.t_cruise);
+    if m == 1 {
+        let n = (prof.duration() / max_dt_s).ceil() as usize;
+        for k in 1..n {
+            times.push(prof.duration() * k as Real / n as Real);
+        }
+    }
+    times.sort_by(Real::total_cmp);
+    times.dedup_by(|b, a| (*b - *a).abs() < 1e-6);
+    if let Some(last) = times.last_mut() {
+        *last = prof.duration();
+    }
+    let mut out = Vec::with_capacity(times.len());
+    for &t in &times {
+        let (s, sd, sdd) = prof.at(t);
+        let vertex = s_cum.iter().position(|&x| (x - s).abs() < 1e-9);
+        let smp = if let Some(i) = vertex {
+            let tan: Vec<Real> = if i == 0 {
+                tangents[0].clone()
+            } else if i == m {
+                tangents[m - 1].clone()
+            } else {
+                (0..dof)
+                    .map(|j| 0.5 * (tangents[i - 1][j] + tangents[i][j]))
+                    .collect()
+            };
+            Sample {
+                q: w[i].clone(),
+                v: tan.iter().map(|x| x * sd).collect(),
+                a: (0..dof)
+                    .map(|j| tan[j] * sdd + turn[i][j] * sd * sd)
+                    .collect(),
+                t,
+                vertex: Some(i),
+            }
+        } else {
+            let i = s_cum.partition_point(|&x| x <= s).clamp(1, m) - 1;
+            let u = s - s_cum[i];
+            Sample {
+                q: (0..dof).map(|j| w[i][j] + u * tangents[i][j]).collect(),
+                v: tangents[i].iter().map(|x| x * sd).collect(),
+                a: tangents[i].iter().map(|x| x * sdd).collect(),
+                t,
+                vertex: None,
+            }
+        };
+        out.push(smp);
+    }
+    // End of a piece: exactly at rest on its last waypoint.
+    if let Some(p) = out.last_mut() {
+        p.q = w[m].clone();
+        p.v = vec![0.0; dof];
+        p.a = vec![0.0; dof];
+    }
+    (out, prof.duration())
 }
 
 #[cfg(test)]
@@ -366,5 +431,23 @@ mod tests {
         assert!(mid.velocities.iter().any(|v| v.abs() > 1e-3));
         let times: Vec<Real> = pts.iter().map(|p| p.time_from_start_s).collect();
         assert!(times.windows(2).all(|w| w[1] > w[0]));
+    }
+
+    #[test]
+    fn a_sharp_turn_in_a_dense_run_is_stopped_at() {
+        // Ten 2 cm steps along joint 0, then ten along joint 1: a right angle.
+        let mut run: Vec<Vec<Real>> = (0..=10).map(|k| vec![0.02 * k as Real, 0.0]).collect();
+        run.extend((1..=10).map(|k| vec![0.2, 0.02 * k as Real]));
+        let (pts, _) = parameterize(&[run], &limits(), 0.1);
+        let corner = pts.iter().find(|p| p.positions == vec![0.2, 0.0]).unwrap();
+        assert!(corner.velocities.iter().all(|v| *v == 0.0));
+        for w in pts.windows(2) {
+            let dt = w[1].time_from_start_s - w[0].time_from_start_s;
+            for j in 0..2 {
+                let dq = w[1].positions[j] - w[0].positions[j];
+                let mean = 0.5 * (w[0].velocities[j] + w[1].velocities[j]);
+                assert!((dq - mean * dt).abs() <= SPLIT_MISMATCH_RAD + 1e-12);
+            }
+        }
     }
 }
