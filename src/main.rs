@@ -39,6 +39,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the planning service: gRPC (default 127.0.0.1:50051) and HTTP (127.0.0.1:8080).
+    Serve(ServeArgs),
+    /// Call a running server: `detect` prints the response, `plan` each streamed event, as
+    /// JSON lines.
+    Client(ClientArgs),
     /// Detect through-holes in one cloud (PCD, PLY, or 16-bit depth PNG with --intrinsics).
     Detect(DetectArgs),
     /// Run the chain on the built-in synthetic scene and print what it found.
@@ -223,6 +228,65 @@ struct DetectArgs {
 }
 
 #[derive(clap::Args)]
+struct ServeArgs {
+    /// gRPC address (also HOLEPLAN_GRPC_ADDR).
+    #[arg(long)]
+    grpc_addr: Option<String>,
+    /// HTTP address (also HOLEPLAN_HTTP_ADDR).
+    #[arg(long)]
+    http_addr: Option<String>,
+    /// JSON settings file (see the README); environment variables and flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Worker threads (0: one per core; also HOLEPLAN_WORKERS).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Jobs that may wait for a worker (also HOLEPLAN_QUEUE_CAPACITY).
+    #[arg(long)]
+    queue_capacity: Option<usize>,
+    /// text or json (also HOLEPLAN_LOG_FORMAT); the level comes from RUST_LOG (default info).
+    #[arg(long)]
+    log_format: Option<String>,
+}
+
+#[derive(clap::Args)]
+struct ClientArgs {
+    #[command(subcommand)]
+    what: ClientCommand,
+}
+
+#[derive(Subcommand)]
+enum ClientCommand {
+    /// DetectHoles on a cloud file.
+    Detect {
+        cloud: PathBuf,
+        #[arg(long, default_value = "http://127.0.0.1:50051")]
+        server: String,
+        #[arg(long)]
+        intrinsics: Option<String>,
+        #[arg(long, allow_hyphen_values = true)]
+        base_from_camera: Option<String>,
+    },
+    /// PlanInsertion on a cloud file; one JSON line per event.
+    Plan {
+        cloud: PathBuf,
+        #[arg(long, default_value = "http://127.0.0.1:50051")]
+        server: String,
+        #[arg(long)]
+        intrinsics: Option<String>,
+        /// Default: the default camera pose.
+        #[arg(long, allow_hyphen_values = true)]
+        base_from_camera: Option<String>,
+        /// NAME=VALUE,... over Baxter's untucked pose.
+        #[arg(long, allow_hyphen_values = true)]
+        joints: Option<String>,
+        /// Deadline, milliseconds.
+        #[arg(long)]
+        timeout_ms: Option<u64>,
+    },
+}
+
+#[derive(clap::Args)]
 struct PlanArgs {
     cloud: PathBuf,
     /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw.
@@ -258,6 +322,140 @@ struct PlanArgs {
     /// one coloured PLY.
     #[arg(long)]
     ply: Option<PathBuf>,
+}
+
+fn init_logging(format: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let b = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if format == "json" {
+        let _ = b.json().try_init();
+    } else {
+        let _ = b.try_init();
+    }
+}
+
+async fn run_client(what: ClientCommand) -> Result<()> {
+    use holeplan::service::client::{connect, pose_msg, sensor_from_file, status_json};
+    use holeplan::service::proto;
+    match what {
+        ClientCommand::Detect {
+            cloud,
+            server,
+            intrinsics,
+            base_from_camera,
+        } => {
+            let k = intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
+            let sensor = sensor_from_file(&cloud, k).map_err(anyhow::Error::msg)?;
+            let b = base_from_camera.as_deref().map(parse_pose).transpose()?;
+            let mut c = connect(&server).await.map_err(anyhow::Error::msg)?;
+            let req = proto::DetectRequest {
+                sensor: Some(sensor),
+                base_from_camera: b.as_ref().map(pose_msg),
+                options: None,
+            };
+            match c.detect_holes(req).await {
+                Ok(r) => {
+                    let r = r.into_inner();
+                    out!(
+                        "{}",
+                        serde_json::json!({
+                            "request_id": r.request_id,
+                            "points": r.points,
+                            "holes": r.holes.iter().map(|h| serde_json::json!({
+                                "id": h.id, "width_m": h.width_m, "score": h.score,
+                                "reaching_point_camera": h.camera.as_ref().and_then(|g| g.reaching_point_pole.as_ref()).map(|v| [v.x, v.y, v.z]),
+                            })).collect::<Vec<_>>(),
+                            "candidates": r.candidates.len(),
+                            "timings": r.timings.iter().map(|t| (t.stage.clone(), t.ms)).collect::<std::collections::BTreeMap<_, _>>(),
+                        })
+                    );
+                }
+                Err(s) => {
+                    out!("{}", status_json(&s));
+                    anyhow::bail!("DetectHoles failed: {:?}: {}", s.code(), s.message());
+                }
+            }
+        }
+        ClientCommand::Plan {
+            cloud,
+            server,
+            intrinsics,
+            base_from_camera,
+            joints,
+            timeout_ms,
+        } => {
+            let k = intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
+            let sensor = sensor_from_file(&cloud, k).map_err(anyhow::Error::msg)?;
+            let b = match base_from_camera {
+                Some(t) => parse_pose(&t)?,
+                None => holeplan::geometry::default_base_from_camera(),
+            };
+            let state = match &joints {
+                Some(t) => holeplan::planning::state::RobotState::parse(t)?
+                    .over(&holeplan::planning::state::RobotState::baxter_untucked()),
+                None => holeplan::planning::state::RobotState::baxter_untucked(),
+            };
+            let mut c = connect(&server).await.map_err(anyhow::Error::msg)?;
+            let mut req = tonic::Request::new(proto::PlanRequest {
+                sensor: Some(sensor),
+                robot: Some(proto::RobotState {
+                    joint_names: state.names.clone(),
+                    positions: state.positions.clone(),
+                    base_from_camera: Some(pose_msg(&b)),
+                    robot_id: String::new(),
+                    urdf: String::new(),
+                }),
+                detect: None,
+                options: None,
+            });
+            if let Some(ms) = timeout_ms {
+                req.set_timeout(std::time::Duration::from_millis(ms));
+            }
+            let mut stream = match c.plan_insertion(req).await {
+                Ok(s) => s.into_inner(),
+                Err(s) => {
+                    out!("{}", status_json(&s));
+                    anyhow::bail!("PlanInsertion failed: {:?}: {}", s.code(), s.message());
+                }
+            };
+            loop {
+                match stream.message().await {
+                    Ok(Some(ev)) => out!("{}", event_json(&ev)),
+                    Ok(None) => break,
+                    Err(s) => {
+                        out!("{}", status_json(&s));
+                        anyhow::bail!("PlanInsertion failed: {:?}: {}", s.code(), s.message());
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn event_json(ev: &holeplan::service::proto::PlanEvent) -> serde_json::Value {
+    use holeplan::service::proto::plan_event::Event;
+    match &ev.event {
+        Some(Event::Progress(p)) => serde_json::json!({"progress": {
+            "stage": p.stage, "phase": if p.phase == 0 { "started" } else { "finished" }, "elapsed_ms": p.elapsed_ms}}),
+        Some(Event::Holes(h)) => serde_json::json!({"holes": {
+            "accepted": h.holes.iter().map(|x| serde_json::json!({"id": x.id, "width_m": x.width_m, "score": x.score})).collect::<Vec<_>>(),
+            "candidates": h.candidates.len()}}),
+        Some(Event::Trajectory(t)) => serde_json::json!({"trajectory": {
+            "arm": t.arm, "chosen": t.chosen, "hole_id": t.hole_id, "joint_names": t.joint_names,
+            "points": t.points.len(), "duration_s": t.duration_s,
+            "segments": t.segments.iter().map(|s| serde_json::json!({"name": s.name, "first_point": s.first_point, "last_point": s.last_point})).collect::<Vec<_>>(),
+            "gripper": t.gripper.as_ref().map(|g| serde_json::json!({"opening_m": g.opening_m, "position_percent": g.position_percent})),
+            "check_passed": t.check.iter().all(|c| c.passed)}}),
+        Some(Event::Summary(s)) => serde_json::json!({"summary": {
+            "chosen_arm": s.chosen_arm, "chosen_hole": s.chosen_hole, "arm_reason": s.arm_reason,
+            "request_id": s.request_id,
+            "timings": s.timings.iter().map(|t| (t.stage.clone(), t.ms)).collect::<std::collections::BTreeMap<_, _>>()}}),
+        None => serde_json::json!({}),
+    }
 }
 
 fn load_model(urdf: Option<&std::path::Path>) -> Result<holeplan::robot::model::RobotModel> {
@@ -333,6 +531,43 @@ fn run(cli: Cli) -> Result<()> {
             }
             let _ = a.json;
             out!("{}", serde_json::to_string_pretty(&det)?);
+        }
+        Command::Serve(a) => {
+            let mut cfg = match &a.config {
+                Some(p) => holeplan::service::config::ServeConfig::from_file(p)
+                    .map_err(anyhow::Error::msg)?,
+                None => Default::default(),
+            };
+            cfg.apply_env(|k| std::env::var(k).ok())
+                .map_err(anyhow::Error::msg)?;
+            if let Some(v) = a.grpc_addr {
+                cfg.grpc_addr = v;
+            }
+            if let Some(v) = a.http_addr {
+                cfg.http_addr = v;
+            }
+            if let Some(v) = a.workers {
+                cfg.workers = v;
+            }
+            if let Some(v) = a.queue_capacity {
+                cfg.queue_capacity = v;
+            }
+            if let Some(v) = a.log_format {
+                cfg.log_format = v;
+            }
+            cfg.validate().map_err(anyhow::Error::msg)?;
+            init_logging(&cfg.log_format);
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
+            rt.block_on(holeplan::service::serve(cfg))
+                .map_err(anyhow::Error::msg)?;
+        }
+        Command::Client(c) => {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
+            rt.block_on(run_client(c.what))?;
         }
         Command::Plan(a) => {
             use holeplan::planning::plan::{HoleChoice, PlanInput, PlanOptions, Planner, plan};

@@ -1,5 +1,33 @@
 //! The planning service: gRPC (tonic) and a small REST endpoint (axum) over a fixed worker
-//! pool.
+//! pool; reflection and the standard health service; graceful shutdown.
+//!
+//! - `config`: settings from defaults, file, environment and flags, validated at start.
+//! - `pool`: the fixed worker pool with its bounded queue.
+//! - `state`: shared state and the jobs (detect, streamed plan, register).
+//! - `convert`: wire messages to library types and back, with every input check.
+//! - `error`: errors mapped once to status codes with details.
+//! - `grpc`: the tonic service. `http`: the axum routes. `metrics`: counters and histograms.
+//! - `client`: the reference client (`holeplan client`).
+
+pub mod client;
+pub mod config;
+pub mod convert;
+pub mod error;
+pub mod grpc;
+pub mod http;
+pub mod metrics;
+pub mod pool;
+pub mod state;
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use tokio_util::sync::CancellationToken;
+
+use crate::service::config::ServeConfig;
+use crate::service::state::AppState;
 
 /// Generated from `proto/holeplan/v1/holeplan.proto`.
 pub mod proto {
@@ -8,4 +36,152 @@ pub mod proto {
     /// The file descriptor set, for server reflection.
     pub const FILE_DESCRIPTOR_SET: &[u8] =
         include_bytes!(concat!(env!("OUT_DIR"), "/holeplan_descriptor.bin"));
+}
+
+/// A running server: its bound addresses, its state, and the handle that stops it.
+pub struct Running {
+    pub grpc_addr: SocketAddr,
+    pub http_addr: SocketAddr,
+    pub state: Arc<AppState>,
+    /// Starts the graceful shutdown (as SIGTERM does).
+    pub shutdown: CancellationToken,
+    pub done: tokio::task::JoinHandle<Result<(), String>>,
+}
+
+/// Binds both listeners, loads the embedded Baxter, and serves until `shutdown` is cancelled:
+/// then health turns NOT_SERVING, new requests are refused (UNAVAILABLE), running jobs finish
+/// (up to the drain timeout), and the servers stop.
+///
+/// # Errors
+/// A bad setting or an address that cannot be bound.
+pub async fn start(config: ServeConfig) -> Result<Running, String> {
+    let (g, h) = config.validate()?;
+    let grpc_listener = tokio::net::TcpListener::bind(g)
+        .await
+        .map_err(|e| format!("grpc_addr {g}: {e}"))?;
+    let http_listener = tokio::net::TcpListener::bind(h)
+        .await
+        .map_err(|e| format!("http_addr {h}: {e}"))?;
+    let grpc_addr = grpc_listener.local_addr().map_err(|e| e.to_string())?;
+    let http_addr = http_listener.local_addr().map_err(|e| e.to_string())?;
+    let cfg = config.clone();
+    let state = Arc::new(
+        tokio::task::spawn_blocking(move || AppState::new(cfg))
+            .await
+            .map_err(|e| e.to_string())??,
+    );
+    let shutdown = CancellationToken::new();
+    let stop_servers = CancellationToken::new();
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health
+        .set_serving::<proto::insertion_planner_server::InsertionPlannerServer<grpc::Service>>()
+        .await;
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| e.to_string())?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()
+        .map_err(|e| e.to_string())?;
+    let svc = proto::insertion_planner_server::InsertionPlannerServer::new(grpc::Service {
+        state: state.clone(),
+    })
+    .max_decoding_message_size(config.max_message_bytes)
+    .max_encoding_message_size(config.max_message_bytes);
+    let grpc_stop = stop_servers.clone();
+    let grpc = tonic::transport::Server::builder()
+        .max_concurrent_streams(config.max_concurrent_streams)
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(svc)
+        .serve_with_incoming_shutdown(
+            tokio_stream::wrappers::TcpListenerStream::new(grpc_listener),
+            async move { grpc_stop.cancelled().await },
+        );
+    let http_stop = stop_servers.clone();
+    let app = http::router(state.clone());
+    let http = axum::serve(http_listener, app)
+        .with_graceful_shutdown(async move { http_stop.cancelled().await });
+    let st = state.clone();
+    let sd = shutdown.clone();
+    let drain = Duration::from_secs_f64(config.drain_timeout_s);
+    let done = tokio::spawn(async move {
+        let servers = tokio::spawn(async move {
+            let (a, b) = tokio::join!(grpc, http);
+            a.map_err(|e| format!("gRPC server: {e}"))?;
+            b.map_err(|e| format!("HTTP server: {e}"))
+        });
+        sd.cancelled().await;
+        tracing::info!("shutting down: draining");
+        st.draining.store(true, Ordering::SeqCst);
+        health
+            .set_not_serving::<proto::insertion_planner_server::InsertionPlannerServer<grpc::Service>>()
+            .await;
+        let t = Instant::now();
+        while st.pool.in_flight() > 0 && t.elapsed() < drain {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let left = st.pool.in_flight();
+        if left > 0 {
+            tracing::warn!(left, "drain timeout: jobs still running");
+        }
+        // Let the last responses leave before the servers stop.
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        stop_servers.cancel();
+        st.pool.close();
+        let r = servers.await.map_err(|e| e.to_string())?;
+        tracing::info!("stopped");
+        r
+    });
+    tracing::info!(%grpc_addr, %http_addr, workers = state.pool.workers, "serving");
+    Ok(Running {
+        grpc_addr,
+        http_addr,
+        state,
+        shutdown,
+        done,
+    })
+}
+
+/// `holeplan serve`: starts, logs, and shuts down on SIGTERM or Ctrl-C.
+///
+/// # Errors
+/// A start-up error, or a server that fails.
+pub async fn serve(config: ServeConfig) -> Result<(), String> {
+    let running = start(config).await?;
+    eprintln!(
+        "holeplan serving gRPC on {} and HTTP on {}",
+        running.grpc_addr, running.http_addr
+    );
+    let sd = running.shutdown.clone();
+    tokio::spawn(async move {
+        let ctrl_c = tokio::signal::ctrl_c();
+        #[cfg(unix)]
+        {
+            let mut term =
+                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                    Ok(t) => t,
+                    Err(_) => {
+                        let _ = ctrl_c.await;
+                        sd.cancel();
+                        return;
+                    }
+                };
+            tokio::select! {
+                _ = ctrl_c => {}
+                _ = term.recv() => {}
+            }
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = ctrl_c.await;
+        }
+        sd.cancel();
+    });
+    running.done.await.map_err(|e| e.to_string())?
 }

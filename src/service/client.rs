@@ -1,0 +1,86 @@
+//! The reference client (`holeplan client detect|plan`): reads a cloud file, sends it, and
+//! prints the response or each streamed event as one JSON line.
+
+use std::path::Path;
+
+use crate::service::proto;
+use crate::service::proto::insertion_planner_client::InsertionPlannerClient;
+
+/// The cloud file as a wire sensor input (organized clouds keep their grid).
+///
+/// # Errors
+/// The file cannot be read.
+pub fn sensor_from_file(
+    path: &Path,
+    intrinsics: Option<crate::perception::cloud::Intrinsics>,
+) -> Result<proto::SensorInput, String> {
+    let cloud = crate::perception::io::read_cloud(path, intrinsics, usize::MAX)
+        .map_err(|e| format!("reading {}: {e}", path.display()))?;
+    Ok(sensor_from_cloud(&cloud))
+}
+
+/// A cloud as a wire sensor input.
+pub fn sensor_from_cloud(cloud: &crate::perception::cloud::PointCloud) -> proto::SensorInput {
+    let mut bytes = Vec::with_capacity(cloud.points.len() * 12);
+    for p in &cloud.points {
+        for v in p {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    proto::SensorInput {
+        input: Some(proto::sensor_input::Input::Cloud(proto::PointCloud {
+            width: cloud.width as u32,
+            height: cloud.height as u32,
+            xyz_f32_le: bytes,
+            intrinsics: cloud.intrinsics.map(|k| proto::Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            }),
+        })),
+    }
+}
+
+/// A pose message.
+pub fn pose_msg(p: &crate::geometry::Iso3) -> proto::Pose {
+    let q = p.rotation.quaternion();
+    proto::Pose {
+        x: p.translation.x,
+        y: p.translation.y,
+        z: p.translation.z,
+        qx: q.i,
+        qy: q.j,
+        qz: q.k,
+        qw: q.w,
+    }
+}
+
+/// Connects with a message limit large enough for big clouds.
+///
+/// # Errors
+/// The server cannot be reached.
+pub async fn connect(
+    server: &str,
+) -> Result<InsertionPlannerClient<tonic::transport::Channel>, String> {
+    let ch = tonic::transport::Endpoint::from_shared(server.to_string())
+        .map_err(|e| format!("server {server:?}: {e}"))?
+        .connect()
+        .await
+        .map_err(|e| format!("connecting to {server}: {e}"))?;
+    Ok(InsertionPlannerClient::new(ch)
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20))
+}
+
+/// A status as one JSON object (code, message, reason from the details).
+pub fn status_json(s: &tonic::Status) -> serde_json::Value {
+    use tonic_types::StatusExt;
+    let reason = s
+        .get_details_error_info()
+        .map(|i| i.reason)
+        .unwrap_or_default();
+    serde_json::json!({
+        "error": {"code": format!("{:?}", s.code()), "message": s.message(), "reason": reason}
+    })
+}

@@ -1,0 +1,149 @@
+//! Every service error, mapped once to a gRPC status (and an HTTP status for REST): the code,
+//! a message naming the stage and the reason, and the machine-readable reason in the status
+//! details (`google.rpc.ErrorInfo`, plus `google.rpc.BadRequest` naming the field).
+
+use tonic::Code;
+use tonic_types::{ErrorDetails, StatusExt};
+
+use crate::perception::error::{CloudError, DetectError};
+use crate::planning::plan::{FailureCode, PlanFailure};
+use crate::service::proto;
+
+/// The error domain of `ErrorInfo`.
+pub const ERROR_DOMAIN: &str = "holeplan.v1";
+
+/// A failed request.
+#[derive(Debug, Clone)]
+pub struct ServiceError {
+    pub code: Code,
+    pub reason: proto::FailureCode,
+    /// The request field at fault (for INVALID_ARGUMENT).
+    pub field: Option<String>,
+    pub message: String,
+}
+
+impl ServiceError {
+    pub fn invalid(field: &str, message: impl Into<String>) -> Self {
+        ServiceError {
+            code: Code::InvalidArgument,
+            reason: proto::FailureCode::InvalidInput,
+            field: Some(field.to_string()),
+            message: format!("{field}: {}", message.into()),
+        }
+    }
+
+    pub fn new(code: Code, reason: proto::FailureCode, message: impl Into<String>) -> Self {
+        ServiceError {
+            code,
+            reason,
+            field: None,
+            message: message.into(),
+        }
+    }
+
+    /// The error with the stage prefixed to its message.
+    pub fn at(mut self, stage: &str) -> Self {
+        self.message = format!("{stage}: {}", self.message);
+        self
+    }
+
+    /// The gRPC status with its details.
+    pub fn to_status(&self, request_id: &str) -> tonic::Status {
+        let mut details = ErrorDetails::new();
+        details.set_error_info(
+            self.reason.as_str_name(),
+            ERROR_DOMAIN,
+            [("request_id".to_string(), request_id.to_string())],
+        );
+        if let Some(f) = &self.field {
+            details.add_bad_request_violation(f.clone(), self.message.clone());
+        }
+        tonic::Status::with_error_details(self.code, self.message.clone(), details)
+    }
+
+    /// The HTTP status of the REST endpoint.
+    pub fn http_status(&self) -> u16 {
+        match self.code {
+            Code::InvalidArgument => 400,
+            Code::NotFound => 404,
+            Code::FailedPrecondition => 422,
+            Code::ResourceExhausted => 429,
+            Code::Unavailable => 503,
+            Code::DeadlineExceeded => 504,
+            Code::Unauthenticated => 401,
+            _ => 500,
+        }
+    }
+}
+
+impl std::fmt::Display for ServiceError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.message)
+    }
+}
+
+/// A cloud problem is the caller's: INVALID_ARGUMENT on `field`.
+pub fn from_cloud(field: &str, e: &CloudError) -> ServiceError {
+    match e {
+        CloudError::TooManyPoints { .. } => ServiceError {
+            code: Code::InvalidArgument,
+            reason: proto::FailureCode::InvalidInput,
+            field: Some(field.into()),
+            message: format!("{field}: {e} (the server's max_points limit)"),
+        },
+        _ => ServiceError::invalid(field, e.to_string()),
+    }
+}
+
+/// Detection errors: bad clouds and options are INVALID_ARGUMENT, no table FAILED_PRECONDITION.
+pub fn from_detect(e: &DetectError) -> ServiceError {
+    match e {
+        DetectError::Cloud(c) => from_cloud("sensor", c),
+        DetectError::NoPlane(_) => ServiceError::new(
+            Code::FailedPrecondition,
+            proto::FailureCode::NoPlane,
+            e.to_string(),
+        ),
+        DetectError::BadOption { name, .. } => {
+            ServiceError::invalid(&format!("options.{name}"), e.to_string())
+        }
+    }
+}
+
+/// The proto enum of a planning failure code.
+pub fn proto_code(c: FailureCode) -> proto::FailureCode {
+    use proto::FailureCode as P;
+    match c {
+        FailureCode::InvalidRobotState => P::InvalidRobotState,
+        FailureCode::InvalidOptions => P::InvalidOptions,
+        FailureCode::NoHole => P::NoHole,
+        FailureCode::HoleTooNarrow => P::HoleTooNarrow,
+        FailureCode::Unreachable => P::Unreachable,
+        FailureCode::StartInCollision => P::StartInCollision,
+        FailureCode::ApproachNotFound => P::ApproachNotFound,
+        FailureCode::InsertionBlocked => P::InsertionBlocked,
+        FailureCode::LiftBlocked => P::LiftBlocked,
+        FailureCode::HoleTooVertical => P::HoleTooVertical,
+        FailureCode::CheckFailed => P::CheckFailed,
+        FailureCode::Cancelled => P::Cancelled,
+    }
+}
+
+/// Planning failures: bad state or options are INVALID_ARGUMENT, a cancel CANCELLED, a failed
+/// check INTERNAL (a plan we would not hand out), the rest FAILED_PRECONDITION.
+pub fn from_plan(e: &PlanFailure) -> ServiceError {
+    let reason = proto_code(e.code);
+    let (code, field) = match e.code {
+        FailureCode::InvalidRobotState => (Code::InvalidArgument, Some("robot")),
+        FailureCode::InvalidOptions => (Code::InvalidArgument, Some("options")),
+        FailureCode::Cancelled => (Code::Cancelled, None),
+        FailureCode::CheckFailed => (Code::Internal, None),
+        _ => (Code::FailedPrecondition, None),
+    };
+    ServiceError {
+        code,
+        reason,
+        field: field.map(str::to_string),
+        message: format!("planning: {}", e.message),
+    }
+}

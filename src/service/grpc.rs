@@ -1,0 +1,378 @@
+//! The tonic service: each call gets a request id (returned as `x-request-id` metadata) and a
+//! deadline (from `grpc-timeout`), is refused at once while draining or when the queue is full,
+//! runs on the worker pool, and maps every error once to a status with details.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Code, Request, Response, Status};
+use tracing::Instrument;
+
+use crate::service::error::ServiceError;
+use crate::service::pool::Refused;
+use crate::service::proto;
+use crate::service::proto::insertion_planner_server::InsertionPlanner;
+use crate::service::state::{AppState, JobCtx, JobRecord};
+
+/// The gRPC service over the shared state.
+#[derive(Clone)]
+pub struct Service {
+    pub state: Arc<AppState>,
+}
+
+/// Parses a `grpc-timeout` value (`100m`, `5S`, ...).
+pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
+    if v.len() < 2 {
+        return None;
+    }
+    let (n, unit) = v.split_at(v.len() - 1);
+    let n: u64 = n.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n * 3600),
+        "M" => Duration::from_secs(n * 60),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
+}
+
+fn refusal(state: &AppState, r: Refused) -> ServiceError {
+    match r {
+        Refused::Full { capacity, workers } => ServiceError::new(
+            Code::ResourceExhausted,
+            proto::FailureCode::Overloaded,
+            format!(
+                "the queue is full (queue_capacity {capacity}, {workers} workers busy); retry in a moment or on another replica"
+            ),
+        ),
+        Refused::Closed => draining(state),
+    }
+}
+
+fn draining(_: &AppState) -> ServiceError {
+    ServiceError::new(
+        Code::Unavailable,
+        proto::FailureCode::Overloaded,
+        "the server is draining (shutting down); retry on another replica",
+    )
+}
+
+fn status_of(e: &ServiceError, request_id: &str) -> Status {
+    let mut s = e.to_status(request_id);
+    if e.code == Code::ResourceExhausted {
+        // A retry hint in the standard details.
+        let mut d = tonic_types::ErrorDetails::new();
+        d.set_error_info(
+            e.reason.as_str_name(),
+            crate::service::error::ERROR_DOMAIN,
+            [("request_id".to_string(), request_id.to_string())],
+        );
+        d.set_retry_info(Some(Duration::from_millis(200)));
+        s = <Status as tonic_types::StatusExt>::with_error_details(e.code, e.message.clone(), d);
+    }
+    if let Ok(v) = request_id.parse() {
+        s.metadata_mut().insert("x-request-id", v);
+    }
+    s
+}
+
+impl Service {
+    fn ctx<T>(&self, req: &Request<T>) -> JobCtx {
+        let request_id = req
+            .metadata()
+            .get("x-request-id")
+            .and_then(|v| v.to_str().ok())
+            .filter(|s| !s.is_empty() && s.len() <= 128)
+            .map(str::to_string)
+            .unwrap_or_else(|| self.state.request_id());
+        let arrived = Instant::now();
+        let deadline = req
+            .metadata()
+            .get("grpc-timeout")
+            .and_then(|v| v.to_str().ok())
+            .and_then(parse_grpc_timeout)
+            .map(|d| arrived + d);
+        JobCtx {
+            request_id,
+            arrived,
+            deadline,
+            cancel: Arc::new(AtomicBool::new(false)),
+        }
+    }
+
+    fn finish(&self, method: &'static str, ctx: &JobCtx, outcome: Result<(), &ServiceError>) {
+        let code = match outcome {
+            Ok(()) => "OK".to_string(),
+            Err(e) => format!("{:?}", e.code),
+        };
+        let ms = ctx.arrived.elapsed().as_secs_f64() * 1e3;
+        self.state.metrics.request(method, &code);
+        self.state.metrics.stage(&format!("{method}.total"), ms);
+        match outcome {
+            Ok(()) => tracing::info!(method, request_id = %ctx.request_id, ms, "done"),
+            Err(e) => {
+                tracing::warn!(method, request_id = %ctx.request_id, ms, code = ?e.code, reason = e.reason.as_str_name(), "{}", e.message)
+            }
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl InsertionPlanner for Service {
+    async fn detect_holes(
+        &self,
+        request: Request<proto::DetectRequest>,
+    ) -> Result<Response<proto::DetectResponse>, Status> {
+        let ctx = self.ctx(&request);
+        let span = tracing::info_span!("DetectHoles", request_id = %ctx.request_id);
+        async move {
+            let st = self.state.clone();
+            if st.draining.load(Ordering::SeqCst) {
+                let e = draining(&st);
+                self.finish("DetectHoles", &ctx, Err(&e));
+                return Err(status_of(&e, &ctx.request_id));
+            }
+            let req = request.into_inner();
+            let jctx = ctx.clone();
+            let st2 = st.clone();
+            let rx = match st.pool.submit(move || {
+                let t = Instant::now();
+                let r = st2.run_detect(&req, &jctx, true);
+                let (outcome, message, holes, points, svg) = match &r {
+                    Ok((resp, svg)) => (
+                        "OK".to_string(),
+                        String::new(),
+                        resp.holes.len(),
+                        resp.points as usize,
+                        svg.clone(),
+                    ),
+                    Err(e) => (format!("{:?}", e.code), e.message.clone(), 0, 0, None),
+                };
+                st2.record(JobRecord {
+                    id: jctx.request_id.clone(),
+                    method: "DetectHoles",
+                    outcome,
+                    message,
+                    duration_ms: t.elapsed().as_secs_f64() * 1e3,
+                    holes,
+                    points,
+                    svg,
+                });
+                r.map(|x| x.0)
+            }) {
+                Ok(rx) => rx,
+                Err(r) => {
+                    let e = refusal(&st, r);
+                    self.finish("DetectHoles", &ctx, Err(&e));
+                    return Err(status_of(&e, &ctx.request_id));
+                }
+            };
+            let wait = async {
+                match rx.await {
+                    Ok(Ok(r)) => r,
+                    Ok(Err(panic)) => Err(ServiceError::new(
+                        Code::Internal,
+                        proto::FailureCode::InternalError,
+                        format!("internal error (request id {}): {panic}", ctx.request_id),
+                    )),
+                    Err(_) => Err(ServiceError::new(
+                        Code::Internal,
+                        proto::FailureCode::InternalError,
+                        format!(
+                            "internal error (request id {}): the job was lost",
+                            ctx.request_id
+                        ),
+                    )),
+                }
+            };
+            let result = match ctx.deadline {
+                Some(d) => match tokio::time::timeout_at(d.into(), wait).await {
+                    Ok(r) => r,
+                    Err(_) => {
+                        ctx.cancel.store(true, Ordering::SeqCst);
+                        Err(ServiceError::new(
+                            Code::DeadlineExceeded,
+                            proto::FailureCode::Cancelled,
+                            "the deadline passed before detection finished",
+                        ))
+                    }
+                },
+                None => wait.await,
+            };
+            self.finish("DetectHoles", &ctx, result.as_ref().map(|_| ()));
+            match result {
+                Ok(r) => {
+                    let mut resp = Response::new(r);
+                    if let Ok(v) = ctx.request_id.parse() {
+                        resp.metadata_mut().insert("x-request-id", v);
+                    }
+                    Ok(resp)
+                }
+                Err(e) => Err(status_of(&e, &ctx.request_id)),
+            }
+        }
+        .instrument(span)
+        .await
+    }
+
+    type PlanInsertionStream = ReceiverStream<Result<proto::PlanEvent, Status>>;
+
+    async fn plan_insertion(
+        &self,
+        request: Request<proto::PlanRequest>,
+    ) -> Result<Response<Self::PlanInsertionStream>, Status> {
+        let ctx = self.ctx(&request);
+        let st = self.state.clone();
+        if st.draining.load(Ordering::SeqCst) {
+            let e = draining(&st);
+            self.finish("PlanInsertion", &ctx, Err(&e));
+            return Err(status_of(&e, &ctx.request_id));
+        }
+        let req = request.into_inner();
+        // Bounded: a reader that does not read holds at most this many events; then the
+        // worker's send waits, and the watcher cancels the job when the client goes.
+        let (tx, rx) = tokio::sync::mpsc::channel::<Result<proto::PlanEvent, Status>>(8);
+        let jctx = ctx.clone();
+        let st2 = st.clone();
+        let wtx = tx.clone();
+        let this = self.clone();
+        let job = move || {
+            let _span =
+                tracing::info_span!("PlanInsertion", request_id = %jctx.request_id).entered();
+            let t = Instant::now();
+            let mut emit = |ev: proto::PlanEvent| -> bool {
+                if jctx.cancel.load(Ordering::Relaxed) {
+                    return false;
+                }
+                wtx.blocking_send(Ok(ev)).is_ok()
+            };
+            let r = st2.run_plan(&req, &jctx, &mut emit);
+            let rec_outcome = match &r {
+                Ok(()) => "OK".to_string(),
+                Err(e) => format!("{:?}", e.code),
+            };
+            st2.record(JobRecord {
+                id: jctx.request_id.clone(),
+                method: "PlanInsertion",
+                outcome: rec_outcome,
+                message: r
+                    .as_ref()
+                    .err()
+                    .map(|e| e.message.clone())
+                    .unwrap_or_default(),
+                duration_ms: t.elapsed().as_secs_f64() * 1e3,
+                holes: 0,
+                points: 0,
+                svg: None,
+            });
+            this.finish("PlanInsertion", &jctx, r.as_ref().map(|_| ()));
+            if let Err(e) = r {
+                let _ = wtx.blocking_send(Err(status_of(&e, &jctx.request_id)));
+            }
+        };
+        let submitted = st.pool.submit(job);
+        let rx_done = match submitted {
+            Ok(r) => r,
+            Err(r) => {
+                let e = refusal(&st, r);
+                self.finish("PlanInsertion", &ctx, Err(&e));
+                return Err(status_of(&e, &ctx.request_id));
+            }
+        };
+        // Watcher: cancels the job when the client goes or the deadline passes; reports a
+        // worker panic.
+        let wctx = ctx.clone();
+        let this = self.clone();
+        tokio::spawn(async move {
+            let deadline = async {
+                match wctx.deadline {
+                    Some(d) => tokio::time::sleep_until(d.into()).await,
+                    None => std::future::pending().await,
+                }
+            };
+            tokio::select! {
+                biased;
+                r = rx_done => {
+                    if let Ok(Err(panic)) = r {
+                        let e = ServiceError::new(
+                            Code::Internal,
+                            proto::FailureCode::InternalError,
+                            format!("internal error (request id {}): {panic}", wctx.request_id),
+                        );
+                        this.finish("PlanInsertion", &wctx, Err(&e));
+                        let _ = tx.send(Err(status_of(&e, &wctx.request_id))).await;
+                    }
+                }
+                _ = tx.closed() => { wctx.cancel.store(true, Ordering::SeqCst); }
+                _ = deadline => {
+                    wctx.cancel.store(true, Ordering::SeqCst);
+                    let e = ServiceError::new(
+                        Code::DeadlineExceeded,
+                        proto::FailureCode::Cancelled,
+                        "the deadline passed before planning finished",
+                    );
+                    let _ = tx.send(Err(status_of(&e, &wctx.request_id))).await;
+                }
+            }
+        });
+        let mut resp = Response::new(ReceiverStream::new(rx));
+        if let Ok(v) = ctx.request_id.parse() {
+            resp.metadata_mut().insert("x-request-id", v);
+        }
+        Ok(resp)
+    }
+
+    async fn register_robot(
+        &self,
+        request: Request<proto::RegisterRobotRequest>,
+    ) -> Result<Response<proto::RobotInfo>, Status> {
+        let ctx = self.ctx(&request);
+        let st = self.state.clone();
+        let req = request.into_inner();
+        let st2 = st.clone();
+        let r = match st.pool.submit(move || st2.run_register(&req)) {
+            Ok(rx) => match rx.await {
+                Ok(Ok(r)) => r,
+                _ => Err(ServiceError::new(
+                    Code::Internal,
+                    proto::FailureCode::InternalError,
+                    format!("internal error (request id {})", ctx.request_id),
+                )),
+            },
+            Err(r) => Err(refusal(&st, r)),
+        };
+        self.finish("RegisterRobot", &ctx, r.as_ref().map(|_| ()));
+        r.map(Response::new)
+            .map_err(|e| status_of(&e, &ctx.request_id))
+    }
+
+    async fn get_robot(
+        &self,
+        request: Request<proto::GetRobotRequest>,
+    ) -> Result<Response<proto::RobotInfo>, Status> {
+        let ctx = self.ctx(&request);
+        let id = request.into_inner().id;
+        let id = if id.is_empty() {
+            self.state.baxter_id.clone()
+        } else {
+            id
+        };
+        let r = match self.state.models.get(&id) {
+            Some(m) => crate::service::state::robot_info(&m, &[]),
+            None => Err(ServiceError::new(
+                Code::NotFound,
+                proto::FailureCode::UnknownRobot,
+                format!(
+                    "robot id {id:?} is not known here: register it again (replicas share no state)"
+                ),
+            )),
+        };
+        self.finish("GetRobot", &ctx, r.as_ref().map(|_| ()));
+        r.map(Response::new)
+            .map_err(|e| status_of(&e, &ctx.request_id))
+    }
+}

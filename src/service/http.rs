@@ -1,0 +1,320 @@
+//! The small REST endpoint (axum): health and readiness for orchestrators, status and
+//! Prometheus metrics, and for curl debugging a detect on a posted PCD/PLY body, the recent
+//! jobs, and a recent job's detection picture.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, Path, Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use tonic::Code;
+
+use crate::perception::detect::{DetectOptions, Viewpoint, detect};
+use crate::service::error::{ServiceError, from_cloud, from_detect};
+use crate::service::proto;
+use crate::service::state::{AppState, JobRecord};
+
+/// The router over the shared state.
+pub fn router(state: Arc<AppState>) -> Router {
+    let limit = state.config.max_message_bytes;
+    Router::new()
+        .route("/healthz", get(|| async { "ok\n" }))
+        .route("/readyz", get(readyz))
+        .route("/v1/status", get(status))
+        .route("/metrics", get(metrics))
+        .route("/v1/detect", post(detect_body))
+        .route("/v1/jobs/recent", get(recent))
+        .route("/v1/jobs/{id}/overlay.svg", get(overlay))
+        .layer(DefaultBodyLimit::max(limit))
+        .with_state(state)
+}
+
+fn json(code: u16, v: serde_json::Value) -> Response {
+    (
+        StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR),
+        [(header::CONTENT_TYPE, "application/json")],
+        format!("{v:#}\n"),
+    )
+        .into_response()
+}
+
+fn error(e: &ServiceError, request_id: &str) -> Response {
+    json(
+        e.http_status(),
+        serde_json::json!({
+            "error": e.message,
+            "code": format!("{:?}", e.code),
+            "reason": e.reason.as_str_name(),
+            "field": e.field,
+            "request_id": request_id,
+        }),
+    )
+}
+
+async fn readyz(State(st): State<Arc<AppState>>) -> Response {
+    let draining = st.draining.load(Ordering::SeqCst);
+    let queued = st.pool.stats.queued.load(Ordering::SeqCst);
+    let full =
+        queued >= st.pool.capacity && st.pool.stats.busy.load(Ordering::SeqCst) >= st.pool.workers;
+    if draining {
+        (StatusCode::SERVICE_UNAVAILABLE, "draining\n").into_response()
+    } else if full {
+        (StatusCode::SERVICE_UNAVAILABLE, "queue full\n").into_response()
+    } else {
+        "ready\n".into_response()
+    }
+}
+
+async fn status(State(st): State<Arc<AppState>>) -> Response {
+    let (hits, misses, held) = st.models.stats();
+    json(
+        200,
+        serde_json::json!({
+            "version": env!("CARGO_PKG_VERSION"),
+            "uptime_s": st.started.elapsed().as_secs_f64(),
+            "draining": st.draining.load(Ordering::SeqCst),
+            "workers": {
+                "total": st.pool.workers,
+                "busy": st.pool.stats.busy.load(Ordering::SeqCst),
+                "panicked": st.pool.stats.panicked.load(Ordering::Relaxed),
+            },
+            "queue": {
+                "depth": st.pool.stats.queued.load(Ordering::SeqCst),
+                "capacity": st.pool.capacity,
+            },
+            "requests": st.metrics.requests(),
+            "latency_ms": st.metrics.percentiles(),
+            "models": {"held": held, "hits": hits, "misses": misses, "baxter_id": st.baxter_id},
+            "limits": {
+                "max_message_bytes": st.config.max_message_bytes,
+                "max_points": st.config.max_points,
+                "max_concurrent_streams": st.config.max_concurrent_streams,
+                "max_urdf_bytes": st.config.max_urdf_bytes,
+            },
+        }),
+    )
+}
+
+async fn metrics(State(st): State<Arc<AppState>>) -> Response {
+    let text = st.metrics.prometheus(&[
+        (
+            "holeplan_workers_busy",
+            "Workers running a job.",
+            st.pool.stats.busy.load(Ordering::SeqCst) as f64,
+        ),
+        (
+            "holeplan_workers_total",
+            "Workers in the pool.",
+            st.pool.workers as f64,
+        ),
+        (
+            "holeplan_queue_depth",
+            "Jobs waiting for a worker.",
+            st.pool.stats.queued.load(Ordering::SeqCst) as f64,
+        ),
+        (
+            "holeplan_worker_panics_total",
+            "Jobs that panicked (answered INTERNAL).",
+            st.pool.stats.panicked.load(Ordering::Relaxed) as f64,
+        ),
+        (
+            "holeplan_uptime_seconds",
+            "Seconds since start.",
+            st.started.elapsed().as_secs_f64(),
+        ),
+        (
+            "holeplan_draining",
+            "1 while shutting down.",
+            if st.draining.load(Ordering::SeqCst) {
+                1.0
+            } else {
+                0.0
+            },
+        ),
+    ]);
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text).into_response()
+}
+
+/// `POST /v1/detect?intrinsics=fx,fy,cx,cy&base_from_camera=x,y,z,qx,qy,qz,qw&format=pcd|ply`:
+/// the `holeplan detect` JSON of the body, through the worker pool.
+async fn detect_body(
+    State(st): State<Arc<AppState>>,
+    Query(q): Query<HashMap<String, String>>,
+    body: Bytes,
+) -> Response {
+    let request_id = st.request_id();
+    let arrived = Instant::now();
+    if st.draining.load(Ordering::SeqCst) {
+        let e = ServiceError::new(
+            Code::Unavailable,
+            proto::FailureCode::Overloaded,
+            "the server is draining (shutting down)",
+        );
+        return error(&e, &request_id);
+    }
+    let st2 = st.clone();
+    let rid = request_id.clone();
+    let cancel = Arc::new(AtomicBool::new(false));
+    let _ = &cancel;
+    let job = move || -> Result<(serde_json::Value, usize, usize, String), ServiceError> {
+        let max = st2.config.max_points;
+        let k = q
+            .get("intrinsics")
+            .map(|s| crate::perception::cloud::Intrinsics::parse(s))
+            .transpose()
+            .map_err(|e| ServiceError::invalid("intrinsics", e.to_string()))?;
+        let b = q
+            .get("base_from_camera")
+            .map(|s| crate::geometry::parse_pose(s))
+            .transpose()
+            .map_err(|e| ServiceError::invalid("base_from_camera", e.to_string()))?;
+        let format = q.get("format").map(String::as_str).unwrap_or_else(|| {
+            if body.starts_with(b"ply") {
+                "ply"
+            } else {
+                "pcd"
+            }
+        });
+        let mut cloud = match format {
+            "pcd" => crate::perception::io::pcd::parse_pcd(&body, max),
+            "ply" => crate::perception::io::ply::parse_ply_cloud(&body, max),
+            other => {
+                return Err(ServiceError::invalid(
+                    "format",
+                    format!("{other:?} is not pcd or ply"),
+                ));
+            }
+        }
+        .map_err(|e| from_cloud("body", &e))?;
+        if k.is_some() {
+            cloud.intrinsics = k;
+        }
+        let opts = DetectOptions {
+            keep_outlines: true,
+            max_points: crate::perception::detect::MaxPoints(max),
+            ..Default::default()
+        };
+        let det = detect(
+            &cloud,
+            &opts,
+            &Viewpoint {
+                base_from_camera: b,
+                hand_camera: None,
+            },
+        )
+        .map_err(|e| from_detect(&e).at("perception"))?;
+        st2.metrics.stage("perception", det.timings_ms.total_ms);
+        let svg = crate::perception::svg::render(&det);
+        let mut v = serde_json::to_value(&det).unwrap_or_default();
+        v["request_id"] = serde_json::Value::String(rid);
+        Ok((v, det.holes.len(), det.cloud.points, svg))
+    };
+    let rx = match st.pool.submit(job) {
+        Ok(rx) => rx,
+        Err(crate::service::pool::Refused::Full { capacity, workers }) => {
+            let e = ServiceError::new(
+                Code::ResourceExhausted,
+                proto::FailureCode::Overloaded,
+                format!(
+                    "the queue is full (queue_capacity {capacity}, {workers} workers busy); retry in a moment"
+                ),
+            );
+            st.metrics.request("POST /v1/detect", "ResourceExhausted");
+            return error(&e, &request_id);
+        }
+        Err(crate::service::pool::Refused::Closed) => {
+            let e = ServiceError::new(
+                Code::Unavailable,
+                proto::FailureCode::Overloaded,
+                "the server is draining (shutting down)",
+            );
+            return error(&e, &request_id);
+        }
+    };
+    let r = match rx.await {
+        Ok(Ok(r)) => r,
+        Ok(Err(panic)) => Err(ServiceError::new(
+            Code::Internal,
+            proto::FailureCode::InternalError,
+            format!("internal error (request id {request_id}): {panic}"),
+        )),
+        Err(_) => Err(ServiceError::new(
+            Code::Internal,
+            proto::FailureCode::InternalError,
+            format!("internal error (request id {request_id})"),
+        )),
+    };
+    let ms = arrived.elapsed().as_secs_f64() * 1e3;
+    match r {
+        Ok((v, holes, points, svg)) => {
+            st.metrics.request("POST /v1/detect", "OK");
+            st.record(JobRecord {
+                id: request_id.clone(),
+                method: "POST /v1/detect",
+                outcome: "OK".into(),
+                message: String::new(),
+                duration_ms: ms,
+                holes,
+                points,
+                svg: Some(svg),
+            });
+            json(200, v)
+        }
+        Err(e) => {
+            st.metrics
+                .request("POST /v1/detect", &format!("{:?}", e.code));
+            st.record(JobRecord {
+                id: request_id.clone(),
+                method: "POST /v1/detect",
+                outcome: format!("{:?}", e.code),
+                message: e.message.clone(),
+                duration_ms: ms,
+                holes: 0,
+                points: 0,
+                svg: None,
+            });
+            error(&e, &request_id)
+        }
+    }
+}
+
+async fn recent(State(st): State<Arc<AppState>>) -> Response {
+    let jobs: Vec<JobRecord> = st
+        .recent
+        .lock()
+        .map(|q| q.iter().rev().cloned().collect())
+        .unwrap_or_default();
+    let v: Vec<serde_json::Value> = jobs
+        .iter()
+        .map(|j| {
+            let mut v = serde_json::to_value(j).unwrap_or_default();
+            if j.svg.is_some() {
+                v["overlay"] = serde_json::Value::String(format!("/v1/jobs/{}/overlay.svg", j.id));
+            }
+            v
+        })
+        .collect();
+    json(200, serde_json::json!({ "jobs": v }))
+}
+
+async fn overlay(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Response {
+    let svg = st
+        .recent
+        .lock()
+        .ok()
+        .and_then(|q| q.iter().find(|j| j.id == id).and_then(|j| j.svg.clone()));
+    match svg {
+        Some(s) => ([(header::CONTENT_TYPE, "image/svg+xml")], s).into_response(),
+        None => (
+            StatusCode::NOT_FOUND,
+            format!("no recent job {id:?} with a picture (only the last jobs are kept)\n"),
+        )
+            .into_response(),
+    }
+}
