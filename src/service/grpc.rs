@@ -95,7 +95,9 @@ impl Service {
             .get("grpc-timeout")
             .and_then(|v| v.to_str().ok())
             .and_then(parse_grpc_timeout)
-            .map(|d| arrived + d);
+            // A little before the client's deadline, so that our DEADLINE_EXCEEDED (with its
+            // details) leaves before tonic's own timer answers CANCELLED.
+            .map(|d| arrived + d - (d / 10).min(Duration::from_millis(50)));
         JobCtx {
             request_id,
             arrived,

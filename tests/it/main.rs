@@ -5,4 +5,5 @@ mod kinematics;
 mod planning;
 mod properties;
 mod scans;
+mod service;
 mod synthetic;

@@ -1,0 +1,522 @@
+//! The service over real TCP on port 0: detect and plan on fixtures (a cloud and a depth
+//! image), the streaming order, every bad input answered with its code while the server keeps
+//! serving, a full queue, a deadline, cancellation freeing the worker, an injected worker panic,
+//! and a graceful shutdown that finishes the running job.
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use holeplan::service::client::{pose_msg, sensor_from_cloud};
+use holeplan::service::config::ServeConfig;
+use holeplan::service::proto;
+use holeplan::service::proto::insertion_planner_client::InsertionPlannerClient;
+use holeplan::service::{Running, start};
+use tonic::Code;
+use tonic_types::StatusExt;
+
+fn config() -> ServeConfig {
+    ServeConfig {
+        grpc_addr: "127.0.0.1:0".into(),
+        http_addr: "127.0.0.1:0".into(),
+        workers: 2,
+        queue_capacity: 4,
+        max_points: 1_000_000,
+        max_message_bytes: 16 << 20,
+        ..Default::default()
+    }
+}
+
+async fn client(r: &Running) -> InsertionPlannerClient<tonic::transport::Channel> {
+    InsertionPlannerClient::connect(format!("http://{}", r.grpc_addr))
+        .await
+        .unwrap()
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20)
+}
+
+fn scan(name: &str) -> holeplan::PointCloud {
+    let p = format!("{}/data/scans/{name}", env!("CARGO_MANIFEST_DIR"));
+    holeplan::perception::io::read_cloud(std::path::Path::new(&p), None, usize::MAX).unwrap()
+}
+
+fn cloud_bytes(points: &[[f32; 3]]) -> Vec<u8> {
+    points
+        .iter()
+        .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
+        .collect()
+}
+
+fn raw_cloud(width: u32, height: u32, points: &[[f32; 3]]) -> proto::SensorInput {
+    proto::SensorInput {
+        input: Some(proto::sensor_input::Input::Cloud(proto::PointCloud {
+            width,
+            height,
+            xyz_f32_le: cloud_bytes(points),
+            intrinsics: None,
+        })),
+    }
+}
+
+fn detect_req(sensor: proto::SensorInput) -> proto::DetectRequest {
+    proto::DetectRequest {
+        sensor: Some(sensor),
+        base_from_camera: None,
+        options: None,
+    }
+}
+
+fn reason(s: &tonic::Status) -> String {
+    s.get_details_error_info()
+        .map(|i| i.reason)
+        .unwrap_or_default()
+}
+
+/// The demo scene as a 640x480 cloud and the default camera pose.
+fn demo() -> (holeplan::PointCloud, holeplan::geometry::Iso3) {
+    let s = holeplan::synth::scene::demo_scene();
+    (s.render(1), s.camera())
+}
+
+fn plan_req(cloud: &holeplan::PointCloud, camera: &holeplan::geometry::Iso3) -> proto::PlanRequest {
+    let st = holeplan::planning::state::RobotState::baxter_untucked();
+    proto::PlanRequest {
+        sensor: Some(sensor_from_cloud(cloud)),
+        robot: Some(proto::RobotState {
+            joint_names: st.names,
+            positions: st.positions,
+            base_from_camera: Some(pose_msg(camera)),
+            robot_id: String::new(),
+            urdf: String::new(),
+        }),
+        detect: None,
+        options: None,
+    }
+}
+
+async fn still_serves(c: &mut InsertionPlannerClient<tonic::transport::Channel>) {
+    let r = c
+        .detect_holes(detect_req(sensor_from_cloud(&scan(
+            "pcl_table_scene_mug_stereo_textured.pcd",
+        ))))
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(!r.holes.is_empty());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn detect_plan_stream_and_bad_inputs() {
+    let r = start(config()).await.unwrap();
+    let mut c = client(&r).await;
+
+    // A real scan as a cloud.
+    let resp = c
+        .detect_holes(detect_req(sensor_from_cloud(&scan("mosd_test64.pcd"))))
+        .await
+        .unwrap();
+    assert!(resp.metadata().get("x-request-id").is_some());
+    let d = resp.into_inner();
+    assert!(!d.holes.is_empty() && d.points == 307_200);
+
+    // The demo scene as a u16 depth image (what a Kinect driver gives).
+    let (cloud, camera) = demo();
+    let k = cloud.intrinsics.unwrap();
+    let mm: Vec<u8> = cloud
+        .points
+        .iter()
+        .flat_map(|p| {
+            let v = if p[2].is_finite() { (p[2] * 1000.0).round() as u16 } else { 0 };
+            v.to_le_bytes()
+        })
+        .collect();
+    let depth = proto::SensorInput {
+        input: Some(proto::sensor_input::Input::Depth(proto::DepthImage {
+            width: 640,
+            height: 480,
+            data: Some(proto::depth_image::Data::DepthU16MmLe(mm)),
+            intrinsics: Some(proto::Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            }),
+        })),
+    };
+    let d = c
+        .detect_holes(proto::DetectRequest {
+            sensor: Some(depth.clone()),
+            base_from_camera: Some(pose_msg(&camera)),
+            options: None,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(d.holes.len() >= 2, "{}", d.holes.len());
+    assert!(d.holes[0].base.is_some());
+
+    // The streamed plan, in order.
+    let mut s = c.plan_insertion(plan_req(&cloud, &camera)).await.unwrap().into_inner();
+    let mut kinds = Vec::new();
+    while let Some(ev) = s.message().await.unwrap() {
+        use proto::plan_event::Event;
+        kinds.push(match ev.event.unwrap() {
+            Event::Progress(p) => format!("{}:{}", p.stage, p.phase),
+            Event::Holes(h) => {
+                assert!(!h.holes.is_empty());
+                "holes".into()
+            }
+            Event::Trajectory(t) => {
+                assert_eq!(t.joint_names.len(), 7);
+                assert!(t.check.iter().all(|c| c.passed));
+                if t.chosen { "trajectory".into() } else { "alternative".into() }
+            }
+            Event::Summary(_) => "summary".into(),
+        });
+    }
+    kinds.retain(|k| k != "alternative");
+    assert_eq!(
+        kinds,
+        [
+            "queue:1",
+            "perception:0",
+            "perception:1",
+            "holes",
+            "planning:0",
+            "planning:1",
+            "trajectory",
+            "summary"
+        ]
+    );
+
+    // Bad inputs: each answers its code and names the field; the server goes on.
+    let nan = [f32::NAN; 3];
+    let cases: Vec<(&str, proto::DetectRequest, Code)> = vec![
+        ("empty", detect_req(raw_cloud(0, 0, &[])), Code::InvalidArgument),
+        (
+            "not a multiple of 12",
+            detect_req(proto::SensorInput {
+                input: Some(proto::sensor_input::Input::Cloud(proto::PointCloud {
+                    width: 1,
+                    height: 1,
+                    xyz_f32_le: vec![0; 13],
+                    intrinsics: None,
+                })),
+            }),
+            Code::InvalidArgument,
+        ),
+        (
+            "width x height",
+            detect_req(raw_cloud(3, 2, &[[0.0, 0.0, 1.0]; 5])),
+            Code::InvalidArgument,
+        ),
+        ("all NaN", detect_req(raw_cloud(4, 1, &[nan; 4])), Code::InvalidArgument),
+        (
+            "infinite",
+            detect_req(raw_cloud(2, 1, &[[0.0, 0.0, 1.0], [f32::INFINITY, 0.0, 1.0]])),
+            Code::InvalidArgument,
+        ),
+        (
+            "over the point limit",
+            detect_req(raw_cloud(1001, 1000, &vec![[0.0, 0.0, 1.0]; 1_001_000])),
+            Code::InvalidArgument,
+        ),
+        (
+            "depth of the wrong size",
+            detect_req(proto::SensorInput {
+                input: Some(proto::sensor_input::Input::Depth(proto::DepthImage {
+                    width: 640,
+                    height: 480,
+                    data: Some(proto::depth_image::Data::DepthU16MmLe(vec![0; 100])),
+                    intrinsics: Some(proto::Intrinsics {
+                        fx: 525.0,
+                        fy: 525.0,
+                        cx: 319.5,
+                        cy: 239.5,
+                    }),
+                })),
+            }),
+            Code::InvalidArgument,
+        ),
+        (
+            "zero intrinsics",
+            detect_req(proto::SensorInput {
+                input: Some(proto::sensor_input::Input::Depth(proto::DepthImage {
+                    width: 2,
+                    height: 1,
+                    data: Some(proto::depth_image::Data::DepthU16MmLe(vec![0; 4])),
+                    intrinsics: Some(proto::Intrinsics {
+                        fx: 0.0,
+                        fy: -1.0,
+                        cx: 1.0,
+                        cy: 1.0,
+                    }),
+                })),
+            }),
+            Code::InvalidArgument,
+        ),
+        (
+            "non-unit quaternion",
+            proto::DetectRequest {
+                sensor: Some(sensor_from_cloud(&scan("mosd_learn33.pcd"))),
+                base_from_camera: Some(proto::Pose {
+                    qw: 2.0,
+                    ..Default::default()
+                }),
+                options: None,
+            },
+            Code::InvalidArgument,
+        ),
+        (
+            "options out of range",
+            proto::DetectRequest {
+                sensor: Some(sensor_from_cloud(&scan("mosd_learn33.pcd"))),
+                base_from_camera: None,
+                options: Some(proto::DetectOptions {
+                    plane_threshold_m: -1.0,
+                    ..Default::default()
+                }),
+            },
+            Code::InvalidArgument,
+        ),
+    ];
+    for (name, req, code) in cases {
+        let e = c.detect_holes(req).await.unwrap_err();
+        assert_eq!(e.code(), code, "{name}: {e:?}");
+        assert!(!reason(&e).is_empty(), "{name}: no reason in the details");
+        assert!(e.get_details_bad_request().is_some(), "{name}: no field");
+    }
+    // Over the message limit (16 MiB here).
+    let big = detect_req(raw_cloud(1, 1_500_000, &vec![[0.0, 0.0, 1.0]; 1_500_000]));
+    let e = c.detect_holes(big).await.unwrap_err();
+    assert_ne!(e.code(), Code::Ok);
+    still_serves(&mut c).await;
+
+    // Robot state and robot model problems.
+    let (cloud, camera) = demo();
+    let with = |f: &dyn Fn(&mut proto::PlanRequest)| {
+        let mut r = plan_req(&cloud, &camera);
+        f(&mut r);
+        r
+    };
+    let plan_cases: Vec<(&str, proto::PlanRequest, Code, &str)> = vec![
+        (
+            "repeated joint",
+            with(&|r| {
+                let rs = r.robot.as_mut().unwrap();
+                rs.joint_names.push("left_s0".into());
+                rs.positions.push(0.0);
+            }),
+            Code::InvalidArgument,
+            "INVALID_INPUT",
+        ),
+        (
+            "NaN position",
+            with(&|r| r.robot.as_mut().unwrap().positions[0] = f64::NAN),
+            Code::InvalidArgument,
+            "INVALID_INPUT",
+        ),
+        (
+            "outside limits",
+            with(&|r| r.robot.as_mut().unwrap().positions[3] = 3.5),
+            Code::InvalidArgument,
+            "INVALID_ROBOT_STATE",
+        ),
+        (
+            "missing arm joint",
+            with(&|r| {
+                let rs = r.robot.as_mut().unwrap();
+                rs.joint_names.truncate(3);
+                rs.positions.truncate(3);
+            }),
+            Code::InvalidArgument,
+            "INVALID_ROBOT_STATE",
+        ),
+        (
+            "malformed URDF",
+            with(&|r| r.robot.as_mut().unwrap().urdf = "<robot name='x'><link".into()),
+            Code::InvalidArgument,
+            "INVALID_INPUT",
+        ),
+        (
+            "unknown robot id",
+            with(&|r| r.robot.as_mut().unwrap().robot_id = "deadbeef".into()),
+            Code::NotFound,
+            "UNKNOWN_ROBOT",
+        ),
+        (
+            "options out of range",
+            with(&|r| {
+                r.options = Some(proto::PlanOptions {
+                    velocity_scaling: 3.0,
+                    ..Default::default()
+                })
+            }),
+            Code::InvalidArgument,
+            "INVALID_INPUT",
+        ),
+    ];
+    for (name, req, code, why) in plan_cases {
+        let mut s = c.plan_insertion(req).await.unwrap().into_inner();
+        let err = loop {
+            match s.message().await {
+                Ok(Some(_)) => continue,
+                Ok(None) => panic!("{name}: the stream ended without an error"),
+                Err(e) => break e,
+            }
+        };
+        assert_eq!(err.code(), code, "{name}: {err:?}");
+        assert_eq!(reason(&err), why, "{name}: {err:?}");
+    }
+    let e = c
+        .get_robot(proto::GetRobotRequest {
+            id: "nope".into(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    let e = c
+        .register_robot(proto::RegisterRobotRequest {
+            urdf: "not xml".into(),
+            arms: vec![],
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    let info = c
+        .get_robot(proto::GetRobotRequest { id: String::new() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(info.arms.len(), 2);
+    still_serves(&mut c).await;
+
+    // REST.
+    let base = format!("http://{}", r.http_addr);
+    let get = |path: &str| {
+        let url = format!("{base}{path}");
+        async move { http_get(&url).await }
+    };
+    assert_eq!(get("/healthz").await.0, 200);
+    assert_eq!(get("/readyz").await.0, 200);
+    let (code, body) = get("/v1/status").await;
+    assert_eq!(code, 200);
+    assert!(body.contains("\"workers\""), "{body}");
+    let (code, body) = get("/metrics").await;
+    assert_eq!(code, 200);
+    assert!(body.contains("holeplan_requests_total"), "{body}");
+    let (_, recent) = get("/v1/jobs/recent").await;
+    let v: serde_json::Value = serde_json::from_str(&recent).unwrap();
+    let with_overlay = v["jobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find_map(|j| j["overlay"].as_str().map(str::to_string))
+        .unwrap();
+    let (code, svg) = get(&with_overlay).await;
+    assert_eq!(code, 200);
+    assert!(svg.starts_with("<svg") || svg.starts_with("<?xml"), "{}", &svg[..60.min(svg.len())]);
+
+    r.shutdown.cancel();
+    r.done.await.unwrap().unwrap();
+}
+
+/// A minimal HTTP/1.1 GET (status, body) without another client crate.
+async fn http_get(url: &str) -> (u16, String) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let rest = url.strip_prefix("http://").unwrap();
+    let (host, path) = rest.split_once('/').unwrap();
+    let mut s = tokio::net::TcpStream::connect(host).await.unwrap();
+    s.write_all(format!("GET /{path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.unwrap();
+    let text = String::from_utf8_lossy(&buf).to_string();
+    let code = text[9..12].parse().unwrap();
+    let body = text.split_once("\r\n\r\n").map(|x| x.1.to_string()).unwrap_or_default();
+    (code, body)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
+    let r = start(ServeConfig {
+        workers: 1,
+        queue_capacity: 0,
+        ..config()
+    })
+    .await
+    .unwrap();
+    let st = r.state.clone();
+    let mut c = client(&r).await;
+    let small = || detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
+
+    // A worker panic is answered INTERNAL with the request id; the pool keeps its worker.
+    st.test_panic_next.store(true, Ordering::SeqCst);
+    let e = c.detect_holes(small()).await.unwrap_err();
+    assert_eq!(e.code(), Code::Internal);
+    assert!(e.message().contains("request id"), "{}", e.message());
+    c.detect_holes(small()).await.unwrap();
+
+    // Full: one job holds the only worker (slowed at each stage boundary), the next is refused.
+    st.test_stage_delay_ms.store(400, Ordering::SeqCst);
+    let mut c2 = c.clone();
+    let first = tokio::spawn(async move { c2.detect_holes(small()).await });
+    while st.pool.stats.busy.load(Ordering::SeqCst) == 0 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let e = c.detect_holes(small()).await.unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted);
+    assert!(e.get_details_retry_info().is_some());
+    assert!(e.message().contains("queue_capacity 0"), "{}", e.message());
+    first.await.unwrap().unwrap();
+
+    // A deadline shorter than the work, as the server sees it (the header alone, so that the
+    // client's own timer does not answer first).
+    // A one-point request, so that its transfer does not eat into the budget.
+    let mut req = tonic::Request::new(detect_req(raw_cloud(1, 1, &[[0.0, 0.0, 1.0]])));
+    req.metadata_mut()
+        .insert("grpc-timeout", "200m".parse().unwrap());
+    let e = c.detect_holes(req).await.unwrap_err();
+    assert_eq!(e.code(), Code::DeadlineExceeded, "{e:?}");
+    while st.pool.stats.busy.load(Ordering::SeqCst) > 0 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+
+    // Cancellation: a client that goes away in the middle of a stream frees the worker at the
+    // next stage boundary; the job is recorded as cancelled, not finished.
+    st.test_stage_delay_ms.store(1500, Ordering::SeqCst);
+    let (cloud, camera) = demo();
+    let mut s = c.plan_insertion(plan_req(&cloud, &camera)).await.unwrap().into_inner();
+    let _first = s.message().await.unwrap();
+    drop(s);
+    for _ in 0..1000 {
+        if st.pool.stats.busy.load(Ordering::SeqCst) == 0 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(st.pool.stats.busy.load(Ordering::SeqCst), 0);
+    let last = st.recent.lock().unwrap().back().cloned().unwrap();
+    assert_eq!(last.method, "PlanInsertion");
+    assert_eq!(last.outcome, "Cancelled", "{}", last.message);
+
+    // Graceful shutdown: the running job finishes; then the server stops and exits cleanly.
+    st.test_stage_delay_ms.store(300, Ordering::SeqCst);
+    let mut c3 = c.clone();
+    let running = tokio::spawn(async move { c3.detect_holes(small()).await });
+    while st.pool.stats.busy.load(Ordering::SeqCst) == 0 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    r.shutdown.cancel();
+    while !st.draining.load(Ordering::SeqCst) {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let e = c.detect_holes(small()).await.unwrap_err();
+    assert!(
+        e.code() == Code::Unavailable || e.code() == Code::Unknown,
+        "{e:?}"
+    );
+    let ok = running.await.unwrap().unwrap().into_inner();
+    assert_eq!(ok.holes.len(), 0);
+    r.done.await.unwrap().unwrap();
+}
