@@ -125,7 +125,11 @@ async fn detect_plan_stream_and_bad_inputs() {
         .points
         .iter()
         .flat_map(|p| {
-            let v = if p[2].is_finite() { (p[2] * 1000.0).round() as u16 } else { 0 };
+            let v = if p[2].is_finite() {
+                (p[2] * 1000.0).round() as u16
+            } else {
+                0
+            };
             v.to_le_bytes()
         })
         .collect();
@@ -155,7 +159,11 @@ async fn detect_plan_stream_and_bad_inputs() {
     assert!(d.holes[0].base.is_some());
 
     // The streamed plan, in order.
-    let mut s = c.plan_insertion(plan_req(&cloud, &camera)).await.unwrap().into_inner();
+    let mut s = c
+        .plan_insertion(plan_req(&cloud, &camera))
+        .await
+        .unwrap()
+        .into_inner();
     let mut kinds = Vec::new();
     while let Some(ev) = s.message().await.unwrap() {
         use proto::plan_event::Event;
@@ -168,7 +176,11 @@ async fn detect_plan_stream_and_bad_inputs() {
             Event::Trajectory(t) => {
                 assert_eq!(t.joint_names.len(), 7);
                 assert!(t.check.iter().all(|c| c.passed));
-                if t.chosen { "trajectory".into() } else { "alternative".into() }
+                if t.chosen {
+                    "trajectory".into()
+                } else {
+                    "alternative".into()
+                }
             }
             Event::Summary(_) => "summary".into(),
         });
@@ -191,7 +203,11 @@ async fn detect_plan_stream_and_bad_inputs() {
     // Bad inputs: each answers its code and names the field; the server goes on.
     let nan = [f32::NAN; 3];
     let cases: Vec<(&str, proto::DetectRequest, Code)> = vec![
-        ("empty", detect_req(raw_cloud(0, 0, &[])), Code::InvalidArgument),
+        (
+            "empty",
+            detect_req(raw_cloud(0, 0, &[])),
+            Code::InvalidArgument,
+        ),
         (
             "not a multiple of 12",
             detect_req(proto::SensorInput {
@@ -209,10 +225,18 @@ async fn detect_plan_stream_and_bad_inputs() {
             detect_req(raw_cloud(3, 2, &[[0.0, 0.0, 1.0]; 5])),
             Code::InvalidArgument,
         ),
-        ("all NaN", detect_req(raw_cloud(4, 1, &[nan; 4])), Code::InvalidArgument),
+        (
+            "all NaN",
+            detect_req(raw_cloud(4, 1, &[nan; 4])),
+            Code::InvalidArgument,
+        ),
         (
             "infinite",
-            detect_req(raw_cloud(2, 1, &[[0.0, 0.0, 1.0], [f32::INFINITY, 0.0, 1.0]])),
+            detect_req(raw_cloud(
+                2,
+                1,
+                &[[0.0, 0.0, 1.0], [f32::INFINITY, 0.0, 1.0]],
+            )),
             Code::InvalidArgument,
         ),
         (
@@ -368,9 +392,7 @@ async fn detect_plan_stream_and_bad_inputs() {
         assert_eq!(reason(&err), why, "{name}: {err:?}");
     }
     let e = c
-        .get_robot(proto::GetRobotRequest {
-            id: "nope".into(),
-        })
+        .get_robot(proto::GetRobotRequest { id: "nope".into() })
         .await
         .unwrap_err();
     assert_eq!(e.code(), Code::NotFound);
@@ -414,7 +436,11 @@ async fn detect_plan_stream_and_bad_inputs() {
         .unwrap();
     let (code, svg) = get(&with_overlay).await;
     assert_eq!(code, 200);
-    assert!(svg.starts_with("<svg") || svg.starts_with("<?xml"), "{}", &svg[..60.min(svg.len())]);
+    assert!(
+        svg.starts_with("<svg") || svg.starts_with("<?xml"),
+        "{}",
+        &svg[..60.min(svg.len())]
+    );
 
     r.shutdown.cancel();
     r.done.await.unwrap().unwrap();
@@ -426,14 +452,19 @@ async fn http_get(url: &str) -> (u16, String) {
     let rest = url.strip_prefix("http://").unwrap();
     let (host, path) = rest.split_once('/').unwrap();
     let mut s = tokio::net::TcpStream::connect(host).await.unwrap();
-    s.write_all(format!("GET /{path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").as_bytes())
-        .await
-        .unwrap();
+    s.write_all(
+        format!("GET /{path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").as_bytes(),
+    )
+    .await
+    .unwrap();
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).await.unwrap();
     let text = String::from_utf8_lossy(&buf).to_string();
     let code = text[9..12].parse().unwrap();
-    let body = text.split_once("\r\n\r\n").map(|x| x.1.to_string()).unwrap_or_default();
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|x| x.1.to_string())
+        .unwrap_or_default();
     (code, body)
 }
 
@@ -486,7 +517,11 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
     // next stage boundary; the job is recorded as cancelled, not finished.
     st.test_stage_delay_ms.store(1500, Ordering::SeqCst);
     let (cloud, camera) = demo();
-    let mut s = c.plan_insertion(plan_req(&cloud, &camera)).await.unwrap().into_inner();
+    let mut s = c
+        .plan_insertion(plan_req(&cloud, &camera))
+        .await
+        .unwrap()
+        .into_inner();
     let _first = s.message().await.unwrap();
     drop(s);
     for _ in 0..1000 {
