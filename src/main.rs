@@ -136,6 +136,26 @@ enum BenchCommand {
         #[arg(long)]
         urdf: Option<PathBuf>,
     },
+    /// Load on a server: N concurrent clients for a duration with a 640x480 depth image;
+    /// throughput, p50/p99 and outcomes by code, and the same work in-process, as JSON.
+    Service {
+        /// A running server; without it one is started in this process on loopback.
+        #[arg(long)]
+        server: Option<String>,
+        #[arg(long, default_value_t = 1)]
+        clients: usize,
+        #[arg(long, default_value_t = 10.0)]
+        duration_s: f64,
+        /// PlanInsertion instead of DetectHoles.
+        #[arg(long)]
+        plan: bool,
+        /// Per-request deadline, milliseconds.
+        #[arg(long)]
+        timeout_ms: Option<u64>,
+        /// Skip the in-process comparison.
+        #[arg(long)]
+        no_in_process: bool,
+    },
     /// Perception plus planning on the demo scene: per-stage median ms, as JSON.
     Plan {
         #[arg(long, default_value_t = 20)]
@@ -181,6 +201,15 @@ struct SynthArgs {
     /// First seed.
     #[arg(long, default_value_t = holeplan::eval::BENCHMARK_FIRST_SEED)]
     first_seed: u64,
+    /// Scenes of the insertion benchmark (`generate_insertion`) instead of the perception one.
+    #[arg(long)]
+    insertion: bool,
+    /// Write the demo scene (as `demo.*`) instead.
+    #[arg(long)]
+    demo: bool,
+    /// PCD encoding: ascii, binary or binary-compressed.
+    #[arg(long, default_value = "binary-compressed")]
+    pcd_encoding: String,
 }
 
 #[derive(clap::Args)]
@@ -658,14 +687,36 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Synth(a) => {
             std::fs::create_dir_all(&a.out)?;
-            for seed in a.first_seed..a.first_seed + a.count {
-                let scene = holeplan::synth::scene::generate(seed);
-                let cloud = scene.render(seed);
-                let pcd = holeplan::perception::io::pcd::write_pcd(
-                    &cloud,
-                    holeplan::perception::io::pcd::PcdEncoding::BinaryCompressed,
-                );
-                std::fs::write(a.out.join(format!("{seed}.pcd")), pcd)?;
+            use holeplan::perception::io::pcd::PcdEncoding;
+            let encoding = match a.pcd_encoding.as_str() {
+                "ascii" => PcdEncoding::Ascii,
+                "binary" => PcdEncoding::Binary,
+                "binary-compressed" => PcdEncoding::BinaryCompressed,
+                other => anyhow::bail!(
+                    "--pcd-encoding {other:?}: expected ascii, binary or binary-compressed"
+                ),
+            };
+            let seeds: Vec<u64> = if a.demo {
+                vec![0]
+            } else {
+                (a.first_seed..a.first_seed + a.count).collect()
+            };
+            for seed in seeds {
+                let scene = if a.demo {
+                    holeplan::synth::scene::demo_scene()
+                } else if a.insertion {
+                    holeplan::synth::scene::generate_insertion(seed)
+                } else {
+                    holeplan::synth::scene::generate(seed)
+                };
+                let cloud = scene.render(seed.max(1));
+                let stem = if a.demo {
+                    "demo".to_string()
+                } else {
+                    seed.to_string()
+                };
+                let pcd = holeplan::perception::io::pcd::write_pcd(&cloud, encoding);
+                std::fs::write(a.out.join(format!("{stem}.pcd")), pcd)?;
                 let pts: Vec<([f64; 3], [u8; 3])> = cloud
                     .points
                     .iter()
@@ -673,11 +724,11 @@ fn run(cli: Cli) -> Result<()> {
                     .map(|p| ([p[0] as f64, p[1] as f64, p[2] as f64], [200, 200, 200]))
                     .collect();
                 std::fs::write(
-                    a.out.join(format!("{seed}.ply")),
+                    a.out.join(format!("{stem}.ply")),
                     holeplan::perception::io::ply::write_colored_ply(&pts),
                 )?;
                 std::fs::write(
-                    a.out.join(format!("{seed}.json")),
+                    a.out.join(format!("{stem}.json")),
                     serde_json::to_string_pretty(&scene)?,
                 )?;
                 eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
@@ -848,6 +899,66 @@ fn run(cli: Cli) -> Result<()> {
                     out.push(holeplan::robot::ik::bench(&k, &frame, samples, &opts, 42));
                 }
                 out!("{}", serde_json::to_string_pretty(&out)?);
+            }
+            BenchCommand::Service {
+                server,
+                clients,
+                duration_s,
+                plan,
+                timeout_ms,
+                no_in_process,
+            } => {
+                use holeplan::service::load;
+                let rt = tokio::runtime::Builder::new_multi_thread()
+                    .enable_all()
+                    .build()?;
+                let d = std::time::Duration::from_secs_f64(duration_s);
+                let (service, local) = rt.block_on(async {
+                    let (url, running) = match server {
+                        Some(u) => (u, None),
+                        None => {
+                            let r =
+                                holeplan::service::start(holeplan::service::config::ServeConfig {
+                                    grpc_addr: "127.0.0.1:0".into(),
+                                    http_addr: "127.0.0.1:0".into(),
+                                    ..Default::default()
+                                })
+                                .await
+                                .map_err(anyhow::Error::msg)?;
+                            (format!("http://{}", r.grpc_addr), Some(r))
+                        }
+                    };
+                    let res = load::run_load(
+                        &url,
+                        clients,
+                        d,
+                        plan,
+                        timeout_ms.map(std::time::Duration::from_millis),
+                    )
+                    .await
+                    .map_err(anyhow::Error::msg)?;
+                    if let Some(r) = running {
+                        r.shutdown.cancel();
+                        let _ = r.done.await;
+                    }
+                    anyhow::Ok((res, ()))
+                })?;
+                let _ = local;
+                let threads =
+                    clients.min(std::thread::available_parallelism().map_or(2, |n| n.get()));
+                let in_process =
+                    (!no_in_process && !plan).then(|| load::run_in_process(threads, d));
+                let report = load::ServiceBench {
+                    method: if plan { "PlanInsertion" } else { "DetectHoles" }.into(),
+                    input: "demo scene, 640x480 u16 depth image".into(),
+                    p50_ratio: in_process.as_ref().map(|l| service.p50_ms / l.p50_ms),
+                    throughput_ratio: in_process
+                        .as_ref()
+                        .map(|l| service.throughput_per_s / l.throughput_per_s),
+                    service,
+                    in_process,
+                };
+                out!("{}", serde_json::to_string_pretty(&report)?);
             }
             BenchCommand::Plan { reps } => {
                 let r = holeplan::bench::bench_plan(reps).map_err(anyhow::Error::msg)?;

@@ -7,7 +7,7 @@
 //! - `convert`: wire messages to library types and back, with every input check.
 //! - `error`: errors mapped once to status codes with details.
 //! - `grpc`: the tonic service. `http`: the axum routes. `metrics`: counters and histograms.
-//! - `client`: the reference client (`holeplan client`).
+//! - `client`: the reference client (`holeplan client`). `load`: `holeplan bench service`.
 
 pub mod client;
 pub mod config;
@@ -15,6 +15,7 @@ pub mod convert;
 pub mod error;
 pub mod grpc;
 pub mod http;
+pub mod load;
 pub mod metrics;
 pub mod pool;
 pub mod state;
