@@ -913,7 +913,7 @@ fn run(cli: Cli) -> Result<()> {
                     .enable_all()
                     .build()?;
                 let d = std::time::Duration::from_secs_f64(duration_s);
-                let (service, local) = rt.block_on(async {
+                let service = rt.block_on(async {
                     let (url, running) = match server {
                         Some(u) => (u, None),
                         None => {
@@ -941,9 +941,8 @@ fn run(cli: Cli) -> Result<()> {
                         r.shutdown.cancel();
                         let _ = r.done.await;
                     }
-                    anyhow::Ok((res, ()))
+                    anyhow::Ok(res)
                 })?;
-                let _ = local;
                 let threads =
                     clients.min(std::thread::available_parallelism().map_or(2, |n| n.get()));
                 let in_process =
