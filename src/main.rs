@@ -41,6 +41,13 @@ struct Cli {
 enum Command {
     /// Run the planning service: gRPC (default 127.0.0.1:50051) and HTTP (127.0.0.1:8080).
     Serve(ServeArgs),
+    /// Health probe for containers (no curl in the image): GET the URL, exit 0 on HTTP 200.
+    Probe {
+        #[arg(long, default_value = "http://127.0.0.1:8080/healthz")]
+        url: String,
+        #[arg(long, default_value_t = 3.0)]
+        timeout_s: f64,
+    },
     /// Call a running server: `detect` prints the response, `plan` each streamed event, as
     /// JSON lines.
     Client(ClientArgs),
@@ -353,6 +360,31 @@ struct PlanArgs {
     ply: Option<PathBuf>,
 }
 
+/// A minimal HTTP/1.1 GET returning the status code.
+fn probe(url: &str, timeout: std::time::Duration) -> Result<u16> {
+    use std::io::{Read, Write};
+    let rest = url
+        .strip_prefix("http://")
+        .context("--url must start with http://")?;
+    let (host, path) = rest.split_once('/').unwrap_or((rest, ""));
+    let addr = std::net::ToSocketAddrs::to_socket_addrs(host)?
+        .next()
+        .with_context(|| format!("cannot resolve {host}"))?;
+    let mut s = std::net::TcpStream::connect_timeout(&addr, timeout)
+        .with_context(|| format!("connecting to {host}"))?;
+    s.set_read_timeout(Some(timeout))?;
+    write!(
+        s,
+        "GET /{path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut head = [0u8; 12];
+    s.read_exact(&mut head)?;
+    let text = String::from_utf8_lossy(&head);
+    text.get(9..12)
+        .and_then(|c| c.parse().ok())
+        .with_context(|| format!("{url}: not an HTTP response"))
+}
+
 fn init_logging(format: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -591,6 +623,13 @@ fn run(cli: Cli) -> Result<()> {
                 .build()?;
             rt.block_on(holeplan::service::serve(cfg))
                 .map_err(anyhow::Error::msg)?;
+        }
+        Command::Probe { url, timeout_s } => {
+            let code = probe(&url, std::time::Duration::from_secs_f64(timeout_s))?;
+            if code != 200 {
+                anyhow::bail!("{url} answered HTTP {code}");
+            }
+            out!("ok");
         }
         Command::Client(c) => {
             let rt = tokio::runtime::Builder::new_multi_thread()

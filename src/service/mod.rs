@@ -101,11 +101,17 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
         .add_service(reflection_v1alpha)
         .add_service(svc)
         .serve_with_incoming_shutdown(
-            tokio_stream::wrappers::TcpListenerStream::new(grpc_listener),
+            // No Nagle: a small response would otherwise wait for the peer's delayed ACK
+            // (40 ms per call for a single client).
+            tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
             async move { grpc_stop.cancelled().await },
         );
     let http_stop = stop_servers.clone();
     let app = http::router(state.clone());
+    use axum::serve::ListenerExt;
+    let http_listener = http_listener.tap_io(|tcp| {
+        let _ = tcp.set_nodelay(true);
+    });
     let http = axum::serve(http_listener, app)
         .with_graceful_shutdown(async move { http_stop.cancelled().await });
     let st = state.clone();
