@@ -303,6 +303,20 @@ enum ClientCommand {
         #[arg(long, allow_hyphen_values = true)]
         base_from_camera: Option<String>,
     },
+    /// DetectHoles N times spread over several servers, with retries on another server when
+    /// one refuses (UNAVAILABLE while draining) or its connection closes, as a gRPC client with
+    /// retries behind a Kubernetes Service would; prints the tally and exits non-zero if any
+    /// request was lost.
+    Spread {
+        cloud: PathBuf,
+        /// Comma-separated server URLs.
+        #[arg(long)]
+        servers: String,
+        #[arg(long, default_value_t = 200)]
+        requests: usize,
+        #[arg(long, default_value_t = 4)]
+        concurrency: usize,
+    },
     /// PlanInsertion on a cloud file; one JSON line per event.
     Plan {
         cloud: PathBuf,
@@ -438,6 +452,104 @@ async fn run_client(what: ClientCommand) -> Result<()> {
                     out!("{}", status_json(&s));
                     anyhow::bail!("DetectHoles failed: {:?}: {}", s.code(), s.message());
                 }
+            }
+        }
+        ClientCommand::Spread {
+            cloud,
+            servers,
+            requests,
+            concurrency,
+        } => {
+            let sensor = sensor_from_file(&cloud, None).map_err(anyhow::Error::msg)?;
+            let urls: Vec<String> = servers.split(',').map(|s| s.trim().to_string()).collect();
+            let mut clients = Vec::new();
+            for u in &urls {
+                let ch = tonic::transport::Endpoint::from_shared(u.clone())?
+                    .connect_timeout(std::time::Duration::from_secs(2))
+                    .connect_lazy();
+                clients.push(
+                    proto::insertion_planner_client::InsertionPlannerClient::new(ch)
+                        .max_decoding_message_size(256 << 20)
+                        .max_encoding_message_size(256 << 20),
+                );
+            }
+            let next = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+            let mut tasks = Vec::new();
+            for _ in 0..concurrency.max(1) {
+                let clients = clients.clone();
+                let next = next.clone();
+                let sensor = sensor.clone();
+                let urls = urls.clone();
+                tasks.push(tokio::spawn(async move {
+                    let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        if i >= requests {
+                            break;
+                        }
+                        let mut outcome = "lost".to_string();
+                        for attempt in 0..(2 * clients.len()).max(3) {
+                            let k = (i + attempt) % clients.len();
+                            let mut c = clients[k].clone();
+                            let req = proto::DetectRequest {
+                                sensor: Some(sensor.clone()),
+                                base_from_camera: None,
+                                options: None,
+                            };
+                            match c.detect_holes(req).await {
+                                Ok(_) => {
+                                    outcome = if attempt == 0 {
+                                        format!("ok {}", urls[k])
+                                    } else {
+                                        format!("ok after retry {}", urls[k])
+                                    };
+                                    break;
+                                }
+                                Err(s)
+                                    if matches!(
+                                        s.code(),
+                                        tonic::Code::Unavailable
+                                            | tonic::Code::Unknown
+                                            | tonic::Code::Cancelled
+                                            | tonic::Code::ResourceExhausted
+                                    ) =>
+                                {
+                                    *tally.entry(format!("refused {:?}", s.code())).or_default() +=
+                                        1;
+                                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                                    continue;
+                                }
+                                Err(s) => {
+                                    outcome = format!("error {:?}", s.code());
+                                    break;
+                                }
+                            }
+                        }
+                        *tally.entry(outcome).or_default() += 1;
+                    }
+                    tally
+                }));
+            }
+            let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
+            for t in tasks {
+                for (k, v) in t.await? {
+                    *tally.entry(k).or_default() += v;
+                }
+            }
+            let answered: usize = tally
+                .iter()
+                .filter(|(k, _)| k.starts_with("ok"))
+                .map(|(_, v)| v)
+                .sum();
+            out!(
+                "{}",
+                serde_json::json!({"requests": requests, "answered": answered, "tally": tally})
+            );
+            if answered != requests {
+                anyhow::bail!(
+                    "{} of {requests} requests were not answered",
+                    requests - answered
+                );
             }
         }
         ClientCommand::Plan {

@@ -38,11 +38,12 @@ spec:
             - name: http
               containerPort: 8080
           resources:
-            # Two workers at full load use two cores; the process holds about 60 MB at rest
-            # and stays under 200 MB with a full queue of 640x480 requests (see deploy/README.md).
+            # Measured (README, `holeplan bench service`): two workers saturate two cores; peak
+            # RSS 47 MB under 8 clients of 640x480 depth images. A full queue of 1280x960 clouds
+            # (16 x 14.7 MB) fits in the limit.
             requests:
               cpu: "1"
-              memory: 256Mi
+              memory: 128Mi
             limits:
               cpu: "2"
               memory: 512Mi
