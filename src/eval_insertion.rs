@@ -319,21 +319,7 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
         }
     }
     // Penetration over the approach and the insertion.
-    let arm_links: Vec<usize> = {
-        let first = model.joints[joint_index[0]].child;
-        let mut links = vec![first];
-        let mut k = 0;
-        while k < links.len() {
-            let l = links[k];
-            for j in &model.joints {
-                if j.parent == l {
-                    links.push(j.child);
-                }
-            }
-            k += 1;
-        }
-        links
-    };
+    let arm_links = model.links_below(joint_index[0]);
     let gripper_links: Vec<usize> = arm_links
         .iter()
         .copied()

@@ -334,18 +334,7 @@ fn arm_setup(model: &RobotModel, arm: &str, opts: &PlanOptions) -> Result<ArmSet
         .iter()
         .map(|n| model.joint(n).expect("chain joints exist"))
         .collect();
-    // Links below the arm's first joint.
-    let mut links = vec![model.joints[joint_index[0]].child];
-    let mut k = 0;
-    while k < links.len() {
-        let l = links[k];
-        for j in &model.joints {
-            if j.parent == l {
-                links.push(j.child);
-            }
-        }
-        k += 1;
-    }
+    let links = model.links_below(joint_index[0]);
     let gripper_base = model.link(&format!("{arm}_gripper_base"));
     let finger_links: Vec<usize> = links
         .iter()

@@ -104,17 +104,22 @@ fn footprint(p: &Iso3, s: &Shape) -> Option<([Real; 4], [Real; 2])> {
     ))
 }
 
+/// A finger joint's value for an opening: it moves outwards by `opening_m` (its range is
+/// [0, max] or [-max, 0]), clamped to the range.
+fn travel(j: &crate::robot::model::Joint, opening_m: Real) -> Real {
+    if j.limits.upper > 0.0 {
+        opening_m.min(j.limits.upper)
+    } else {
+        (-opening_m).max(j.limits.lower)
+    }
+}
+
 /// Finger poses in the gripper-base frame for an opening (each finger's travel, metres).
 fn finger_frames(model: &RobotModel, fs: &[Finger], opening_m: Real) -> Vec<Iso3> {
     fs.iter()
         .map(|f| {
             let j = &model.joints[f.joint];
-            // Each finger moves outwards by `opening_m` (its joint range is [0, max] or [-max, 0]).
-            let v = if j.limits.upper > 0.0 {
-                opening_m.min(j.limits.upper)
-            } else {
-                (-opening_m).max(j.limits.lower)
-            };
+            let v = travel(j, opening_m);
             j.parent_from_joint * Iso3::translation(j.axis[0] * v, j.axis[1] * v, j.axis[2] * v)
         })
         .collect()
@@ -194,15 +199,7 @@ pub fn finger_joint_values(
     let (_, fs) = fingers(model, arm)?;
     Ok(fs
         .iter()
-        .map(|f| {
-            let j = &model.joints[f.joint];
-            let v = if j.limits.upper > 0.0 {
-                opening_m.min(j.limits.upper)
-            } else {
-                (-opening_m).max(j.limits.lower)
-            };
-            (f.joint, v)
-        })
+        .map(|f| (f.joint, travel(&model.joints[f.joint], opening_m)))
         .collect())
 }
 

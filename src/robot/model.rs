@@ -143,6 +143,26 @@ impl RobotModel {
     /// # Errors
     /// A missing link or a tip that is not below the base.
     pub fn chain(&self, base: &str, tip: &str) -> Result<Chain, RobotError> {
+        self.chain_inner(base, tip)
+    }
+
+    /// The child link of joint `j` and every link below it (the links an arm joint moves).
+    pub fn links_below(&self, j: usize) -> Vec<usize> {
+        let mut links = vec![self.joints[j].child];
+        let mut k = 0;
+        while k < links.len() {
+            let l = links[k];
+            for jt in &self.joints {
+                if jt.parent == l {
+                    links.push(jt.child);
+                }
+            }
+            k += 1;
+        }
+        links
+    }
+
+    fn chain_inner(&self, base: &str, tip: &str) -> Result<Chain, RobotError> {
         let b = self
             .link(base)
             .ok_or_else(|| RobotError::MissingLink(base.into()))?;

@@ -154,6 +154,19 @@ impl RayTarget for SceneTarget {
     }
 }
 
+/// A mesh moved to `pose`, with the centre and radius of a sphere around it.
+fn place(m: &TriMesh, pose: &Iso3) -> (TriMesh, Point, Real) {
+    let t = m.transformed(pose);
+    let n = t.vertices.len() as Real;
+    let c = Point::from(t.vertices.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / n);
+    let r = t
+        .vertices
+        .iter()
+        .map(|p| (p - c).norm())
+        .fold(0.0, Real::max);
+    (t, c, r)
+}
+
 /// Rotation taking the z axis to `a`.
 fn rot_z_to(a: &Vec3) -> nalgebra::UnitQuaternion<Real> {
     nalgebra::UnitQuaternion::rotation_between(&Vec3::z(), a).unwrap_or_else(|| {
@@ -461,17 +474,6 @@ pub fn generate(seed: u64) -> Scene {
     };
     let tx = rng.random_range(0.6..0.85);
     let ty = rng.random_range(-0.25..0.25);
-    let place = |m: &TriMesh, pose: &Iso3| -> (TriMesh, Point, Real) {
-        let t = m.transformed(pose);
-        let n = t.vertices.len() as Real;
-        let c = Point::from(t.vertices.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / n);
-        let r = t
-            .vertices
-            .iter()
-            .map(|p| (p - c).norm())
-            .fold(0.0, Real::max);
-        (t, c, r)
-    };
     let target_center = Point::new(tx, ty, table_z);
     match kind {
         ObjectKind::Ring => {
@@ -571,10 +573,9 @@ pub fn generate(seed: u64) -> Scene {
 
 /// A scene of the insertion benchmark (`holeplan eval --insertion`): the default camera pose
 /// exactly, the table of [`generate`], and one target placed within Baxter's reach for a hook:
-/// three times in four a hoop (a ring, bag handle or coiled cable: major radius 4-7 cm, tube
-/// 5-9 mm) standing on the table with its axis 0-40 degrees above horizontal and turned up to
-/// 45 degrees from facing the camera; otherwise the YCB pitcher upright with a random yaw (its
-/// handle hole horizontal). Clutter as in [`generate`]. Seeds give the same scene.
+/// a hoop (a ring, bag handle or coiled cable: major radius 4-7 cm, tube 5-9 mm) standing on the
+/// table with its axis 0-40 degrees above horizontal and turned up to 45 degrees from facing the
+/// camera. Clutter as in [`generate`]. Seeds give the same scene.
 pub fn generate_insertion(seed: u64) -> Scene {
     let mut rng = Pcg64Mcg::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x1A5E);
     let table_z = -0.15;
@@ -584,80 +585,36 @@ pub fn generate_insertion(seed: u64) -> Scene {
     let mut objects: Vec<GtObject> = Vec::new();
     let tx = rng.random_range(0.7..0.9);
     let ty = rng.random_range(-0.3..0.3);
-    let place = |m: &TriMesh, pose: &Iso3| -> (TriMesh, Point, Real) {
-        let t = m.transformed(pose);
-        let n = t.vertices.len() as Real;
-        let c = Point::from(t.vertices.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / n);
-        let r = t
-            .vertices
-            .iter()
-            .map(|p| (p - c).norm())
-            .fold(0.0, Real::max);
-        (t, c, r)
-    };
-    if rng.random_range(0..4) < 4 {
-        let big_r = rng.random_range(0.04..0.07);
-        let small_r = rng.random_range(0.005..0.009);
-        let to_cam = cam_p - Point::new(tx, ty, table_z);
-        let flat = Vec3::new(to_cam.x, to_cam.y, 0.0).normalize();
-        let yaw: Real = rng.random_range(-45.0f64..45.0).to_radians();
-        let elev: Real = rng.random_range(0.0f64..40.0).to_radians();
-        let flat = nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw) * flat;
-        let axis = (flat * elev.cos() + Vec3::z() * elev.sin()).normalize();
-        let lift = big_r * elev.cos() + small_r + 0.001;
-        let pose = Iso3::from_parts(
-            nalgebra::Translation3::new(tx, ty, table_z + lift),
-            rot_z_to(&axis),
-        );
-        let (t, c, r) = place(&mesh::torus(big_r, small_r, None, 96, 28), &pose);
-        mesh.append(&t);
-        objects.push(GtObject {
-            kind: ObjectKind::Ring,
-            base_from_object: pose7(&pose),
-            bound_center_base: [c.x, c.y, c.z],
-            bound_radius_m: r,
-            holes: vec![GtHole {
-                center_base: [tx, ty, table_z + lift],
-                axis_base: [axis.x, axis.y, axis.z],
-                width_m: 2.0 * (big_r - small_r),
-            }],
-            cavity: None,
-        });
-    } else {
-        let (m, gt) = ycb_truth(ObjectKind::YcbPitcher).unwrap_or_default();
-        let yaw = rng.random_range(0.0..std::f64::consts::TAU);
-        let rot = nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw);
-        let z0 = m
-            .vertices
-            .iter()
-            .map(|p| (rot * p).z)
-            .fold(Real::MAX, Real::min);
-        let pose = Iso3::from_parts(
-            nalgebra::Translation3::new(tx, ty, table_z - z0 + 0.0005),
-            rot,
-        );
-        let (t, c, r) = place(&m, &pose);
-        mesh.append(&t);
-        let holes = gt
-            .map(|(centre, axis, width)| {
-                let cb = pose * centre;
-                let ab = pose.rotation * axis;
-                vec![GtHole {
-                    center_base: [cb.x, cb.y, cb.z],
-                    axis_base: [ab.x, ab.y, ab.z],
-                    width_m: width,
-                }]
-            })
-            .unwrap_or_default();
-        objects.push(GtObject {
-            kind: ObjectKind::YcbPitcher,
-            base_from_object: pose7(&pose),
-            bound_center_base: [c.x, c.y, c.z],
-            bound_radius_m: r,
-            holes,
-            cavity: None,
-        });
-    }
+    // One draw kept so that the fixed benchmark seeds keep their scenes: a draft drew the YCB
+    // pitcher here one time in four, but its 26 mm handle never admits Baxter's closed fingers.
+    let _family: u32 = rng.random_range(0..4);
+    let big_r = rng.random_range(0.04..0.07);
+    let small_r = rng.random_range(0.005..0.009);
+    let to_cam = cam_p - Point::new(tx, ty, table_z);
+    let flat = Vec3::new(to_cam.x, to_cam.y, 0.0).normalize();
+    let yaw: Real = rng.random_range(-45.0f64..45.0).to_radians();
+    let elev: Real = rng.random_range(0.0f64..40.0).to_radians();
+    let flat = nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw) * flat;
+    let axis = (flat * elev.cos() + Vec3::z() * elev.sin()).normalize();
+    let lift = big_r * elev.cos() + small_r + 0.001;
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(tx, ty, table_z + lift),
+        rot_z_to(&axis),
+    );
+    let (t, c, r) = place(&mesh::torus(big_r, small_r, None, 96, 28), &pose);
+    mesh.append(&t);
+    objects.push(GtObject {
+        kind: ObjectKind::Ring,
+        base_from_object: pose7(&pose),
+        bound_center_base: [c.x, c.y, c.z],
+        bound_radius_m: r,
+        holes: vec![GtHole {
+            center_base: [tx, ty, table_z + lift],
+            axis_base: [axis.x, axis.y, axis.z],
+            width_m: 2.0 * (big_r - small_r),
+        }],
+        cavity: None,
+    });
     add_clutter(&mut rng, &mut mesh, &mut objects, &cam_p, table_z);
     Scene {
         seed,
@@ -678,17 +635,6 @@ fn add_clutter(
     cam_p: &Point,
     table_z: Real,
 ) {
-    let place = |m: &TriMesh, pose: &Iso3| -> (TriMesh, Point, Real) {
-        let t = m.transformed(pose);
-        let n = t.vertices.len() as Real;
-        let c = Point::from(t.vertices.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / n);
-        let r = t
-            .vertices
-            .iter()
-            .map(|p| (p - c).norm())
-            .fold(0.0, Real::max);
-        (t, c, r)
-    };
     let n_clutter = rng.random_range(1..=3);
     let mut tries = 0;
     while objects.len() < 1 + n_clutter && tries < 200 {

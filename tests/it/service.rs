@@ -120,32 +120,7 @@ async fn detect_plan_stream_and_bad_inputs() {
 
     // The demo scene as a u16 depth image (what a Kinect driver gives).
     let (cloud, camera) = demo();
-    let k = cloud.intrinsics.unwrap();
-    let mm: Vec<u8> = cloud
-        .points
-        .iter()
-        .flat_map(|p| {
-            let v = if p[2].is_finite() {
-                (p[2] * 1000.0).round() as u16
-            } else {
-                0
-            };
-            v.to_le_bytes()
-        })
-        .collect();
-    let depth = proto::SensorInput {
-        input: Some(proto::sensor_input::Input::Depth(proto::DepthImage {
-            width: 640,
-            height: 480,
-            data: Some(proto::depth_image::Data::DepthU16MmLe(mm)),
-            intrinsics: Some(proto::Intrinsics {
-                fx: k.fx,
-                fy: k.fy,
-                cx: k.cx,
-                cy: k.cy,
-            }),
-        })),
-    };
+    let (depth, _) = holeplan::service::load::demo_depth();
     let d = c
         .detect_holes(proto::DetectRequest {
             sensor: Some(depth.clone()),
