@@ -3,6 +3,7 @@
 //! Makita, J. Robotics and Mechatronics, 2023.
 //!
 //! # Layout
+//! - [`fuzzing`]: the entry points of the fuzz targets and their regression replay.
 //! - [`geometry`]: aliases, poses and frame conventions shared by everything.
 //! - [`perception`]: cloud readers, table plane, clusters, planar mesh, holes, the detection
 //!   pipeline and its SVG picture.
@@ -18,6 +19,7 @@ pub mod bench;
 pub mod demo;
 pub mod eval;
 pub mod eval_insertion;
+pub mod fuzzing;
 pub mod geometry;
 pub mod perception;
 pub mod planning;

@@ -34,6 +34,16 @@ pub struct ServeConfig {
     pub model_cache: usize,
     /// Largest URDF accepted by RegisterRobot or inline, bytes.
     pub max_urdf_bytes: usize,
+    /// Accept RegisterRobot and inline URDFs (the only inputs that make the server keep state).
+    pub register_robot: bool,
+    /// File of bearer tokens, one per line (`#` comments); with `HOLEPLAN_AUTH_TOKENS`
+    /// (comma-separated) they are the accepted tokens. None at all: no authentication.
+    pub auth_tokens_file: Option<String>,
+    /// Whether `/metrics` needs a token too (health checks never do).
+    pub metrics_require_auth: bool,
+    /// The accepted tokens, read at start-up (never from the config file itself).
+    #[serde(skip)]
+    pub auth_tokens: Vec<String>,
 }
 
 impl Default for ServeConfig {
@@ -51,7 +61,19 @@ impl Default for ServeConfig {
             recent_jobs: 32,
             model_cache: 8,
             max_urdf_bytes: 4 << 20,
+            register_robot: true,
+            auth_tokens_file: None,
+            metrics_require_auth: false,
+            auth_tokens: Vec::new(),
         }
+    }
+}
+
+fn parse_bool(name: &str, v: &str) -> Result<bool, String> {
+    match v.trim() {
+        "1" | "true" | "yes" | "on" => Ok(true),
+        "0" | "false" | "no" | "off" => Ok(false),
+        _ => Err(format!("{name}={v:?} is not true or false")),
     }
 }
 
@@ -69,7 +91,9 @@ impl ServeConfig {
     /// Applies `HOLEPLAN_GRPC_ADDR`, `HOLEPLAN_HTTP_ADDR`, `HOLEPLAN_WORKERS`,
     /// `HOLEPLAN_QUEUE_CAPACITY`, `HOLEPLAN_MAX_MESSAGE_BYTES`, `HOLEPLAN_MAX_POINTS`,
     /// `HOLEPLAN_MAX_CONCURRENT_STREAMS`, `HOLEPLAN_DRAIN_TIMEOUT_S`, `HOLEPLAN_LOG_FORMAT`,
-    /// `HOLEPLAN_RECENT_JOBS`, `HOLEPLAN_MODEL_CACHE`, `HOLEPLAN_MAX_URDF_BYTES`.
+    /// `HOLEPLAN_RECENT_JOBS`, `HOLEPLAN_MODEL_CACHE`, `HOLEPLAN_MAX_URDF_BYTES`,
+    /// `HOLEPLAN_REGISTER_ROBOT`, `HOLEPLAN_METRICS_REQUIRE_AUTH`, `HOLEPLAN_AUTH_TOKENS_FILE`,
+    /// `HOLEPLAN_AUTH_TOKENS` (comma-separated).
     ///
     /// # Errors
     /// A variable that does not parse, by name.
@@ -104,6 +128,41 @@ impl ServeConfig {
         n!("HOLEPLAN_RECENT_JOBS", recent_jobs);
         n!("HOLEPLAN_MODEL_CACHE", model_cache);
         n!("HOLEPLAN_MAX_URDF_BYTES", max_urdf_bytes);
+        if let Some(v) = get("HOLEPLAN_REGISTER_ROBOT") {
+            self.register_robot = parse_bool("HOLEPLAN_REGISTER_ROBOT", &v)?;
+        }
+        if let Some(v) = get("HOLEPLAN_METRICS_REQUIRE_AUTH") {
+            self.metrics_require_auth = parse_bool("HOLEPLAN_METRICS_REQUIRE_AUTH", &v)?;
+        }
+        if let Some(v) = get("HOLEPLAN_AUTH_TOKENS_FILE") {
+            self.auth_tokens_file = Some(v);
+        }
+        if let Some(v) = get("HOLEPLAN_AUTH_TOKENS") {
+            self.auth_tokens.extend(
+                v.split(',')
+                    .map(str::trim)
+                    .filter(|t| !t.is_empty())
+                    .map(str::to_string),
+            );
+        }
+        Ok(())
+    }
+
+    /// Reads the tokens file, if any, into the accepted tokens.
+    ///
+    /// # Errors
+    /// An unreadable file.
+    pub fn load_tokens(&mut self) -> Result<(), String> {
+        if let Some(p) = &self.auth_tokens_file {
+            let text =
+                std::fs::read_to_string(p).map_err(|e| format!("auth_tokens_file {p}: {e}"))?;
+            self.auth_tokens.extend(
+                text.lines()
+                    .map(str::trim)
+                    .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                    .map(str::to_string),
+            );
+        }
         Ok(())
     }
 
@@ -144,6 +203,9 @@ impl ServeConfig {
                 "log_format {:?} must be text or json",
                 self.log_format
             ));
+        }
+        if self.auth_tokens.iter().any(|t| t.len() < 16) {
+            return Err("auth tokens must be at least 16 characters".into());
         }
         if self.model_cache == 0 {
             return Err("model_cache must be at least 1".into());

@@ -32,7 +32,37 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/jobs/recent", get(recent))
         .route("/v1/jobs/{id}/overlay.svg", get(overlay))
         .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            require_token,
+        ))
         .with_state(state)
+}
+
+/// Bearer tokens on every route but the health checks (and `/metrics` unless configured).
+async fn require_token(
+    State(st): State<Arc<AppState>>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let path = req.uri().path();
+    let open = path == "/healthz"
+        || path == "/readyz"
+        || (path == "/metrics" && !st.config.metrics_require_auth);
+    let h = req
+        .headers()
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok());
+    if open || crate::service::auth::authorized(&st.config.auth_tokens, h) {
+        next.run(req).await
+    } else {
+        (
+            StatusCode::UNAUTHORIZED,
+            [(header::WWW_AUTHENTICATE, "Bearer")],
+            format!("{}\n", crate::service::auth::REFUSAL),
+        )
+            .into_response()
+    }
 }
 
 fn json(code: u16, v: serde_json::Value) -> Response {

@@ -9,6 +9,7 @@
 //! - `grpc`: the tonic service. `http`: the axum routes. `metrics`: counters and histograms.
 //! - `client`: the reference client (`holeplan client`). `load`: `holeplan bench service`.
 
+pub mod auth;
 pub mod client;
 pub mod config;
 pub mod convert;
@@ -56,6 +57,8 @@ pub struct Running {
 /// # Errors
 /// A bad setting or an address that cannot be bound.
 pub async fn start(config: ServeConfig) -> Result<Running, String> {
+    let mut config = config;
+    config.load_tokens()?;
     let (g, h) = config.validate()?;
     let grpc_listener = tokio::net::TcpListener::bind(g)
         .await
@@ -93,6 +96,24 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     })
     .max_decoding_message_size(config.max_message_bytes)
     .max_encoding_message_size(config.max_message_bytes);
+    // Bearer tokens on the planner and on reflection; the health service stays open.
+    let tokens = Arc::new(config.auth_tokens.clone());
+    let check = move |req: tonic::Request<()>| -> Result<tonic::Request<()>, tonic::Status> {
+        let h = req
+            .metadata()
+            .get("authorization")
+            .and_then(|v| v.to_str().ok());
+        if auth::authorized(&tokens, h) {
+            Ok(req)
+        } else {
+            Err(tonic::Status::unauthenticated(auth::REFUSAL))
+        }
+    };
+    let svc = tonic::service::interceptor::InterceptedService::new(svc, check.clone());
+    let reflection_v1 =
+        tonic::service::interceptor::InterceptedService::new(reflection_v1, check.clone());
+    let reflection_v1alpha =
+        tonic::service::interceptor::InterceptedService::new(reflection_v1alpha, check);
     let grpc_stop = stop_servers.clone();
     let grpc = tonic::transport::Server::builder()
         .max_concurrent_streams(config.max_concurrent_streams)

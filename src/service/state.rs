@@ -207,6 +207,13 @@ impl AppState {
     /// # Errors
     /// INVALID_ARGUMENT naming the limit or the URDF problem.
     pub fn load_urdf(&self, urdf: &str) -> Result<Arc<RobotModel>, ServiceError> {
+        if !self.config.register_robot {
+            return Err(ServiceError::new(
+                Code::FailedPrecondition,
+                proto::FailureCode::InvalidInput,
+                "robot registration (RegisterRobot and inline URDFs) is turned off on this server (register_robot = false)",
+            ));
+        }
         if urdf.len() > self.config.max_urdf_bytes {
             return Err(ServiceError::invalid(
                 "urdf",

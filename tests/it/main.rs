@@ -1,6 +1,7 @@
 //! Integration tests, built as one binary: one file per scenario.
 
 mod cli;
+mod fuzz_corpus;
 mod kinematics;
 mod planning;
 mod properties;

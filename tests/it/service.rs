@@ -443,6 +443,14 @@ async fn http_get(url: &str) -> (u16, String) {
     (code, body)
 }
 
+/// Waits until no job runs: with no queue, a request that arrives in the moment between a
+/// worker's answer and its return to the queue is refused, so each step starts from idle.
+async fn idle(st: &holeplan::service::state::AppState) {
+    while st.pool.stats.busy.load(Ordering::SeqCst) > 0 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
     let r = start(ServeConfig {
@@ -461,20 +469,27 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
     let e = c.detect_holes(small()).await.unwrap_err();
     assert_eq!(e.code(), Code::Internal);
     assert!(e.message().contains("request id"), "{}", e.message());
+    idle(&st).await;
     c.detect_holes(small()).await.unwrap();
 
     // Full: one job holds the only worker (slowed at each stage boundary), the next is refused.
-    st.test_stage_delay_ms.store(400, Ordering::SeqCst);
+    // The refused request is one point, so that it arrives while the first still runs.
+    st.test_stage_delay_ms.store(1000, Ordering::SeqCst);
+    idle(&st).await;
     let mut c2 = c.clone();
     let first = tokio::spawn(async move { c2.detect_holes(small()).await });
     while st.pool.stats.busy.load(Ordering::SeqCst) == 0 {
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    let e = c.detect_holes(small()).await.unwrap_err();
+    let e = c
+        .detect_holes(detect_req(raw_cloud(1, 1, &[[0.0, 0.0, 1.0]])))
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::ResourceExhausted);
     assert!(e.get_details_retry_info().is_some());
     assert!(e.message().contains("queue_capacity 0"), "{}", e.message());
     first.await.unwrap().unwrap();
+    idle(&st).await;
 
     // A deadline shorter than the work, as the server sees it (the header alone, so that the
     // client's own timer does not answer first).
@@ -484,9 +499,7 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
         .insert("grpc-timeout", "200m".parse().unwrap());
     let e = c.detect_holes(req).await.unwrap_err();
     assert_eq!(e.code(), Code::DeadlineExceeded, "{e:?}");
-    while st.pool.stats.busy.load(Ordering::SeqCst) > 0 {
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
+    idle(&st).await;
 
     // Cancellation: a client that goes away in the middle of a stream frees the worker at the
     // next stage boundary; the job is recorded as cancelled, not finished.
@@ -512,6 +525,7 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
 
     // Graceful shutdown: the running job finishes; then the server stops and exits cleanly.
     st.test_stage_delay_ms.store(300, Ordering::SeqCst);
+    idle(&st).await;
     let mut c3 = c.clone();
     let running = tokio::spawn(async move { c3.detect_holes(small()).await });
     while st.pool.stats.busy.load(Ordering::SeqCst) == 0 {
@@ -528,5 +542,77 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
     );
     let ok = running.await.unwrap().unwrap().into_inner();
     assert_eq!(ok.holes.len(), 0);
+    r.done.await.unwrap().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bearer_tokens_guard_everything_but_health_and_registration_can_be_off() {
+    let token = "a-test-token-of-32-characters-ok";
+    let r = start(ServeConfig {
+        auth_tokens: vec![token.to_string()],
+        register_robot: false,
+        workers: 1,
+        ..config()
+    })
+    .await
+    .unwrap();
+    let mut c = client(&r).await;
+    let small = || detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
+    // No token, a wrong one, a truncated one: UNAUTHENTICATED, the same words each time.
+    let e1 = c.detect_holes(small()).await.unwrap_err();
+    let mut req = tonic::Request::new(small());
+    req.metadata_mut().insert(
+        "authorization",
+        "Bearer a-test-token-of-32-characters-no".parse().unwrap(),
+    );
+    let e2 = c.detect_holes(req).await.unwrap_err();
+    let mut req = tonic::Request::new(small());
+    req.metadata_mut()
+        .insert("authorization", "Bearer a-test-token".parse().unwrap());
+    let e3 = c.detect_holes(req).await.unwrap_err();
+    for e in [&e1, &e2, &e3] {
+        assert_eq!(e.code(), Code::Unauthenticated);
+        assert_eq!(e.message(), e1.message());
+    }
+    let with_token = |m: proto::RegisterRobotRequest| {
+        let mut req = tonic::Request::new(m);
+        req.metadata_mut()
+            .insert("authorization", format!("Bearer {token}").parse().unwrap());
+        req
+    };
+    let mut req = tonic::Request::new(small());
+    req.metadata_mut()
+        .insert("authorization", format!("Bearer {token}").parse().unwrap());
+    c.detect_holes(req).await.unwrap();
+    // Registration is off.
+    let e = c
+        .register_robot(with_token(proto::RegisterRobotRequest {
+            urdf: holeplan::robot::urdf::BAXTER_URDF.into(),
+            arms: vec![],
+        }))
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "{e:?}");
+    // The health service needs no token.
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{}", r.grpc_addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut h = tonic_health::pb::health_client::HealthClient::new(ch);
+    let s = h
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: String::new(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(s.status, 1);
+    // REST: health open, status guarded.
+    let base = format!("http://{}", r.http_addr);
+    assert_eq!(http_get(&format!("{base}/healthz")).await.0, 200);
+    assert_eq!(http_get(&format!("{base}/readyz")).await.0, 200);
+    assert_eq!(http_get(&format!("{base}/v1/status")).await.0, 401);
+    r.shutdown.cancel();
     r.done.await.unwrap().unwrap();
 }
