@@ -34,6 +34,8 @@ pub struct ServeConfig {
     pub model_cache: usize,
     /// Largest URDF accepted by RegisterRobot or inline, bytes.
     pub max_urdf_bytes: usize,
+    /// A streamed plan whose reader takes no event for this long is cancelled, seconds.
+    pub slow_reader_timeout_s: f64,
     /// Accept RegisterRobot and inline URDFs (the only inputs that make the server keep state).
     pub register_robot: bool,
     /// File of bearer tokens, one per line (`#` comments); with `HOLEPLAN_AUTH_TOKENS`
@@ -61,6 +63,7 @@ impl Default for ServeConfig {
             recent_jobs: 32,
             model_cache: 8,
             max_urdf_bytes: 4 << 20,
+            slow_reader_timeout_s: 10.0,
             register_robot: true,
             auth_tokens_file: None,
             metrics_require_auth: false,
@@ -128,6 +131,7 @@ impl ServeConfig {
         n!("HOLEPLAN_RECENT_JOBS", recent_jobs);
         n!("HOLEPLAN_MODEL_CACHE", model_cache);
         n!("HOLEPLAN_MAX_URDF_BYTES", max_urdf_bytes);
+        n!("HOLEPLAN_SLOW_READER_TIMEOUT_S", slow_reader_timeout_s);
         if let Some(v) = get("HOLEPLAN_REGISTER_ROBOT") {
             self.register_robot = parse_bool("HOLEPLAN_REGISTER_ROBOT", &v)?;
         }
@@ -196,6 +200,12 @@ impl ServeConfig {
             return Err(format!(
                 "drain_timeout_s {} must be zero or positive",
                 self.drain_timeout_s
+            ));
+        }
+        if !(self.slow_reader_timeout_s.is_finite() && self.slow_reader_timeout_s > 0.0) {
+            return Err(format!(
+                "slow_reader_timeout_s {} must be positive",
+                self.slow_reader_timeout_s
             ));
         }
         if self.log_format != "text" && self.log_format != "json" {

@@ -246,11 +246,30 @@ impl InsertionPlanner for Service {
             let _span =
                 tracing::info_span!("PlanInsertion", request_id = %jctx.request_id).entered();
             let t = Instant::now();
+            let patience = Duration::from_secs_f64(st2.config.slow_reader_timeout_s);
             let mut emit = |ev: proto::PlanEvent| -> bool {
-                if jctx.cancel.load(Ordering::Relaxed) {
-                    return false;
+                // Bounded buffering: a reader that takes no event for `patience` is given up
+                // (the job is cancelled and its worker freed).
+                let mut item = Ok(ev);
+                let since = Instant::now();
+                loop {
+                    if jctx.cancel.load(Ordering::Relaxed) {
+                        return false;
+                    }
+                    match wtx.try_send(item) {
+                        Ok(()) => return true,
+                        Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => return false,
+                        Err(tokio::sync::mpsc::error::TrySendError::Full(back)) => {
+                            if since.elapsed() > patience {
+                                tracing::warn!(request_id = %jctx.request_id, "slow reader: giving up");
+                                jctx.cancel.store(true, Ordering::SeqCst);
+                                return false;
+                            }
+                            item = back;
+                            std::thread::sleep(Duration::from_millis(2));
+                        }
+                    }
                 }
-                wtx.blocking_send(Ok(ev)).is_ok()
             };
             let r = st2.run_plan(&req, &jctx, &mut emit);
             let rec_outcome = match &r {
