@@ -17,7 +17,9 @@ for pkg in podman buildah runc busybox-static; do
   dpkg -s "$pkg" >/dev/null 2>&1 || NEED="${NEED:-} $pkg"
 done
 if [ -n "${NEED:-}" ]; then
-  apt-get install -y $NEED > "$WORK/apt.log" 2>&1 || { cat "$WORK/apt.log"; exit 1; }
+  apt-get install -y $NEED > "$WORK/apt.log" 2>&1 \
+    || { apt-get update > /dev/null 2>&1 && apt-get install -y $NEED > "$WORK/apt.log" 2>&1; } \
+    || { cat "$WORK/apt.log"; exit 1; }
 fi
 cat > "$WORK/containers.conf" <<'CONF'
 [containers]
