@@ -190,6 +190,13 @@ pub fn parse_ply(bytes: &[u8], max_points: usize, want_faces: bool) -> Result<Pl
         }
     }
     let format = format.ok_or_else(|| err("no format line"))?;
+    // Every entry must read something, or a claimed count would be looped over for nothing.
+    if let Some(e) = elements.iter().find(|e| e.count > 0 && e.props.is_empty()) {
+        return Err(err(format!(
+            "element {} claims {} entries but has no properties",
+            e.name, e.count
+        )));
+    }
     let vertex = elements
         .iter()
         .find(|e| e.name == "vertex")
@@ -378,5 +385,12 @@ mod tests {
         assert!(parse_ply(b"plx", 10, false).is_err());
         let huge = "ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
         assert!(parse_ply(huge.as_bytes(), usize::MAX, false).is_err());
+    }
+
+    #[test]
+    fn an_element_without_properties_cannot_claim_entries() {
+        let text = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nelement face 4000000000\nend_header\n0 0 1\n";
+        let e = parse_ply(text.as_bytes(), 10, true).unwrap_err();
+        assert!(e.to_string().contains("no properties"), "{e}");
     }
 }
