@@ -137,8 +137,18 @@ pub fn urdf_id(text: &str) -> String {
 /// or a mesh that cannot be resolved (a link whose meshes cannot be found but which has
 /// primitive shapes keeps those, with the mesh dropped).
 pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, RobotError> {
-    let robot =
-        urdf_rs::read_from_string(text).map_err(|e| RobotError::MalformedUrdf(e.to_string()))?;
+    // urdf-rs 0.10 parses with RustyXML 0.3, which panics on some malformed input (an unbound
+    // namespace prefix, found by fuzzing): that panic is the parser's, not ours, so it is caught
+    // here, at the one call, and answered as malformed XML.
+    let parsed = std::panic::catch_unwind(|| urdf_rs::read_from_string(text)).map_err(|p| {
+        let why = p
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "the XML parser failed".into());
+        RobotError::MalformedUrdf(format!("the XML parser failed on this input: {why}"))
+    })?;
+    let robot = parsed.map_err(|e| RobotError::MalformedUrdf(e.to_string()))?;
     let mut links: Vec<Link> = Vec::with_capacity(robot.links.len());
     let mut index = std::collections::HashMap::new();
     for l in &robot.links {
