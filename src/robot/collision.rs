@@ -594,26 +594,14 @@ impl Environment {
         best = best.min(POINT_REACH_M);
         let c = pose.translation.vector;
         let reach = radius + self.point_padding_m + POINT_REACH_M;
-        let lo = |v: Real| ((v - reach) / GRID_M).floor() as i64;
-        let hi = |v: Real| ((v + reach) / GRID_M).floor() as i64;
-        for ix in lo(c.x)..=hi(c.x) {
-            for iy in lo(c.y)..=hi(c.y) {
-                for iz in lo(c.z)..=hi(c.z) {
-                    let Some(list) = self.grid.get(&(ix, iy, iz)) else {
-                        continue;
-                    };
-                    for &i in list {
-                        let p = self.points[i as usize];
-                        if (p.coords - c).norm() - radius - self.point_padding_m >= best {
-                            continue;
-                        }
-                        let d = shape.distance_to_point(&pp, Vector::new(p.x, p.y, p.z), true)
-                            - self.point_padding_m;
-                        best = best.min(d.max(0.0));
-                    }
-                }
+        self.points_near(&c, reach, |p| {
+            if (p.coords - c).norm() - radius - self.point_padding_m < best {
+                let d = shape.distance_to_point(&pp, Vector::new(p.x, p.y, p.z), true)
+                    - self.point_padding_m;
+                best = best.min(d.max(0.0));
             }
-        }
+            false
+        });
         best
     }
 
@@ -648,6 +636,21 @@ impl Environment {
         // Points within the shape's bounding sphere (grown by the padding), via the grid.
         let c = pose.translation.vector;
         let reach = radius + self.point_padding_m;
+        self.points_near(&c, reach, |p| {
+            (p.coords - c).norm() <= reach
+                && shape.distance_to_point(&pp, Vector::new(p.x, p.y, p.z), true)
+                    <= self.point_padding_m
+        })
+    }
+
+    /// Calls `f` on every point in the grid cells that a sphere of `reach` around `c` touches,
+    /// until `f` returns true; returns whether it did.
+    fn points_near(
+        &self,
+        c: &nalgebra::Vector3<Real>,
+        reach: Real,
+        mut f: impl FnMut(&Point) -> bool,
+    ) -> bool {
         let lo = |v: Real| ((v - reach) / GRID_M).floor() as i64;
         let hi = |v: Real| ((v + reach) / GRID_M).floor() as i64;
         for ix in lo(c.x)..=hi(c.x) {
@@ -656,15 +659,8 @@ impl Environment {
                     let Some(list) = self.grid.get(&(ix, iy, iz)) else {
                         continue;
                     };
-                    for &i in list {
-                        let p = self.points[i as usize];
-                        if (p.coords - c).norm() > reach {
-                            continue;
-                        }
-                        let d = shape.distance_to_point(&pp, Vector::new(p.x, p.y, p.z), true);
-                        if d <= self.point_padding_m {
-                            return true;
-                        }
+                    if list.iter().any(|&i| f(&self.points[i as usize])) {
+                        return true;
                     }
                 }
             }

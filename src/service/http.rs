@@ -235,7 +235,7 @@ async fn detect_body(
             &opts,
             &Viewpoint {
                 base_from_camera: b,
-                hand_camera: None,
+                ..Default::default()
             },
         )
         .map_err(|e| from_detect(&e).at("perception"))?;

@@ -255,7 +255,7 @@ impl AppState {
             &opts,
             &Viewpoint {
                 base_from_camera: b,
-                hand_camera: None,
+                ..Default::default()
             },
         )
         .map_err(|e| from_detect(&e).at("perception"))?;
