@@ -130,6 +130,86 @@ pub fn urdf_id(text: &str) -> String {
     d.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// Deepest element nesting a URDF may have (Baxter's is 6); deeper input is refused before any
+/// recursive step sees it.
+const MAX_URDF_DEPTH: usize = 64;
+
+/// Rewrites well-formed URDF text with every element under its local name, only the attributes
+/// without a namespace, text escaped, and no comments, processing instructions or DTD: the same
+/// robot for urdf-rs, with nothing its XML layer can trip on.
+///
+/// # Errors
+/// Malformed XML (roxmltree's message, with the line and column), a root that is not `robot`, or
+/// nesting deeper than [`MAX_URDF_DEPTH`].
+fn namespace_free_urdf(text: &str) -> Result<String, RobotError> {
+    let opts = roxmltree::ParsingOptions {
+        allow_dtd: true,
+        ..Default::default()
+    };
+    let doc = roxmltree::Document::parse_with_options(text, opts)
+        .map_err(|e| RobotError::MalformedUrdf(format!("malformed XML: {e}")))?;
+    let root = doc.root_element();
+    if root.tag_name().name() != "robot" {
+        return Err(RobotError::MalformedUrdf(format!(
+            "the root element is <{}>, not <robot>",
+            root.tag_name().name()
+        )));
+    }
+    let mut out = String::with_capacity(text.len());
+    // Iterative walk: (node, entering) pairs, so hostile nesting cannot exhaust the stack.
+    let mut stack: Vec<(roxmltree::Node, bool, usize)> = vec![(root, true, 1)];
+    while let Some((node, entering, depth)) = stack.pop() {
+        if depth > MAX_URDF_DEPTH {
+            return Err(RobotError::MalformedUrdf(format!(
+                "elements nest deeper than {MAX_URDF_DEPTH} levels"
+            )));
+        }
+        if node.is_text() {
+            push_escaped(&mut out, node.text().unwrap_or_default());
+            continue;
+        }
+        if !node.is_element() {
+            continue;
+        }
+        let name = node.tag_name().name();
+        if !entering {
+            out.push_str("</");
+            out.push_str(name);
+            out.push('>');
+            continue;
+        }
+        out.push('<');
+        out.push_str(name);
+        for a in node.attributes().filter(|a| a.namespace().is_none()) {
+            out.push(' ');
+            out.push_str(a.name());
+            out.push_str("=\"");
+            push_escaped(&mut out, a.value());
+            out.push('"');
+        }
+        out.push('>');
+        stack.push((node, false, depth));
+        let children: Vec<_> = node.children().collect();
+        for c in children.into_iter().rev() {
+            stack.push((c, true, depth + 1));
+        }
+    }
+    Ok(out)
+}
+
+fn push_escaped(out: &mut String, s: &str) {
+    for ch in s.chars() {
+        match ch {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&apos;"),
+            c => out.push(c),
+        }
+    }
+}
+
 /// Parses a URDF into a model.
 ///
 /// # Errors
@@ -137,10 +217,12 @@ pub fn urdf_id(text: &str) -> String {
 /// or a mesh that cannot be resolved (a link whose meshes cannot be found but which has
 /// primitive shapes keeps those, with the mesh dropped).
 pub fn model_from_urdf(text: &str, meshes: &MeshSource) -> Result<RobotModel, RobotError> {
-    // urdf-rs 0.10 parses with RustyXML 0.3, which panics on some malformed input (an unbound
-    // namespace prefix, found by fuzzing): that panic is the parser's, not ours, so it is caught
-    // here, at the one call, and answered as malformed XML.
-    let parsed = std::panic::catch_unwind(|| urdf_rs::read_from_string(text)).map_err(|p| {
+    // urdf-rs 0.10 parses with RustyXML 0.3, whose re-serialisation step panics on some
+    // namespace declarations (found by fuzzing). The text is therefore read first by roxmltree
+    // (a strict, namespace-aware parser with entity limits) and handed to urdf-rs rewritten
+    // without namespaces; the catch below stays as a second line for anything else in that layer.
+    let clean = namespace_free_urdf(text)?;
+    let parsed = std::panic::catch_unwind(|| urdf_rs::read_from_string(&clean)).map_err(|p| {
         let why = p
             .downcast_ref::<&str>()
             .map(|s| s.to_string())
@@ -321,6 +403,39 @@ mod tests {
                 .any(|c| matches!(c.shape, Shape::Mesh { .. }) && !c.mesh_vertices.is_empty())
         );
         assert_eq!(m.id.len(), 64);
+    }
+
+    #[test]
+    fn namespaces_comments_and_entities_read_as_the_plain_robot() {
+        let plain = r#"<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="2"/></joint></robot>"#;
+        let decorated = r#"<?xml version="1.0"?>
+<!DOCTYPE robot [<!ENTITY lo "-1">]>
+<robot xmlns:xacro="http://www.ros.org/wiki/xacro" name="r">
+  <!-- a comment -->
+  <xacro:property name="p" value="1"/>
+  <link name="a" xacro:note="x"/><link name="b"/>
+  <joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>
+    <limit lower="&lo;" upper="1" effort="1" velocity="2"/></joint>
+</robot>"#;
+        let m0 = model_from_urdf(plain, &MeshSource::default()).unwrap();
+        let m1 = model_from_urdf(decorated, &MeshSource::default()).unwrap();
+        assert_eq!(m0.joints.len(), m1.joints.len());
+        assert_eq!(m1.joints[0].limits.lower, -1.0);
+        assert_eq!(m0.links.len(), m1.links.len());
+        // The fuzzer's inputs that made urdf-rs's XML layer panic are plain errors now.
+        for f in ["unbound-namespace-prefix", "unbound-namespace-prefix-2"] {
+            let path = format!("{}/fuzz/regressions/urdf/{f}", env!("CARGO_MANIFEST_DIR"));
+            let text = String::from_utf8_lossy(&std::fs::read(path).unwrap()).into_owned();
+            assert!(matches!(
+                model_from_urdf(&text, &MeshSource::default()),
+                Err(RobotError::MalformedUrdf(_))
+            ));
+        }
+        let deep = format!("<robot>{}{}</robot>", "<a>".repeat(100), "</a>".repeat(100));
+        let e = model_from_urdf(&deep, &MeshSource::default()).unwrap_err();
+        assert!(e.to_string().contains("deeper than"), "{e}");
+        let e = model_from_urdf("<robo/>", &MeshSource::default()).unwrap_err();
+        assert!(e.to_string().contains("not <robot>"), "{e}");
     }
 
     #[test]
