@@ -43,10 +43,13 @@ enum Command {
     Serve(ServeArgs),
     /// Health probe for containers (no curl in the image): GET the URL, exit 0 on HTTP 200.
     Probe {
+        /// http:// or https:// (with --ca, and --cert/--key for mutual TLS).
         #[arg(long, default_value = "http://127.0.0.1:8080/healthz")]
         url: String,
         #[arg(long, default_value_t = 3.0)]
         timeout_s: f64,
+        #[command(flatten)]
+        tls: TlsArgs,
     },
     /// Call a running server: `detect` prints the response, `plan` each streamed event, as
     /// JSON lines.
@@ -162,6 +165,27 @@ enum BenchCommand {
         /// Skip the in-process comparison.
         #[arg(long)]
         no_in_process: bool,
+        #[command(flatten)]
+        tls: TlsArgs,
+    },
+    /// The soak: capacity measured first, then `--factor` x capacity offered open-loop for
+    /// `--duration-s` with a deadline on every request; outcomes by code, p50/p99, the
+    /// one-client p50 before and after, peak RSS; JSON, and a markdown table on stderr.
+    Overload {
+        /// A running server; without it one is started in this process on loopback.
+        #[arg(long)]
+        server: Option<String>,
+        /// The server's pid, to read its peak RSS.
+        #[arg(long)]
+        server_pid: Option<u32>,
+        #[arg(long, default_value_t = 2.0)]
+        factor: f64,
+        #[arg(long, default_value_t = 60.0)]
+        duration_s: f64,
+        #[arg(long, default_value_t = 500)]
+        deadline_ms: u64,
+        #[command(flatten)]
+        tls: TlsArgs,
     },
     /// Perception plus planning on the demo scene: per-stage median ms, as JSON.
     Plan {
@@ -287,8 +311,36 @@ struct ServeArgs {
 
 #[derive(clap::Args)]
 struct ClientArgs {
+    #[command(flatten)]
+    tls: TlsArgs,
     #[command(subcommand)]
     what: ClientCommand,
+}
+
+/// TLS material of a client (an `https://` URL without `--ca` trusts no server).
+#[derive(clap::Args, Clone, Default)]
+struct TlsArgs {
+    /// CA certificate (PEM) that signed the server's certificate.
+    #[arg(long, global = true)]
+    ca: Option<PathBuf>,
+    /// Client certificate (PEM), for servers that require mutual TLS.
+    #[arg(long, global = true)]
+    cert: Option<PathBuf>,
+    /// Private key (PEM) of `--cert`.
+    #[arg(long, global = true)]
+    key: Option<PathBuf>,
+}
+
+impl TlsArgs {
+    fn load(&self) -> Result<Option<holeplan::service::tls::ClientTls>> {
+        let s = |p: &Option<PathBuf>| p.as_ref().map(|p| p.to_string_lossy().into_owned());
+        holeplan::service::tls::ClientTls::from_paths(
+            s(&self.ca).as_deref(),
+            s(&self.cert).as_deref(),
+            s(&self.key).as_deref(),
+        )
+        .map_err(anyhow::Error::msg)
+    }
 }
 
 #[derive(Subcommand)]
@@ -374,25 +426,55 @@ struct PlanArgs {
     ply: Option<PathBuf>,
 }
 
-/// A minimal HTTP/1.1 GET returning the status code.
-fn probe(url: &str, timeout: std::time::Duration) -> Result<u16> {
+/// A minimal HTTP/1.1 GET returning the status code (over TLS for `https://`).
+fn probe(
+    url: &str,
+    timeout: std::time::Duration,
+    tls: Option<holeplan::service::tls::ClientTls>,
+) -> Result<u16> {
     use std::io::{Read, Write};
-    let rest = url
-        .strip_prefix("http://")
-        .context("--url must start with http://")?;
+    let (secure, rest) = if let Some(r) = url.strip_prefix("https://") {
+        (true, r)
+    } else if let Some(r) = url.strip_prefix("http://") {
+        (false, r)
+    } else {
+        anyhow::bail!("--url must start with http:// or https://");
+    };
     let (host, path) = rest.split_once('/').unwrap_or((rest, ""));
     let addr = std::net::ToSocketAddrs::to_socket_addrs(host)?
         .next()
         .with_context(|| format!("cannot resolve {host}"))?;
-    let mut s = std::net::TcpStream::connect_timeout(&addr, timeout)
-        .with_context(|| format!("connecting to {host}"))?;
-    s.set_read_timeout(Some(timeout))?;
-    write!(
-        s,
-        "GET /{path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
-    )?;
-    let mut head = [0u8; 12];
-    s.read_exact(&mut head)?;
+    let request = format!("GET /{path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
+    let head: Vec<u8> = if secure {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let name = host.rsplit_once(':').map_or(host, |(h, _)| h);
+        let name = name.trim_start_matches('[').trim_end_matches(']');
+        let tls = tls.unwrap_or_default();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
+        rt.block_on(async {
+            tokio::time::timeout(timeout, async {
+                let mut s = holeplan::service::tls::connect_tls(addr, name, &tls)
+                    .await
+                    .map_err(anyhow::Error::msg)?;
+                s.write_all(request.as_bytes()).await?;
+                let mut head = [0u8; 12];
+                s.read_exact(&mut head).await?;
+                anyhow::Ok(head.to_vec())
+            })
+            .await
+            .with_context(|| format!("{url}: no answer within {timeout:?}"))?
+        })?
+    } else {
+        let mut s = std::net::TcpStream::connect_timeout(&addr, timeout)
+            .with_context(|| format!("connecting to {host}"))?;
+        s.set_read_timeout(Some(timeout))?;
+        s.write_all(request.as_bytes())?;
+        let mut head = [0u8; 12];
+        s.read_exact(&mut head)?;
+        head.to_vec()
+    };
     let text = String::from_utf8_lossy(&head);
     text.get(9..12)
         .and_then(|c| c.parse().ok())
@@ -412,7 +494,10 @@ fn init_logging(format: &str) {
     }
 }
 
-async fn run_client(what: ClientCommand) -> Result<()> {
+async fn run_client(
+    what: ClientCommand,
+    tls: Option<holeplan::service::tls::ClientTls>,
+) -> Result<()> {
     use holeplan::service::client::{connect, pose_msg, sensor_from_file, status_json};
     use holeplan::service::proto;
     match what {
@@ -425,7 +510,9 @@ async fn run_client(what: ClientCommand) -> Result<()> {
             let k = intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
             let sensor = sensor_from_file(&cloud, k).map_err(anyhow::Error::msg)?;
             let b = base_from_camera.as_deref().map(parse_pose).transpose()?;
-            let mut c = connect(&server).await.map_err(anyhow::Error::msg)?;
+            let mut c = connect(&server, tls.as_ref())
+                .await
+                .map_err(anyhow::Error::msg)?;
             let req = proto::DetectRequest {
                 sensor: Some(sensor),
                 base_from_camera: b.as_ref().map(pose_msg),
@@ -464,9 +551,12 @@ async fn run_client(what: ClientCommand) -> Result<()> {
             let urls: Vec<String> = servers.split(',').map(|s| s.trim().to_string()).collect();
             let mut clients = Vec::new();
             for u in &urls {
-                let ch = tonic::transport::Endpoint::from_shared(u.clone())?
-                    .connect_timeout(std::time::Duration::from_secs(2))
-                    .connect_lazy();
+                let mut ep = tonic::transport::Endpoint::from_shared(u.clone())?
+                    .connect_timeout(std::time::Duration::from_secs(2));
+                if tls.is_some() || u.starts_with("https://") {
+                    ep = ep.tls_config(tls.clone().unwrap_or_default().grpc_config())?;
+                }
+                let ch = ep.connect_lazy();
                 clients.push(
                     proto::insertion_planner_client::InsertionPlannerClient::new(ch)
                         .max_decoding_message_size(256 << 20)
@@ -571,7 +661,9 @@ async fn run_client(what: ClientCommand) -> Result<()> {
                     .over(&holeplan::planning::state::RobotState::baxter_untucked()),
                 None => holeplan::planning::state::RobotState::baxter_untucked(),
             };
-            let mut c = connect(&server).await.map_err(anyhow::Error::msg)?;
+            let mut c = connect(&server, tls.as_ref())
+                .await
+                .map_err(anyhow::Error::msg)?;
             let mut req = tonic::Request::new(proto::PlanRequest {
                 sensor: Some(sensor),
                 robot: Some(proto::RobotState {
@@ -736,8 +828,16 @@ fn run(cli: Cli) -> Result<()> {
             rt.block_on(holeplan::service::serve(cfg))
                 .map_err(anyhow::Error::msg)?;
         }
-        Command::Probe { url, timeout_s } => {
-            let code = probe(&url, std::time::Duration::from_secs_f64(timeout_s))?;
+        Command::Probe {
+            url,
+            timeout_s,
+            tls,
+        } => {
+            let code = probe(
+                &url,
+                std::time::Duration::from_secs_f64(timeout_s),
+                tls.load()?,
+            )?;
             if code != 200 {
                 anyhow::bail!("{url} answered HTTP {code}");
             }
@@ -747,7 +847,7 @@ fn run(cli: Cli) -> Result<()> {
             let rt = tokio::runtime::Builder::new_multi_thread()
                 .enable_all()
                 .build()?;
-            rt.block_on(run_client(c.what))?;
+            rt.block_on(run_client(c.what, c.tls.load()?))?;
         }
         Command::Plan(a) => {
             use holeplan::planning::plan::{HoleChoice, PlanInput, PlanOptions, Planner, plan};
@@ -1058,8 +1158,10 @@ fn run(cli: Cli) -> Result<()> {
                 plan,
                 timeout_ms,
                 no_in_process,
+                tls,
             } => {
                 use holeplan::service::load;
+                let tls = tls.load()?;
                 let rt = tokio::runtime::Builder::new_multi_thread()
                     .enable_all()
                     .build()?;
@@ -1081,6 +1183,7 @@ fn run(cli: Cli) -> Result<()> {
                     };
                     let res = load::run_load(
                         &url,
+                        tls.as_ref(),
                         clients,
                         d,
                         plan,
@@ -1108,6 +1211,57 @@ fn run(cli: Cli) -> Result<()> {
                     service,
                     in_process,
                 };
+                out!("{}", serde_json::to_string_pretty(&report)?);
+            }
+            BenchCommand::Overload {
+                server,
+                server_pid,
+                factor,
+                duration_s,
+                deadline_ms,
+                tls,
+            } => {
+                use holeplan::service::load;
+                let tls = tls.load()?;
+                anyhow::ensure!(
+                    factor.is_finite() && factor > 0.0,
+                    "--factor must be positive"
+                );
+                let rt = tokio::runtime::Builder::new_multi_thread()
+                    .enable_all()
+                    .build()?;
+                let report = rt.block_on(async {
+                    let (url, running) = match server {
+                        Some(u) => (u, None),
+                        None => {
+                            let r =
+                                holeplan::service::start(holeplan::service::config::ServeConfig {
+                                    grpc_addr: "127.0.0.1:0".into(),
+                                    http_addr: "127.0.0.1:0".into(),
+                                    ..Default::default()
+                                })
+                                .await
+                                .map_err(anyhow::Error::msg)?;
+                            (format!("http://{}", r.grpc_addr), Some(r))
+                        }
+                    };
+                    let res = load::run_overload(
+                        &url,
+                        tls.as_ref(),
+                        factor,
+                        std::time::Duration::from_secs_f64(duration_s),
+                        std::time::Duration::from_millis(deadline_ms),
+                        server_pid,
+                    )
+                    .await
+                    .map_err(anyhow::Error::msg)?;
+                    if let Some(r) = running {
+                        r.shutdown.cancel();
+                        let _ = r.done.await;
+                    }
+                    anyhow::Ok(res)
+                })?;
+                eprintln!("{}", load::overload_table(&report));
                 out!("{}", serde_json::to_string_pretty(&report)?);
             }
             BenchCommand::Plan { reps } => {

@@ -56,15 +56,23 @@ pub fn pose_msg(p: &crate::geometry::Iso3) -> proto::Pose {
     }
 }
 
-/// Connects with a message limit large enough for big clouds.
+/// Connects with a message limit large enough for big clouds; `https://` URLs (or any TLS
+/// material) use TLS.
 ///
 /// # Errors
-/// The server cannot be reached.
+/// The server cannot be reached, or the TLS handshake fails.
 pub async fn connect(
     server: &str,
+    tls: Option<&crate::service::tls::ClientTls>,
 ) -> Result<InsertionPlannerClient<tonic::transport::Channel>, String> {
-    let ch = tonic::transport::Endpoint::from_shared(server.to_string())
-        .map_err(|e| format!("server {server:?}: {e}"))?
+    let mut ep = tonic::transport::Endpoint::from_shared(server.to_string())
+        .map_err(|e| format!("server {server:?}: {e}"))?;
+    if tls.is_some() || server.starts_with("https://") {
+        ep = ep
+            .tls_config(tls.cloned().unwrap_or_default().grpc_config())
+            .map_err(|e| format!("TLS for {server}: {e}"))?;
+    }
+    let ch = ep
         .connect()
         .await
         .map_err(|e| format!("connecting to {server}: {e}"))?;

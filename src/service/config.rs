@@ -43,6 +43,14 @@ pub struct ServeConfig {
     pub auth_tokens_file: Option<String>,
     /// Whether `/metrics` needs a token too (health checks never do).
     pub metrics_require_auth: bool,
+    /// Server certificate chain (PEM). With `tls_key`, both listeners speak TLS only;
+    /// without, plaintext (the default, for loopback use).
+    pub tls_cert: Option<String>,
+    /// Private key of `tls_cert` (PEM: PKCS#8, PKCS#1 or SEC1).
+    pub tls_key: Option<String>,
+    /// CA bundle (PEM) for client certificates: when set, every connection (health checks too)
+    /// must present a certificate it signed (mutual TLS).
+    pub tls_client_ca: Option<String>,
     /// The accepted tokens, read at start-up (never from the config file itself).
     #[serde(skip)]
     pub auth_tokens: Vec<String>,
@@ -67,6 +75,9 @@ impl Default for ServeConfig {
             register_robot: true,
             auth_tokens_file: None,
             metrics_require_auth: false,
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
             auth_tokens: Vec::new(),
         }
     }
@@ -96,7 +107,8 @@ impl ServeConfig {
     /// `HOLEPLAN_MAX_CONCURRENT_STREAMS`, `HOLEPLAN_DRAIN_TIMEOUT_S`, `HOLEPLAN_LOG_FORMAT`,
     /// `HOLEPLAN_RECENT_JOBS`, `HOLEPLAN_MODEL_CACHE`, `HOLEPLAN_MAX_URDF_BYTES`,
     /// `HOLEPLAN_REGISTER_ROBOT`, `HOLEPLAN_METRICS_REQUIRE_AUTH`, `HOLEPLAN_AUTH_TOKENS_FILE`,
-    /// `HOLEPLAN_AUTH_TOKENS` (comma-separated).
+    /// `HOLEPLAN_AUTH_TOKENS` (comma-separated), `HOLEPLAN_TLS_CERT`, `HOLEPLAN_TLS_KEY`,
+    /// `HOLEPLAN_TLS_CLIENT_CA`.
     ///
     /// # Errors
     /// A variable that does not parse, by name.
@@ -140,6 +152,15 @@ impl ServeConfig {
         }
         if let Some(v) = get("HOLEPLAN_AUTH_TOKENS_FILE") {
             self.auth_tokens_file = Some(v);
+        }
+        for (var, field) in [
+            ("HOLEPLAN_TLS_CERT", &mut self.tls_cert),
+            ("HOLEPLAN_TLS_KEY", &mut self.tls_key),
+            ("HOLEPLAN_TLS_CLIENT_CA", &mut self.tls_client_ca),
+        ] {
+            if let Some(v) = get(var) {
+                *field = (!v.trim().is_empty()).then_some(v);
+            }
         }
         if let Some(v) = get("HOLEPLAN_AUTH_TOKENS") {
             self.auth_tokens.extend(
@@ -219,6 +240,14 @@ impl ServeConfig {
         }
         if self.model_cache == 0 {
             return Err("model_cache must be at least 1".into());
+        }
+        match (&self.tls_cert, &self.tls_key) {
+            (Some(_), None) => return Err("tls_cert is set but tls_key is not".into()),
+            (None, Some(_)) => return Err("tls_key is set but tls_cert is not".into()),
+            _ => {}
+        }
+        if self.tls_client_ca.is_some() && self.tls_cert.is_none() {
+            return Err("tls_client_ca needs tls_cert and tls_key (mutual TLS is TLS)".into());
         }
         Ok((g, h))
     }

@@ -1,7 +1,8 @@
 //! `holeplan bench service`: a load generator. N concurrent gRPC clients send `DetectHoles`
 //! (or `PlanInsertion`) with a 640x480 depth image of the demo scene for a duration; it reports
 //! throughput, p50/p99 latency and outcomes by status code, and the same work run in-process
-//! (decode and detection on N threads) for the service's overhead.
+//! (decode and detection on N threads) for the service's overhead. `run_overload` is the soak:
+//! an open-loop load at a multiple of the measured capacity, with the latency before and after.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -96,13 +97,14 @@ pub fn demo_depth() -> (proto::SensorInput, crate::geometry::Iso3) {
 /// The server cannot be reached.
 pub async fn run_load(
     server: &str,
+    tls: Option<&crate::service::tls::ClientTls>,
     clients: usize,
     duration: Duration,
     plan: bool,
     timeout: Option<Duration>,
 ) -> Result<LoadResult, String> {
     let (sensor, camera) = demo_depth();
-    let base = crate::service::client::connect(server).await?;
+    let base = crate::service::client::connect(server, tls).await?;
     let end = Instant::now() + duration;
     let mut tasks = Vec::new();
     for _ in 0..clients {
@@ -236,4 +238,218 @@ pub fn run_in_process(threads: usize, duration: Duration) -> LoadResult {
         p99_ms: quantile(&mut lat, 0.99),
         outcomes: BTreeMap::from([("Ok".to_string(), n)]),
     }
+}
+
+/// The overload run's report.
+#[derive(Debug, Clone, Serialize)]
+pub struct OverloadReport {
+    /// Closed-loop throughput with `capacity_clients` clients, requests/s.
+    pub capacity_per_s: Real,
+    pub capacity_clients: usize,
+    /// Open-loop arrival rate: `factor` x capacity.
+    pub offered_per_s: Real,
+    pub factor: Real,
+    pub deadline_ms: Real,
+    /// One client, closed loop, before the overload.
+    pub before: LoadResult,
+    /// The open-loop phase: outcomes by code (`Hung` if no answer within deadline + 5 s),
+    /// p50/p99 over every answer.
+    pub overload: LoadResult,
+    /// p50/p99 of the successful answers during the overload.
+    pub overload_ok_p50_ms: Real,
+    pub overload_ok_p99_ms: Real,
+    /// One client, closed loop, after the overload.
+    pub after: LoadResult,
+    /// after.p50 / before.p50.
+    pub p50_recovery_ratio: Real,
+    /// Answers other than OK, RESOURCE_EXHAUSTED and DEADLINE_EXCEEDED (should be 0).
+    pub unexpected: usize,
+    /// The server process's peak resident set (VmHWM), MB, when it could be read.
+    pub peak_rss_mb: Option<Real>,
+    pub peak_rss_of: String,
+}
+
+/// Peak resident set (VmHWM) of a process, MB (`None` off Linux or for an unknown pid).
+pub fn peak_rss_mb(pid: Option<u32>) -> Option<Real> {
+    let path = match pid {
+        Some(p) => format!("/proc/{p}/status"),
+        None => "/proc/self/status".to_string(),
+    };
+    let text = std::fs::read_to_string(path).ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: Real = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// One DetectHoles call with a deadline; its outcome code name and latency in ms.
+async fn detect_once(
+    mut c: crate::service::proto::insertion_planner_client::InsertionPlannerClient<
+        tonic::transport::Channel,
+    >,
+    sensor: proto::SensorInput,
+    camera: crate::geometry::Iso3,
+    deadline: Duration,
+) -> (String, Real) {
+    let t = Instant::now();
+    let mut req = tonic::Request::new(proto::DetectRequest {
+        sensor: Some(sensor),
+        base_from_camera: Some(pose_msg(&camera)),
+        options: None,
+    });
+    req.set_timeout(deadline);
+    let code =
+        match tokio::time::timeout(deadline + Duration::from_secs(5), c.detect_holes(req)).await {
+            Ok(Ok(_)) => "Ok".to_string(),
+            Ok(Err(e)) => format!("{:?}", e.code()),
+            Err(_) => "Hung".to_string(),
+        };
+    (code, t.elapsed().as_secs_f64() * 1e3)
+}
+
+/// The soak: measures capacity (closed loop, `capacity_clients` clients, 5 s), the one-client
+/// latency, then offers `factor` x capacity open-loop (arrivals on a fixed clock, whatever the
+/// answers do) for `duration` with `deadline` on every request, then the one-client latency
+/// again.
+///
+/// # Errors
+/// The server cannot be reached.
+pub async fn run_overload(
+    server: &str,
+    tls: Option<&crate::service::tls::ClientTls>,
+    factor: Real,
+    duration: Duration,
+    deadline: Duration,
+    server_pid: Option<u32>,
+) -> Result<OverloadReport, String> {
+    let calm = Duration::from_secs(10);
+    // Warm-up, then the baseline.
+    run_load(
+        server,
+        tls,
+        1,
+        Duration::from_secs(2),
+        false,
+        Some(deadline),
+    )
+    .await?;
+    let before = run_load(server, tls, 1, calm, false, Some(deadline)).await?;
+    let capacity_clients = 8;
+    let cap = run_load(
+        server,
+        tls,
+        capacity_clients,
+        Duration::from_secs(5),
+        false,
+        Some(deadline),
+    )
+    .await?;
+    let capacity_per_s = cap.throughput_per_s.max(1.0);
+    let offered_per_s = factor * capacity_per_s;
+    let (sensor, camera) = demo_depth();
+    let base = crate::service::client::connect(server, tls).await?;
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / offered_per_s));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let t0 = Instant::now();
+    let mut tasks = tokio::task::JoinSet::new();
+    while t0.elapsed() < duration {
+        tick.tick().await;
+        tasks.spawn(detect_once(base.clone(), sensor.clone(), camera, deadline));
+    }
+    let mut all = Vec::new();
+    let mut ok = Vec::new();
+    let mut outcomes: BTreeMap<String, usize> = BTreeMap::new();
+    while let Some(r) = tasks.join_next().await {
+        let (code, ms) = r.map_err(|e| e.to_string())?;
+        all.push(ms);
+        if code == "Ok" {
+            ok.push(ms);
+        }
+        *outcomes.entry(code).or_default() += 1;
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let unexpected = outcomes
+        .iter()
+        .filter(|(k, _)| !matches!(k.as_str(), "Ok" | "ResourceExhausted" | "DeadlineExceeded"))
+        .map(|(_, v)| v)
+        .sum();
+    let overload = LoadResult {
+        what: "DetectHoles over gRPC, open loop".into(),
+        clients: 0,
+        duration_s: secs,
+        requests: all.len(),
+        throughput_per_s: ok.len() as Real / secs,
+        p50_ms: quantile(&mut all, 0.5),
+        p99_ms: quantile(&mut all, 0.99),
+        outcomes,
+    };
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let after = run_load(server, tls, 1, calm, false, Some(deadline)).await?;
+    Ok(OverloadReport {
+        capacity_per_s,
+        capacity_clients,
+        offered_per_s,
+        factor,
+        deadline_ms: deadline.as_secs_f64() * 1e3,
+        p50_recovery_ratio: after.p50_ms / before.p50_ms,
+        before,
+        overload_ok_p50_ms: quantile(&mut ok, 0.5),
+        overload_ok_p99_ms: quantile(&mut ok, 0.99),
+        overload,
+        after,
+        unexpected,
+        peak_rss_mb: peak_rss_mb(server_pid),
+        peak_rss_of: match server_pid {
+            Some(p) => format!("server process {p}"),
+            None => "this process (server and load generator together)".into(),
+        },
+    })
+}
+
+/// The report as the README's markdown table.
+pub fn overload_table(r: &OverloadReport) -> String {
+    let outcomes = |l: &LoadResult| {
+        l.outcomes
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let rss = r
+        .peak_rss_mb
+        .map_or("n/a".to_string(), |m| format!("{m:.0} MB"));
+    let mut t = String::from(
+        "| phase | offered | requests | outcomes | p50 ms | p99 ms |\n|---|---|---|---|---|---|\n",
+    );
+    t += &format!(
+        "| before, 1 client closed loop | - | {} | {} | {:.1} | {:.1} |\n",
+        r.before.requests,
+        outcomes(&r.before),
+        r.before.p50_ms,
+        r.before.p99_ms
+    );
+    t += &format!(
+        "| {:.0}x capacity ({:.0}/s) open loop, {:.0} s | {:.0}/s | {} | {} | {:.1} (OK {:.1}) | {:.1} (OK {:.1}) |\n",
+        r.factor,
+        r.capacity_per_s,
+        r.overload.duration_s,
+        r.offered_per_s,
+        r.overload.requests,
+        outcomes(&r.overload),
+        r.overload.p50_ms,
+        r.overload_ok_p50_ms,
+        r.overload.p99_ms,
+        r.overload_ok_p99_ms
+    );
+    t += &format!(
+        "| after, 1 client closed loop | - | {} | {} | {:.1} | {:.1} |\n",
+        r.after.requests,
+        outcomes(&r.after),
+        r.after.p50_ms,
+        r.after.p99_ms
+    );
+    t += &format!(
+        "\np50 after / before: {:.2}; unexpected answers: {}; peak RSS: {rss} ({}); deadline {:.0} ms.",
+        r.p50_recovery_ratio, r.unexpected, r.peak_rss_of, r.deadline_ms
+    );
+    t
 }

@@ -7,6 +7,7 @@
 //! - `convert`: wire messages to library types and back, with every input check.
 //! - `error`: errors mapped once to status codes with details.
 //! - `grpc`: the tonic service. `http`: the axum routes. `metrics`: counters and histograms.
+//! - `tls`: certificates, mutual TLS, and the HTTPS accept loop.
 //! - `client`: the reference client (`holeplan client`). `load`: `holeplan bench service`.
 
 pub mod auth;
@@ -20,6 +21,7 @@ pub mod load;
 pub mod metrics;
 pub mod pool;
 pub mod state;
+pub mod tls;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -60,6 +62,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let mut config = config;
     config.load_tokens()?;
     let (g, h) = config.validate()?;
+    let tls = tls::TlsFiles::from_config(&config)?;
     let grpc_listener = tokio::net::TcpListener::bind(g)
         .await
         .map_err(|e| format!("grpc_addr {g}: {e}"))?;
@@ -115,7 +118,13 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let reflection_v1alpha =
         tonic::service::interceptor::InterceptedService::new(reflection_v1alpha, check);
     let grpc_stop = stop_servers.clone();
-    let grpc = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(files) = &tls {
+        builder = builder
+            .tls_config(files.grpc_config())
+            .map_err(|e| format!("gRPC TLS: {e}"))?;
+    }
+    let grpc = builder
         .max_concurrent_streams(config.max_concurrent_streams)
         .add_service(health_service)
         .add_service(reflection_v1)
@@ -129,12 +138,27 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
         );
     let http_stop = stop_servers.clone();
     let app = http::router(state.clone());
-    use axum::serve::ListenerExt;
-    let http_listener = http_listener.tap_io(|tcp| {
-        let _ = tcp.set_nodelay(true);
-    });
-    let http = axum::serve(http_listener, app)
-        .with_graceful_shutdown(async move { http_stop.cancelled().await });
+    let http: std::pin::Pin<Box<dyn Future<Output = std::io::Result<()>> + Send>> = match &tls {
+        Some(files) => {
+            let listener = tls::TlsListener::start(http_listener, files, stop_servers.clone())?;
+            Box::pin(
+                axum::serve(listener, app)
+                    .with_graceful_shutdown(async move { http_stop.cancelled().await })
+                    .into_future(),
+            )
+        }
+        None => {
+            use axum::serve::ListenerExt;
+            let listener = http_listener.tap_io(|tcp| {
+                let _ = tcp.set_nodelay(true);
+            });
+            Box::pin(
+                axum::serve(listener, app)
+                    .with_graceful_shutdown(async move { http_stop.cancelled().await })
+                    .into_future(),
+            )
+        }
+    };
     let st = state.clone();
     let sd = shutdown.clone();
     let drain = Duration::from_secs_f64(config.drain_timeout_s);
@@ -166,7 +190,14 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
         tracing::info!("stopped");
         r
     });
-    tracing::info!(%grpc_addr, %http_addr, workers = state.pool.workers, "serving");
+    tracing::info!(
+        %grpc_addr,
+        %http_addr,
+        workers = state.pool.workers,
+        tls = tls.is_some(),
+        mutual_tls = tls.as_ref().is_some_and(|t| t.client_ca_pem.is_some()),
+        "serving"
+    );
     Ok(Running {
         grpc_addr,
         http_addr,

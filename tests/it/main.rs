@@ -8,3 +8,4 @@ mod properties;
 mod scans;
 mod service;
 mod synthetic;
+mod tls;
