@@ -36,6 +36,9 @@ pub struct ServeConfig {
     pub max_urdf_bytes: usize,
     /// A streamed plan whose reader takes no event for this long is cancelled, seconds.
     pub slow_reader_timeout_s: f64,
+    /// Events a streamed plan buffers for a reader that is behind (then the worker waits up to
+    /// `slow_reader_timeout_s`).
+    pub stream_buffer_events: usize,
     /// Accept RegisterRobot and inline URDFs (the only inputs that make the server keep state).
     pub register_robot: bool,
     /// File of bearer tokens, one per line (`#` comments); with `HOLEPLAN_AUTH_TOKENS`
@@ -72,6 +75,7 @@ impl Default for ServeConfig {
             model_cache: 8,
             max_urdf_bytes: 4 << 20,
             slow_reader_timeout_s: 10.0,
+            stream_buffer_events: 8,
             register_robot: true,
             auth_tokens_file: None,
             metrics_require_auth: false,
@@ -106,6 +110,7 @@ impl ServeConfig {
     /// `HOLEPLAN_QUEUE_CAPACITY`, `HOLEPLAN_MAX_MESSAGE_BYTES`, `HOLEPLAN_MAX_POINTS`,
     /// `HOLEPLAN_MAX_CONCURRENT_STREAMS`, `HOLEPLAN_DRAIN_TIMEOUT_S`, `HOLEPLAN_LOG_FORMAT`,
     /// `HOLEPLAN_RECENT_JOBS`, `HOLEPLAN_MODEL_CACHE`, `HOLEPLAN_MAX_URDF_BYTES`,
+    /// `HOLEPLAN_SLOW_READER_TIMEOUT_S`, `HOLEPLAN_STREAM_BUFFER_EVENTS`,
     /// `HOLEPLAN_REGISTER_ROBOT`, `HOLEPLAN_METRICS_REQUIRE_AUTH`, `HOLEPLAN_AUTH_TOKENS_FILE`,
     /// `HOLEPLAN_AUTH_TOKENS` (comma-separated), `HOLEPLAN_TLS_CERT`, `HOLEPLAN_TLS_KEY`,
     /// `HOLEPLAN_TLS_CLIENT_CA`.
@@ -144,6 +149,7 @@ impl ServeConfig {
         n!("HOLEPLAN_MODEL_CACHE", model_cache);
         n!("HOLEPLAN_MAX_URDF_BYTES", max_urdf_bytes);
         n!("HOLEPLAN_SLOW_READER_TIMEOUT_S", slow_reader_timeout_s);
+        n!("HOLEPLAN_STREAM_BUFFER_EVENTS", stream_buffer_events);
         if let Some(v) = get("HOLEPLAN_REGISTER_ROBOT") {
             self.register_robot = parse_bool("HOLEPLAN_REGISTER_ROBOT", &v)?;
         }
@@ -237,6 +243,9 @@ impl ServeConfig {
         }
         if self.auth_tokens.iter().any(|t| t.len() < 16) {
             return Err("auth tokens must be at least 16 characters".into());
+        }
+        if self.stream_buffer_events == 0 {
+            return Err("stream_buffer_events must be at least 1".into());
         }
         if self.model_cache == 0 {
             return Err("model_cache must be at least 1".into());

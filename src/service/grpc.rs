@@ -235,9 +235,12 @@ impl InsertionPlanner for Service {
             return Err(status_of(&e, &ctx.request_id));
         }
         let req = request.into_inner();
-        // Bounded: a reader that does not read holds at most this many events; then the
-        // worker's send waits, and the watcher cancels the job when the client goes.
-        let (tx, rx) = tokio::sync::mpsc::channel::<Result<proto::PlanEvent, Status>>(8);
+        // Bounded: a reader that does not read holds at most `stream_buffer_events` events
+        // here (plus what HTTP/2 flow control lets through); then the worker waits up to
+        // `slow_reader_timeout_s` and gives up, cancelling the job.
+        let (tx, rx) = tokio::sync::mpsc::channel::<Result<proto::PlanEvent, Status>>(
+            st.config.stream_buffer_events.max(1),
+        );
         let jctx = ctx.clone();
         let st2 = st.clone();
         let wtx = tx.clone();
@@ -247,31 +250,30 @@ impl InsertionPlanner for Service {
                 tracing::info_span!("PlanInsertion", request_id = %jctx.request_id).entered();
             let t = Instant::now();
             let patience = Duration::from_secs_f64(st2.config.slow_reader_timeout_s);
+            let slow = std::cell::Cell::new(false);
             let mut emit = |ev: proto::PlanEvent| -> bool {
-                // Bounded buffering: a reader that takes no event for `patience` is given up
-                // (the job is cancelled and its worker freed).
-                let mut item = Ok(ev);
-                let since = Instant::now();
-                loop {
-                    if jctx.cancel.load(Ordering::Relaxed) {
-                        return false;
-                    }
-                    match wtx.try_send(item) {
-                        Ok(()) => return true,
-                        Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => return false,
-                        Err(tokio::sync::mpsc::error::TrySendError::Full(back)) => {
-                            if since.elapsed() > patience {
-                                tracing::warn!(request_id = %jctx.request_id, "slow reader: giving up");
-                                jctx.cancel.store(true, Ordering::SeqCst);
-                                return false;
-                            }
-                            item = back;
-                            std::thread::sleep(Duration::from_millis(2));
-                        }
+                match send_patiently(&wtx, Ok(ev), patience, Some(&jctx.cancel)) {
+                    Sent::Yes => true,
+                    Sent::Gone => false,
+                    Sent::TimedOut => {
+                        tracing::warn!(request_id = %jctx.request_id, "slow reader: giving up");
+                        slow.set(true);
+                        jctx.cancel.store(true, Ordering::SeqCst);
+                        false
                     }
                 }
             };
-            let r = st2.run_plan(&req, &jctx, &mut emit);
+            let mut r = st2.run_plan(&req, &jctx, &mut emit);
+            if slow.get() {
+                r = Err(ServiceError::new(
+                    tonic::Code::Cancelled,
+                    proto::FailureCode::Cancelled,
+                    format!(
+                        "slow reader: no event taken for {:.1} s (slow_reader_timeout_s); the job was cancelled",
+                        patience.as_secs_f64()
+                    ),
+                ));
+            }
             let rec_outcome = match &r {
                 Ok(()) => "OK".to_string(),
                 Err(e) => format!("{:?}", e.code),
@@ -292,7 +294,9 @@ impl InsertionPlanner for Service {
             });
             this.finish("PlanInsertion", &jctx, r.as_ref().map(|_| ()));
             if let Err(e) = r {
-                let _ = wtx.blocking_send(Err(status_of(&e, &jctx.request_id)));
+                // Best effort, and never longer than the reader's patience: a reader that
+                // reads nothing must not hold the worker.
+                let _ = send_patiently(&wtx, Err(status_of(&e, &jctx.request_id)), patience, None);
             }
         };
         let submitted = st.pool.submit(job);
@@ -307,6 +311,7 @@ impl InsertionPlanner for Service {
         // Watcher: cancels the job when the client goes or the deadline passes; reports a
         // worker panic.
         let wctx = ctx.clone();
+        let patience = Duration::from_secs_f64(st.config.slow_reader_timeout_s);
         let this = self.clone();
         tokio::spawn(async move {
             let deadline = async {
@@ -325,7 +330,11 @@ impl InsertionPlanner for Service {
                             format!("internal error (request id {}): {panic}", wctx.request_id),
                         );
                         this.finish("PlanInsertion", &wctx, Err(&e));
-                        let _ = tx.send(Err(status_of(&e, &wctx.request_id))).await;
+                        let _ = tokio::time::timeout(
+                            patience,
+                            tx.send(Err(status_of(&e, &wctx.request_id))),
+                        )
+                        .await;
                     }
                 }
                 _ = tx.closed() => { wctx.cancel.store(true, Ordering::SeqCst); }
@@ -336,7 +345,11 @@ impl InsertionPlanner for Service {
                         proto::FailureCode::Cancelled,
                         "the deadline passed before planning finished",
                     );
-                    let _ = tx.send(Err(status_of(&e, &wctx.request_id))).await;
+                    let _ = tokio::time::timeout(
+                        patience,
+                        tx.send(Err(status_of(&e, &wctx.request_id))),
+                    )
+                    .await;
                 }
             }
         });
@@ -395,5 +408,42 @@ impl InsertionPlanner for Service {
         self.finish("GetRobot", &ctx, r.as_ref().map(|_| ()));
         r.map(Response::new)
             .map_err(|e| status_of(&e, &ctx.request_id))
+    }
+}
+
+/// How a send to a stream's buffer ended.
+enum Sent {
+    Yes,
+    /// The reader is gone (or the job was cancelled).
+    Gone,
+    /// The buffer stayed full for the whole patience.
+    TimedOut,
+}
+
+/// Sends from a worker thread into a stream's bounded buffer, waiting at most `patience` for
+/// room (polling, so a cancel is seen within 2 ms).
+fn send_patiently<T>(
+    tx: &tokio::sync::mpsc::Sender<T>,
+    item: T,
+    patience: Duration,
+    cancel: Option<&std::sync::atomic::AtomicBool>,
+) -> Sent {
+    let since = Instant::now();
+    let mut item = item;
+    loop {
+        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Sent::Gone;
+        }
+        match tx.try_send(item) {
+            Ok(()) => return Sent::Yes,
+            Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => return Sent::Gone,
+            Err(tokio::sync::mpsc::error::TrySendError::Full(back)) => {
+                if since.elapsed() > patience {
+                    return Sent::TimedOut;
+                }
+                item = back;
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
     }
 }

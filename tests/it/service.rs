@@ -616,3 +616,175 @@ async fn bearer_tokens_guard_everything_but_health_and_registration_can_be_off()
     r.shutdown.cancel();
     r.done.await.unwrap().unwrap();
 }
+
+/// Waits (up to 30 s) for the newest job record of `method`, newer than `after` records.
+async fn record_after(
+    st: &holeplan::service::state::AppState,
+    after: usize,
+    method: &str,
+) -> holeplan::service::state::JobRecord {
+    for _ in 0..3000 {
+        {
+            let recent = st.recent.lock().unwrap();
+            if recent.len() > after
+                && let Some(r) = recent.iter().skip(after).find(|r| r.method == method)
+            {
+                return r.clone();
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("no {method} record appeared");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reader_that_never_reads_is_given_up_and_its_worker_freed() {
+    let r = start(ServeConfig {
+        workers: 1,
+        slow_reader_timeout_s: 0.3,
+        stream_buffer_events: 1,
+        ..config()
+    })
+    .await
+    .unwrap();
+    let st = r.state.clone();
+    // A client whose HTTP/2 stream window is 64 bytes and that never reads: the server can
+    // send one frame's worth, then the stream's buffer fills.
+    let ch = tonic::transport::Endpoint::from_shared(format!("http://{}", r.grpc_addr))
+        .unwrap()
+        .initial_stream_window_size(Some(64))
+        .connect()
+        .await
+        .unwrap();
+    let mut slow = InsertionPlannerClient::new(ch).max_encoding_message_size(64 << 20);
+    let (cloud, camera) = demo();
+    let before = st.recent.lock().unwrap().len();
+    let stream = slow
+        .plan_insertion(plan_req(&cloud, &camera))
+        .await
+        .unwrap()
+        .into_inner();
+    let rec = record_after(&st, before, "PlanInsertion").await;
+    assert_eq!(rec.outcome, "Cancelled", "{}", rec.message);
+    assert!(rec.message.contains("slow reader"), "{}", rec.message);
+    idle(&st).await;
+    assert_eq!(st.pool.stats.busy.load(Ordering::SeqCst), 0);
+    // The worker serves others while the stalled stream is still open.
+    still_serves(&mut client(&r).await).await;
+    drop(stream);
+    r.shutdown.cancel();
+    r.done.await.unwrap().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deadline_that_passes_in_the_queue_is_answered_there_and_the_job_skipped() {
+    let r = start(ServeConfig {
+        workers: 1,
+        queue_capacity: 2,
+        ..config()
+    })
+    .await
+    .unwrap();
+    let st = r.state.clone();
+    let mut c = client(&r).await;
+    let small = || detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
+    st.test_stage_delay_ms.store(800, Ordering::SeqCst);
+    let mut c2 = c.clone();
+    let first = tokio::spawn(async move { c2.detect_holes(small()).await });
+    while st.pool.stats.busy.load(Ordering::SeqCst) == 0 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let mut req = tonic::Request::new(detect_req(raw_cloud(1, 1, &[[0.0, 0.0, 1.0]])));
+    req.metadata_mut()
+        .insert("grpc-timeout", "300m".parse().unwrap());
+    let e = c.detect_holes(req).await.unwrap_err();
+    assert_eq!(e.code(), Code::DeadlineExceeded, "{e:?}");
+    // Answered while the first job still holds the only worker: it waited in the queue.
+    assert!(!first.is_finished());
+    assert_eq!(st.pool.stats.busy.load(Ordering::SeqCst), 1);
+    let before = st.recent.lock().unwrap().len();
+    first.await.unwrap().unwrap();
+    // When the worker reaches the expired job it stops at the queue boundary.
+    st.test_stage_delay_ms.store(0, Ordering::SeqCst);
+    let rec = record_after(&st, before, "DetectHoles").await;
+    let rec = if rec.outcome == "OK" {
+        record_after(&st, before + 1, "DetectHoles").await
+    } else {
+        rec
+    };
+    assert_eq!(rec.outcome, "DeadlineExceeded", "{}", rec.message);
+    assert!(rec.message.contains("queue"), "{}", rec.message);
+    r.shutdown.cancel();
+    r.done.await.unwrap().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_under_load_answers_every_request_and_finishes_accepted_jobs() {
+    let r = start(ServeConfig {
+        workers: 2,
+        queue_capacity: 6,
+        ..config()
+    })
+    .await
+    .unwrap();
+    let st = r.state.clone();
+    let c = client(&r).await;
+    st.test_stage_delay_ms.store(40, Ordering::SeqCst);
+    let completed_before = st.pool.stats.completed.load(Ordering::SeqCst);
+    let mut tasks = Vec::new();
+    for i in 0..24 {
+        let mut c = c.clone();
+        tasks.push(tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_millis(10 * i)).await;
+            c.detect_holes(detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd"))))
+                .await
+                .map(|_| ())
+        }));
+    }
+    // A streamed plan in flight too: it must end with its summary.
+    let (cloud, camera) = demo();
+    let mut cp = c.clone();
+    let plan = tokio::spawn(async move {
+        let mut s = cp
+            .plan_insertion(plan_req(&cloud, &camera))
+            .await?
+            .into_inner();
+        let mut last = None;
+        while let Some(ev) = s.message().await? {
+            last = Some(ev);
+        }
+        Ok::<_, tonic::Status>(last)
+    });
+    while st.pool.stats.queued.load(Ordering::SeqCst) == 0 {
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    r.shutdown.cancel();
+    let mut by_code = std::collections::BTreeMap::new();
+    for t in tasks {
+        let code = match t.await.unwrap() {
+            Ok(()) => Code::Ok,
+            Err(e) => {
+                assert!(
+                    matches!(e.code(), Code::Unavailable | Code::ResourceExhausted),
+                    "cut off: {e:?}"
+                );
+                e.code()
+            }
+        };
+        *by_code.entry(format!("{code:?}")).or_insert(0usize) += 1;
+    }
+    match plan.await.unwrap() {
+        Ok(last) => assert!(matches!(
+            last.and_then(|e| e.event),
+            Some(proto::plan_event::Event::Summary(_))
+        )),
+        Err(e) => assert_eq!(e.code(), Code::Unavailable, "{e:?}"),
+    }
+    r.done.await.unwrap().unwrap();
+    // Every job the pool ran to the end was answered OK (none finished into a closed stream).
+    let ran = st.pool.stats.completed.load(Ordering::SeqCst) - completed_before;
+    let ok = by_code.get("Ok").copied().unwrap_or(0);
+    assert!(ok >= 2, "{by_code:?}");
+    assert!(ran as usize >= ok, "{by_code:?}, ran {ran}");
+    assert!(ran as usize <= ok + 1, "{by_code:?}, ran {ran}");
+}
