@@ -481,6 +481,33 @@ fn probe(
         .with_context(|| format!("{url}: not an HTTP response"))
 }
 
+/// The server a bench talks to: the given URL, or one started in this process on loopback.
+async fn bench_target(
+    server: Option<String>,
+) -> Result<(String, Option<holeplan::service::Running>)> {
+    Ok(match server {
+        Some(u) => (u, None),
+        None => {
+            let r = holeplan::service::start(holeplan::service::config::ServeConfig {
+                grpc_addr: "127.0.0.1:0".into(),
+                http_addr: "127.0.0.1:0".into(),
+                ..Default::default()
+            })
+            .await
+            .map_err(anyhow::Error::msg)?;
+            (format!("http://{}", r.grpc_addr), Some(r))
+        }
+    })
+}
+
+/// Stops the in-process server of [`bench_target`], if any.
+async fn stop_bench_target(running: Option<holeplan::service::Running>) {
+    if let Some(r) = running {
+        r.shutdown.cancel();
+        let _ = r.done.await;
+    }
+}
+
 fn init_logging(format: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -1167,20 +1194,7 @@ fn run(cli: Cli) -> Result<()> {
                     .build()?;
                 let d = std::time::Duration::from_secs_f64(duration_s);
                 let service = rt.block_on(async {
-                    let (url, running) = match server {
-                        Some(u) => (u, None),
-                        None => {
-                            let r =
-                                holeplan::service::start(holeplan::service::config::ServeConfig {
-                                    grpc_addr: "127.0.0.1:0".into(),
-                                    http_addr: "127.0.0.1:0".into(),
-                                    ..Default::default()
-                                })
-                                .await
-                                .map_err(anyhow::Error::msg)?;
-                            (format!("http://{}", r.grpc_addr), Some(r))
-                        }
-                    };
+                    let (url, running) = bench_target(server).await?;
                     let res = load::run_load(
                         &url,
                         tls.as_ref(),
@@ -1191,10 +1205,7 @@ fn run(cli: Cli) -> Result<()> {
                     )
                     .await
                     .map_err(anyhow::Error::msg)?;
-                    if let Some(r) = running {
-                        r.shutdown.cancel();
-                        let _ = r.done.await;
-                    }
+                    stop_bench_target(running).await;
                     anyhow::Ok(res)
                 })?;
                 let threads =
@@ -1231,20 +1242,7 @@ fn run(cli: Cli) -> Result<()> {
                     .enable_all()
                     .build()?;
                 let report = rt.block_on(async {
-                    let (url, running) = match server {
-                        Some(u) => (u, None),
-                        None => {
-                            let r =
-                                holeplan::service::start(holeplan::service::config::ServeConfig {
-                                    grpc_addr: "127.0.0.1:0".into(),
-                                    http_addr: "127.0.0.1:0".into(),
-                                    ..Default::default()
-                                })
-                                .await
-                                .map_err(anyhow::Error::msg)?;
-                            (format!("http://{}", r.grpc_addr), Some(r))
-                        }
-                    };
+                    let (url, running) = bench_target(server).await?;
                     let res = load::run_overload(
                         &url,
                         tls.as_ref(),
@@ -1255,10 +1253,7 @@ fn run(cli: Cli) -> Result<()> {
                     )
                     .await
                     .map_err(anyhow::Error::msg)?;
-                    if let Some(r) = running {
-                        r.shutdown.cancel();
-                        let _ = r.done.await;
-                    }
+                    stop_bench_target(running).await;
                     anyhow::Ok(res)
                 })?;
                 eprintln!("{}", load::overload_table(&report));

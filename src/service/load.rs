@@ -420,13 +420,16 @@ pub fn overload_table(r: &OverloadReport) -> String {
     let mut t = String::from(
         "| phase | offered | requests | outcomes | p50 ms | p99 ms |\n|---|---|---|---|---|---|\n",
     );
-    t += &format!(
-        "| before, 1 client closed loop | - | {} | {} | {:.1} | {:.1} |\n",
-        r.before.requests,
-        outcomes(&r.before),
-        r.before.p50_ms,
-        r.before.p99_ms
-    );
+    let closed = |name: &str, l: &LoadResult| {
+        format!(
+            "| {name}, 1 client closed loop | - | {} | {} | {:.1} | {:.1} |\n",
+            l.requests,
+            outcomes(l),
+            l.p50_ms,
+            l.p99_ms
+        )
+    };
+    t += &closed("before", &r.before);
     t += &format!(
         "| {:.0}x capacity ({:.0}/s) open loop, {:.0} s | {:.0}/s | {} | {} | {:.1} (OK {:.1}) | {:.1} (OK {:.1}) |\n",
         r.factor,
@@ -440,13 +443,7 @@ pub fn overload_table(r: &OverloadReport) -> String {
         r.overload.p99_ms,
         r.overload_ok_p99_ms
     );
-    t += &format!(
-        "| after, 1 client closed loop | - | {} | {} | {:.1} | {:.1} |\n",
-        r.after.requests,
-        outcomes(&r.after),
-        r.after.p50_ms,
-        r.after.p99_ms
-    );
+    t += &closed("after", &r.after);
     t += &format!(
         "\np50 after / before: {:.2}; unexpected answers: {}; peak RSS: {rss} ({}); deadline {:.0} ms.",
         r.p50_recovery_ratio, r.unexpected, r.peak_rss_of, r.deadline_ms

@@ -26,6 +26,33 @@ fn config() -> ServeConfig {
     }
 }
 
+/// A server with these workers and queue, its state, and a client.
+async fn start_small(
+    workers: usize,
+    queue_capacity: usize,
+) -> (
+    Running,
+    std::sync::Arc<holeplan::service::state::AppState>,
+    InsertionPlannerClient<tonic::transport::Channel>,
+) {
+    let r = start(ServeConfig {
+        workers,
+        queue_capacity,
+        ..config()
+    })
+    .await
+    .unwrap();
+    let st = r.state.clone();
+    let c = client(&r).await;
+    (r, st, c)
+}
+
+/// Graceful shutdown; the server must exit cleanly.
+async fn stop(r: Running) {
+    r.shutdown.cancel();
+    r.done.await.unwrap().unwrap();
+}
+
 async fn client(r: &Running) -> InsertionPlannerClient<tonic::transport::Channel> {
     InsertionPlannerClient::connect(format!("http://{}", r.grpc_addr))
         .await
@@ -417,8 +444,7 @@ async fn detect_plan_stream_and_bad_inputs() {
         &svg[..60.min(svg.len())]
     );
 
-    r.shutdown.cancel();
-    r.done.await.unwrap().unwrap();
+    stop(r).await;
 }
 
 /// A minimal HTTP/1.1 GET (status, body) without another client crate.
@@ -453,15 +479,7 @@ async fn idle(st: &holeplan::service::state::AppState) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
-    let r = start(ServeConfig {
-        workers: 1,
-        queue_capacity: 0,
-        ..config()
-    })
-    .await
-    .unwrap();
-    let st = r.state.clone();
-    let mut c = client(&r).await;
+    let (r, st, mut c) = start_small(1, 0).await;
     let small = || detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
 
     // A worker panic is answered INTERNAL with the request id; the pool keeps its worker.
@@ -613,8 +631,7 @@ async fn bearer_tokens_guard_everything_but_health_and_registration_can_be_off()
     assert_eq!(http_get(&format!("{base}/healthz")).await.0, 200);
     assert_eq!(http_get(&format!("{base}/readyz")).await.0, 200);
     assert_eq!(http_get(&format!("{base}/v1/status")).await.0, 401);
-    r.shutdown.cancel();
-    r.done.await.unwrap().unwrap();
+    stop(r).await;
 }
 
 /// Waits (up to 30 s) for the newest job record of `method`, newer than `after` records.
@@ -672,21 +689,12 @@ async fn a_reader_that_never_reads_is_given_up_and_its_worker_freed() {
     // The worker serves others while the stalled stream is still open.
     still_serves(&mut client(&r).await).await;
     drop(stream);
-    r.shutdown.cancel();
-    r.done.await.unwrap().unwrap();
+    stop(r).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_deadline_that_passes_in_the_queue_is_answered_there_and_the_job_skipped() {
-    let r = start(ServeConfig {
-        workers: 1,
-        queue_capacity: 2,
-        ..config()
-    })
-    .await
-    .unwrap();
-    let st = r.state.clone();
-    let mut c = client(&r).await;
+    let (r, st, mut c) = start_small(1, 2).await;
     let small = || detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
     st.test_stage_delay_ms.store(800, Ordering::SeqCst);
     let mut c2 = c.clone();
@@ -714,21 +722,12 @@ async fn a_deadline_that_passes_in_the_queue_is_answered_there_and_the_job_skipp
     };
     assert_eq!(rec.outcome, "DeadlineExceeded", "{}", rec.message);
     assert!(rec.message.contains("queue"), "{}", rec.message);
-    r.shutdown.cancel();
-    r.done.await.unwrap().unwrap();
+    stop(r).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_under_load_answers_every_request_and_finishes_accepted_jobs() {
-    let r = start(ServeConfig {
-        workers: 2,
-        queue_capacity: 6,
-        ..config()
-    })
-    .await
-    .unwrap();
-    let st = r.state.clone();
-    let c = client(&r).await;
+    let (r, st, c) = start_small(2, 6).await;
     st.test_stage_delay_ms.store(40, Ordering::SeqCst);
     let completed_before = st.pool.stats.completed.load(Ordering::SeqCst);
     let mut tasks = Vec::new();
