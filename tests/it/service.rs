@@ -730,17 +730,7 @@ async fn shutdown_under_load_answers_every_request_and_finishes_accepted_jobs() 
     let (r, st, c) = start_small(2, 6).await;
     st.test_stage_delay_ms.store(40, Ordering::SeqCst);
     let completed_before = st.pool.stats.completed.load(Ordering::SeqCst);
-    let mut tasks = Vec::new();
-    for i in 0..24 {
-        let mut c = c.clone();
-        tasks.push(tokio::spawn(async move {
-            tokio::time::sleep(Duration::from_millis(10 * i)).await;
-            c.detect_holes(detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd"))))
-                .await
-                .map(|_| ())
-        }));
-    }
-    // A streamed plan in flight too: it must end with its summary.
+    // A streamed plan in flight too: it must end with its summary (or be refused whole).
     let (cloud, camera) = demo();
     let mut cp = c.clone();
     let plan = tokio::spawn(async move {
@@ -754,9 +744,28 @@ async fn shutdown_under_load_answers_every_request_and_finishes_accepted_jobs() 
         }
         Ok::<_, tonic::Status>(last)
     });
-    while st.pool.stats.queued.load(Ordering::SeqCst) == 0 {
-        tokio::time::sleep(Duration::from_millis(2)).await;
+    let request = detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
+    let mut tasks = Vec::new();
+    for i in 0..24 {
+        let mut c = c.clone();
+        let request = request.clone();
+        tasks.push(tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_millis(10 * i)).await;
+            c.detect_holes(request).await.map(|_| ())
+        }));
     }
+    // Shut down once both workers are busy and jobs wait in the queue.
+    let mut waited = 0;
+    let accepted = loop {
+        let busy = st.pool.stats.busy.load(Ordering::SeqCst);
+        let queued = st.pool.stats.queued.load(Ordering::SeqCst);
+        if busy == 2 && queued >= 2 {
+            break busy + queued;
+        }
+        waited += 1;
+        assert!(waited < 30_000, "the queue never filled");
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    };
     r.shutdown.cancel();
     let mut by_code = std::collections::BTreeMap::new();
     for t in tasks {
@@ -772,18 +781,27 @@ async fn shutdown_under_load_answers_every_request_and_finishes_accepted_jobs() 
         };
         *by_code.entry(format!("{code:?}")).or_insert(0usize) += 1;
     }
-    match plan.await.unwrap() {
-        Ok(last) => assert!(matches!(
-            last.and_then(|e| e.event),
-            Some(proto::plan_event::Event::Summary(_))
-        )),
-        Err(e) => assert_eq!(e.code(), Code::Unavailable, "{e:?}"),
-    }
-    r.done.await.unwrap().unwrap();
-    // Every job the pool ran to the end was answered OK (none finished into a closed stream).
-    let ran = st.pool.stats.completed.load(Ordering::SeqCst) - completed_before;
-    let ok = by_code.get("Ok").copied().unwrap_or(0);
-    assert!(ok >= 2, "{by_code:?}");
-    assert!(ran as usize >= ok, "{by_code:?}, ran {ran}");
-    assert!(ran as usize <= ok + 1, "{by_code:?}, ran {ran}");
+    let plan_ok = match plan.await.unwrap() {
+        Ok(last) => {
+            assert!(matches!(
+                last.and_then(|e| e.event),
+                Some(proto::plan_event::Event::Summary(_))
+            ));
+            1
+        }
+        Err(e) => {
+            assert!(
+                matches!(e.code(), Code::Unavailable | Code::ResourceExhausted),
+                "{e:?}"
+            );
+            0
+        }
+    };
+    stop(r).await;
+    // Every job accepted before the shutdown finished and was answered, and every job the pool
+    // ran to the end was answered OK (none finished into a closed stream).
+    let ran = (st.pool.stats.completed.load(Ordering::SeqCst) - completed_before) as usize;
+    let answered = by_code.get("Ok").copied().unwrap_or(0) + plan_ok;
+    assert!(answered >= accepted, "{by_code:?}, accepted {accepted}");
+    assert_eq!(ran, answered, "{by_code:?}");
 }
