@@ -76,8 +76,9 @@ for who in server client; do
   openssl x509 -req -in "$T/$who.csr" -CA "$T/ca.pem" -CAkey "$T/ca.key" -CAcreateserial \
     -days 2 -extfile "$T/$who.ext" -out "$T/$who.pem" 2>/dev/null
 done
-HOLEPLAN_TLS_CERT=$T/server.pem HOLEPLAN_TLS_KEY=$T/server.key HOLEPLAN_TLS_CLIENT_CA=$T/ca.pem \
-  "$BIN" serve --grpc-addr "$GRPC" --http-addr "$HTTP" --workers 1 > "$WORK/serve-tls.log" 2>&1 &
+HOLEPLAN_TLS_CLIENT_CA=$T/ca.pem \
+  "$BIN" serve --grpc-addr "$GRPC" --http-addr "$HTTP" --workers 1 \
+  --tls-cert "$T/server.pem" --tls-key "$T/server.key" > "$WORK/serve-tls.log" 2>&1 &
 PID=$!
 for _ in $(seq 100); do
   curl -sf --cacert "$T/ca.pem" --cert "$T/client.pem" --key "$T/client.key" \

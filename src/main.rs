@@ -307,6 +307,17 @@ struct ServeArgs {
     /// text or json (also HOLEPLAN_LOG_FORMAT); the level comes from RUST_LOG (default info).
     #[arg(long)]
     log_format: Option<String>,
+    /// Server certificate chain, PEM: with --tls-key both ports speak TLS only
+    /// (also HOLEPLAN_TLS_CERT).
+    #[arg(long)]
+    tls_cert: Option<String>,
+    /// Private key of --tls-cert, PEM (also HOLEPLAN_TLS_KEY).
+    #[arg(long)]
+    tls_key: Option<String>,
+    /// CA bundle, PEM: clients must present a certificate it signed (mutual TLS; also
+    /// HOLEPLAN_TLS_CLIENT_CA).
+    #[arg(long)]
+    tls_client_ca: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -846,6 +857,15 @@ fn run(cli: Cli) -> Result<()> {
             }
             if let Some(v) = a.log_format {
                 cfg.log_format = v;
+            }
+            for (flag, field) in [
+                (a.tls_cert, &mut cfg.tls_cert),
+                (a.tls_key, &mut cfg.tls_key),
+                (a.tls_client_ca, &mut cfg.tls_client_ca),
+            ] {
+                if flag.is_some() {
+                    *field = flag;
+                }
             }
             cfg.validate().map_err(anyhow::Error::msg)?;
             init_logging(&cfg.log_format);
