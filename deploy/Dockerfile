@@ -13,9 +13,8 @@ WORKDIR /src
 COPY . .
 RUN cargo build --release --locked && cp target/release/holeplan /holeplan
 
-# Runtime from the builder stage.
-FROM ${BASE} AS runtime
-COPY --from=builder /holeplan /usr/local/bin/holeplan
+# What both runtime images share: an unprivileged user, the ports, the health check.
+FROM ${BASE} AS runtime-base
 USER 10001:10001
 ENV HOLEPLAN_GRPC_ADDR=0.0.0.0:50051 HOLEPLAN_HTTP_ADDR=0.0.0.0:8080 HOLEPLAN_LOG_FORMAT=json
 EXPOSE 50051 8080
@@ -25,12 +24,9 @@ ENTRYPOINT ["/usr/local/bin/holeplan"]
 CMD ["serve"]
 
 # Runtime from a binary built on the host (target/release/holeplan in the build context).
-FROM ${BASE} AS prebuilt
+FROM runtime-base AS prebuilt
 COPY target/release/holeplan /usr/local/bin/holeplan
-USER 10001:10001
-ENV HOLEPLAN_GRPC_ADDR=0.0.0.0:50051 HOLEPLAN_HTTP_ADDR=0.0.0.0:8080 HOLEPLAN_LOG_FORMAT=json
-EXPOSE 50051 8080
-STOPSIGNAL SIGTERM
-HEALTHCHECK --interval=10s --timeout=3s --start-period=5s CMD ["/usr/local/bin/holeplan", "probe", "--url", "http://127.0.0.1:8080/healthz"]
-ENTRYPOINT ["/usr/local/bin/holeplan"]
-CMD ["serve"]
+
+# Runtime from the builder stage (the last stage: what a plain `docker build` makes).
+FROM runtime-base AS runtime
+COPY --from=builder /holeplan /usr/local/bin/holeplan

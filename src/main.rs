@@ -328,6 +328,45 @@ struct ClientArgs {
     what: ClientCommand,
 }
 
+/// A cloud file sent to a server.
+#[derive(clap::Args)]
+struct CloudCall {
+    cloud: PathBuf,
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    server: String,
+    /// Pinhole intrinsics fx,fy,cx,cy in pixels.
+    #[arg(long)]
+    intrinsics: Option<String>,
+    /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw (`plan` without it: the
+    /// default camera pose).
+    #[arg(long, allow_hyphen_values = true)]
+    base_from_camera: Option<String>,
+}
+
+impl CloudCall {
+    /// The cloud file as a wire sensor input, and the camera pose if one was given.
+    fn load(
+        &self,
+    ) -> Result<(
+        holeplan::service::proto::SensorInput,
+        Option<holeplan::geometry::Iso3>,
+    )> {
+        let k = self
+            .intrinsics
+            .as_deref()
+            .map(Intrinsics::parse)
+            .transpose()?;
+        let sensor = holeplan::service::client::sensor_from_file(&self.cloud, k)
+            .map_err(anyhow::Error::msg)?;
+        let b = self
+            .base_from_camera
+            .as_deref()
+            .map(parse_pose)
+            .transpose()?;
+        Ok((sensor, b))
+    }
+}
+
 /// TLS material of a client (an `https://` URL without `--ca` trusts no server).
 #[derive(clap::Args, Clone, Default)]
 struct TlsArgs {
@@ -358,13 +397,8 @@ impl TlsArgs {
 enum ClientCommand {
     /// DetectHoles on a cloud file.
     Detect {
-        cloud: PathBuf,
-        #[arg(long, default_value = "http://127.0.0.1:50051")]
-        server: String,
-        #[arg(long)]
-        intrinsics: Option<String>,
-        #[arg(long, allow_hyphen_values = true)]
-        base_from_camera: Option<String>,
+        #[command(flatten)]
+        input: CloudCall,
     },
     /// DetectHoles N times spread over several servers, with retries on another server when
     /// one refuses (UNAVAILABLE while draining) or its connection closes, as a gRPC client with
@@ -382,14 +416,8 @@ enum ClientCommand {
     },
     /// PlanInsertion on a cloud file; one JSON line per event.
     Plan {
-        cloud: PathBuf,
-        #[arg(long, default_value = "http://127.0.0.1:50051")]
-        server: String,
-        #[arg(long)]
-        intrinsics: Option<String>,
-        /// Default: the default camera pose.
-        #[arg(long, allow_hyphen_values = true)]
-        base_from_camera: Option<String>,
+        #[command(flatten)]
+        input: CloudCall,
         /// NAME=VALUE,... over Baxter's untucked pose.
         #[arg(long, allow_hyphen_values = true)]
         joints: Option<String>,
@@ -539,16 +567,9 @@ async fn run_client(
     use holeplan::service::client::{connect, pose_msg, sensor_from_file, status_json};
     use holeplan::service::proto;
     match what {
-        ClientCommand::Detect {
-            cloud,
-            server,
-            intrinsics,
-            base_from_camera,
-        } => {
-            let k = intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
-            let sensor = sensor_from_file(&cloud, k).map_err(anyhow::Error::msg)?;
-            let b = base_from_camera.as_deref().map(parse_pose).transpose()?;
-            let mut c = connect(&server, tls.as_ref())
+        ClientCommand::Detect { input } => {
+            let (sensor, b) = input.load()?;
+            let mut c = connect(&input.server, tls.as_ref())
                 .await
                 .map_err(anyhow::Error::msg)?;
             let req = proto::DetectRequest {
@@ -681,39 +702,22 @@ async fn run_client(
             }
         }
         ClientCommand::Plan {
-            cloud,
-            server,
-            intrinsics,
-            base_from_camera,
+            input,
             joints,
             timeout_ms,
         } => {
-            let k = intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
-            let sensor = sensor_from_file(&cloud, k).map_err(anyhow::Error::msg)?;
-            let b = match base_from_camera {
-                Some(t) => parse_pose(&t)?,
-                None => holeplan::geometry::default_base_from_camera(),
-            };
+            let (sensor, b) = input.load()?;
+            let b = b.unwrap_or_else(holeplan::geometry::default_base_from_camera);
             let state = match &joints {
                 Some(t) => holeplan::planning::state::RobotState::parse(t)?
                     .over(&holeplan::planning::state::RobotState::baxter_untucked()),
                 None => holeplan::planning::state::RobotState::baxter_untucked(),
             };
-            let mut c = connect(&server, tls.as_ref())
+            let mut c = connect(&input.server, tls.as_ref())
                 .await
                 .map_err(anyhow::Error::msg)?;
-            let mut req = tonic::Request::new(proto::PlanRequest {
-                sensor: Some(sensor),
-                robot: Some(proto::RobotState {
-                    joint_names: state.names.clone(),
-                    positions: state.positions.clone(),
-                    base_from_camera: Some(pose_msg(&b)),
-                    robot_id: String::new(),
-                    urdf: String::new(),
-                }),
-                detect: None,
-                options: None,
-            });
+            let mut req =
+                tonic::Request::new(holeplan::service::client::plan_request(sensor, &state, &b));
             if let Some(ms) = timeout_ms {
                 req.set_timeout(std::time::Duration::from_millis(ms));
             }

@@ -56,6 +56,27 @@ pub fn pose_msg(p: &crate::geometry::Iso3) -> proto::Pose {
     }
 }
 
+/// A PlanInsertion request for the embedded robot in `state`, seen by a camera at
+/// `base_from_camera`, with default detection and planning options.
+pub fn plan_request(
+    sensor: proto::SensorInput,
+    state: &crate::planning::state::RobotState,
+    base_from_camera: &crate::geometry::Iso3,
+) -> proto::PlanRequest {
+    proto::PlanRequest {
+        sensor: Some(sensor),
+        robot: Some(proto::RobotState {
+            joint_names: state.names.clone(),
+            positions: state.positions.clone(),
+            base_from_camera: Some(pose_msg(base_from_camera)),
+            robot_id: String::new(),
+            urdf: String::new(),
+        }),
+        detect: None,
+        options: None,
+    }
+}
+
 /// Connects with a message limit large enough for big clouds; `https://` URLs (or any TLS
 /// material) use TLS.
 ///

@@ -83,6 +83,30 @@ impl std::fmt::Display for ServiceError {
 }
 
 /// A cloud problem is the caller's: INVALID_ARGUMENT on `field`.
+/// The answer to a job the pool refused: a full queue (RESOURCE_EXHAUSTED, clients retry) or
+/// a pool that has closed for shutdown.
+pub fn refusal(r: crate::service::pool::Refused) -> ServiceError {
+    match r {
+        crate::service::pool::Refused::Full { capacity, workers } => ServiceError::new(
+            Code::ResourceExhausted,
+            proto::FailureCode::Overloaded,
+            format!(
+                "the queue is full (queue_capacity {capacity}, {workers} workers busy); retry in a moment or on another replica"
+            ),
+        ),
+        crate::service::pool::Refused::Closed => draining(),
+    }
+}
+
+/// UNAVAILABLE while shutting down: new work goes to another replica.
+pub fn draining() -> ServiceError {
+    ServiceError::new(
+        Code::Unavailable,
+        proto::FailureCode::Overloaded,
+        "the server is draining (shutting down); retry on another replica",
+    )
+}
+
 pub fn from_cloud(field: &str, e: &CloudError) -> ServiceError {
     match e {
         CloudError::TooManyPoints { .. } => ServiceError {

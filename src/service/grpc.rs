@@ -10,8 +10,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status};
 use tracing::Instrument;
 
-use crate::service::error::ServiceError;
-use crate::service::pool::Refused;
+use crate::service::error::{ServiceError, draining, refusal};
 use crate::service::proto;
 use crate::service::proto::insertion_planner_server::InsertionPlanner;
 use crate::service::state::{AppState, JobCtx, JobRecord};
@@ -38,27 +37,6 @@ pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
         "n" => Duration::from_nanos(n),
         _ => return None,
     })
-}
-
-fn refusal(state: &AppState, r: Refused) -> ServiceError {
-    match r {
-        Refused::Full { capacity, workers } => ServiceError::new(
-            Code::ResourceExhausted,
-            proto::FailureCode::Overloaded,
-            format!(
-                "the queue is full (queue_capacity {capacity}, {workers} workers busy); retry in a moment or on another replica"
-            ),
-        ),
-        Refused::Closed => draining(state),
-    }
-}
-
-fn draining(_: &AppState) -> ServiceError {
-    ServiceError::new(
-        Code::Unavailable,
-        proto::FailureCode::Overloaded,
-        "the server is draining (shutting down); retry on another replica",
-    )
 }
 
 fn status_of(e: &ServiceError, request_id: &str) -> Status {
@@ -106,6 +84,16 @@ impl Service {
         }
     }
 
+    /// UNAVAILABLE (recorded like any answer) once the server is draining.
+    fn refuse_if_draining(&self, method: &'static str, ctx: &JobCtx) -> Result<(), Status> {
+        if !self.state.draining.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        let e = draining();
+        self.finish(method, ctx, Err(&e));
+        Err(status_of(&e, &ctx.request_id))
+    }
+
     fn finish(&self, method: &'static str, ctx: &JobCtx, outcome: Result<(), &ServiceError>) {
         let code = match outcome {
             Ok(()) => "OK".to_string(),
@@ -133,11 +121,7 @@ impl InsertionPlanner for Service {
         let span = tracing::info_span!("DetectHoles", request_id = %ctx.request_id);
         async move {
             let st = self.state.clone();
-            if st.draining.load(Ordering::SeqCst) {
-                let e = draining(&st);
-                self.finish("DetectHoles", &ctx, Err(&e));
-                return Err(status_of(&e, &ctx.request_id));
-            }
+            self.refuse_if_draining("DetectHoles", &ctx)?;
             let req = request.into_inner();
             let jctx = ctx.clone();
             let st2 = st.clone();
@@ -168,7 +152,7 @@ impl InsertionPlanner for Service {
             }) {
                 Ok(rx) => rx,
                 Err(r) => {
-                    let e = refusal(&st, r);
+                    let e = refusal(r);
                     self.finish("DetectHoles", &ctx, Err(&e));
                     return Err(status_of(&e, &ctx.request_id));
                 }
@@ -229,11 +213,7 @@ impl InsertionPlanner for Service {
     ) -> Result<Response<Self::PlanInsertionStream>, Status> {
         let ctx = self.ctx(&request);
         let st = self.state.clone();
-        if st.draining.load(Ordering::SeqCst) {
-            let e = draining(&st);
-            self.finish("PlanInsertion", &ctx, Err(&e));
-            return Err(status_of(&e, &ctx.request_id));
-        }
+        self.refuse_if_draining("PlanInsertion", &ctx)?;
         let req = request.into_inner();
         // Bounded: a reader that does not read holds at most `stream_buffer_events` events
         // here (plus what HTTP/2 flow control lets through); then the worker waits up to
@@ -303,7 +283,7 @@ impl InsertionPlanner for Service {
         let rx_done = match submitted {
             Ok(r) => r,
             Err(r) => {
-                let e = refusal(&st, r);
+                let e = refusal(r);
                 self.finish("PlanInsertion", &ctx, Err(&e));
                 return Err(status_of(&e, &ctx.request_id));
             }
@@ -377,7 +357,7 @@ impl InsertionPlanner for Service {
                     format!("internal error (request id {})", ctx.request_id),
                 )),
             },
-            Err(r) => Err(refusal(&st, r)),
+            Err(r) => Err(refusal(r)),
         };
         self.finish("RegisterRobot", &ctx, r.as_ref().map(|_| ()));
         r.map(Response::new)

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use axum::Router;
@@ -15,8 +15,8 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use tonic::Code;
 
-use crate::perception::detect::{DetectOptions, Viewpoint, detect};
-use crate::service::error::{ServiceError, from_cloud, from_detect};
+use crate::perception::detect::DetectOptions;
+use crate::service::error::{ServiceError, from_cloud};
 use crate::service::proto;
 use crate::service::state::{AppState, JobRecord};
 
@@ -181,17 +181,10 @@ async fn detect_body(
     let request_id = st.request_id();
     let arrived = Instant::now();
     if st.draining.load(Ordering::SeqCst) {
-        let e = ServiceError::new(
-            Code::Unavailable,
-            proto::FailureCode::Overloaded,
-            "the server is draining (shutting down)",
-        );
-        return error(&e, &request_id);
+        return error(&crate::service::error::draining(), &request_id);
     }
     let st2 = st.clone();
     let rid = request_id.clone();
-    let cancel = Arc::new(AtomicBool::new(false));
-    let _ = &cancel;
     let job = move || -> Result<(serde_json::Value, usize, usize, String), ServiceError> {
         let max = st2.config.max_points;
         let k = q
@@ -230,16 +223,7 @@ async fn detect_body(
             max_points: crate::perception::detect::MaxPoints(max),
             ..Default::default()
         };
-        let det = detect(
-            &cloud,
-            &opts,
-            &Viewpoint {
-                base_from_camera: b,
-                ..Default::default()
-            },
-        )
-        .map_err(|e| from_detect(&e).at("perception"))?;
-        st2.metrics.stage("perception", det.timings_ms.total_ms);
+        let det = st2.perceive(&cloud, &opts, b)?;
         let svg = crate::perception::svg::render(&det);
         let mut v = serde_json::to_value(&det).unwrap_or_default();
         v["request_id"] = serde_json::Value::String(rid);
@@ -247,23 +231,10 @@ async fn detect_body(
     };
     let rx = match st.pool.submit(job) {
         Ok(rx) => rx,
-        Err(crate::service::pool::Refused::Full { capacity, workers }) => {
-            let e = ServiceError::new(
-                Code::ResourceExhausted,
-                proto::FailureCode::Overloaded,
-                format!(
-                    "the queue is full (queue_capacity {capacity}, {workers} workers busy); retry in a moment"
-                ),
-            );
-            st.metrics.request("POST /v1/detect", "ResourceExhausted");
-            return error(&e, &request_id);
-        }
-        Err(crate::service::pool::Refused::Closed) => {
-            let e = ServiceError::new(
-                Code::Unavailable,
-                proto::FailureCode::Overloaded,
-                "the server is draining (shutting down)",
-            );
+        Err(r) => {
+            let e = crate::service::error::refusal(r);
+            st.metrics
+                .request("POST /v1/detect", &format!("{:?}", e.code));
             return error(&e, &request_id);
         }
     };

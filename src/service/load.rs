@@ -91,6 +91,23 @@ pub fn demo_depth() -> (proto::SensorInput, crate::geometry::Iso3) {
     )
 }
 
+/// The bench's DetectHoles request, with a deadline when given.
+fn detect_request(
+    sensor: proto::SensorInput,
+    camera: &crate::geometry::Iso3,
+    timeout: Option<Duration>,
+) -> tonic::Request<proto::DetectRequest> {
+    let mut req = tonic::Request::new(proto::DetectRequest {
+        sensor: Some(sensor),
+        base_from_camera: Some(pose_msg(camera)),
+        options: None,
+    });
+    if let Some(d) = timeout {
+        req.set_timeout(d);
+    }
+    req
+}
+
 /// Runs `clients` concurrent clients against `server` for `duration`.
 ///
 /// # Errors
@@ -117,18 +134,11 @@ pub async fn run_load(
                 let t = Instant::now();
                 let code = if plan {
                     let st = crate::planning::state::RobotState::baxter_untucked();
-                    let mut req = tonic::Request::new(proto::PlanRequest {
-                        sensor: Some(sensor.clone()),
-                        robot: Some(proto::RobotState {
-                            joint_names: st.names,
-                            positions: st.positions,
-                            base_from_camera: Some(pose_msg(&camera)),
-                            robot_id: String::new(),
-                            urdf: String::new(),
-                        }),
-                        detect: None,
-                        options: None,
-                    });
+                    let mut req = tonic::Request::new(crate::service::client::plan_request(
+                        sensor.clone(),
+                        &st,
+                        &camera,
+                    ));
                     if let Some(d) = timeout {
                         req.set_timeout(d);
                     }
@@ -146,14 +156,7 @@ pub async fn run_load(
                         Err(e) => format!("{:?}", e.code()),
                     }
                 } else {
-                    let mut req = tonic::Request::new(proto::DetectRequest {
-                        sensor: Some(sensor.clone()),
-                        base_from_camera: Some(pose_msg(&camera)),
-                        options: None,
-                    });
-                    if let Some(d) = timeout {
-                        req.set_timeout(d);
-                    }
+                    let req = detect_request(sensor.clone(), &camera, timeout);
                     match c.detect_holes(req).await {
                         Ok(_) => "Ok".to_string(),
                         Err(e) => format!("{:?}", e.code()),
@@ -291,12 +294,7 @@ async fn detect_once(
     deadline: Duration,
 ) -> (String, Real) {
     let t = Instant::now();
-    let mut req = tonic::Request::new(proto::DetectRequest {
-        sensor: Some(sensor),
-        base_from_camera: Some(pose_msg(&camera)),
-        options: None,
-    });
-    req.set_timeout(deadline);
+    let req = detect_request(sensor, &camera, Some(deadline));
     let code =
         match tokio::time::timeout(deadline + Duration::from_secs(5), c.detect_holes(req)).await {
             Ok(Ok(_)) => "Ok".to_string(),

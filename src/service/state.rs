@@ -229,6 +229,23 @@ impl AppState {
             .map_err(|e| ServiceError::invalid("urdf", e.to_string()))
     }
 
+    /// Detection as every method runs it (seen from the camera, the camera pose when known):
+    /// errors answered as the perception stage's, its time into the stage histogram.
+    pub fn perceive(
+        &self,
+        cloud: &crate::perception::cloud::PointCloud,
+        opts: &crate::perception::detect::DetectOptions,
+        base_from_camera: Option<crate::geometry::Iso3>,
+    ) -> Result<crate::perception::detect::Detection, ServiceError> {
+        let view = Viewpoint {
+            base_from_camera,
+            ..Default::default()
+        };
+        let det = detect(cloud, opts, &view).map_err(|e| from_detect(&e).at("perception"))?;
+        self.metrics.stage("perception", det.timings_ms.total_ms);
+        Ok(det)
+    }
+
     /// DetectHoles on a worker.
     pub fn run_detect(
         &self,
@@ -250,16 +267,7 @@ impl AppState {
         self.metrics
             .stage("decode", t.elapsed().as_secs_f64() * 1e3);
         self.checkpoint(ctx, "decode")?;
-        let det = detect(
-            &cloud,
-            &opts,
-            &Viewpoint {
-                base_from_camera: b,
-                ..Default::default()
-            },
-        )
-        .map_err(|e| from_detect(&e).at("perception"))?;
-        self.metrics.stage("perception", det.timings_ms.total_ms);
+        let det = self.perceive(&cloud, &opts, b)?;
         let svg = keep_svg.then(|| crate::perception::svg::render(&det));
         Ok((convert::detect_response(&det, &ctx.request_id), svg))
     }
@@ -311,9 +319,7 @@ impl AppState {
         if !emit(progress("perception", Phase::Started)) {
             return Err(gone());
         }
-        let det = detect(&cloud, &dopts, &Viewpoint::from_camera(base_from_camera))
-            .map_err(|e| from_detect(&e).at("perception"))?;
-        self.metrics.stage("perception", det.timings_ms.total_ms);
+        let det = self.perceive(&cloud, &dopts, Some(base_from_camera))?;
         let holes = proto::PlanEvent {
             event: Some(Event::Holes(proto::HoleEstimates {
                 holes: det.holes.iter().map(convert::hole).collect(),

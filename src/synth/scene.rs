@@ -168,6 +168,33 @@ fn place(m: &TriMesh, pose: &Iso3) -> (TriMesh, Point, Real) {
 }
 
 /// Rotation taking the z axis to `a`.
+/// A torus ring (tube radius `small_r`, centre-line radius `big_r`) at `pose`, whose hole's
+/// axis is `axis` (base frame): added to the mesh and, with its ground truth, to the objects.
+fn push_ring(
+    mesh: &mut TriMesh,
+    objects: &mut Vec<GtObject>,
+    pose: &Iso3,
+    axis: &Vec3,
+    big_r: Real,
+    small_r: Real,
+) {
+    let (t, c, r) = place(&mesh::torus(big_r, small_r, None, 96, 28), pose);
+    mesh.append(&t);
+    let centre = pose.translation.vector;
+    objects.push(GtObject {
+        kind: ObjectKind::Ring,
+        base_from_object: pose7(pose),
+        bound_center_base: [c.x, c.y, c.z],
+        bound_radius_m: r,
+        holes: vec![GtHole {
+            center_base: [centre.x, centre.y, centre.z],
+            axis_base: [axis.x, axis.y, axis.z],
+            width_m: 2.0 * (big_r - small_r),
+        }],
+        cavity: None,
+    });
+}
+
 fn rot_z_to(a: &Vec3) -> nalgebra::UnitQuaternion<Real> {
     nalgebra::UnitQuaternion::rotation_between(&Vec3::z(), a).unwrap_or_else(|| {
         nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::PI)
@@ -484,20 +511,7 @@ pub fn generate(seed: u64) -> Scene {
             let rot = rot_z_to(&axis);
             let lift = big_r * (1.0 - axis.z * axis.z).max(0.0).sqrt() + small_r + 0.001;
             let pose = Iso3::from_parts(nalgebra::Translation3::new(tx, ty, table_z + lift), rot);
-            let (t, c, r) = place(&mesh::torus(big_r, small_r, None, 96, 28), &pose);
-            mesh.append(&t);
-            objects.push(GtObject {
-                kind,
-                base_from_object: pose7(&pose),
-                bound_center_base: [c.x, c.y, c.z],
-                bound_radius_m: r,
-                holes: vec![GtHole {
-                    center_base: [tx, ty, table_z + lift],
-                    axis_base: [axis.x, axis.y, axis.z],
-                    width_m: 2.0 * (big_r - small_r),
-                }],
-                cavity: None,
-            });
+            push_ring(&mut mesh, &mut objects, &pose, &axis, big_r, small_r);
         }
         ObjectKind::Mug => {
             let rb = rng.random_range(0.035..0.045);
@@ -601,20 +615,7 @@ pub fn generate_insertion(seed: u64) -> Scene {
         nalgebra::Translation3::new(tx, ty, table_z + lift),
         rot_z_to(&axis),
     );
-    let (t, c, r) = place(&mesh::torus(big_r, small_r, None, 96, 28), &pose);
-    mesh.append(&t);
-    objects.push(GtObject {
-        kind: ObjectKind::Ring,
-        base_from_object: pose7(&pose),
-        bound_center_base: [c.x, c.y, c.z],
-        bound_radius_m: r,
-        holes: vec![GtHole {
-            center_base: [tx, ty, table_z + lift],
-            axis_base: [axis.x, axis.y, axis.z],
-            width_m: 2.0 * (big_r - small_r),
-        }],
-        cavity: None,
-    });
+    push_ring(&mut mesh, &mut objects, &pose, &axis, big_r, small_r);
     add_clutter(&mut rng, &mut mesh, &mut objects, &cam_p, table_z);
     Scene {
         seed,

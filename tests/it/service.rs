@@ -105,19 +105,11 @@ fn demo() -> (holeplan::PointCloud, holeplan::geometry::Iso3) {
 }
 
 fn plan_req(cloud: &holeplan::PointCloud, camera: &holeplan::geometry::Iso3) -> proto::PlanRequest {
-    let st = holeplan::planning::state::RobotState::baxter_untucked();
-    proto::PlanRequest {
-        sensor: Some(sensor_from_cloud(cloud)),
-        robot: Some(proto::RobotState {
-            joint_names: st.names,
-            positions: st.positions,
-            base_from_camera: Some(pose_msg(camera)),
-            robot_id: String::new(),
-            urdf: String::new(),
-        }),
-        detect: None,
-        options: None,
-    }
+    holeplan::service::client::plan_request(
+        sensor_from_cloud(cloud),
+        &holeplan::planning::state::RobotState::baxter_untucked(),
+        camera,
+    )
 }
 
 async fn still_serves(c: &mut InsertionPlannerClient<tonic::transport::Channel>) {
