@@ -9,7 +9,7 @@ use crate::geometry::{Iso3, Point, Real};
 use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
 use crate::perception::cluster::{Cluster, ClusterOptions, clusters_labels_counts};
 use crate::perception::error::DetectError;
-use crate::perception::gaps::{GapOptions, group_and_bridge};
+use crate::perception::gaps::{GapOptions, fill_near_range, group_and_bridge};
 use crate::perception::grid::Grid;
 use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
 use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
@@ -180,6 +180,15 @@ pub fn detect(
     let t = Instant::now();
     let mut view_grid = Grid::new(grid);
     let groups = group_and_bridge(&mut view_grid, &clusters, &mut label, &opts.gaps);
+    let groups = fill_near_range(
+        &mut view_grid,
+        groups,
+        &mut label,
+        &plane,
+        [opts.cluster.min_height_m, opts.cluster.max_height_m],
+        &k,
+        &opts.gaps,
+    );
     let bridged = &view_grid;
     let mut mesh_ms = ms(t);
 

@@ -3,14 +3,18 @@
 //! A handle is often cut from its body by a strip of missing depth (the Kinect's projector
 //! shadow along an edge), or the body's silhouette hides where the handle joins it, so the
 //! handle and the body fall into different Euclidean clusters and the loop around the hole is
-//! open. Two things close it again:
+//! open. Three things close it again:
 //! - clusters whose pixels meet in the image, directly or across at most `max_gap_px` pixels of
 //!   missing depth, and whose depths there differ by less than `max_depth_step_m`, form one
 //!   *object group* whose mesh is searched for holes;
 //! - each such run of missing pixels between two pixels of one group is filled with points
 //!   interpolated between its ends ("bridge" pixels). Bridges only ever replace NaN: a gap
 //!   across measured background is never closed, so a real hole stays open to what is seen
-//!   through it. Bridges go into the [`Grid`] overlay; the cloud is not written.
+//!   through it. Bridges go into the [`Grid`] overlay; the cloud is not written;
+//! - missing depth that is an object's own material nearer than the sensor's minimum range (a
+//!   mug's body in front of its handle when the camera is near 0.8 m) is filled from the pixels
+//!   measured just beyond the range, and joins the groups it touches ([`fill_near_range`]).
+//!   These points are *guessed* ([`Grid::is_guessed`]): hole geometry leaves them out.
 
 use crate::geometry::Real;
 use crate::perception::cloud::is_finite;
@@ -24,6 +28,17 @@ pub struct GapOptions {
     pub max_gap_px: usize,
     /// Largest depth difference between two clusters that may be grouped (metres).
     pub max_depth_step_m: Real,
+    /// Nearest depth the sensor measures (metres; the Kinect v1's default mode: 0.8 m); 0 turns
+    /// the near-range fill off.
+    pub min_range_m: Real,
+    /// An above-table pixel this close to the minimum range (metres) marks the missing depth
+    /// next to it as material nearer than the range.
+    pub near_range_margin_m: Real,
+    /// How far (pixels, through missing depth) that material is filled in from such a pixel.
+    pub near_range_fill_px: usize,
+    /// Distance of the sensor's projector (or second camera) along the camera's +x axis
+    /// (metres): missing pixels explained as its shadow are not filled as near material.
+    pub projector_baseline_m: Real,
 }
 
 impl Default for GapOptions {
@@ -31,6 +46,10 @@ impl Default for GapOptions {
         GapOptions {
             max_gap_px: 5,
             max_depth_step_m: 0.08,
+            min_range_m: 0.8,
+            near_range_margin_m: 0.03,
+            near_range_fill_px: 40,
+            projector_baseline_m: 0.075,
         }
     }
 }
@@ -181,6 +200,290 @@ pub fn group_and_bridge(
     groups
 }
 
+/// Fills missing depth that is material nearer than the sensor's minimum range, and groups the
+/// clusters that this material joins.
+///
+/// A surface that comes closer than the minimum range drops out of the image where it crosses
+/// the range: missing depth next to an above-table pixel measured just beyond the minimum range
+/// is more of that object (a mug's body in front of its handle), not something seen past it.
+/// Missing pixels within `near_range_fill_px` of such seeds (through missing depth only) are
+/// filled as bridge pixels at the depth of the nearest seed, back-projected through the
+/// intrinsics; the groups each connected filled region touches are merged into one, with the
+/// region's pixels, so that a hole bounded partly by that material is closed. A region that
+/// touches no group is left empty. Measured pixels are never changed, so whatever is seen
+/// through a hole stays open. Missing pixels explained as the projector's shadow are not filled
+/// (the table in a handle's shadow is what is seen through it). When more than 0.1 % of the
+/// cloud is measured nearer than the range, the sensor is not the one the range describes and
+/// nothing is filled.
+pub fn fill_near_range(
+    cloud: &mut Grid<'_>,
+    groups: Vec<ObjectGroup>,
+    label: &mut [u32],
+    plane: &crate::perception::plane::Plane,
+    heights_m: [Real; 2],
+    k: &crate::perception::cloud::Intrinsics,
+    opts: &GapOptions,
+) -> Vec<ObjectGroup> {
+    if opts.min_range_m <= 0.0 || opts.near_range_fill_px == 0 || groups.is_empty() {
+        return groups;
+    }
+    let raw = cloud.cloud();
+    let (w, h) = (cloud.width, cloud.height);
+    // Work in the groups' bounding box grown by the fill distance: a filled region must touch
+    // a group.
+    let pad = opts.near_range_fill_px.min(u16::MAX as usize - 1);
+    let mut win = [usize::MAX, usize::MAX, 0, 0];
+    for g in &groups {
+        let b = g.pixel_bbox;
+        win = [
+            win[0].min(b[0].saturating_sub(pad)),
+            win[1].min(b[1].saturating_sub(pad)),
+            win[2].max((b[2] + pad).min(w - 1)),
+            win[3].max((b[3] + pad).min(h - 1)),
+        ];
+    }
+    let (ww, wh) = (win[2] - win[0] + 1, win[3] - win[1] + 1);
+    let global = |l: usize| (win[1] + l / ww) * w + win[0] + l % ww;
+    const N4: [(isize, isize); 4] = [(1, 0), (-1, 0), (0, 1), (0, -1)];
+    let step = |l: usize, d: (isize, isize)| -> Option<usize> {
+        let (u, v) = ((l % ww) as isize + d.0, (l / ww) as isize + d.1);
+        (u >= 0 && v >= 0 && u < ww as isize && v < wh as isize)
+            .then(|| v as usize * ww + u as usize)
+    };
+    // Seeds: above-table pixels measured just beyond the minimum range.
+    let near = (opts.min_range_m + opts.near_range_margin_m) as f32;
+    // A sensor that measures nearer than the configured range is not the one the range
+    // describes: then nothing is filled.
+    let too_near = (opts.min_range_m - 0.01) as f32;
+    let (mut finite, mut nearer) = (0usize, 0usize);
+    let mut seeds = Vec::new();
+    for v in 0..wh {
+        let row = &raw.points[(win[1] + v) * w + win[0]..][..ww];
+        for (u, p) in row.iter().enumerate() {
+            if !is_finite(p) {
+                continue;
+            }
+            finite += 1;
+            if p[2] < near {
+                nearer += (p[2] < too_near) as usize;
+                let ht = plane.height(p);
+                if ht >= heights_m[0] && ht <= heights_m[1] {
+                    seeds.push(v * ww + u);
+                }
+            }
+        }
+    }
+    if seeds.is_empty() || nearer * 1000 > finite {
+        return groups;
+    }
+    let shadow = projector_shadows(raw, k.fx * opts.projector_baseline_m, win);
+    let fillable = |cloud: &Grid<'_>, label: &[u32], l: usize| {
+        let g = global(l);
+        !shadow[l] && label[g] == u32::MAX && !is_finite(&cloud.point(g))
+    };
+    // Multi-source breadth-first search from the seeds over fillable pixels.
+    let mut fill_z = vec![f32::NAN; ww * wh];
+    let mut dist = vec![u16::MAX; ww * wh];
+    let mut queue = std::collections::VecDeque::new();
+    for l in seeds {
+        for d in N4 {
+            if let Some(m) = step(l, d)
+                && dist[m] == u16::MAX
+                && fillable(cloud, label, m)
+            {
+                dist[m] = 1;
+                fill_z[m] = raw.points[global(l)][2];
+                queue.push_back(m);
+            }
+        }
+    }
+    if queue.is_empty() {
+        return groups;
+    }
+    while let Some(l) = queue.pop_front() {
+        if dist[l] as usize >= pad {
+            continue;
+        }
+        for d in N4 {
+            if let Some(m) = step(l, d)
+                && dist[m] == u16::MAX
+                && fillable(cloud, label, m)
+            {
+                dist[m] = dist[l] + 1;
+                fill_z[m] = fill_z[l];
+                queue.push_back(m);
+            }
+        }
+    }
+    // Connected filled regions and the groups each touches (8-neighbours).
+    let mut group_of_cluster = std::collections::HashMap::new();
+    for (gi, g) in groups.iter().enumerate() {
+        for &c in &g.cluster_ids {
+            group_of_cluster.insert(c as u32, gi);
+        }
+    }
+    let mut parent: Vec<usize> = (0..groups.len()).collect();
+    let mut in_region = vec![false; ww * wh];
+    let mut regions: Vec<(Vec<usize>, usize)> = Vec::new();
+    for s in 0..ww * wh {
+        if dist[s] == u16::MAX || in_region[s] {
+            continue;
+        }
+        let mut pixels = vec![s];
+        in_region[s] = true;
+        let mut touched: Option<usize> = None;
+        let mut next = 0;
+        while next < pixels.len() {
+            let l = pixels[next];
+            next += 1;
+            for d in DIRS8 {
+                let Some(m) = step(l, d) else { continue };
+                if dist[m] != u16::MAX {
+                    if !in_region[m] && N4.contains(&d) {
+                        in_region[m] = true;
+                        pixels.push(m);
+                    }
+                } else if let Some(&g) = group_of_cluster.get(&label[global(m)]) {
+                    if let Some(t) = touched {
+                        let (ra, rb) = (find(&mut parent, t), find(&mut parent, g));
+                        if ra != rb {
+                            parent[ra.max(rb)] = ra.min(rb);
+                        }
+                    } else {
+                        touched = Some(g);
+                    }
+                }
+            }
+        }
+        if let Some(g) = touched {
+            regions.push((pixels, g));
+        }
+    }
+    if regions.is_empty() {
+        return groups;
+    }
+    // Merge the groups that a region joins; measured points first, bridges after (the layout
+    // `ObjectGroup` documents).
+    let roots: Vec<usize> = (0..groups.len()).map(|g| find(&mut parent, g)).collect();
+    let mut slot = vec![usize::MAX; groups.len()];
+    let mut parts: Vec<(ObjectGroup, Vec<u32>)> = Vec::new();
+    for (gi, g) in groups.into_iter().enumerate() {
+        let r = roots[gi];
+        if slot[r] == usize::MAX {
+            slot[r] = parts.len();
+            parts.push((
+                ObjectGroup {
+                    cluster_ids: Vec::new(),
+                    indices: Vec::new(),
+                    pixel_bbox: g.pixel_bbox,
+                    bridges: 0,
+                },
+                Vec::new(),
+            ));
+        }
+        let (o, bridges) = &mut parts[slot[r]];
+        let measured = g.indices.len() - g.bridges;
+        o.indices.extend_from_slice(&g.indices[..measured]);
+        bridges.extend_from_slice(&g.indices[measured..]);
+        o.cluster_ids.extend_from_slice(&g.cluster_ids);
+        o.pixel_bbox = bbox_union(o.pixel_bbox, g.pixel_bbox);
+    }
+    for (pixels, g) in regions {
+        let (o, bridges) = &mut parts[slot[roots[g]]];
+        let l = o.cluster_ids[0] as u32;
+        for m in pixels {
+            let j = global(m);
+            let z = fill_z[m] as Real;
+            let (u, v) = ((j % w) as Real, (j / w) as Real);
+            cloud.add_guess(
+                j,
+                [
+                    ((u - k.cx) / k.fx * z) as f32,
+                    ((v - k.cy) / k.fy * z) as f32,
+                    z as f32,
+                ],
+            );
+            label[j] = l;
+            bridges.push(j as u32);
+            o.pixel_bbox = bbox_union(o.pixel_bbox, [j % w, j / w, j % w, j / w]);
+        }
+    }
+    parts
+        .into_iter()
+        .map(|(mut o, bridges)| {
+            o.bridges = bridges.len();
+            o.indices.extend(bridges);
+            o.cluster_ids.sort_unstable();
+            o
+        })
+        .collect()
+}
+
+fn bbox_union(a: [usize; 4], b: [usize; 4]) -> [usize; 4] {
+    [
+        a[0].min(b[0]),
+        a[1].min(b[1]),
+        a[2].max(b[2]),
+        a[3].max(b[3]),
+    ]
+}
+
+/// Missing pixels explained as the projector's shadow (see the module documentation): in each
+/// row, a run of missing pixels whose +u neighbour is nearer than its -u neighbour, and no
+/// longer than the shadow the nearer one casts on the farther (`fb_px_m` = focal length in
+/// pixels times baseline in metres), plus one pixel for the occluder's grazing edge.
+fn projector_shadows(
+    cloud: &crate::perception::cloud::PointCloud,
+    fb_px_m: Real,
+    win: [usize; 4],
+) -> Vec<bool> {
+    let w = cloud.width;
+    let ww = win[2] - win[0] + 1;
+    let mut shadow = vec![false; ww * (win[3] - win[1] + 1)];
+    if fb_px_m <= 0.0 {
+        return shadow;
+    }
+    for v in win[1]..=win[3] {
+        let row = &cloud.points[v * w..(v + 1) * w];
+        let mut u = 0;
+        while u < w {
+            if is_finite(&row[u]) {
+                u += 1;
+                continue;
+            }
+            let a = u;
+            while u < w && !is_finite(&row[u]) {
+                u += 1;
+            }
+            // Missing pixels a..u, between the measured pixels a - 1 and u.
+            if a == 0 || u == w || u <= win[0] || a > win[2] {
+                continue;
+            }
+            let (z_far, z_near) = (row[a - 1][2] as Real, row[u][2] as Real);
+            if !(z_near > 0.0 && z_near < z_far) {
+                continue;
+            }
+            if (u - a) as Real <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0 {
+                let (lo, hi) = (a.max(win[0]), (u - 1).min(win[2]));
+                let base = (v - win[1]) * ww;
+                shadow[base + lo - win[0]..=base + hi - win[0]].fill(true);
+            }
+        }
+    }
+    shadow
+}
+
+const DIRS8: [(isize, isize); 8] = [
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+];
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -240,5 +543,205 @@ mod tests {
         assert_eq!(g[0].bridges, 6);
         assert_eq!(cloud.point(2 * w + 5)[2], 1.3);
         assert!((cloud.point(5)[0] - 0.010).abs() < 1e-6);
+    }
+
+    /// A 60x40 scene over a table at 1.2 m (intrinsics f = 525, c = (30, 20)): bar A (cluster
+    /// 0, 0.85 m) at u 10..15, v 5..20; missing depth at u 15..30 (a body nearer than the
+    /// range); bar B (cluster 1, 0.805 m, just beyond the range) at u 30..34; in rows 25..30
+    /// a block C (cluster 2, 0.805 m) at u 42..46 with two missing pixels on its -u side over
+    /// the table (its projector shadow). `too_near` puts ten table pixels at 0.7 m.
+    fn near_range_scene(too_near: bool) -> (crate::perception::cloud::PointCloud, Vec<Cluster>) {
+        let (w, h) = (60usize, 40usize);
+        let k = crate::perception::cloud::Intrinsics {
+            fx: 525.0,
+            fy: 525.0,
+            cx: 30.0,
+            cy: 20.0,
+        };
+        let at = |u: usize, v: usize, z: f32| {
+            [
+                ((u as f64 - k.cx) / k.fx) as f32 * z,
+                ((v as f64 - k.cy) / k.fy) as f32 * z,
+                z,
+            ]
+        };
+        let mut pts = vec![[0.0f32; 3]; w * h];
+        let mut members = vec![Vec::new(); 3];
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                pts[i] = at(u, v, 1.2);
+                let body = (5..20).contains(&v);
+                let block = (25..30).contains(&v);
+                if body && (10..15).contains(&u) {
+                    pts[i] = at(u, v, 0.85);
+                    members[0].push(i as u32);
+                } else if body && (15..30).contains(&u) || block && (40..42).contains(&u) {
+                    pts[i] = [f32::NAN; 3];
+                } else if body && (30..34).contains(&u) {
+                    pts[i] = at(u, v, 0.805);
+                    members[1].push(i as u32);
+                } else if block && (42..46).contains(&u) {
+                    pts[i] = at(u, v, 0.805);
+                    members[2].push(i as u32);
+                } else if too_near && v == 35 && (10..20).contains(&u) {
+                    pts[i] = at(u, v, 0.7);
+                }
+            }
+        }
+        let clusters = members
+            .into_iter()
+            .enumerate()
+            .map(|(id, indices)| {
+                let mut bb = [usize::MAX, usize::MAX, 0, 0];
+                for &i in &indices {
+                    let (u, v) = (i as usize % w, i as usize / w);
+                    bb = bbox_union(bb, [u, v, u, v]);
+                }
+                Cluster {
+                    id,
+                    size: indices.len(),
+                    bbox_min_camera: [0.0; 3],
+                    bbox_max_camera: [0.0; 3],
+                    height_range_m: [0.0; 2],
+                    pixel_bbox: bb,
+                    indices,
+                }
+            })
+            .collect();
+        let cloud = crate::perception::cloud::PointCloud {
+            points: pts,
+            width: w,
+            height: h,
+            intrinsics: Some(k),
+        };
+        (cloud, clusters)
+    }
+
+    fn table_at_1_2_m() -> crate::perception::plane::Plane {
+        crate::perception::plane::Plane {
+            normal: [0.0, 0.0, -1.0],
+            offset_m: 1.2,
+            inliers: 0,
+            area_m2: 0.0,
+            rms_m: 0.0,
+            up_angle_rad: None,
+            extent_hull_in_plane: vec![[-9.0, -9.0], [9.0, -9.0], [9.0, 9.0], [-9.0, 9.0]],
+            camera_from_plane: crate::geometry::Iso3::translation(0.0, 0.0, 1.2),
+        }
+    }
+
+    /// Each pixel after the fill: (index, point, guessed).
+    type Filled = Vec<(usize, [f32; 3], bool)>;
+
+    fn run_near_range(
+        too_near: bool,
+    ) -> (
+        crate::perception::cloud::PointCloud,
+        Vec<ObjectGroup>,
+        Filled,
+    ) {
+        let (cloud, clusters) = near_range_scene(too_near);
+        let mut grid = Grid::new(&cloud);
+        let mut label = vec![u32::MAX; cloud.points.len()];
+        for c in &clusters {
+            for &i in &c.indices {
+                label[i as usize] = c.id as u32;
+            }
+        }
+        let opts = GapOptions::default();
+        let groups = group_and_bridge(&mut grid, &clusters, &mut label, &opts);
+        assert_eq!(groups.len(), 3, "the bars are too far apart to be bridged");
+        let k = cloud.intrinsics.expect("set above");
+        let groups = fill_near_range(
+            &mut grid,
+            groups,
+            &mut label,
+            &table_at_1_2_m(),
+            [0.005, 0.4],
+            &k,
+            &opts,
+        );
+        let seen = (0..cloud.points.len())
+            .map(|i| (i, grid.point(i), grid.is_guessed(i)))
+            .collect();
+        (cloud.clone(), groups, seen)
+    }
+
+    #[test]
+    fn missing_depth_next_to_material_at_the_minimum_range_is_filled_and_joins_its_groups() {
+        let (cloud, groups, seen) = run_near_range(false);
+        let w = cloud.width;
+        // Bars A and B are joined by the filled body; block C stays apart.
+        assert_eq!(groups.len(), 2);
+        assert_eq!(groups[0].cluster_ids, vec![0, 1]);
+        assert_eq!(groups[1].cluster_ids, vec![2]);
+        assert_eq!(groups[0].bridges, 15 * 15);
+        assert_eq!(groups[0].pixel_bbox, [10, 5, 33, 19]);
+        for v in 5..20 {
+            for u in 15..30 {
+                let (_, p, guessed) = seen[v * w + u];
+                assert!(guessed, "({u}, {v}) filled");
+                // At the seed's depth, on the pixel's ray.
+                assert!((p[2] - 0.805).abs() < 1e-6);
+                assert!((p[0] as f64 - (u as f64 - 30.0) / 525.0 * 0.805).abs() < 1e-6);
+            }
+        }
+        // The projector shadow beside C is not filled, and no measured pixel changed.
+        for v in 25..30 {
+            for u in 40..42 {
+                assert!(seen[v * w + u].1[2].is_nan() && !seen[v * w + u].2);
+            }
+        }
+        for (i, p, guessed) in &seen {
+            if cloud.points[*i][2].is_finite() {
+                assert!(!guessed && *p == cloud.points[*i]);
+            }
+        }
+    }
+
+    #[test]
+    fn nothing_is_filled_for_a_sensor_that_measures_nearer_than_the_range() {
+        let (_, groups, seen) = run_near_range(true);
+        assert_eq!(groups.len(), 3);
+        assert!(seen.iter().all(|(_, _, guessed)| !guessed));
+    }
+
+    #[test]
+    fn only_shadow_shaped_runs_are_taken_for_projector_shadows() {
+        // One row: far (1.2 m), 2 missing, near (0.8 m): a shadow (about 16 pixels could be);
+        // then near (0.8 m), 3 missing, far: not (the shadow falls on the -u side only).
+        let z = [
+            1.2f32,
+            f32::NAN,
+            f32::NAN,
+            0.8,
+            0.8,
+            f32::NAN,
+            f32::NAN,
+            f32::NAN,
+            1.2,
+        ];
+        let cloud = crate::perception::cloud::PointCloud {
+            points: z.iter().map(|&z| [0.0, 0.0, z]).collect(),
+            width: z.len(),
+            height: 1,
+            intrinsics: None,
+        };
+        let s = projector_shadows(&cloud, 525.0 * 0.075, [0, 0, z.len() - 1, 0]);
+        assert_eq!(
+            s,
+            vec![false, true, true, false, false, false, false, false, false]
+        );
+        // A run longer than the shadow the near end casts is not a shadow either.
+        let z = [0.85f32, f32::NAN, f32::NAN, f32::NAN, f32::NAN, 0.805];
+        let cloud = crate::perception::cloud::PointCloud {
+            points: z.iter().map(|&z| [0.0, 0.0, z]).collect(),
+            width: z.len(),
+            height: 1,
+            intrinsics: None,
+        };
+        let s = projector_shadows(&cloud, 525.0 * 0.075, [0, 0, z.len() - 1, 0]);
+        assert!(s.iter().all(|&x| !x));
     }
 }

@@ -13,6 +13,9 @@ pub struct Grid<'a> {
     pub height: usize,
     /// One bit per pixel: set where a bridge point overrides the cloud.
     bridged: Vec<u64>,
+    /// One bit per pixel: set where the bridge point is a guess at material that was not
+    /// measured at all (see `gaps::fill_near_range`), not an interpolation between measurements.
+    guessed: Vec<u64>,
     bridge_points: HashMap<u32, [f32; 3]>,
 }
 
@@ -24,6 +27,7 @@ impl<'a> Grid<'a> {
             width: cloud.width,
             height: cloud.height,
             bridged: vec![0; cloud.points.len().div_ceil(64)],
+            guessed: vec![0; cloud.points.len().div_ceil(64)],
             bridge_points: HashMap::new(),
         }
     }
@@ -37,6 +41,13 @@ impl<'a> Grid<'a> {
     #[inline]
     pub fn is_bridge(&self, i: usize) -> bool {
         self.bridged[i / 64] & (1 << (i % 64)) != 0
+    }
+
+    /// True where the bridge point is a guess at unmeasured material; geometry estimates
+    /// leave such points out.
+    #[inline]
+    pub fn is_guessed(&self, i: usize) -> bool {
+        self.guessed[i / 64] & (1 << (i % 64)) != 0
     }
 
     /// The point of pixel `i`: the bridge point where there is one, else the cloud's.
@@ -53,6 +64,12 @@ impl<'a> Grid<'a> {
     pub fn add_bridge(&mut self, i: usize, p: [f32; 3]) {
         self.bridged[i / 64] |= 1 << (i % 64);
         self.bridge_points.insert(i as u32, p);
+    }
+
+    /// Adds a guessed bridge point at pixel `i` (see [`Grid::is_guessed`]).
+    pub fn add_guess(&mut self, i: usize, p: [f32; 3]) {
+        self.add_bridge(i, p);
+        self.guessed[i / 64] |= 1 << (i % 64);
     }
 
     /// Number of bridge points.
@@ -78,6 +95,10 @@ mod tests {
         assert_eq!(g.point(70), [1.0, 2.0, 3.0]);
         assert!(g.point(71)[0].is_nan() && g.point(69)[0].is_nan());
         assert!(g.is_bridge(70) && !g.is_bridge(6));
-        assert_eq!(g.bridges(), 1);
+        assert!(!g.is_guessed(70));
+        g.add_guess(71, [1.0, 2.0, 4.0]);
+        assert!(g.is_bridge(71) && g.is_guessed(71) && !g.is_guessed(72));
+        assert_eq!(g.point(71), [1.0, 2.0, 4.0]);
+        assert_eq!(g.bridges(), 2);
     }
 }

@@ -515,7 +515,7 @@ fn thin_band(
         .collect();
     let thin: Vec<usize> = (0..contour_px.len())
         .filter(|&k| {
-            if widths_px[k] > thin_limit {
+            if widths_px[k] > thin_limit || ctx.cloud.is_guessed(lp.vertices[k] as usize) {
                 return false;
             }
             let (u, v) = (contour_px[k][0] as i64, contour_px[k][1] as i64);
@@ -563,11 +563,13 @@ fn thin_band(
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
+            let g = (v + bv0) * ctx.cloud.width + u + bu0;
             if d_hole[i] <= reach
                 && d_outer[i] <= thin_limit
                 && mesh.component_of(u + bu0, v + bv0) == Some(lp.component)
+                && !ctx.cloud.is_guessed(g)
             {
-                pts.push(p3(ctx.cloud.point((v + bv0) * ctx.cloud.width + u + bu0)));
+                pts.push(p3(ctx.cloud.point(g)));
             }
         }
     }
@@ -624,8 +626,26 @@ pub fn analyse_loop(
         .iter()
         .map(|&g| p3(ctx.cloud.point(g as usize)))
         .collect();
+    // Guessed contour points (material nearer than the sensor's range) have no measured depth:
+    // the normal, the plane and the cuboid are estimated from the measured ones.
+    let guessed: Vec<bool> = lp
+        .vertices
+        .iter()
+        .map(|&g| ctx.cloud.is_guessed(g as usize))
+        .collect();
+    let measured_pts: Vec<Point> = pts
+        .iter()
+        .zip(&guessed)
+        .filter(|(_, g)| !**g)
+        .map(|(p, _)| *p)
+        .collect();
+    let geo_pts: &[Point] = if measured_pts.len() >= 5 {
+        &measured_pts
+    } else {
+        &pts
+    };
     let contour_centre = {
-        let c = pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real;
+        let c = geo_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / geo_pts.len() as Real;
         Some([c.x, c.y, c.z])
     };
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
@@ -726,9 +746,10 @@ pub fn analyse_loop(
         ));
     }
     // Geometry.
-    let (corner, newell, fit) = contour_normals(&pts);
-    let centroid =
-        Point::from(pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real);
+    let (corner, newell, fit) = contour_normals(geo_pts);
+    let centroid = Point::from(
+        geo_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / geo_pts.len() as Real,
+    );
     let p_h = ctx.hand_camera;
     let orient = |n: Vec3| -> Vec3 {
         let n = if n.norm() > 1e-12 {
@@ -749,7 +770,7 @@ pub fn analyse_loop(
     let robust = if thin_pts.len() >= 5 {
         pca_normal(&thin_pts).unwrap_or(fit)
     } else {
-        robust_contour_normal(&pts, noise_m.max(0.003)).unwrap_or(fit)
+        robust_contour_normal(geo_pts, noise_m.max(0.003)).unwrap_or(fit)
     };
     let robust = orient(robust);
     let band_ok = band.len() >= 30;
@@ -779,7 +800,7 @@ pub fn analyse_loop(
     let e0 = any_perpendicular(&n_hat);
     let e1 = n_hat.cross(&e0);
     let mut m2 = Matrix2::zeros();
-    for p in &pts {
+    for p in geo_pts {
         let d = p - centroid;
         let q = nalgebra::Vector2::new(d.dot(&e0), d.dot(&e1));
         m2 += q * q.transpose();
@@ -794,18 +815,6 @@ pub fn analyse_loop(
     let long = (e0 * a[0] + e1 * a[1]).normalize();
     let short = n_hat.cross(&long);
     let axes = [long, short, n_hat];
-    let mut lo = [Real::MAX; 3];
-    let mut hi = [Real::MIN; 3];
-    for p in &pts {
-        let d = p - centroid;
-        for j in 0..3 {
-            let c = d.dot(&axes[j]);
-            lo[j] = lo[j].min(c);
-            hi[j] = hi[j].max(c);
-        }
-    }
-    let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
-    let cuboid_center = centroid + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
     // The hole's plane: through the thin band moved back by the tube's visible depth (the
     // visible surface of a tube of radius r lies on average pi/4 r in front of its centre
     // line), else through the thin part of the contour, else through the whole contour.
@@ -833,6 +842,26 @@ pub fn analyse_loop(
             }
         })
         .collect();
+    // The 3-D contour: measured points as they are, guessed ones where their ray meets the
+    // hole's plane.
+    let contour_3d: Vec<Point> = pts
+        .iter()
+        .zip(&on_plane)
+        .zip(&guessed)
+        .map(|((p, q), g)| if *g { *q } else { *p })
+        .collect();
+    let mut lo = [Real::MAX; 3];
+    let mut hi = [Real::MIN; 3];
+    for p in &contour_3d {
+        let d = p - centroid;
+        for j in 0..3 {
+            let c = d.dot(&axes[j]);
+            lo[j] = lo[j].min(c);
+            hi[j] = hi[j].max(c);
+        }
+    }
+    let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
+    let cuboid_center = centroid + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
     let plane_centre = Point::from(
         on_plane.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / on_plane.len() as Real,
     );
@@ -924,7 +953,7 @@ pub fn analyse_loop(
             axes: [arr(&long), arr(&short), arr(&n_hat)],
             extents_m: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
         },
-        contour: pts.iter().map(|p| [p.x, p.y, p.z]).collect(),
+        contour: contour_3d.iter().map(|p| [p.x, p.y, p.z]).collect(),
     };
     let base = ctx.base_from_camera.map(|t| transform_geometry(&cam, &t));
     Ok(Hole {
