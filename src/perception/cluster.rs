@@ -32,7 +32,7 @@ impl Default for ClusterOptions {
             min_height_m: 0.005,
             max_height_m: 0.40,
             tolerance_m: 0.015,
-            min_points: 150,
+            min_points: 50,
             min_inside_fraction: 0.5,
         }
     }
