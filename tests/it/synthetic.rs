@@ -131,3 +131,40 @@ fn synthetic_scenes_and_detections_are_reproducible() {
         assert_eq!(x.camera.reaching_point_pole, y.camera.reaching_point_pole);
     }
 }
+
+#[test]
+fn a_handle_whose_mug_body_is_nearer_than_the_sensor_range_is_found() {
+    // Benchmark scene 1072: a procedural mug 0.83 m away, tipped towards the camera; its body
+    // comes nearer than the Kinect's 0.8 m and has no depth, so only the near-range fill closes
+    // the loop around the handle hole.
+    let scene = generate(1072);
+    let camera = scene.camera();
+    let cloud = scene.render(1072);
+    let gt = &scene.objects[0].holes[0];
+    let c = Point::from(Vec3::from(gt.center_base));
+    let a = Vec3::from(gt.axis_base);
+    let found = |opts: &DetectOptions| {
+        detect(&cloud, opts, &Viewpoint::from_camera(camera))
+            .unwrap()
+            .holes
+            .into_iter()
+            .find(|h| {
+                (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
+                    < 0.01
+            })
+    };
+    let h = found(&DetectOptions::default()).expect("handle hole found");
+    let n = Vec3::from(h.base.as_ref().unwrap().normal);
+    let err = angle_between(&n, &a)
+        .min(angle_between(&-n, &a))
+        .to_degrees();
+    // Poorer than on a fully measured rim (about 17 degrees here): the body side of the
+    // contour is guessed and left out of the plane.
+    assert!(err < 25.0, "normal error {err} degrees");
+    let mut off = DetectOptions::default();
+    off.gaps.min_range_m = 0.0;
+    assert!(
+        found(&off).is_none(),
+        "without the fill the loop stays open"
+    );
+}
