@@ -336,10 +336,13 @@ pub fn fill_near_range(
         while next < pixels.len() {
             let l = pixels[next];
             next += 1;
-            for d in DIRS8 {
-                let Some(m) = step(l, d) else { continue };
+            for &(du, dv) in &crate::perception::mesh2d::DIRS {
+                let Some(m) = step(l, (du as isize, dv as isize)) else {
+                    continue;
+                };
                 if dist[m] != u16::MAX {
-                    if !in_region[m] && N4.contains(&d) {
+                    // Regions grow through 4-neighbours; groups touch through all 8.
+                    if !in_region[m] && (du == 0 || dv == 0) {
                         in_region[m] = true;
                         pixels.push(m);
                     }
@@ -473,20 +476,27 @@ fn projector_shadows(
     shadow
 }
 
-const DIRS8: [(isize, isize); 8] = [
-    (1, 0),
-    (1, 1),
-    (0, 1),
-    (-1, 1),
-    (-1, 0),
-    (-1, -1),
-    (0, -1),
-    (1, -1),
-];
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A cluster of the given pixels of a `w`-wide grid (only what grouping reads is set).
+    fn cluster(id: usize, indices: Vec<u32>, w: usize) -> Cluster {
+        let mut bb = [usize::MAX, usize::MAX, 0, 0];
+        for &i in &indices {
+            let (u, v) = (i as usize % w, i as usize / w);
+            bb = bbox_union(bb, [u, v, u, v]);
+        }
+        Cluster {
+            id,
+            size: indices.len(),
+            bbox_min_camera: [0.0; 3],
+            bbox_max_camera: [0.0; 3],
+            height_range_m: [0.0; 2],
+            pixel_bbox: bb,
+            indices,
+        }
+    }
 
     #[test]
     fn a_nan_strip_between_two_clusters_is_bridged_and_background_is_not() {
@@ -513,16 +523,9 @@ mod tests {
                 }
             }
         }
-        let mk = |id, indices: Vec<u32>, bb| Cluster {
-            id,
-            size: indices.len(),
-            bbox_min_camera: [0.0; 3],
-            bbox_max_camera: [0.0; 3],
-            height_range_m: [0.0; 2],
-            pixel_bbox: bb,
-            indices,
-        };
-        let clusters = vec![mk(0, c0, [0, 0, 3, 2]), mk(1, c1, [7, 0, 11, 2])];
+        let clusters = vec![cluster(0, c0, w), cluster(1, c1, w)];
+        assert_eq!(clusters[0].pixel_bbox, [0, 0, 3, 2]);
+        assert_eq!(clusters[1].pixel_bbox, [7, 0, 11, 2]);
         let base = crate::perception::cloud::PointCloud {
             points: pts,
             width: w,
@@ -592,22 +595,7 @@ mod tests {
         let clusters = members
             .into_iter()
             .enumerate()
-            .map(|(id, indices)| {
-                let mut bb = [usize::MAX, usize::MAX, 0, 0];
-                for &i in &indices {
-                    let (u, v) = (i as usize % w, i as usize / w);
-                    bb = bbox_union(bb, [u, v, u, v]);
-                }
-                Cluster {
-                    id,
-                    size: indices.len(),
-                    bbox_min_camera: [0.0; 3],
-                    bbox_max_camera: [0.0; 3],
-                    height_range_m: [0.0; 2],
-                    pixel_bbox: bb,
-                    indices,
-                }
-            })
+            .map(|(id, indices)| cluster(id, indices, w))
             .collect();
         let cloud = crate::perception::cloud::PointCloud {
             points: pts,
@@ -711,37 +699,22 @@ mod tests {
     fn only_shadow_shaped_runs_are_taken_for_projector_shadows() {
         // One row: far (1.2 m), 2 missing, near (0.8 m): a shadow (about 16 pixels could be);
         // then near (0.8 m), 3 missing, far: not (the shadow falls on the -u side only).
-        let z = [
-            1.2f32,
-            f32::NAN,
-            f32::NAN,
-            0.8,
-            0.8,
-            f32::NAN,
-            f32::NAN,
-            f32::NAN,
-            1.2,
-        ];
-        let cloud = crate::perception::cloud::PointCloud {
-            points: z.iter().map(|&z| [0.0, 0.0, z]).collect(),
-            width: z.len(),
-            height: 1,
-            intrinsics: None,
+        let row_shadows = |z: &[f32]| {
+            let cloud = crate::perception::cloud::PointCloud {
+                points: z.iter().map(|&z| [0.0, 0.0, z]).collect(),
+                width: z.len(),
+                height: 1,
+                intrinsics: None,
+            };
+            projector_shadows(&cloud, 525.0 * 0.075, [0, 0, z.len() - 1, 0])
         };
-        let s = projector_shadows(&cloud, 525.0 * 0.075, [0, 0, z.len() - 1, 0]);
+        let nan = f32::NAN;
         assert_eq!(
-            s,
+            row_shadows(&[1.2, nan, nan, 0.8, 0.8, nan, nan, nan, 1.2]),
             vec![false, true, true, false, false, false, false, false, false]
         );
         // A run longer than the shadow the near end casts is not a shadow either.
-        let z = [0.85f32, f32::NAN, f32::NAN, f32::NAN, f32::NAN, 0.805];
-        let cloud = crate::perception::cloud::PointCloud {
-            points: z.iter().map(|&z| [0.0, 0.0, z]).collect(),
-            width: z.len(),
-            height: 1,
-            intrinsics: None,
-        };
-        let s = projector_shadows(&cloud, 525.0 * 0.075, [0, 0, z.len() - 1, 0]);
+        let s = row_shadows(&[0.85, nan, nan, nan, nan, 0.805]);
         assert!(s.iter().all(|&x| !x));
     }
 }
