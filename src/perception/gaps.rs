@@ -146,13 +146,7 @@ pub fn group_and_bridge(
         let g = &mut groups[group_of[r]];
         g.cluster_ids.push(c.id);
         g.indices.extend_from_slice(&c.indices);
-        let b = &mut g.pixel_bbox;
-        *b = [
-            b[0].min(c.pixel_bbox[0]),
-            b[1].min(c.pixel_bbox[1]),
-            b[2].max(c.pixel_bbox[2]),
-            b[3].max(c.pixel_bbox[3]),
-        ];
+        g.pixel_bbox = bbox_union(g.pixel_bbox, c.pixel_bbox);
     }
     let gid = |parent: &mut [usize], l: u32| group_of[find(parent, l as usize)];
     let w = cloud.width as isize;
@@ -213,8 +207,8 @@ pub fn group_and_bridge(
 /// touches no group is left empty. Measured pixels are never changed, so whatever is seen
 /// through a hole stays open. Missing pixels explained as the projector's shadow are not filled
 /// (the table in a handle's shadow is what is seen through it). When more than 0.1 % of the
-/// cloud is measured nearer than the range, the sensor is not the one the range describes and
-/// nothing is filled.
+/// window searched (the groups' bounding box grown by the fill distance) is measured nearer
+/// than the range, the sensor is not the one the range describes and nothing is filled.
 pub fn fill_near_range(
     cloud: &mut Grid<'_>,
     groups: Vec<ObjectGroup>,
