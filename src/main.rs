@@ -539,12 +539,25 @@ async fn bench_target(
     })
 }
 
-/// Stops the in-process server of [`bench_target`], if any.
-async fn stop_bench_target(running: Option<holeplan::service::Running>) {
-    if let Some(r) = running {
-        r.shutdown.cancel();
-        let _ = r.done.await;
-    }
+/// Runs `bench` on a fresh multi-threaded runtime against the bench's server (see
+/// [`bench_target`]), and stops the in-process server afterwards, whatever `bench` returned.
+fn on_bench_target<T, F, Fut>(server: Option<String>, bench: F) -> Result<T>
+where
+    F: FnOnce(String) -> Fut,
+    Fut: std::future::Future<Output = Result<T, String>>,
+{
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let (url, running) = bench_target(server).await?;
+        let res = bench(url).await.map_err(anyhow::Error::msg);
+        if let Some(r) = running {
+            r.shutdown.cancel();
+            let _ = r.done.await;
+        }
+        res
+    })
 }
 
 fn init_logging(format: &str) {
@@ -1213,13 +1226,9 @@ fn run(cli: Cli) -> Result<()> {
             } => {
                 use holeplan::service::load;
                 let tls = tls.load()?;
-                let rt = tokio::runtime::Builder::new_multi_thread()
-                    .enable_all()
-                    .build()?;
                 let d = std::time::Duration::from_secs_f64(duration_s);
-                let service = rt.block_on(async {
-                    let (url, running) = bench_target(server).await?;
-                    let res = load::run_load(
+                let service = on_bench_target(server, |url| async move {
+                    load::run_load(
                         &url,
                         tls.as_ref(),
                         clients,
@@ -1228,9 +1237,6 @@ fn run(cli: Cli) -> Result<()> {
                         timeout_ms.map(std::time::Duration::from_millis),
                     )
                     .await
-                    .map_err(anyhow::Error::msg)?;
-                    stop_bench_target(running).await;
-                    anyhow::Ok(res)
                 })?;
                 let threads =
                     clients.min(std::thread::available_parallelism().map_or(2, |n| n.get()));
@@ -1262,12 +1268,8 @@ fn run(cli: Cli) -> Result<()> {
                     factor.is_finite() && factor > 0.0,
                     "--factor must be positive"
                 );
-                let rt = tokio::runtime::Builder::new_multi_thread()
-                    .enable_all()
-                    .build()?;
-                let report = rt.block_on(async {
-                    let (url, running) = bench_target(server).await?;
-                    let res = load::run_overload(
+                let report = on_bench_target(server, |url| async move {
+                    load::run_overload(
                         &url,
                         tls.as_ref(),
                         factor,
@@ -1276,9 +1278,6 @@ fn run(cli: Cli) -> Result<()> {
                         server_pid,
                     )
                     .await
-                    .map_err(anyhow::Error::msg)?;
-                    stop_bench_target(running).await;
-                    anyhow::Ok(res)
                 })?;
                 eprintln!("{}", load::overload_table(&report));
                 out!("{}", serde_json::to_string_pretty(&report)?);
