@@ -41,7 +41,8 @@ pub enum NormalMethod {
     /// hole is a tube, not a mug body seen edge-on).
     RobustFit,
     /// Least-squares plane through the material around the hole (the mesh component's points
-    /// within a band of the contour).
+    /// within a band of the contour), refitted without the points far off it (see
+    /// [`trimmed_plane_normal`]).
     BandFit,
     /// Band fit when thin material surrounds the hole, thin-contour fit otherwise: the default.
     Auto,
@@ -232,6 +233,39 @@ fn pca_normal(pts: &[Point]) -> Option<Vec3> {
     }
     let (_, vecs) = sym_eigen_ascending(&cov);
     Some(vecs[0])
+}
+
+/// Least-squares plane normal of `pts` that sheds outliers: after each fit, points farther from
+/// the plane than `k` robust standard deviations (1.4826 median absolute residual, at least
+/// `floor_m`) are dropped and the plane is refitted, a few times. A handle's band that also
+/// catches a little of the mug body where the two meet keeps the handle's plane.
+pub fn trimmed_plane_normal(pts: &[Point], k: Real, floor_m: Real) -> Option<Vec3> {
+    let mut keep: Vec<Point> = pts.to_vec();
+    let mut n = pca_normal(&keep)?;
+    for _ in 0..4 {
+        let c = keep.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / keep.len() as Real;
+        let mut res: Vec<Real> = pts.iter().map(|p| (p.coords - c).dot(&n).abs()).collect();
+        let mut sorted = res.clone();
+        sorted.sort_by(Real::total_cmp);
+        let sigma = 1.4826 * sorted[sorted.len() / 2];
+        let limit = (k * sigma).max(floor_m);
+        let next: Vec<Point> = pts
+            .iter()
+            .zip(res.drain(..))
+            .filter(|(_, r)| *r <= limit)
+            .map(|(p, _)| *p)
+            .collect();
+        if next.len() < 3 || next.len() * 2 < pts.len() {
+            break;
+        }
+        let same = next.len() == keep.len();
+        keep = next;
+        n = pca_normal(&keep)?;
+        if same {
+            break;
+        }
+    }
+    Some(n)
 }
 
 /// RANSAC plane normal of a contour (deterministic: hypotheses from evenly spread triples),
@@ -765,7 +799,9 @@ pub fn analyse_loop(
     };
     let noise_m = 2.0 * crate::perception::mesh2d::kinect_sigma_m(centroid.z)
         + crate::perception::mesh2d::kinect_step_m(centroid.z);
-    let (band, tube_radius_m, thin) = thin_band(ctx, mesh, lp, &contour_px, 6.0, 12.0);
+    // Material up to 3 cm wide counts as thin (a ring's tube, a mug's or a pitcher's handle).
+    let thin_px = (0.03 / (centroid.z.max(0.1) * ctx.pitch)).clamp(6.0, 40.0) as f32;
+    let (band, tube_radius_m, thin) = thin_band(ctx, mesh, lp, &contour_px, 6.0, thin_px);
     let thin_pts: Vec<Point> = thin.iter().map(|&k| pts[k]).collect();
     let robust = if thin_pts.len() >= 5 {
         pca_normal(&thin_pts).unwrap_or(fit)
@@ -775,7 +811,7 @@ pub fn analyse_loop(
     let robust = orient(robust);
     let band_ok = band.len() >= 30;
     let band_n = orient(if band_ok {
-        pca_normal(&band).unwrap_or(robust)
+        trimmed_plane_normal(&band, 2.5, noise_m.max(0.003)).unwrap_or(robust)
     } else {
         robust
     });
@@ -1034,6 +1070,35 @@ mod tests {
             let a = angle_between(&v, &truth).min(angle_between(&-v, &truth));
             assert!(a < 1e-6, "{v}");
         }
+    }
+
+    #[test]
+    fn the_trimmed_plane_sheds_a_body_caught_at_the_band_ends() {
+        // A C-shaped band of a handle in the plane z = 1 m (tilted 30 degrees about x), with
+        // a few millimetres of tube relief, and at one end a patch of mug body 15-25 mm off it.
+        let tilt: Real = 0.5;
+        let truth = Vec3::new(0.0, -tilt.sin(), tilt.cos());
+        let place = |x: Real, y: Real, off: Real| {
+            Point::new(x, y * tilt.cos(), 1.0 + y * tilt.sin()) + truth * off
+        };
+        let mut pts = Vec::new();
+        for i in 0..200 {
+            let a = -1.4 + 2.8 * i as Real / 199.0;
+            for k in 0..3 {
+                let r = 0.025 + 0.004 * k as Real;
+                pts.push(place(r * a.cos(), r * a.sin(), 0.002 * (k % 2) as Real));
+            }
+        }
+        for i in 0..60 {
+            let y = 0.024 + 0.008 * (i % 6) as Real / 5.0;
+            let x = -0.004 + 0.008 * (i / 6) as Real / 9.0;
+            pts.push(place(x, y, 0.015 + 0.01 * (i % 3) as Real / 2.0));
+        }
+        let err = |n: Vec3| angle_between(&n, &truth).min(angle_between(&-n, &truth));
+        let plain = err(pca_normal(&pts).unwrap());
+        let trimmed = err(trimmed_plane_normal(&pts, 2.5, 0.003).unwrap());
+        assert!(plain > 5f64.to_radians(), "plain fit {plain}");
+        assert!(trimmed < 1f64.to_radians(), "trimmed fit {trimmed}");
     }
 
     #[test]
