@@ -337,6 +337,12 @@ pub fn validate_options(o: &DetectOptions) -> Result<(), DetectError> {
             "must lie in [0, 1]".into(),
         ));
     }
+    if !(0.0..=1.0).contains(&o.hole.min_seen_through_lower_bound) {
+        return Err(bad(
+            "hole.min_seen_through_lower_bound",
+            "must lie in [0, 1]".into(),
+        ));
+    }
     if o.max_points.0 == 0 {
         return Err(bad("max_points", "must be at least 1".into()));
     }

@@ -60,6 +60,10 @@ pub struct HoleOptions {
     pub behind_margin_m: Real,
     /// Fraction of measured interior pixels that must be background.
     pub min_seen_through_fraction: Real,
+    /// A loop with a lower background fraction is still seen through when the evidence is
+    /// strong: the lower end of the 95 % one-sided Wilson interval of the fraction (which
+    /// needs many measured pixels) is at least this. A few pixels must meet the fraction itself.
+    pub min_seen_through_lower_bound: Real,
     /// Accept loops whose inside has no depth at all.
     pub accept_unmeasured: bool,
     /// Narrowest accepted hole (inscribed circle diameter seen along the normal, metres).
@@ -82,6 +86,7 @@ impl Default for HoleOptions {
             min_interior_pixels: 5,
             behind_margin_m: 0.005,
             min_seen_through_fraction: 0.8,
+            min_seen_through_lower_bound: 0.65,
             accept_unmeasured: false,
             min_width_m: 0.008,
             min_apparent_width_m: 0.006,
@@ -219,6 +224,19 @@ pub fn contour_normals(pts: &[Point]) -> (Vec3, Vec3, Vec3) {
         fit = -fit;
     }
     (corner, newell * 0.5, fit)
+}
+
+/// Lower end of the one-sided 95 % Wilson score interval of a fraction `k / n` (0 when `n` is 0).
+pub fn wilson_lower_bound(k: usize, n: usize) -> Real {
+    if n == 0 {
+        return 0.0;
+    }
+    let z: Real = 1.645;
+    let (n, p) = (n as Real, k as Real / n as Real);
+    let z2n = z * z / n;
+    let centre = p + 0.5 * z2n;
+    let spread = z * (p * (1.0 - p) / n + 0.25 * z2n / n).sqrt();
+    ((centre - spread) / (1.0 + z2n)).max(0.0)
 }
 
 fn pca_normal(pts: &[Point]) -> Option<Vec3> {
@@ -768,12 +786,16 @@ pub fn analyse_loop(
                 contour_centre,
             ));
         }
-    } else if seen < o.min_seen_through_fraction {
+    } else if seen < o.min_seen_through_fraction
+        && wilson_lower_bound(behind, measured) < o.min_seen_through_lower_bound
+    {
         return Err(reject(
             RejectReason::NotSeenThrough,
             format!(
-                "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2})",
-                o.min_seen_through_fraction
+                "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2}, lower bound {:.2} < {:.2})",
+                o.min_seen_through_fraction,
+                wilson_lower_bound(behind, measured),
+                o.min_seen_through_lower_bound
             ),
             None,
             contour_centre,
@@ -1099,6 +1121,16 @@ mod tests {
         let trimmed = err(trimmed_plane_normal(&pts, 2.5, 0.003).unwrap());
         assert!(plain > 5f64.to_radians(), "plain fit {plain}");
         assert!(trimmed < 1f64.to_radians(), "trimmed fit {trimmed}");
+    }
+
+    #[test]
+    fn the_wilson_bound_needs_many_pixels_to_vouch_for_a_lower_fraction() {
+        // 129 of 172 (0.75) is strong evidence of a fraction above 0.65; 7 of 10 (0.70) is not.
+        assert!(wilson_lower_bound(129, 172) > 0.68 && wilson_lower_bound(129, 172) < 0.70);
+        assert!(wilson_lower_bound(7, 10) < 0.5);
+        assert!(wilson_lower_bound(10, 10) > 0.75 && wilson_lower_bound(10, 10) < 1.0);
+        assert_eq!(wilson_lower_bound(0, 0), 0.0);
+        assert_eq!(wilson_lower_bound(0, 50), 0.0);
     }
 
     #[test]
