@@ -30,6 +30,9 @@ pub struct HoleOutcome {
     pub width_m: Real,
     pub facing_deg: Real,
     pub distance_m: Real,
+    /// Depth of the true centre along the optical axis (camera z, metres): the Kinect model
+    /// measures nothing nearer than 0.8 m, whatever the distance along the ray.
+    pub depth_m: Real,
     /// Fraction of the true hole's inscribed disc through which the camera sees past the
     /// object (nothing hit up to 1 cm behind the disc).
     pub seen_through_fraction: Real,
@@ -158,6 +161,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     width_m: gt.width_m,
                     facing_deg: facing,
                     distance_m: dist,
+                    depth_m: (camera.inverse() * c).z,
                     seen_through_fraction: disc_visibility(
                         &target,
                         &cam_p,
@@ -281,6 +285,10 @@ pub fn synth_markdown(r: &SynthReport) -> String {
         (
             "in spec and at least half seen through",
             Box::new(|h: &HoleOutcome| h.in_spec && h.seen_through_fraction >= 0.5),
+        ),
+        (
+            "in spec and at least 0.8 m deep (the sensor's minimum range)",
+            Box::new(|h: &HoleOutcome| h.in_spec && h.depth_m >= 0.8),
         ),
         (
             "ring (in spec)",
