@@ -716,9 +716,19 @@ pub fn analyse_loop(
         let mut best = [(Real::MAX, 0.0); 3];
         for &(cu, cv, cz) in &contour_uvz {
             let d = (cu - u as Real).powi(2) + (cv - v as Real).powi(2);
+            // Keep the three nearest, in order, by insertion.
             if d < best[2].0 {
-                best[2] = (d, cz);
-                best.sort_by(|a, b| a.0.total_cmp(&b.0));
+                if d < best[1].0 {
+                    best[2] = best[1];
+                    if d < best[0].0 {
+                        best[1] = best[0];
+                        best[0] = (d, cz);
+                    } else {
+                        best[1] = (d, cz);
+                    }
+                } else {
+                    best[2] = (d, cz);
+                }
             }
         }
         best.iter().map(|b| b.1).sum::<Real>() / 3.0
