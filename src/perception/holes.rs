@@ -44,7 +44,8 @@ pub enum NormalMethod {
     /// within a band of the contour), refitted without the points far off it (see
     /// [`trimmed_plane_normal`]).
     BandFit,
-    /// Band fit when thin material surrounds the hole, thin-contour fit otherwise: the default.
+    /// Band fit where thin material runs along the hole, thin-contour fit otherwise: the
+    /// default.
     Auto,
 }
 
@@ -262,15 +263,15 @@ pub fn trimmed_plane_normal(pts: &[Point], k: Real, floor_m: Real) -> Option<Vec
     let mut n = pca_normal(&keep)?;
     for _ in 0..4 {
         let c = keep.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / keep.len() as Real;
-        let mut res: Vec<Real> = pts.iter().map(|p| (p.coords - c).dot(&n).abs()).collect();
+        let res: Vec<Real> = pts.iter().map(|p| (p.coords - c).dot(&n).abs()).collect();
         let mut sorted = res.clone();
         sorted.sort_by(Real::total_cmp);
         let sigma = 1.4826 * sorted[sorted.len() / 2];
         let limit = (k * sigma).max(floor_m);
         let next: Vec<Point> = pts
             .iter()
-            .zip(res.drain(..))
-            .filter(|(_, r)| *r <= limit)
+            .zip(&res)
+            .filter(|(_, r)| **r <= limit)
             .map(|(p, _)| *p)
             .collect();
         if next.len() < 3 || next.len() * 2 < pts.len() {
@@ -850,11 +851,10 @@ pub fn analyse_loop(
     let band_centroid = band_ok.then(|| {
         Point::from(band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real)
     });
-    // Auto: a hole ringed by thin material all round (a ring) takes the band's plane, which
-    // has no grazing-edge bias; a hole bounded partly by a body (a mug handle) takes the plane
-    // of the thin part of its contour, since the band there also catches the body.
-    let ring_like = band_ok && thin.len() as Real >= 0.85 * pts.len() as Real;
-    let auto_n = if ring_like || band_ok { band_n } else { robust };
+    // Auto: the band's plane, which has no grazing-edge bias (trimmed, so the mug body that a
+    // handle's band catches where the two meet does not tilt it), and the thin part of the
+    // contour where there is no band.
+    let auto_n = band_n;
     let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
     let n_hat = match o.normal_method {
         NormalMethod::CornerSum => corner,
@@ -887,7 +887,7 @@ pub fn analyse_loop(
     // visible surface of a tube of radius r lies on average pi/4 r in front of its centre
     // line), else through the thin part of the contour, else through the whole contour.
     let plane_point = match (band_centroid, tube_radius_m) {
-        (Some(bc), Some(r)) if ring_like || band_ok => {
+        (Some(bc), Some(r)) => {
             bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
         }
         _ if !thin_pts.is_empty() => Point::from(
