@@ -7,6 +7,7 @@
 #   PEER_SCRIPT  path to open3d_perception.py
 #   PYTHON       a Python with open3d-cpu==0.20.0 and scipy
 #                (python3 -m venv .venv && .venv/bin/pip install open3d-cpu==0.20.0 scipy)
+#                (open3d imports libusb-1.0: on Debian, apt-get install libusb-1.0-0)
 set -euo pipefail
 peer=${1:?peer script}
 py=${2:?python with open3d}
