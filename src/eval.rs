@@ -127,6 +127,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
             stage.entry(k.to_string()).or_default().push(v);
         }
         let cam_p = Point::from(camera.translation.vector);
+        let cam_from_base = camera.inverse();
         let found: Vec<(Point, &crate::perception::holes::Hole)> = det
             .holes
             .iter()
@@ -161,7 +162,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     width_m: gt.width_m,
                     facing_deg: facing,
                     distance_m: dist,
-                    depth_m: (camera.inverse() * c).z,
+                    depth_m: (cam_from_base * c).z,
                     seen_through_fraction: disc_visibility(
                         &target,
                         &cam_p,
@@ -200,7 +201,6 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     ]);
                 }
                 if !out.detected {
-                    let cam_from_base = camera.inverse();
                     let c_cam = cam_from_base * c;
                     out.miss_reason = det
                         .candidates

@@ -264,9 +264,9 @@ pub fn trimmed_plane_normal(pts: &[Point], k: Real, floor_m: Real) -> Option<Vec
     for _ in 0..4 {
         let c = keep.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / keep.len() as Real;
         let res: Vec<Real> = pts.iter().map(|p| (p.coords - c).dot(&n).abs()).collect();
-        let mut sorted = res.clone();
-        sorted.sort_by(Real::total_cmp);
-        let sigma = 1.4826 * sorted[sorted.len() / 2];
+        let mut scratch = res.clone();
+        let mid = scratch.len() / 2;
+        let sigma = 1.4826 * *scratch.select_nth_unstable_by(mid, Real::total_cmp).1;
         let limit = (k * sigma).max(floor_m);
         let next: Vec<Point> = pts
             .iter()
@@ -772,6 +772,7 @@ pub fn analyse_loop(
         }
     });
     let measured = behind + front;
+    let lower = wilson_lower_bound(behind, measured);
     let seen = if measured > 0 {
         behind as Real / measured as Real
     } else {
@@ -797,16 +798,12 @@ pub fn analyse_loop(
                 contour_centre,
             ));
         }
-    } else if seen < o.min_seen_through_fraction
-        && wilson_lower_bound(behind, measured) < o.min_seen_through_lower_bound
-    {
+    } else if seen < o.min_seen_through_fraction && lower < o.min_seen_through_lower_bound {
         return Err(reject(
             RejectReason::NotSeenThrough,
             format!(
                 "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2}, lower bound {:.2} < {:.2})",
-                o.min_seen_through_fraction,
-                wilson_lower_bound(behind, measured),
-                o.min_seen_through_lower_bound
+                o.min_seen_through_fraction, lower, o.min_seen_through_lower_bound
             ),
             None,
             contour_centre,
