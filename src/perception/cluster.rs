@@ -131,21 +131,43 @@ pub fn clusters_labels_counts(
     // bound by memory, and each core's cache takes half). Each half lists its candidate
     // pixels; ids are made global after.
     // The height is finite exactly when all three coordinates are (a NaN or infinite
-    // coordinate makes it NaN or infinite), so it also counts finite points; only points with
-    // a non-finite height are looked at for an infinite coordinate.
+    // coordinate makes it NaN or infinite), so it also counts finite points; only blocks with
+    // a non-finite height are looked at for an infinite coordinate. The pass runs in blocks of
+    // `BLOCK` points, each in loops without branches (heights, then the finite count and the
+    // in-range flags), so that the compiler vectorizes them; a block's candidates are listed
+    // only when it has one.
+    const BLOCK: usize = 64;
     let scan = |points: &[[f32; 3]], ids: &mut [u32], offset: usize| -> (Vec<u32>, usize, bool) {
         let mut pixels = Vec::new();
         let (mut finite, mut infinite) = (0usize, false);
-        for (k, p) in points.iter().enumerate() {
-            let ht = nx * p[0] + ny * p[1] + nz * p[2] + d;
-            if ht.is_finite() {
-                finite += 1;
-                if ht >= lo && ht <= hi {
-                    ids[k] = pixels.len() as u32;
-                    pixels.push((offset + k) as u32);
+        let mut heights = [0.0f32; BLOCK];
+        let mut in_range = [0u8; BLOCK];
+        for (b, (block, block_ids)) in points.chunks(BLOCK).zip(ids.chunks_mut(BLOCK)).enumerate() {
+            let m = block.len();
+            for (ht, p) in heights.iter_mut().zip(block) {
+                *ht = nx * p[0] + ny * p[1] + nz * p[2] + d;
+            }
+            let (mut finite_here, mut any_in_range) = (0u32, 0u8);
+            for (flag, &ht) in in_range.iter_mut().zip(&heights[..m]) {
+                finite_here += u32::from(ht.to_bits() & EXP != EXP);
+                *flag = u8::from(ht >= lo) & u8::from(ht <= hi);
+                any_in_range |= *flag;
+            }
+            finite += finite_here as usize;
+            if (finite_here as usize) < m {
+                infinite |= block
+                    .iter()
+                    .flatten()
+                    .fold(false, |acc, v| acc | (v.to_bits() & 0x7FFF_FFFF == EXP));
+            }
+            if any_in_range != 0 {
+                for (j, (&flag, slot)) in in_range[..m].iter().zip(block_ids.iter_mut()).enumerate()
+                {
+                    if flag != 0 {
+                        *slot = pixels.len() as u32;
+                        pixels.push((offset + b * BLOCK + j) as u32);
+                    }
                 }
-            } else {
-                infinite |= p.iter().any(|v| v.to_bits() & 0x7FFF_FFFF == EXP);
             }
         }
         (pixels, finite, infinite)
@@ -322,5 +344,44 @@ mod tests {
         assert_eq!(cl[0].size, 17 * 16);
         assert_eq!(cl[1].size, 10 * 16);
         assert!((cl[1].height_range_m[0] - 0.1).abs() < 1e-5);
+    }
+
+    #[test]
+    fn the_pass_counts_values_and_labels_across_blocks_and_halves() {
+        // Large enough for the two-thread pass; the box straddles the halves' border and block
+        // borders, and an infinite coordinate sits far from the box.
+        let (w, h) = (401, 300);
+        let mut pts = vec![[0.0f32, 0.0, 2.0]; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let (x, y) = (u as f32 * 0.004, v as f32 * 0.004);
+                let boxed = (100..163).contains(&u) && (140..161).contains(&v);
+                pts[v * w + u] = [x, y, if boxed { 1.9 } else { 2.0 }];
+            }
+        }
+        for k in (0..w * h).step_by(7) {
+            pts[k] = [f32::NAN; 3];
+        }
+        let mut c = PointCloud {
+            points: pts,
+            width: w,
+            height: h,
+            intrinsics: None,
+        };
+        let opts = ClusterOptions {
+            min_points: 10,
+            ..Default::default()
+        };
+        let finite = c.points.iter().filter(|p| p[2].is_finite()).count();
+        let boxed = (0..w * h).filter(|&k| c.points[k][2] == 1.9).count();
+        let (cl, label, counts) = clusters_labels_counts(&c, &flat_plane(), &opts);
+        assert_eq!((counts.finite, counts.any_infinite), (finite, false));
+        assert_eq!(cl.len(), 1);
+        assert_eq!(cl[0].size, boxed);
+        assert_eq!(label.iter().filter(|&&l| l == 0).count(), boxed);
+        assert_eq!(cl[0].pixel_bbox, [100, 140, 162, 160]);
+        c.points[w * h - 5] = [0.0, f32::NEG_INFINITY, 2.0];
+        let (_, _, counts) = clusters_labels_counts(&c, &flat_plane(), &opts);
+        assert!(counts.any_infinite);
     }
 }
