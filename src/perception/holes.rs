@@ -734,6 +734,12 @@ pub fn analyse_loop(
         }
         best.iter().map(|b| b.1).sum::<Real>() / 3.0
     };
+    // The local depth lies between the sampled contour's nearest and farthest depth: a pixel
+    // clear of that range (by a hair more than rounding) is classified without the search.
+    let (z_near, z_far) = contour_uvz
+        .iter()
+        .fold((Real::MAX, Real::MIN), |(a, b), c| (a.min(c.2), b.max(c.2)));
+    let hair = 1e-9;
     // Classify what is seen inside the loop.
     let poly_px: Vec<[i64; 2]> = contour_px
         .iter()
@@ -765,10 +771,20 @@ pub fn analyse_loop(
         let p = &ctx.cloud.point(v * w + u);
         if !is_finite(p) {
             nan += 1;
-        } else if p[2] as Real > local_depth(u, v) + o.behind_margin_m {
-            behind += 1;
         } else {
-            front += 1;
+            let z = p[2] as Real;
+            let is_behind = if z > z_far + o.behind_margin_m + hair {
+                true
+            } else if z < z_near + o.behind_margin_m - hair {
+                false
+            } else {
+                z > local_depth(u, v) + o.behind_margin_m
+            };
+            if is_behind {
+                behind += 1;
+            } else {
+                front += 1;
+            }
         }
     });
     let measured = behind + front;
