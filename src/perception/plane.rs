@@ -185,12 +185,14 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         if idx.len() < min_support {
             break;
         }
-        let score_set: Vec<usize> = if idx.len() > 2000 {
+        // The scoring points, copied out contiguously so that the count per hypothesis is a
+        // straight (vectorizable) pass.
+        let score_set: Vec<Point> = if idx.len() > 2000 {
             (0..2000)
-                .map(|_| idx[rng.random_range(0..idx.len())])
+                .map(|_| sample[idx[rng.random_range(0..idx.len())]])
                 .collect()
         } else {
-            idx.clone()
+            idx.iter().map(|&i| sample[i]).collect()
         };
         let thr = opts.threshold_m;
         let mut best: Option<(Hypothesis, usize)> = None;
@@ -208,10 +210,10 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             }
             let n = n / nn;
             let d = -n.dot(&a.coords);
-            let count = score_set
+            let count: usize = score_set
                 .iter()
-                .filter(|&&i| (n.dot(&sample[i].coords) + d).abs() < thr)
-                .count();
+                .map(|p| usize::from((n.dot(&p.coords) + d).abs() < thr))
+                .sum();
             if best.as_ref().is_none_or(|(_, c)| count > *c) {
                 best = Some((Hypothesis { n, d }, count));
                 let w_in = (count as Real / score_set.len() as Real).clamp(1e-3, 0.999);
