@@ -44,7 +44,7 @@ pub struct HoleOutcome {
     pub center_error_lateral_m: Option<Real>,
     /// Normal errors by the chosen method and by each estimator (degrees).
     pub normal_error_deg: Option<Real>,
-    pub normal_error_by_method_deg: Option<[Real; 6]>,
+    pub normal_error_by_method_deg: Option<[Real; 7]>,
     /// For a missed hole: the reason of the nearest rejected candidate, if one was near.
     pub miss_reason: Option<String>,
 }
@@ -197,6 +197,7 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                         axis_error_deg(&b.normals.plane_fit, &axis),
                         axis_error_deg(&b.normals.robust_fit, &axis),
                         axis_error_deg(&b.normals.band_fit, &axis),
+                        axis_error_deg(&b.normals.body_axis, &axis),
                         axis_error_deg(&b.normals.auto, &axis),
                     ]);
                 }
@@ -316,7 +317,7 @@ pub fn synth_markdown(r: &SynthReport) -> String {
         r.scenes,
         r.holes.first().map(|h| h.seed).unwrap_or(0)
     ));
-    s.push_str("| holes | n | detected | centre err median / p90 (mm) | cuboid-centre err median (mm) | normal err median / p90 (deg) | corner-sum / Newell / plane-fit / thin-contour-fit / band-fit / auto median (deg) |\n|---|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("| holes | n | detected | centre err median / p90 (mm) | cuboid-centre err median (mm) | normal err median / p90 (deg) | corner-sum / Newell / plane-fit / thin-contour-fit / band-fit / body-axis / auto median (deg) |\n|---|---:|---:|---:|---:|---:|---:|\n");
     for (name, f) in &rows {
         let sel: Vec<&HoleOutcome> = r.holes.iter().filter(|h| f(h)).collect();
         if sel.is_empty() {
@@ -342,7 +343,7 @@ pub fn synth_markdown(r: &SynthReport) -> String {
             percentile(&mut v, 0.5)
         };
         s.push_str(&format!(
-            "| {name} | {} | {:.1} % | {:.1} / {:.1} | {:.1} | {:.1} / {:.1} | {:.1} / {:.1} / {:.1} / {:.1} / {:.1} / {:.1} |\n",
+            "| {name} | {} | {:.1} % | {:.1} / {:.1} | {:.1} | {:.1} / {:.1} | {:.1} / {:.1} / {:.1} / {:.1} / {:.1} / {:.1} / {:.1} |\n",
             sel.len(),
             100.0 * det.len() as Real / sel.len() as Real,
             percentile(&mut ce, 0.5),
@@ -355,7 +356,8 @@ pub fn synth_markdown(r: &SynthReport) -> String {
             by(2),
             by(3),
             by(4),
-            by(5)
+            by(5),
+            by(6)
         ));
     }
     s.push_str(&format!(

@@ -44,8 +44,12 @@ pub enum NormalMethod {
     /// within a band of the contour), refitted without the points far off it (see
     /// [`trimmed_plane_normal`]).
     BandFit,
-    /// Band fit where thin material runs along the hole, thin-contour fit otherwise: the
-    /// default.
+    /// For a handle on a body of revolution (a mug, a pitcher, a kettle): the plane through
+    /// the handle's bar and the body's axis (see `bar_on_body_normal`); the band fit where
+    /// no body is seen (a ring).
+    BodyAxis,
+    /// Body axis for a handle on a body, band fit where thin material runs along the hole,
+    /// thin-contour fit otherwise: the default.
     Auto,
 }
 
@@ -127,6 +131,7 @@ pub struct Normals {
     pub plane_fit: [Real; 3],
     pub robust_fit: [Real; 3],
     pub band_fit: [Real; 3],
+    pub body_axis: [Real; 3],
     pub auto: [Real; 3],
 }
 
@@ -495,6 +500,81 @@ fn distance_transform(w: usize, h: usize, seeds: impl Iterator<Item = (usize, us
     d
 }
 
+/// The hole normal of a handle whose visible band is nearly a straight bar (a mug's or a
+/// pitcher's upright handle seen from the side): such a band pins its plane about one axis only.
+/// A handle is attached to a body of revolution whose axis runs along the bar and lies in the
+/// handle's plane, so the plane is the one through the bar and the body's axis. The bar's
+/// direction is the band's principal axis; the body is the rest of the loop's mesh component (at
+/// least `min_offset_m` from the bar line); projected along the bar it is an arc of a circle,
+/// whose centre (algebraic circle fit, refitted twice without the points far off the circle) is
+/// the axis. `None` when too little body is seen, or when the fit does not put the bar outside
+/// a body of plausible radius (1.5-25 cm, the bar within 10 cm of it): a ring has no body.
+/// Measured on seeds 30000-30599 against the band plane, on every loop near a true hole
+/// (median / p90 error): scanned mugs 6.7 / 13.0 degrees instead of 10.7 / 28.1, procedural
+/// mugs 1.9 / 4.2 instead of 1.6 / 8.6.
+fn bar_on_body_normal(band: &[Point], body: &[Point], min_offset_m: Real) -> Option<Vec3> {
+    if band.len() < 30 {
+        return None;
+    }
+    let cb = band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real;
+    let mut cov = nalgebra::Matrix3::zeros();
+    for p in band {
+        let d = p.coords - cb;
+        cov += d * d.transpose();
+    }
+    let (_, vecs) = sym_eigen_ascending(&cov);
+    let bar = vecs[2];
+    let a = any_perpendicular(&bar);
+    let b = bar.cross(&a);
+    let flat = |p: &Vec3| nalgebra::Vector2::new(p.dot(&a), p.dot(&b));
+    let bar_2d = flat(&cb);
+    let mut pts: Vec<nalgebra::Vector2<Real>> = body
+        .iter()
+        .map(|p| flat(&p.coords))
+        .filter(|q| (q - bar_2d).norm() >= min_offset_m)
+        .collect();
+    if pts.len() < 100 {
+        return None;
+    }
+    let mut circle = None;
+    for _ in 0..3 {
+        // Kasa fit: x^2 + y^2 + D x + E y + F = 0 in least squares, about the mean.
+        let m = pts.iter().fold(nalgebra::Vector2::zeros(), |s, q| s + q) / pts.len() as Real;
+        let mut ata = nalgebra::Matrix3::<Real>::zeros();
+        let mut atb = nalgebra::Vector3::<Real>::zeros();
+        for q in &pts {
+            let d = q - m;
+            let row = nalgebra::Vector3::new(d.x, d.y, 1.0);
+            ata += row * row.transpose();
+            atb -= row * d.norm_squared();
+        }
+        let sol = ata.lu().solve(&atb)?;
+        let c = m + nalgebra::Vector2::new(-0.5 * sol[0], -0.5 * sol[1]);
+        let r2 = 0.25 * (sol[0] * sol[0] + sol[1] * sol[1]) - sol[2];
+        if r2 <= 0.0 {
+            return None;
+        }
+        let r = r2.sqrt();
+        circle = Some((c, r));
+        let mut res: Vec<Real> = pts.iter().map(|q| ((q - c).norm() - r).abs()).collect();
+        let mid = res.len() / 2;
+        let sigma = 1.4826 * *res.select_nth_unstable_by(mid, Real::total_cmp).1;
+        let limit = (2.5 * sigma).max(0.003);
+        pts.retain(|q| ((q - c).norm() - r).abs() <= limit);
+        if pts.len() < 100 {
+            return None;
+        }
+    }
+    let (c, r) = circle?;
+    let out = bar_2d - c;
+    let reach = out.norm();
+    if !(0.015..=0.25).contains(&r) || reach <= r || reach > r + 0.1 {
+        return None;
+    }
+    let radial = a * out.x + b * out.y;
+    Some(bar.cross(&radial).normalize())
+}
+
 /// The thin material around a hole (a handle's or ring's tube): points of the loop's mesh
 /// component within `band_px` of the hole contour and within `thin_px` of the component's
 /// outer boundary, and the tube radius estimated from the material's width (metres).
@@ -861,13 +941,33 @@ pub fn analyse_loop(
     } else {
         robust
     });
+    let body: Vec<Point> = {
+        let mut v = Vec::new();
+        let step = ((mesh.lw * mesh.lh) as Real / 6000.0)
+            .sqrt()
+            .ceil()
+            .max(1.0) as usize;
+        for y in (mesh.v0..mesh.v0 + mesh.lh).step_by(step) {
+            for x in (mesh.u0..mesh.u0 + mesh.lw).step_by(step) {
+                let g = y * w + x;
+                if mesh.component_of(x, y) == Some(lp.component) && !ctx.cloud.is_guessed(g) {
+                    v.push(p3(ctx.cloud.point(g)));
+                }
+            }
+        }
+        v
+    };
+    let body_n = bar_on_body_normal(&band, &body, 0.015).map(orient);
     let band_centroid = band_ok.then(|| {
         Point::from(band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real)
     });
-    // Auto: the band's plane, which has no grazing-edge bias (trimmed, so the mug body that a
-    // handle's band catches where the two meet does not tilt it), and the thin part of the
-    // contour where there is no band.
-    let auto_n = band_n;
+    // The handle on a body: the plane through the band's bar and the body's axis, the band's
+    // plane where there is no body (a ring).
+    let body_axis_n = body_n.unwrap_or(band_n);
+    // Auto: the body-axis plane for a handle on a body, else the band's plane, which has no
+    // grazing-edge bias (trimmed, so the mug body that a handle's band catches where the two
+    // meet does not tilt it), and the thin part of the contour where there is no band.
+    let auto_n = body_axis_n;
     let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
     let n_hat = match o.normal_method {
         NormalMethod::CornerSum => corner,
@@ -875,6 +975,7 @@ pub fn analyse_loop(
         NormalMethod::PlaneFit => fit,
         NormalMethod::RobustFit => robust,
         NormalMethod::BandFit => band_n,
+        NormalMethod::BodyAxis => body_axis_n,
         NormalMethod::Auto => auto_n,
     };
     // Long axis: PCA of the contour in the plane perpendicular to n_hat.
@@ -1026,6 +1127,7 @@ pub fn analyse_loop(
             plane_fit: arr(&fit),
             robust_fit: arr(&robust),
             band_fit: arr(&band_n),
+            body_axis: arr(&body_axis_n),
             auto: arr(&auto_n),
         },
         long_axis: arr(&long),
@@ -1075,6 +1177,7 @@ pub fn transform_geometry(g: &HoleGeometry, t: &Iso3) -> HoleGeometry {
             plane_fit: tv(&g.normals.plane_fit),
             robust_fit: tv(&g.normals.robust_fit),
             band_fit: tv(&g.normals.band_fit),
+            body_axis: tv(&g.normals.body_axis),
             auto: tv(&g.normals.auto),
         },
         long_axis: tv(&g.long_axis),
@@ -1094,6 +1197,8 @@ pub fn transform_geometry(g: &HoleGeometry, t: &Iso3) -> HoleGeometry {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
 
     fn circle(n: usize, r: Real, tilt: Real) -> Vec<Point> {
         (0..n)
@@ -1154,6 +1259,46 @@ mod tests {
         assert!(wilson_lower_bound(10, 10) > 0.75 && wilson_lower_bound(10, 10) < 1.0);
         assert_eq!(wilson_lower_bound(0, 0), 0.0);
         assert_eq!(wilson_lower_bound(0, 50), 0.0);
+    }
+
+    #[test]
+    fn a_bar_beside_a_body_gives_the_plane_through_the_body_axis() {
+        // A mug body (radius 4 cm, axis tipped 20 degrees) seen on its camera side, and a
+        // straight handle bar 6.5 cm from the axis, noisy by 2 mm. The hole's normal is
+        // perpendicular to the bar and to the radial direction from the axis to the bar.
+        let axis = Vec3::new(0.0, 20f64.to_radians().cos(), 20f64.to_radians().sin());
+        let radial = Vec3::new(0.8, 0.0, 0.6)
+            .cross(&axis)
+            .cross(&axis)
+            .normalize();
+        let side = axis.cross(&radial);
+        let centre = Point::new(0.05, -0.02, 1.0);
+        let mut rng = Pcg64Mcg::seed_from_u64(4);
+        let mut noise = || Vec3::from_fn(|_, _| rng.random_range(-0.002..0.002));
+        let mut body = Vec::new();
+        for i in 0..60 {
+            for j in 0..40 {
+                // The half of the cylinder facing the camera (-z), 8 cm tall.
+                let a = std::f64::consts::PI * (i as Real / 59.0 - 0.5);
+                let dir = radial * a.sin() - side * a.cos();
+                let q = centre + axis * (0.002 * j as Real - 0.04) + dir * 0.04;
+                body.push(q + noise());
+            }
+        }
+        let bar: Vec<Point> = (0..80)
+            .map(|k| centre + radial * 0.065 + axis * (0.0006 * k as Real - 0.024) + noise())
+            .collect();
+        // The bar itself is body to the test: it sits inside `min_offset_m` and is skipped.
+        let mut all = body.clone();
+        all.extend_from_slice(&bar);
+        let n = bar_on_body_normal(&bar, &all, 0.015).expect("a bar on a body");
+        let err = n.angle(&side).min(std::f64::consts::PI - n.angle(&side));
+        assert!(err.to_degrees() < 2.0, "{}", err.to_degrees());
+        // A ring's band has no body beside it: no answer.
+        assert!(bar_on_body_normal(&bar, &bar, 0.015).is_none());
+        // The bar inside the body's circle is not a handle on that body.
+        let inner: Vec<Point> = bar.iter().map(|p| p - radial * 0.045).collect();
+        assert!(bar_on_body_normal(&inner, &body, 0.015).is_none());
     }
 
     #[test]
