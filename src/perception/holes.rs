@@ -500,9 +500,9 @@ fn distance_transform(w: usize, h: usize, seeds: impl Iterator<Item = (usize, us
     d
 }
 
-/// The hole normal of a handle whose visible band is nearly a straight bar (a mug's or a
-/// pitcher's upright handle seen from the side): such a band pins its plane about one axis only.
-/// A handle is attached to a body of revolution whose axis runs along the bar and lies in the
+/// The hole normal of a handle on a body of revolution (a mug, a pitcher, a kettle). A handle's
+/// visible band can be nearly a straight bar (a scanned mug's upright handle), which pins its
+/// plane about one axis only; but the body's axis runs along the handle and lies in the
 /// handle's plane, so the plane is the one through the bar and the body's axis. The bar's
 /// direction is the band's principal axis; the body is the rest of the loop's mesh component (at
 /// least `min_offset_m` from the bar line); projected along the bar it is an arc of a circle,
@@ -941,7 +941,10 @@ pub fn analyse_loop(
     } else {
         robust
     });
-    let body: Vec<Point> = {
+    // The rest of the object, for the body-axis normal (only where there is a band to use it).
+    let body: Vec<Point> = if !band_ok {
+        Vec::new()
+    } else {
         let mut v = Vec::new();
         let step = ((mesh.lw * mesh.lh) as Real / 6000.0)
             .sqrt()
