@@ -303,38 +303,46 @@ mod tests {
         }
     }
 
-    #[test]
-    fn two_boxes_make_two_clusters_and_gaps_are_bridged() {
-        let (w, h) = (40, 20);
-        let mut pts = vec![[0.0f32, 0.0, 2.0]; w * h];
-        for v in 0..h {
-            for u in 0..w {
-                let x = u as f32 * 0.004;
-                let y = v as f32 * 0.004;
-                pts[v * w + u] = [x, y, 2.0];
-                if (2..12).contains(&u) && (2..18).contains(&v) {
-                    pts[v * w + u] = [x, y, 1.9];
-                }
-                if (20..38).contains(&u) && (2..18).contains(&v) {
-                    pts[v * w + u] = [x, y, 1.85];
-                }
-            }
-        }
-        // A one-pixel column of missing depth through the second box.
-        for v in 0..h {
-            pts[v * w + 28] = [f32::NAN; 3];
-        }
-        let c = PointCloud {
-            points: pts,
+    /// An organized w x h cloud of points 4 mm apart at the depth `z(u, v)`.
+    fn grid_cloud(w: usize, h: usize, z: impl Fn(usize, usize) -> f32) -> PointCloud {
+        PointCloud {
+            points: (0..w * h)
+                .map(|i| {
+                    let (u, v) = (i % w, i / w);
+                    [u as f32 * 0.004, v as f32 * 0.004, z(u, v)]
+                })
+                .collect(),
             width: w,
             height: h,
             intrinsics: None,
-        };
-        let opts = ClusterOptions {
+        }
+    }
+
+    /// Default options, keeping clusters of 10 points or more.
+    fn small_clusters() -> ClusterOptions {
+        ClusterOptions {
             min_points: 10,
             ..Default::default()
-        };
-        let cl = clusters_above(&c, &flat_plane(), &opts);
+        }
+    }
+
+    #[test]
+    fn two_boxes_make_two_clusters_and_gaps_are_bridged() {
+        let (w, h) = (40, 20);
+        let mut c = grid_cloud(w, h, |u, v| {
+            if (2..12).contains(&u) && (2..18).contains(&v) {
+                1.9
+            } else if (20..38).contains(&u) && (2..18).contains(&v) {
+                1.85
+            } else {
+                2.0
+            }
+        });
+        // A one-pixel column of missing depth through the second box.
+        for v in 0..h {
+            c.points[v * w + 28] = [f32::NAN; 3];
+        }
+        let cl = clusters_above(&c, &flat_plane(), &small_clusters());
         assert_eq!(
             cl.len(),
             2,
@@ -351,27 +359,14 @@ mod tests {
         // Large enough for the two-thread pass; the box straddles the halves' border and block
         // borders, and an infinite coordinate sits far from the box.
         let (w, h) = (401, 300);
-        let mut pts = vec![[0.0f32, 0.0, 2.0]; w * h];
-        for v in 0..h {
-            for u in 0..w {
-                let (x, y) = (u as f32 * 0.004, v as f32 * 0.004);
-                let boxed = (100..163).contains(&u) && (140..161).contains(&v);
-                pts[v * w + u] = [x, y, if boxed { 1.9 } else { 2.0 }];
-            }
-        }
+        let mut c = grid_cloud(w, h, |u, v| {
+            let boxed = (100..163).contains(&u) && (140..161).contains(&v);
+            if boxed { 1.9 } else { 2.0 }
+        });
         for k in (0..w * h).step_by(7) {
-            pts[k] = [f32::NAN; 3];
+            c.points[k] = [f32::NAN; 3];
         }
-        let mut c = PointCloud {
-            points: pts,
-            width: w,
-            height: h,
-            intrinsics: None,
-        };
-        let opts = ClusterOptions {
-            min_points: 10,
-            ..Default::default()
-        };
+        let opts = small_clusters();
         let finite = c.points.iter().filter(|p| p[2].is_finite()).count();
         let boxed = (0..w * h).filter(|&k| c.points[k][2] == 1.9).count();
         let (cl, label, counts) = clusters_labels_counts(&c, &flat_plane(), &opts);

@@ -245,7 +245,8 @@ pub fn wilson_lower_bound(k: usize, n: usize) -> Real {
     ((centre - spread) / (1.0 + z2n)).max(0.0)
 }
 
-fn pca_normal(pts: &[Point]) -> Option<Vec3> {
+/// The centroid of `pts` and their principal axes, by ascending spread.
+fn principal_axes(pts: &[Point]) -> Option<(Vec3, [Vec3; 3])> {
     if pts.len() < 3 {
         return None;
     }
@@ -255,8 +256,11 @@ fn pca_normal(pts: &[Point]) -> Option<Vec3> {
         let d = p.coords - c;
         cov += d * d.transpose();
     }
-    let (_, vecs) = sym_eigen_ascending(&cov);
-    Some(vecs[0])
+    Some((c, sym_eigen_ascending(&cov).1))
+}
+
+fn pca_normal(pts: &[Point]) -> Option<Vec3> {
+    principal_axes(pts).map(|(_, axes)| axes[0])
 }
 
 /// Least-squares plane normal of `pts` that sheds outliers: after each fit, points farther from
@@ -516,14 +520,8 @@ fn bar_on_body_normal(band: &[Point], body: &[Point], min_offset_m: Real) -> Opt
     if band.len() < 30 {
         return None;
     }
-    let cb = band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real;
-    let mut cov = nalgebra::Matrix3::zeros();
-    for p in band {
-        let d = p.coords - cb;
-        cov += d * d.transpose();
-    }
-    let (_, vecs) = sym_eigen_ascending(&cov);
-    let bar = vecs[2];
+    let (cb, axes) = principal_axes(band)?;
+    let bar = axes[2];
     let a = any_perpendicular(&bar);
     let b = bar.cross(&a);
     let flat = |p: &Vec3| nalgebra::Vector2::new(p.dot(&a), p.dot(&b));
