@@ -45,8 +45,9 @@ pub enum NormalMethod {
     /// [`trimmed_plane_normal`]).
     BandFit,
     /// For a handle on a body of revolution (a mug, a pitcher, a kettle): the plane through
-    /// the handle's bar and the body's axis (see `bar_on_body_normal`); the band fit where
-    /// no body is seen (a ring).
+    /// the handle's band and the body's axis (its direction from the body's surface normals,
+    /// else along the band; see `bar_on_body_normal`); the band fit where no body is seen (a
+    /// ring).
     BodyAxis,
     /// Body axis for a handle on a body, band fit where thin material runs along the hole,
     /// thin-contour fit otherwise: the default.
@@ -506,22 +507,25 @@ fn distance_transform(w: usize, h: usize, seeds: impl Iterator<Item = (usize, us
 
 /// The hole normal of a handle on a body of revolution (a mug, a pitcher, a kettle). A handle's
 /// visible band can be nearly a straight bar (a scanned mug's upright handle), which pins its
-/// plane about one axis only; but the body's axis runs along the handle and lies in the
-/// handle's plane, so the plane is the one through the bar and the body's axis. The bar's
-/// direction is the band's principal axis; the body is the rest of the loop's mesh component (at
-/// least `min_offset_m` from the bar line); projected along the bar it is an arc of a circle,
-/// whose centre (algebraic circle fit, refitted twice without the points far off the circle) is
-/// the axis. `None` when too little body is seen, or when the fit does not put the bar outside
-/// a body of plausible radius (1.5-25 cm, the bar within 10 cm of it): a ring has no body.
-/// Measured on seeds 30000-30599 against the band plane, on every loop near a true hole
-/// (median / p90 error): scanned mugs 6.7 / 13.0 degrees instead of 10.7 / 28.1, procedural
-/// mugs 1.9 / 4.2 instead of 1.6 / 8.6.
-fn bar_on_body_normal(band: &[Point], body: &[Point], min_offset_m: Real) -> Option<Vec3> {
+/// plane about one axis only; but the body's axis lies in the handle's plane, so the plane is
+/// the one through the band and the body's axis. `axis` is the axis direction (from the body's
+/// surface normals, [`axis_from_surface_normals`], or the band's principal axis); the body is
+/// the rest of the loop's mesh component (at least `min_offset_m` from the line through the
+/// band's centroid along `axis`); projected along the axis it is an arc of a circle, whose
+/// centre (algebraic circle fit, refitted twice without the points far off the circle) is the
+/// axis line. `None` when too little body is seen, or when the fit does not put the band outside
+/// a body of plausible radius (1.5-25 cm, the band within 10 cm of it): a ring has no body.
+fn bar_on_body_normal(
+    band: &[Point],
+    body: &[Point],
+    axis: &Vec3,
+    min_offset_m: Real,
+) -> Option<Vec3> {
     if band.len() < 30 {
         return None;
     }
-    let (cb, axes) = principal_axes(band)?;
-    let bar = axes[2];
+    let cb = band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real;
+    let bar = axis.normalize();
     let a = any_perpendicular(&bar);
     let b = bar.cross(&a);
     let flat = |p: &Vec3| nalgebra::Vector2::new(p.dot(&a), p.dot(&b));
@@ -571,6 +575,47 @@ fn bar_on_body_normal(band: &[Point], body: &[Point], min_offset_m: Real) -> Opt
     }
     let radial = a * out.x + b * out.y;
     Some(bar.cross(&radial).normalize())
+}
+
+/// The axis direction of a body of revolution from its surface normals: every normal of a
+/// cylinder is perpendicular to the axis (of a gently tapered body, nearly so), so the axis is
+/// the direction of least spread of the normals. The normals are taken on the loop's mesh
+/// component from the measured points `offset_px` pixels either side of each of `samples`
+/// pixels (all in the component); `None` with fewer than 100 of them.
+fn axis_from_surface_normals(
+    cloud: &Grid<'_>,
+    mesh: &ClusterMesh,
+    component: u32,
+    samples: &[(usize, usize)],
+    offset_px: usize,
+) -> Option<Vec3> {
+    let w = cloud.width;
+    let usable = |x: usize, y: usize| {
+        mesh.component_of(x, y) == Some(component)
+            && !cloud.is_guessed(y * w + x)
+            && is_finite(&cloud.point(y * w + x))
+    };
+    let at = |x: usize, y: usize| p3(cloud.point(y * w + x));
+    let s = offset_px;
+    let mut scatter = nalgebra::Matrix3::<Real>::zeros();
+    let mut count = 0usize;
+    for &(x, y) in samples {
+        if x < s || y < s {
+            continue;
+        }
+        let around = [(x + s, y), (x - s, y), (x, y + s), (x, y - s)];
+        if !around.iter().all(|&(u, v)| usable(u, v)) {
+            continue;
+        }
+        let n = (at(x + s, y) - at(x - s, y)).cross(&(at(x, y + s) - at(x, y - s)));
+        let len = n.norm();
+        if len > 1e-12 {
+            let n = n / len;
+            scatter += n * n.transpose();
+            count += 1;
+        }
+    }
+    (count >= 100).then(|| sym_eigen_ascending(&scatter).1[0])
 }
 
 /// The thin material around a hole (a handle's or ring's tube): points of the loop's mesh
@@ -939,31 +984,50 @@ pub fn analyse_loop(
     } else {
         robust
     });
-    // The rest of the object, for the body-axis normal (only where there is a band to use it).
-    let body: Vec<Point> = if !band_ok {
+    // The rest of the object, for the body-axis normal (only where there is a band to use it):
+    // its axis from the body's surface normals, else along the band's principal axis.
+    let body_px: Vec<(usize, usize)> = if !band_ok {
         Vec::new()
     } else {
-        let mut v = Vec::new();
         let step = ((mesh.lw * mesh.lh) as Real / 6000.0)
             .sqrt()
             .ceil()
             .max(1.0) as usize;
+        let mut v = Vec::new();
         for y in (mesh.v0..mesh.v0 + mesh.lh).step_by(step) {
             for x in (mesh.u0..mesh.u0 + mesh.lw).step_by(step) {
-                let g = y * w + x;
-                if mesh.component_of(x, y) == Some(lp.component) && !ctx.cloud.is_guessed(g) {
-                    v.push(p3(ctx.cloud.point(g)));
+                if mesh.component_of(x, y) == Some(lp.component) && !ctx.cloud.is_guessed(y * w + x)
+                {
+                    v.push((x, y));
                 }
             }
         }
         v
     };
-    let body_n = bar_on_body_normal(&band, &body, 0.015).map(orient);
+    let body_n = if body_px.is_empty() {
+        None
+    } else {
+        let body: Vec<Point> = body_px
+            .iter()
+            .map(|&(x, y)| p3(ctx.cloud.point(y * w + x)))
+            .collect();
+        axis_from_surface_normals(ctx.cloud, mesh, lp.component, &body_px, 3)
+            .and_then(|axis| bar_on_body_normal(&band, &body, &axis, 0.015))
+            .or_else(|| {
+                let (_, axes) = principal_axes(&band)?;
+                bar_on_body_normal(&band, &body, &axes[2], 0.015)
+            })
+            .map(orient)
+    };
     let band_centroid = band_ok.then(|| {
         Point::from(band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real)
     });
-    // The handle on a body: the plane through the band's bar and the body's axis, the band's
-    // plane where there is no body (a ring).
+    // The handle on a body: the plane through the band and the body's axis, the band's plane
+    // where there is no body (a ring). Measured on every loop near a true hole of seeds
+    // 30000-30599 (median / p90 error, degrees): scanned mug 10.7 / 28.1 by the band plane,
+    // 6.7 / 13.0 with the axis along the band, 4.5 / 7.2 with the axis from surface normals
+    // first; scanned pitcher 5.8 / 42.8, 4.2 / 27.8, 3.8 / 13.4; procedural mug 1.6 / 8.6,
+    // 1.9 / 4.2, 2.2 / 3.8.
     let body_axis_n = body_n.unwrap_or(band_n);
     // Auto: the body-axis plane for a handle on a body, else the band's plane, which has no
     // grazing-edge bias (trimmed, so the mug body that a handle's band catches where the two
@@ -1198,6 +1262,7 @@ pub fn transform_geometry(g: &HoleGeometry, t: &Iso3) -> HoleGeometry {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::perception::cloud::PointCloud;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
 
@@ -1292,14 +1357,70 @@ mod tests {
         // The bar itself is body to the test: it sits inside `min_offset_m` and is skipped.
         let mut all = body.clone();
         all.extend_from_slice(&bar);
-        let n = bar_on_body_normal(&bar, &all, 0.015).expect("a bar on a body");
+        let along = principal_axes(&bar).unwrap().1[2];
+        let n = bar_on_body_normal(&bar, &all, &along, 0.015).expect("a bar on a body");
         let err = n.angle(&side).min(std::f64::consts::PI - n.angle(&side));
         assert!(err.to_degrees() < 2.0, "{}", err.to_degrees());
         // A ring's band has no body beside it: no answer.
-        assert!(bar_on_body_normal(&bar, &bar, 0.015).is_none());
+        assert!(bar_on_body_normal(&bar, &bar, &along, 0.015).is_none());
         // The bar inside the body's circle is not a handle on that body.
         let inner: Vec<Point> = bar.iter().map(|p| p - radial * 0.045).collect();
-        assert!(bar_on_body_normal(&inner, &body, 0.015).is_none());
+        assert!(bar_on_body_normal(&inner, &body, &along, 0.015).is_none());
+    }
+
+    #[test]
+    fn surface_normals_of_a_cylinder_give_its_axis() {
+        // A cylinder (radius 4 cm, 10 cm long) 1 m in front of the camera, its axis tipped 35
+        // degrees out of the image plane, ray-cast into a 160 x 160 grid with 1 mm noise.
+        let axis = Vec3::new(0.2, 35f64.to_radians().cos(), 35f64.to_radians().sin()).normalize();
+        let c = Vec3::new(0.0, 0.0, 1.0);
+        let (w, h, f) = (160usize, 160usize, 525.0);
+        let mut rng = Pcg64Mcg::seed_from_u64(9);
+        let perp = |v: Vec3| v - axis * v.dot(&axis);
+        let points: Vec<[f32; 3]> = (0..w * h)
+            .map(|i| {
+                let d = Vec3::new((i % w) as Real - 80.0, (i / w) as Real - 80.0, f).normalize();
+                let (dd, cc) = (perp(d), perp(c));
+                let (qa, qb, qc) = (dd.dot(&dd), dd.dot(&cc), cc.dot(&cc) - 0.04 * 0.04);
+                let disc = qb * qb - qa * qc;
+                let t = (qb - disc.max(0.0).sqrt()) / qa;
+                let p = d * (t + rng.random_range(-0.001..0.001));
+                if disc < 0.0 || (p - c).dot(&axis).abs() > 0.05 {
+                    [f32::NAN; 3]
+                } else {
+                    [p.x as f32, p.y as f32, p.z as f32]
+                }
+            })
+            .collect();
+        let component: Vec<u32> = points
+            .iter()
+            .map(|p| if p[0].is_finite() { 0 } else { u32::MAX })
+            .collect();
+        let cloud = PointCloud {
+            points,
+            width: w,
+            height: h,
+            intrinsics: None,
+        };
+        let grid = Grid::new(&cloud);
+        let mesh = ClusterMesh {
+            u0: 0,
+            v0: 0,
+            lw: w,
+            lh: h,
+            component_sizes: vec![component.iter().filter(|&&k| k == 0).count()],
+            component,
+            triangles: 0,
+            loops: Vec::new(),
+        };
+        let samples: Vec<(usize, usize)> = (0..w * h).map(|i| (i % w, i / w)).collect();
+        let found = axis_from_surface_normals(&grid, &mesh, 0, &samples, 3).expect("an axis");
+        let err = found
+            .angle(&axis)
+            .min(std::f64::consts::PI - found.angle(&axis));
+        assert!(err.to_degrees() < 3.0, "{}", err.to_degrees());
+        // Too few normals: no axis.
+        assert!(axis_from_surface_normals(&grid, &mesh, 0, &samples[..200], 3).is_none());
     }
 
     #[test]
