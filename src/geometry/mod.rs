@@ -116,6 +116,11 @@ pub fn any_perpendicular(n: &Vec3) -> Vec3 {
     n.cross(&helper).normalize()
 }
 
+/// The mean of `pts` (the origin when there are none).
+pub fn centroid(pts: &[Point]) -> Point {
+    Point::from(pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / pts.len().max(1) as Real)
+}
+
 /// Converts an array point to a [`Point`].
 pub fn p3(a: [f32; 3]) -> Point {
     Point::new(a[0] as Real, a[1] as Real, a[2] as Real)

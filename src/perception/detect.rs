@@ -180,22 +180,15 @@ pub fn detect(
     let t = Instant::now();
     let mut view_grid = Grid::new(grid);
     let groups = group_and_bridge(&mut view_grid, &clusters, &mut label, &opts.gaps);
-    // The near-range fill starts from object pixels measured just beyond the minimum range:
-    // when no cluster comes that near, its window is not even scanned.
-    let near_m = opts.gaps.min_range_m + opts.gaps.near_range_margin_m;
-    let groups = if clusters.iter().any(|c| c.bbox_min_camera[2] < near_m) {
-        fill_near_range(
-            &mut view_grid,
-            groups,
-            &mut label,
-            &plane,
-            [opts.cluster.min_height_m, opts.cluster.max_height_m],
-            &k,
-            &opts.gaps,
-        )
-    } else {
-        groups
-    };
+    let groups = fill_near_range(
+        &mut view_grid,
+        groups,
+        &mut label,
+        &plane,
+        [opts.cluster.min_height_m, opts.cluster.max_height_m],
+        &k,
+        &opts.gaps,
+    );
     let bridged = &view_grid;
     let mut mesh_ms = ms(t);
 

@@ -64,6 +64,8 @@ pub struct ObjectGroup {
     pub pixel_bbox: [usize; 4],
     /// Number of bridge pixels at the end of `indices`.
     pub bridges: usize,
+    /// Nearest depth of the group's clusters (camera z, metres).
+    pub nearest_m: Real,
 }
 
 const FORWARD: [(isize, isize); 4] = [(1, 0), (0, 1), (1, 1), (-1, 1)];
@@ -141,9 +143,11 @@ pub fn group_and_bridge(
                 indices: Vec::new(),
                 pixel_bbox: c.pixel_bbox,
                 bridges: 0,
+                nearest_m: c.bbox_min_camera[2],
             });
         }
         let g = &mut groups[group_of[r]];
+        g.nearest_m = g.nearest_m.min(c.bbox_min_camera[2]);
         g.cluster_ids.push(c.id);
         g.indices.extend_from_slice(&c.indices);
         g.pixel_bbox = bbox_union(g.pixel_bbox, c.pixel_bbox);
@@ -218,7 +222,13 @@ pub fn fill_near_range(
     k: &crate::perception::cloud::Intrinsics,
     opts: &GapOptions,
 ) -> Vec<ObjectGroup> {
-    if opts.min_range_m <= 0.0 || opts.near_range_fill_px == 0 || groups.is_empty() {
+    // Seeds are object pixels measured just beyond the minimum range: when no group comes that
+    // near, there is nothing to fill and the window is not even scanned.
+    let near_m = opts.min_range_m + opts.near_range_margin_m;
+    if opts.min_range_m <= 0.0
+        || opts.near_range_fill_px == 0
+        || groups.iter().all(|g| g.nearest_m >= near_m)
+    {
         return groups;
     }
     let raw = cloud.cloud();
@@ -245,7 +255,7 @@ pub fn fill_near_range(
             .then(|| v as usize * ww + u as usize)
     };
     // Seeds: above-table pixels measured just beyond the minimum range.
-    let near = (opts.min_range_m + opts.near_range_margin_m) as f32;
+    let near = near_m as f32;
     // A sensor that measures nearer than the configured range is not the one the range
     // describes: then nothing is filled.
     let too_near = (opts.min_range_m - 0.01) as f32;
@@ -374,6 +384,7 @@ pub fn fill_near_range(
                     indices: Vec::new(),
                     pixel_bbox: g.pixel_bbox,
                     bridges: 0,
+                    nearest_m: g.nearest_m,
                 },
                 Vec::new(),
             ));
@@ -384,6 +395,7 @@ pub fn fill_near_range(
         bridges.extend_from_slice(&g.indices[measured..]);
         o.cluster_ids.extend_from_slice(&g.cluster_ids);
         o.pixel_bbox = bbox_union(o.pixel_bbox, g.pixel_bbox);
+        o.nearest_m = o.nearest_m.min(g.nearest_m);
     }
     for (pixels, g) in regions {
         let (o, bridges) = &mut parts[slot[roots[g]]];

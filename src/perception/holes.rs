@@ -21,7 +21,7 @@ use nalgebra::Matrix2;
 use serde::Serialize;
 
 use crate::geometry::{
-    Iso3, Point, Real, Vec3, angle_between, any_perpendicular, p3, sym_eigen_ascending,
+    Iso3, Point, Real, Vec3, angle_between, any_perpendicular, centroid, p3, sym_eigen_ascending,
 };
 use crate::perception::cloud::is_finite;
 use crate::perception::grid::Grid;
@@ -210,7 +210,7 @@ fn arr(v: &Vec3) -> [Real; 3] {
 /// Normals of a closed 3-D contour by the three estimators (unnormalised; may be zero).
 pub fn contour_normals(pts: &[Point]) -> (Vec3, Vec3, Vec3) {
     let m = pts.len();
-    let c = pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / m.max(1) as Real;
+    let c = centroid(pts).coords;
     let mut corner = Vec3::zeros();
     let mut newell = Vec3::zeros();
     let mut cov = nalgebra::Matrix3::zeros();
@@ -251,7 +251,7 @@ fn principal_axes(pts: &[Point]) -> Option<(Vec3, [Vec3; 3])> {
     if pts.len() < 3 {
         return None;
     }
-    let c = pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / pts.len() as Real;
+    let c = centroid(pts).coords;
     let mut cov = nalgebra::Matrix3::zeros();
     for p in pts {
         let d = p.coords - c;
@@ -269,10 +269,10 @@ fn pca_normal(pts: &[Point]) -> Option<Vec3> {
 /// `floor_m`) are dropped and the plane is refitted, a few times. A handle's band that also
 /// catches a little of the mug body where the two meet keeps the handle's plane.
 pub fn trimmed_plane_normal(pts: &[Point], k: Real, floor_m: Real) -> Option<Vec3> {
-    let mut keep: Vec<Point> = pts.to_vec();
-    let mut n = pca_normal(&keep)?;
+    let (mut c, axes) = principal_axes(pts)?;
+    let mut n = axes[0];
+    let mut kept = pts.len();
     for _ in 0..4 {
-        let c = keep.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / keep.len() as Real;
         let res: Vec<Real> = pts.iter().map(|p| (p.coords - c).dot(&n).abs()).collect();
         let mut scratch = res.clone();
         let mid = scratch.len() / 2;
@@ -287,9 +287,9 @@ pub fn trimmed_plane_normal(pts: &[Point], k: Real, floor_m: Real) -> Option<Vec
         if next.len() < 3 || next.len() * 2 < pts.len() {
             break;
         }
-        let same = next.len() == keep.len();
-        keep = next;
-        n = pca_normal(&keep)?;
+        let same = next.len() == kept;
+        kept = next.len();
+        (c, n) = principal_axes(&next).map(|(c, axes)| (c, axes[0]))?;
         if same {
             break;
         }
@@ -524,7 +524,7 @@ fn bar_on_body_normal(
     if band.len() < 30 {
         return None;
     }
-    let cb = band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real;
+    let cb = centroid(band).coords;
     let bar = axis.normalize();
     let a = any_perpendicular(&bar);
     let b = bar.cross(&a);
@@ -821,7 +821,7 @@ pub fn analyse_loop(
         &pts
     };
     let contour_centre = {
-        let c = geo_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / geo_pts.len() as Real;
+        let c = centroid(geo_pts);
         Some([c.x, c.y, c.z])
     };
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
@@ -950,9 +950,7 @@ pub fn analyse_loop(
     }
     // Geometry.
     let (corner, newell, fit) = contour_normals(geo_pts);
-    let centroid = Point::from(
-        geo_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / geo_pts.len() as Real,
-    );
+    let centroid = centroid(geo_pts);
     let p_h = ctx.hand_camera;
     let orient = |n: Vec3| -> Vec3 {
         let n = if n.norm() > 1e-12 {
@@ -1019,9 +1017,7 @@ pub fn analyse_loop(
             })
             .map(orient)
     };
-    let band_centroid = band_ok.then(|| {
-        Point::from(band.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / band.len() as Real)
-    });
+    let band_centroid = band_ok.then(|| crate::geometry::centroid(&band));
     // The handle on a body: the plane through the band and the body's axis, the band's plane
     // where there is no body (a ring). Measured on every loop near a true hole of seeds
     // 30000-30599 (median / p90 error, degrees): scanned mug 10.7 / 28.1 by the band plane,
@@ -1069,9 +1065,7 @@ pub fn analyse_loop(
         (Some(bc), Some(r)) => {
             bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
         }
-        _ if !thin_pts.is_empty() => Point::from(
-            thin_pts.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / thin_pts.len() as Real,
-        ),
+        _ if !thin_pts.is_empty() => crate::geometry::centroid(&thin_pts),
         _ => centroid,
     };
     // The contour as the camera sees it on that plane: each contour pixel's ray meets the plane.
@@ -1109,9 +1103,7 @@ pub fn analyse_loop(
     }
     let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
     let cuboid_center = centroid + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
-    let plane_centre = Point::from(
-        on_plane.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / on_plane.len() as Real,
-    );
+    let plane_centre = crate::geometry::centroid(&on_plane);
     let poly: Vec<[Real; 2]> = on_plane
         .iter()
         .map(|p| {

@@ -115,7 +115,7 @@ fn fit_ls(points: &[Point]) -> Option<(Vec3, Real, Point)> {
     if points.len() < 3 {
         return None;
     }
-    let c = points.iter().fold(Vec3::zeros(), |a, p| a + p.coords) / points.len() as Real;
+    let c = crate::geometry::centroid(points).coords;
     let mut m = Matrix3::zeros();
     for p in points {
         let d = p.coords - c;
