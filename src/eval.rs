@@ -21,6 +21,10 @@ pub const BENCHMARK_FIRST_SEED: u64 = 1000;
 /// A detection within this distance of a true hole centre counts as finding it.
 pub const MATCH_RADIUS_M: Real = 0.025;
 
+/// How far behind a hole's disc a ray must stay clear of every object for the hole to count as
+/// seen clear through (metres): past the far edge of the deepest handle of the benchmark.
+pub const CLEAR_BEYOND_M: Real = 0.03;
+
 /// Per ground-truth hole.
 #[derive(Debug, Clone, Serialize)]
 pub struct HoleOutcome {
@@ -36,6 +40,11 @@ pub struct HoleOutcome {
     /// Fraction of the true hole's inscribed disc through which the camera sees past the
     /// object (nothing hit up to 1 cm behind the disc).
     pub seen_through_fraction: Real,
+    /// Fraction of that disc through which the camera sees clear past the whole handle: the
+    /// ray meets no object (the table does not count) up to `CLEAR_BEYOND_M` behind the disc.
+    /// A scanned handle is a strap 12-25 mm deep along its axis; seen obliquely, its far edge
+    /// hides what its near edge leaves open.
+    pub seen_clear_through_fraction: Real,
     pub detected: bool,
     pub center_error_m: Option<Real>,
     pub cuboid_center_error_m: Option<Real>,
@@ -81,8 +90,16 @@ fn axis_error_deg(n: &[Real; 3], axis: &Vec3) -> Real {
 }
 
 /// Fraction of sample points on the disc (centre `c`, normal `axis`, radius `r`) whose camera
-/// ray meets nothing until 1 cm behind the disc.
-fn disc_visibility(target: &dyn RayTarget, cam: &Point, c: &Point, axis: &Vec3, r: Real) -> Real {
+/// ray is not `blocked` (called with the ray from the camera and the ray parameter `beyond`
+/// metres past the sample point).
+fn disc_visibility(
+    blocked: impl Fn(&Point, &Vec3, Real) -> bool,
+    cam: &Point,
+    c: &Point,
+    axis: &Vec3,
+    r: Real,
+    beyond_m: Real,
+) -> Real {
     let e1 = crate::geometry::any_perpendicular(axis);
     let e2 = axis.cross(&e1);
     let mut samples = vec![*c];
@@ -97,7 +114,7 @@ fn disc_visibility(target: &dyn RayTarget, cam: &Point, c: &Point, axis: &Vec3, 
         .filter(|q| {
             let d = *q - cam;
             let len = d.norm();
-            target.cast(cam, &d, 1e-6, 1.0 + 0.01 / len).is_none()
+            !blocked(cam, &d, 1.0 + beyond_m / len)
         })
         .count();
     open as Real / samples.len() as Real
@@ -164,11 +181,20 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
                     distance_m: dist,
                     depth_m: (cam_from_base * c).z,
                     seen_through_fraction: disc_visibility(
-                        &target,
+                        |o, d, t| target.cast(o, d, 1e-6, t).is_some(),
                         &cam_p,
                         &c,
                         &axis,
                         0.5 * gt.width_m,
+                        0.01,
+                    ),
+                    seen_clear_through_fraction: disc_visibility(
+                        |o, d, t| target.hits_object(o, d, 1e-6, t),
+                        &cam_p,
+                        &c,
+                        &axis,
+                        0.5 * gt.width_m,
+                        CLEAR_BEYOND_M,
                     ),
                     detected: false,
                     center_error_m: None,
@@ -286,6 +312,10 @@ pub fn synth_markdown(r: &SynthReport) -> String {
         (
             "in spec and at least half seen through",
             Box::new(|h: &HoleOutcome| h.in_spec && h.seen_through_fraction >= 0.5),
+        ),
+        (
+            "in spec and at least half seen clear through (no object up to 3 cm behind)",
+            Box::new(|h: &HoleOutcome| h.in_spec && h.seen_clear_through_fraction >= 0.5),
         ),
         (
             "in spec and at least 0.8 m deep (the sensor's minimum range)",

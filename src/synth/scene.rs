@@ -154,6 +154,13 @@ impl RayTarget for SceneTarget {
     }
 }
 
+impl SceneTarget {
+    /// True when the ray meets an object (not the table) with `t` in (t_min, t_max).
+    pub fn hits_object(&self, o: &Point, d: &Vec3, t_min: Real, t_max: Real) -> bool {
+        self.bvh.cast(o, d, t_min, t_max).is_some()
+    }
+}
+
 /// A mesh moved to `pose`, with the centre and radius of a sphere around it.
 fn place(m: &TriMesh, pose: &Iso3) -> (TriMesh, Point, Real) {
     let t = m.transformed(pose);
