@@ -90,8 +90,9 @@ fn axis_error_deg(n: &[Real; 3], axis: &Vec3) -> Real {
 }
 
 /// Fraction of sample points on the disc (centre `c`, normal `axis`, radius `r`) whose camera
-/// ray is not `blocked` (called with the ray from the camera and the ray parameter `beyond`
-/// metres past the sample point).
+/// ray is not `blocked`. `blocked(origin, direction, t_max)` says whether the ray from the
+/// camera to the sample point (`t` = 1 at the point) meets something before `t_max`, which
+/// lies `beyond_m` metres past the point.
 fn disc_visibility(
     blocked: impl Fn(&Point, &Vec3, Real) -> bool,
     cam: &Point,
@@ -307,6 +308,10 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
 pub fn synth_markdown(r: &SynthReport) -> String {
     let mut s = String::new();
     type Filter = Box<dyn Fn(&HoleOutcome) -> bool>;
+    let clear_row = format!(
+        "in spec and at least half seen clear through (no object up to {:.0} cm behind)",
+        CLEAR_BEYOND_M * 100.0
+    );
     let rows: Vec<(&str, Filter)> = vec![
         ("all in-spec holes", Box::new(|h: &HoleOutcome| h.in_spec)),
         (
@@ -314,7 +319,7 @@ pub fn synth_markdown(r: &SynthReport) -> String {
             Box::new(|h: &HoleOutcome| h.in_spec && h.seen_through_fraction >= 0.5),
         ),
         (
-            "in spec and at least half seen clear through (no object up to 3 cm behind)",
+            &clear_row,
             Box::new(|h: &HoleOutcome| h.in_spec && h.seen_clear_through_fraction >= 0.5),
         ),
         (
@@ -549,4 +554,26 @@ pub fn scans_markdown(rows: &[ScanOutcome]) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_wall_close_behind_the_disc_spoils_clear_through_but_not_seen_through() {
+        // Camera at the origin, a disc of radius 1 cm facing it at 1 m, a wall 2 cm behind.
+        let cam = Point::origin();
+        let c = Point::new(0.0, 0.0, 1.0);
+        let wall_z = 1.02;
+        let blocked = |o: &Point, d: &Vec3, t_max: Real| (o + d * t_max).z > wall_z;
+        let seen = disc_visibility(blocked, &cam, &c, &Vec3::z(), 0.01, 0.01);
+        let clear = disc_visibility(blocked, &cam, &c, &Vec3::z(), 0.01, CLEAR_BEYOND_M);
+        assert_eq!(seen, 1.0);
+        assert_eq!(clear, 0.0);
+        // Half the disc behind an edge: the fraction follows the samples on the open side.
+        let half = |_: &Point, d: &Vec3, _: Real| d.x < -1e-9;
+        let f = disc_visibility(half, &cam, &c, &Vec3::z(), 0.01, 0.01);
+        assert!((0.4..0.6).contains(&f), "{f}");
+    }
 }
