@@ -121,6 +121,23 @@ pub fn centroid(pts: &[Point]) -> Point {
     Point::from(pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / pts.len().max(1) as Real)
 }
 
+/// The centroid of `pts`, and the eigenvalues and unit eigenvectors of their scatter matrix by
+/// ascending spread (the first axis is the least-squares plane normal). `None` for fewer than
+/// three points.
+pub fn principal_axes(pts: &[Point]) -> Option<(Point, [Real; 3], [Vec3; 3])> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let c = centroid(pts);
+    let mut cov = nalgebra::Matrix3::zeros();
+    for p in pts {
+        let d = p - c;
+        cov += d * d.transpose();
+    }
+    let (vals, axes) = sym_eigen_ascending(&cov);
+    Some((c, vals, axes))
+}
+
 /// Converts an array point to a [`Point`].
 pub fn p3(a: [f32; 3]) -> Point {
     Point::new(a[0] as Real, a[1] as Real, a[2] as Real)

@@ -21,7 +21,8 @@ use nalgebra::Matrix2;
 use serde::Serialize;
 
 use crate::geometry::{
-    Iso3, Point, Real, Vec3, angle_between, any_perpendicular, centroid, p3, sym_eigen_ascending,
+    Iso3, Point, Real, Vec3, angle_between, any_perpendicular, centroid, p3, principal_axes,
+    sym_eigen_ascending,
 };
 use crate::perception::cloud::is_finite;
 use crate::perception::grid::Grid;
@@ -246,22 +247,8 @@ pub fn wilson_lower_bound(k: usize, n: usize) -> Real {
     ((centre - spread) / (1.0 + z2n)).max(0.0)
 }
 
-/// The centroid of `pts` and their principal axes, by ascending spread.
-fn principal_axes(pts: &[Point]) -> Option<(Vec3, [Vec3; 3])> {
-    if pts.len() < 3 {
-        return None;
-    }
-    let c = centroid(pts).coords;
-    let mut cov = nalgebra::Matrix3::zeros();
-    for p in pts {
-        let d = p.coords - c;
-        cov += d * d.transpose();
-    }
-    Some((c, sym_eigen_ascending(&cov).1))
-}
-
 fn pca_normal(pts: &[Point]) -> Option<Vec3> {
-    principal_axes(pts).map(|(_, axes)| axes[0])
+    principal_axes(pts).map(|(_, _, axes)| axes[0])
 }
 
 /// Least-squares plane normal of `pts` that sheds outliers: after each fit, points farther from
@@ -269,11 +256,11 @@ fn pca_normal(pts: &[Point]) -> Option<Vec3> {
 /// `floor_m`) are dropped and the plane is refitted, a few times. A handle's band that also
 /// catches a little of the mug body where the two meet keeps the handle's plane.
 pub fn trimmed_plane_normal(pts: &[Point], k: Real, floor_m: Real) -> Option<Vec3> {
-    let (mut c, axes) = principal_axes(pts)?;
+    let (mut c, _, axes) = principal_axes(pts)?;
     let mut n = axes[0];
     let mut kept = pts.len();
     for _ in 0..4 {
-        let res: Vec<Real> = pts.iter().map(|p| (p.coords - c).dot(&n).abs()).collect();
+        let res: Vec<Real> = pts.iter().map(|p| (p - c).dot(&n).abs()).collect();
         let mut scratch = res.clone();
         let mid = scratch.len() / 2;
         let sigma = 1.4826 * *scratch.select_nth_unstable_by(mid, Real::total_cmp).1;
@@ -289,7 +276,7 @@ pub fn trimmed_plane_normal(pts: &[Point], k: Real, floor_m: Real) -> Option<Vec
         }
         let same = next.len() == kept;
         kept = next.len();
-        (c, n) = principal_axes(&next).map(|(c, axes)| (c, axes[0]))?;
+        (c, n) = principal_axes(&next).map(|(c, _, axes)| (c, axes[0]))?;
         if same {
             break;
         }
@@ -820,10 +807,8 @@ pub fn analyse_loop(
     } else {
         &pts
     };
-    let contour_centre = {
-        let c = centroid(geo_pts);
-        Some([c.x, c.y, c.z])
-    };
+    let contour_mean = centroid(geo_pts);
+    let contour_centre = Some([contour_mean.x, contour_mean.y, contour_mean.z]);
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
     // Seen through means behind the nearby contour: each interior pixel is compared with the
     // mean depth of its three nearest contour vertices (in the image), so a tilted hole or a
@@ -950,7 +935,6 @@ pub fn analyse_loop(
     }
     // Geometry.
     let (corner, newell, fit) = contour_normals(geo_pts);
-    let centroid = centroid(geo_pts);
     let p_h = ctx.hand_camera;
     let orient = |n: Vec3| -> Vec3 {
         let n = if n.norm() > 1e-12 {
@@ -958,16 +942,16 @@ pub fn analyse_loop(
         } else {
             Vec3::z()
         };
-        if n.dot(&(centroid - p_h)) < 0.0 {
+        if n.dot(&(contour_mean - p_h)) < 0.0 {
             -n
         } else {
             n
         }
     };
-    let noise_m = 2.0 * crate::perception::mesh2d::kinect_sigma_m(centroid.z)
-        + crate::perception::mesh2d::kinect_step_m(centroid.z);
+    let noise_m = 2.0 * crate::perception::mesh2d::kinect_sigma_m(contour_mean.z)
+        + crate::perception::mesh2d::kinect_step_m(contour_mean.z);
     // Material up to 3 cm wide counts as thin (a ring's tube, a mug's or a pitcher's handle).
-    let thin_px = (0.03 / (centroid.z.max(0.1) * ctx.pitch)).clamp(6.0, 40.0) as f32;
+    let thin_px = (0.03 / (contour_mean.z.max(0.1) * ctx.pitch)).clamp(6.0, 40.0) as f32;
     let (band, tube_radius_m, thin) = thin_band(ctx, mesh, lp, &contour_px, 6.0, thin_px);
     let thin_pts: Vec<Point> = thin.iter().map(|&k| pts[k]).collect();
     let robust = if thin_pts.len() >= 5 {
@@ -1012,12 +996,12 @@ pub fn analyse_loop(
         axis_from_surface_normals(ctx.cloud, mesh, lp.component, &body_px, 3)
             .and_then(|axis| bar_on_body_normal(&band, &body, &axis, 0.015))
             .or_else(|| {
-                let (_, axes) = principal_axes(&band)?;
+                let (_, _, axes) = principal_axes(&band)?;
                 bar_on_body_normal(&band, &body, &axes[2], 0.015)
             })
             .map(orient)
     };
-    let band_centroid = band_ok.then(|| crate::geometry::centroid(&band));
+    let band_centroid = band_ok.then(|| centroid(&band));
     // The handle on a body: the plane through the band and the body's axis, the band's plane
     // where there is no body (a ring). Measured on every loop near a true hole of seeds
     // 30000-30599 (median / p90 error, degrees): scanned mug 10.7 / 28.1 by the band plane,
@@ -1044,7 +1028,7 @@ pub fn analyse_loop(
     let e1 = n_hat.cross(&e0);
     let mut m2 = Matrix2::zeros();
     for p in geo_pts {
-        let d = p - centroid;
+        let d = p - contour_mean;
         let q = nalgebra::Vector2::new(d.dot(&e0), d.dot(&e1));
         m2 += q * q.transpose();
     }
@@ -1065,8 +1049,8 @@ pub fn analyse_loop(
         (Some(bc), Some(r)) => {
             bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
         }
-        _ if !thin_pts.is_empty() => crate::geometry::centroid(&thin_pts),
-        _ => centroid,
+        _ if !thin_pts.is_empty() => centroid(&thin_pts),
+        _ => contour_mean,
     };
     // The contour as the camera sees it on that plane: each contour pixel's ray meets the plane.
     // Where the hole is bounded by a body seen edge-on (a mug handle viewed obliquely), this is
@@ -1094,7 +1078,7 @@ pub fn analyse_loop(
     let mut lo = [Real::MAX; 3];
     let mut hi = [Real::MIN; 3];
     for p in &contour_3d {
-        let d = p - centroid;
+        let d = p - contour_mean;
         for j in 0..3 {
             let c = d.dot(&axes[j]);
             lo[j] = lo[j].min(c);
@@ -1102,8 +1086,8 @@ pub fn analyse_loop(
         }
     }
     let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
-    let cuboid_center = centroid + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
-    let plane_centre = crate::geometry::centroid(&on_plane);
+    let cuboid_center = contour_mean + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
+    let plane_centre = centroid(&on_plane);
     let poly: Vec<[Real; 2]> = on_plane
         .iter()
         .map(|p| {
@@ -1349,7 +1333,7 @@ mod tests {
         // The bar itself is body to the test: it sits inside `min_offset_m` and is skipped.
         let mut all = body.clone();
         all.extend_from_slice(&bar);
-        let along = principal_axes(&bar).unwrap().1[2];
+        let along = principal_axes(&bar).unwrap().2[2];
         let n = bar_on_body_normal(&bar, &all, &along, 0.015).expect("a bar on a body");
         let err = n.angle(&side).min(std::f64::consts::PI - n.angle(&side));
         assert!(err.to_degrees() < 2.0, "{}", err.to_degrees());

@@ -5,14 +5,11 @@
 //! Hypotheses are found and scored on a strided subsample of the grid, which keeps the cost
 //! independent of the resolution; the chosen plane is then refined once on every point.
 
-use nalgebra::Matrix3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use crate::geometry::{
-    Iso3, Point, Real, Vec3, angle_between, any_perpendicular, sym_eigen_ascending,
-};
+use crate::geometry::{Iso3, Point, Real, Vec3, angle_between, any_perpendicular, principal_axes};
 use crate::perception::cloud::{PointCloud, is_finite};
 
 /// Options of the plane stage. Distances in metres, angles in radians.
@@ -112,21 +109,12 @@ struct Hypothesis {
 }
 
 fn fit_ls(points: &[Point]) -> Option<(Vec3, Real, Point)> {
-    if points.len() < 3 {
-        return None;
-    }
-    let c = crate::geometry::centroid(points).coords;
-    let mut m = Matrix3::zeros();
-    for p in points {
-        let d = p.coords - c;
-        m += d * d.transpose();
-    }
-    let (vals, vecs) = sym_eigen_ascending(&m);
+    let (c, vals, vecs) = principal_axes(points)?;
     if vals[1] <= 1e-12 {
         return None;
     }
     let n = vecs[0];
-    Some((n, -n.dot(&c), Point::from(c)))
+    Some((n, -n.dot(&c.coords), c))
 }
 
 fn orient(n: Vec3, d: Real) -> (Vec3, Real) {
