@@ -115,6 +115,19 @@ pub enum RejectReason {
     LowScore,
 }
 
+impl RejectReason {
+    /// The name the JSON output uses (`too_small`, `not_seen_through`, ...).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::TooFewEdges => "too_few_edges",
+            Self::TooSmall => "too_small",
+            Self::NotSeenThrough => "not_seen_through",
+            Self::InteriorUnmeasured => "interior_unmeasured",
+            Self::LowScore => "low_score",
+        }
+    }
+}
+
 /// The circumscribed cuboid of a hole contour, aligned with the hole frame.
 #[derive(Debug, Clone, Serialize)]
 pub struct Cuboid {
@@ -1241,6 +1254,19 @@ mod tests {
     use crate::perception::cloud::PointCloud;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
+
+    #[test]
+    fn reject_reason_names_are_the_json_names() {
+        for r in [
+            RejectReason::TooFewEdges,
+            RejectReason::TooSmall,
+            RejectReason::NotSeenThrough,
+            RejectReason::InteriorUnmeasured,
+            RejectReason::LowScore,
+        ] {
+            assert_eq!(serde_json::to_value(r).unwrap(), r.as_str());
+        }
+    }
 
     fn circle(n: usize, r: Real, tilt: Real) -> Vec<Point> {
         (0..n)

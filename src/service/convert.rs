@@ -432,10 +432,7 @@ pub fn hole(h: &Hole) -> proto::Hole {
 pub fn candidate(c: &Candidate) -> proto::Candidate {
     proto::Candidate {
         cluster_id: c.cluster_id as u32,
-        reason: serde_json::to_value(c.reason)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_string))
-            .unwrap_or_default(),
+        reason: c.reason.as_str().to_string(),
         detail: c.detail.clone(),
     }
 }

@@ -60,6 +60,18 @@ fn detect_prints_the_schema_and_draws_an_svg() {
     }
     let picture = std::fs::read_to_string(&svg).unwrap();
     assert!(picture.starts_with("<svg") && picture.contains("hole 0"));
+    // Well-formed XML (a browser shows nothing otherwise), with the candidates' details, which
+    // hold `<`, escaped and read back intact.
+    let doc = roxmltree::Document::parse(&picture).unwrap_or_else(|e| panic!("svg: {e}"));
+    let titles: Vec<&str> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("title"))
+        .filter_map(|n| n.text())
+        .collect();
+    assert!(
+        titles.iter().any(|t| t.contains(" < ")),
+        "no candidate detail with a comparison: {titles:?}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
