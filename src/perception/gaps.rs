@@ -476,21 +476,17 @@ fn bbox_union(a: [usize; 4], b: [usize; 4]) -> [usize; 4] {
     ]
 }
 
-/// Missing pixels explained as the projector's shadow (see the module documentation): in each
-/// row, a run of missing pixels whose +u neighbour is nearer than its -u neighbour, and no
-/// longer than the shadow the nearer one casts on the farther (`fb_px_m` = focal length in
-/// pixels times baseline in metres), plus one pixel for the occluder's grazing edge.
-fn projector_shadows(
+/// Marks, in the window `win` (a mask of its pixels, row-major), each row's runs of missing
+/// pixels between two measured ones for which `keep(run length, depth of the -u neighbour,
+/// depth of the +u neighbour)` holds (metres, camera z).
+fn mark_missing_runs(
     cloud: &crate::perception::cloud::PointCloud,
-    fb_px_m: Real,
     win: [usize; 4],
+    keep: impl Fn(Real, Real, Real) -> bool,
 ) -> Vec<bool> {
     let w = cloud.width;
     let ww = win[2] - win[0] + 1;
-    let mut shadow = vec![false; ww * (win[3] - win[1] + 1)];
-    if fb_px_m <= 0.0 {
-        return shadow;
-    }
+    let mut mask = vec![false; ww * (win[3] - win[1] + 1)];
     for v in win[1]..=win[3] {
         let row = &cloud.points[v * w..(v + 1) * w];
         let mut u = 0;
@@ -507,18 +503,29 @@ fn projector_shadows(
             if a == 0 || u == w || u <= win[0] || a > win[2] {
                 continue;
             }
-            let (z_far, z_near) = (row[a - 1][2] as Real, row[u][2] as Real);
-            if !(z_near > 0.0 && z_near < z_far) {
-                continue;
-            }
-            if (u - a) as Real <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0 {
+            let (z_l, z_r) = (row[a - 1][2] as Real, row[u][2] as Real);
+            if z_l > 0.0 && z_r > 0.0 && keep((u - a) as Real, z_l, z_r) {
                 let (lo, hi) = (a.max(win[0]), (u - 1).min(win[2]));
                 let base = (v - win[1]) * ww;
-                shadow[base + lo - win[0]..=base + hi - win[0]].fill(true);
+                mask[base + lo - win[0]..=base + hi - win[0]].fill(true);
             }
         }
     }
-    shadow
+    mask
+}
+
+/// Missing pixels explained as the projector's shadow (see the module documentation): in each
+/// row, a run of missing pixels whose +u neighbour is nearer than its -u neighbour, and no
+/// longer than the shadow the nearer one casts on the farther (`fb_px_m` = focal length in
+/// pixels times baseline in metres), plus one pixel for the occluder's grazing edge.
+fn projector_shadows(
+    cloud: &crate::perception::cloud::PointCloud,
+    fb_px_m: Real,
+    win: [usize; 4],
+) -> Vec<bool> {
+    mark_missing_runs(cloud, win, |run, z_far, z_near| {
+        fb_px_m > 0.0 && z_near < z_far && run <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0
+    })
 }
 
 /// Missing pixels that the projector's shadow explains only on something far behind both of
@@ -534,41 +541,9 @@ fn deep_shadows(
     fb_px_m: Real,
     win: [usize; 4],
 ) -> Vec<bool> {
-    let w = cloud.width;
-    let ww = win[2] - win[0] + 1;
-    let mut deep = vec![false; ww * (win[3] - win[1] + 1)];
-    if fb_px_m <= 0.0 {
-        return deep;
-    }
-    for v in win[1]..=win[3] {
-        let row = &cloud.points[v * w..(v + 1) * w];
-        let mut u = win[0];
-        while u <= win[2] {
-            if is_finite(&row[u]) {
-                u += 1;
-                continue;
-            }
-            let a = u;
-            while u < w && !is_finite(&row[u]) {
-                u += 1;
-            }
-            if a == 0 || u == w {
-                continue;
-            }
-            let (z_l, z_r) = (row[a - 1][2] as Real, row[u][2] as Real);
-            if !(z_l > 0.0 && z_r > 0.0) {
-                continue;
-            }
-            let run = (u - a) as Real;
-            let on_left = fb_px_m * (1.0 / z_r - 1.0 / z_l);
-            if run > on_left + 1.0 && run <= fb_px_m / z_r {
-                let (lo, hi) = (a, (u - 1).min(win[2]));
-                let base = (v - win[1]) * ww;
-                deep[base + lo - win[0]..=base + hi - win[0]].fill(true);
-            }
-        }
-    }
-    deep
+    mark_missing_runs(cloud, win, |run, z_l, z_r| {
+        fb_px_m > 0.0 && run > fb_px_m * (1.0 / z_r - 1.0 / z_l) + 1.0 && run <= fb_px_m / z_r
+    })
 }
 
 #[cfg(test)]
