@@ -14,6 +14,7 @@
 //! - [`eval_insertion`]: the insertion benchmark in simulation, judged on the ground truth.
 //! - [`bench`]: repeated-run timing of the pipeline stages.
 //! - [`demo`]: the built-in scene the `holeplan demo` command runs.
+//! - `xml`: XML text escaping for the URDF re-serialiser and the SVG picture.
 
 pub mod bench;
 pub mod demo;
@@ -26,6 +27,7 @@ pub mod planning;
 pub mod robot;
 pub mod service;
 pub mod synth;
+mod xml;
 
 pub use perception::cloud::{Intrinsics, PointCloud};
 pub use perception::detect::{DetectOptions, Detection, Viewpoint, detect};

@@ -17,23 +17,6 @@ fn path(points: &[[u32; 2]]) -> String {
     s
 }
 
-/// `text` with the five XML specials escaped, for element text and attribute values (a
-/// candidate's detail says `width 6.2 mm < 8.0 mm`).
-fn xml_escaped(text: &str) -> String {
-    let mut s = String::with_capacity(text.len());
-    for c in text.chars() {
-        match c {
-            '<' => s.push_str("&lt;"),
-            '>' => s.push_str("&gt;"),
-            '&' => s.push_str("&amp;"),
-            '"' => s.push_str("&quot;"),
-            '\'' => s.push_str("&apos;"),
-            c => s.push(c),
-        }
-    }
-    s
-}
-
 fn project(k: &Intrinsics, p: [f64; 3]) -> Option<(f64, f64)> {
     (p[2] > 1e-6).then(|| (k.fx * p[0] / p[2] + k.cx, k.fy * p[1] / p[2] + k.cy))
 }
@@ -87,12 +70,14 @@ pub fn render(det: &Detection) -> String {
         );
     }
     for cand in &det.candidates {
+        let mut detail = String::new();
+        crate::xml::push_escaped(&mut detail, &cand.detail);
         let _ = writeln!(
             s,
             r##"<path d="{}" fill="#f0a030" fill-opacity="0.3" stroke="#d07000" stroke-width="0.4"><title>{}: {}</title></path>"##,
             path(&cand.contour_px),
             cand.reason.as_str(),
-            xml_escaped(&cand.detail)
+            detail
         );
     }
     for hole in &det.holes {

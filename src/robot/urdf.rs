@@ -165,7 +165,7 @@ fn namespace_free_urdf(text: &str) -> Result<String, RobotError> {
             )));
         }
         if node.is_text() {
-            push_escaped(&mut out, node.text().unwrap_or_default());
+            crate::xml::push_escaped(&mut out, node.text().unwrap_or_default());
             continue;
         }
         if !node.is_element() {
@@ -184,7 +184,7 @@ fn namespace_free_urdf(text: &str) -> Result<String, RobotError> {
             out.push(' ');
             out.push_str(a.name());
             out.push_str("=\"");
-            push_escaped(&mut out, a.value());
+            crate::xml::push_escaped(&mut out, a.value());
             out.push('"');
         }
         out.push('>');
@@ -195,19 +195,6 @@ fn namespace_free_urdf(text: &str) -> Result<String, RobotError> {
         }
     }
     Ok(out)
-}
-
-fn push_escaped(out: &mut String, s: &str) {
-    for ch in s.chars() {
-        match ch {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            '"' => out.push_str("&quot;"),
-            '\'' => out.push_str("&apos;"),
-            c => out.push(c),
-        }
-    }
 }
 
 /// Parses a URDF into a model.
