@@ -179,7 +179,7 @@ pub fn detect(
 
     let t = Instant::now();
     let mut view_grid = Grid::new(grid);
-    let groups = group_and_bridge(&mut view_grid, &clusters, &mut label, &opts.gaps);
+    let groups = group_and_bridge(&mut view_grid, &clusters, &mut label, &k, &opts.gaps);
     let groups = fill_near_range(
         &mut view_grid,
         groups,

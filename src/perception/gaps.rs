@@ -39,6 +39,9 @@ pub struct GapOptions {
     /// Distance of the sensor's projector (or second camera) along the camera's +x axis
     /// (metres): missing pixels explained as its shadow are not filled as near material.
     pub projector_baseline_m: Real,
+    /// Leave unbridged the missing pixels that only the projector's shadow on something far
+    /// behind explains (see [`deep_shadows`]): the way through a narrow hole.
+    pub keep_deep_shadows_open: bool,
 }
 
 impl Default for GapOptions {
@@ -50,6 +53,7 @@ impl Default for GapOptions {
             near_range_margin_m: 0.03,
             near_range_fill_px: 40,
             projector_baseline_m: 0.075,
+            keep_deep_shadows_open: true,
         }
     }
 }
@@ -67,6 +71,11 @@ pub struct ObjectGroup {
     /// Nearest depth of the group's clusters (camera z, metres).
     pub nearest_m: Real,
 }
+
+/// A bridge across missing pixels of a deep shadow ([`deep_shadows`]) is left out when it
+/// would be at least this long: a one-pixel line of grazing dropout along a silhouette (a mug's
+/// rim, where its row runs are long) is still bridged across.
+const DEEP_SHADOW_MIN_GAP_PX: usize = 2;
 
 const FORWARD: [(isize, isize); 4] = [(1, 0), (0, 1), (1, 1), (-1, 1)];
 
@@ -112,6 +121,7 @@ pub fn group_and_bridge(
     cloud: &mut Grid<'_>,
     clusters: &[Cluster],
     label: &mut [u32],
+    k: &crate::perception::cloud::Intrinsics,
     opts: &GapOptions,
 ) -> Vec<ObjectGroup> {
     let mut parent: Vec<usize> = (0..clusters.len()).collect();
@@ -154,6 +164,31 @@ pub fn group_and_bridge(
     }
     let gid = |parent: &mut [usize], l: u32| group_of[find(parent, l as usize)];
     let w = cloud.width as isize;
+    let deep = match opts.keep_deep_shadows_open {
+        true if !groups.is_empty() => {
+            let win = groups
+                .iter()
+                .map(|g| g.pixel_bbox)
+                .reduce(bbox_union)
+                .unwrap_or_default();
+            Some((
+                win,
+                deep_shadows(cloud.cloud(), k.fx * opts.projector_baseline_m, win),
+            ))
+        }
+        _ => None,
+    };
+    let width = cloud.width;
+    let is_deep = |q: usize| {
+        deep.as_ref().is_some_and(|(win, mask)| {
+            let (u, v) = (q % width, q / width);
+            u >= win[0]
+                && u <= win[2]
+                && v >= win[1]
+                && v <= win[3]
+                && mask[(v - win[1]) * (win[2] - win[0] + 1) + u - win[0]]
+        })
+    };
     let mut bridge: Vec<(usize, u32)> = Vec::new();
     for c in clusters {
         for &i in &c.indices {
@@ -167,6 +202,10 @@ pub fn group_and_bridge(
                 }
                 let g = gid(&mut parent, label[i]);
                 if g != gid(&mut parent, label[j]) {
+                    continue;
+                }
+                let q_of = |k: usize| (i as isize + (d.1 * w + d.0) * k as isize) as usize;
+                if gap >= DEEP_SHADOW_MIN_GAP_PX && (1..=gap).any(|k| is_deep(q_of(k))) {
                     continue;
                 }
                 let (pi, pj) = (cloud.point(i), cloud.point(j));
@@ -437,21 +476,17 @@ fn bbox_union(a: [usize; 4], b: [usize; 4]) -> [usize; 4] {
     ]
 }
 
-/// Missing pixels explained as the projector's shadow (see the module documentation): in each
-/// row, a run of missing pixels whose +u neighbour is nearer than its -u neighbour, and no
-/// longer than the shadow the nearer one casts on the farther (`fb_px_m` = focal length in
-/// pixels times baseline in metres), plus one pixel for the occluder's grazing edge.
-fn projector_shadows(
+/// Marks, in the window `win` (a mask of its pixels, row-major), each row's runs of missing
+/// pixels between two measured ones for which `keep(run length, depth of the -u neighbour,
+/// depth of the +u neighbour)` holds (metres, camera z).
+fn mark_missing_runs(
     cloud: &crate::perception::cloud::PointCloud,
-    fb_px_m: Real,
     win: [usize; 4],
+    keep: impl Fn(Real, Real, Real) -> bool,
 ) -> Vec<bool> {
     let w = cloud.width;
     let ww = win[2] - win[0] + 1;
-    let mut shadow = vec![false; ww * (win[3] - win[1] + 1)];
-    if fb_px_m <= 0.0 {
-        return shadow;
-    }
+    let mut mask = vec![false; ww * (win[3] - win[1] + 1)];
     for v in win[1]..=win[3] {
         let row = &cloud.points[v * w..(v + 1) * w];
         let mut u = 0;
@@ -468,18 +503,47 @@ fn projector_shadows(
             if a == 0 || u == w || u <= win[0] || a > win[2] {
                 continue;
             }
-            let (z_far, z_near) = (row[a - 1][2] as Real, row[u][2] as Real);
-            if !(z_near > 0.0 && z_near < z_far) {
-                continue;
-            }
-            if (u - a) as Real <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0 {
+            let (z_l, z_r) = (row[a - 1][2] as Real, row[u][2] as Real);
+            if z_l > 0.0 && z_r > 0.0 && keep((u - a) as Real, z_l, z_r) {
                 let (lo, hi) = (a.max(win[0]), (u - 1).min(win[2]));
                 let base = (v - win[1]) * ww;
-                shadow[base + lo - win[0]..=base + hi - win[0]].fill(true);
+                mask[base + lo - win[0]..=base + hi - win[0]].fill(true);
             }
         }
     }
-    shadow
+    mask
+}
+
+/// Missing pixels explained as the projector's shadow (see the module documentation): in each
+/// row, a run of missing pixels whose +u neighbour is nearer than its -u neighbour, and no
+/// longer than the shadow the nearer one casts on the farther (`fb_px_m` = focal length in
+/// pixels times baseline in metres), plus one pixel for the occluder's grazing edge.
+fn projector_shadows(
+    cloud: &crate::perception::cloud::PointCloud,
+    fb_px_m: Real,
+    win: [usize; 4],
+) -> Vec<bool> {
+    mark_missing_runs(cloud, win, |run, z_far, z_near| {
+        fb_px_m > 0.0 && z_near < z_far && run <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0
+    })
+}
+
+/// Missing pixels that the projector's shadow explains only on something far behind both of
+/// their measured neighbours: in each row, a run of missing pixels longer (by more than one
+/// pixel) than the shadow its +u neighbour casts at the depth of its -u neighbour, yet no
+/// longer than the shadow it casts at infinity. Between a handle and its body, such a run is
+/// the way through a slot too narrow for the projector to light what lies behind it: the +u
+/// side shadows the background seen between the two, and bridging the run would close the
+/// hole. A shadow that falls on the -u surface itself (a handle's on the body behind it) is no
+/// longer than that surface's depth allows and is not marked.
+fn deep_shadows(
+    cloud: &crate::perception::cloud::PointCloud,
+    fb_px_m: Real,
+    win: [usize; 4],
+) -> Vec<bool> {
+    mark_missing_runs(cloud, win, |run, z_l, z_r| {
+        fb_px_m > 0.0 && run > fb_px_m * (1.0 / z_r - 1.0 / z_l) + 1.0 && run <= fb_px_m / z_r
+    })
 }
 
 #[cfg(test)]
@@ -504,10 +568,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_nan_strip_between_two_clusters_is_bridged_and_background_is_not() {
-        // Row-major 12x3: cluster 0 at u 0..4, NaN at u 4..7, cluster 1 at u 7..12 in rows 0-1;
-        // row 2 has background (measured, not clustered) between the two.
+    /// Row-major 12x3: cluster 0 at u 0..4 (1.0 m), NaN at u 4..7, cluster 1 at u 7..12 (at
+    /// `z_right`) in rows 0-1; row 2 has background (1.3 m, measured, not clustered) between
+    /// the two. Returns the groups and each pixel's point after bridging.
+    fn bridge_strip(z_right: f32) -> (Vec<ObjectGroup>, Vec<[f32; 3]>) {
         let (w, h) = (12, 3);
         let mut pts = vec![[0.0f32, 0.0, 1.0]; w * h];
         let mut c0 = Vec::new();
@@ -525,6 +589,7 @@ mod tests {
                 } else if u < 4 {
                     c0.push(i as u32);
                 } else {
+                    pts[i][2] = z_right;
                     c1.push(i as u32);
                 }
             }
@@ -545,13 +610,71 @@ mod tests {
                 label[i as usize] = c.id as u32;
             }
         }
-        let g = group_and_bridge(&mut cloud, &clusters, &mut label, &GapOptions::default());
+        let g = group_and_bridge(
+            &mut cloud,
+            &clusters,
+            &mut label,
+            &crate::perception::cloud::Intrinsics::KINECT_V1,
+            &GapOptions::default(),
+        );
+        let seen = (0..w * h).map(|i| cloud.point(i)).collect();
+        (g, seen)
+    }
+
+    #[test]
+    fn a_nan_strip_between_two_clusters_is_bridged_and_background_is_not() {
+        // Cluster 1 at 0.95 m casts a shadow of 525 * 0.075 * (1 / 0.95 - 1) = 2.1 pixels (+1
+        // for its edge) on cluster 0: the strip is that shadow, and is bridged.
+        let (g, seen) = bridge_strip(0.95);
         assert_eq!(g.len(), 1);
         assert_eq!(g[0].cluster_ids, vec![0, 1]);
         // Rows 0 and 1 are bridged (3 pixels each); row 2's background stays as it is.
         assert_eq!(g[0].bridges, 6);
-        assert_eq!(cloud.point(2 * w + 5)[2], 1.3);
-        assert!((cloud.point(5)[0] - 0.010).abs() < 1e-6);
+        assert_eq!(seen[2 * 12 + 5][2], 1.3);
+        assert!((seen[5][0] - 0.010).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_strip_longer_than_any_shadow_on_its_sides_stays_open() {
+        // At the same depth on both sides, three missing pixels are no shadow on either side:
+        // only something far behind, seen between them, can lie in cluster 1's shadow (the way
+        // through a narrow slot). The clusters are still grouped; the strip is not bridged.
+        let (g, seen) = bridge_strip(1.0);
+        assert_eq!(g.len(), 1);
+        assert_eq!(g[0].cluster_ids, vec![0, 1]);
+        assert_eq!(g[0].bridges, 0);
+        assert!(seen[5][2].is_nan());
+    }
+
+    #[test]
+    fn deep_shadow_runs_are_those_no_shadow_on_their_sides_explains() {
+        // One row, f = 525, baseline 7.5 cm: a handle at 0.85 m beside a body at 0.95 m casts
+        // 4.9 pixels of shadow on it.
+        let row = |left: &[f32], gap: usize, right: &[f32]| {
+            let mut pts: Vec<[f32; 3]> = left.iter().map(|&z| [0.0, 0.0, z]).collect();
+            pts.extend(std::iter::repeat_n([f32::NAN; 3], gap));
+            pts.extend(right.iter().map(|&z| [0.0, 0.0, z]));
+            let w = pts.len();
+            let cloud = crate::perception::cloud::PointCloud {
+                points: pts,
+                width: w,
+                height: 1,
+                intrinsics: None,
+            };
+            let deep = deep_shadows(&cloud, 525.0 * 0.075, [0, 0, w - 1, 0]);
+            deep.iter().filter(|&&d| d).count()
+        };
+        // The handle's (+u) shadow on the body (-u): explained, not deep.
+        assert_eq!(row(&[0.95, 0.95], 4, &[0.85, 0.85]), 0);
+        // Longer than that shadow: something behind the body's edge is in it.
+        assert_eq!(row(&[0.95, 0.95], 8, &[0.85, 0.85]), 8);
+        // The farther side on +u: no shadow falls on the nearer -u side at all.
+        assert_eq!(row(&[0.85, 0.85], 3, &[0.88, 0.88]), 3);
+        // One pixel is marked too; bridging still crosses gaps under DEEP_SHADOW_MIN_GAP_PX.
+        assert_eq!(row(&[0.85, 0.85], 1, &[0.88, 0.88]), 1);
+        // Longer than the +u side's shadow at infinity (525 * 0.075 / 0.88 = 45 pixels): not
+        // a shadow at all.
+        assert_eq!(row(&[0.85, 0.85], 50, &[0.88, 0.88]), 0);
     }
 
     /// A 60x40 scene over a table at 1.2 m (intrinsics f = 525, c = (30, 20)): bar A (cluster
@@ -644,9 +767,9 @@ mod tests {
             }
         }
         let opts = GapOptions::default();
-        let groups = group_and_bridge(&mut grid, &clusters, &mut label, &opts);
-        assert_eq!(groups.len(), 3, "the bars are too far apart to be bridged");
         let k = cloud.intrinsics.expect("set above");
+        let groups = group_and_bridge(&mut grid, &clusters, &mut label, &k, &opts);
+        assert_eq!(groups.len(), 3, "the bars are too far apart to be bridged");
         let groups = fill_near_range(
             &mut grid,
             groups,

@@ -71,7 +71,8 @@ pub struct HoleOptions {
     /// strong: the lower end of the 95 % one-sided Wilson interval of the fraction (which
     /// needs many measured pixels) is at least this. A few pixels must meet the fraction itself.
     pub min_seen_through_lower_bound: Real,
-    /// Accept loops whose inside has no depth at all.
+    /// Accept loops whose inside has no depth at all, or too little to tell (fewer measured
+    /// pixels than `min_interior_pixels`, and those not seen through).
     pub accept_unmeasured: bool,
     /// Narrowest accepted hole (inscribed circle diameter seen along the normal, metres).
     pub min_width_m: Real,
@@ -926,16 +927,28 @@ pub fn analyse_loop(
             contour_centre,
         ));
     }
-    if measured == 0 {
+    let seen_through =
+        seen >= o.min_seen_through_fraction || lower >= o.min_seen_through_lower_bound;
+    if measured == 0 || (measured < o.min_interior_pixels && !seen_through) {
+        // No depth inside, or too few pixels with depth to tell (a speck of the handle's own
+        // surface among the missing depth of an opening in the projector's shadow).
         if !o.accept_unmeasured {
+            let detail = if measured == 0 {
+                format!("all {total} pixels inside the loop have no depth")
+            } else {
+                format!(
+                    "only {measured} of {total} pixels inside the loop have depth, fewer than {} ({behind} behind the loop)",
+                    o.min_interior_pixels
+                )
+            };
             return Err(reject(
                 RejectReason::InteriorUnmeasured,
-                format!("all {total} pixels inside the loop have no depth"),
+                detail,
                 None,
                 contour_centre,
             ));
         }
-    } else if seen < o.min_seen_through_fraction && lower < o.min_seen_through_lower_bound {
+    } else if !seen_through {
         return Err(reject(
             RejectReason::NotSeenThrough,
             format!(
