@@ -164,20 +164,14 @@ pub fn group_and_bridge(
     }
     let gid = |parent: &mut [usize], l: u32| group_of[find(parent, l as usize)];
     let w = cloud.width as isize;
-    let deep = match opts.keep_deep_shadows_open {
-        true if !groups.is_empty() => {
-            let win = groups
-                .iter()
-                .map(|g| g.pixel_bbox)
-                .reduce(bbox_union)
-                .unwrap_or_default();
-            Some((
-                win,
-                deep_shadows(cloud.cloud(), k.fx * opts.projector_baseline_m, win),
-            ))
-        }
-        _ => None,
-    };
+    // The deep-shadow mask over the groups' window: every bridge lies inside it.
+    let fb_px_m = k.fx * opts.projector_baseline_m;
+    let deep = groups
+        .iter()
+        .map(|g| g.pixel_bbox)
+        .reduce(bbox_union)
+        .filter(|_| opts.keep_deep_shadows_open && fb_px_m > 0.0)
+        .map(|win| (win, deep_shadows(cloud.cloud(), fb_px_m, win)));
     let width = cloud.width;
     let is_deep = |q: usize| {
         deep.as_ref().is_some_and(|(win, mask)| {
@@ -523,8 +517,11 @@ fn projector_shadows(
     fb_px_m: Real,
     win: [usize; 4],
 ) -> Vec<bool> {
+    if fb_px_m <= 0.0 {
+        return vec![false; (win[2] - win[0] + 1) * (win[3] - win[1] + 1)];
+    }
     mark_missing_runs(cloud, win, |run, z_far, z_near| {
-        fb_px_m > 0.0 && z_near < z_far && run <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0
+        z_near < z_far && run <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0
     })
 }
 
@@ -542,7 +539,7 @@ fn deep_shadows(
     win: [usize; 4],
 ) -> Vec<bool> {
     mark_missing_runs(cloud, win, |run, z_l, z_r| {
-        fb_px_m > 0.0 && run > fb_px_m * (1.0 / z_r - 1.0 / z_l) + 1.0 && run <= fb_px_m / z_r
+        run > fb_px_m * (1.0 / z_r - 1.0 / z_l) + 1.0 && run <= fb_px_m / z_r
     })
 }
 
