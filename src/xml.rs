@@ -15,3 +15,20 @@ pub(crate) fn push_escaped(out: &mut String, s: &str) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn escaped_text_reads_back_as_written() {
+        let text = r#"width 6.2 mm < 8.0 mm & "tilt" > 75 'deg'"#;
+        let mut doc = String::from("<t a=\"");
+        super::push_escaped(&mut doc, text);
+        doc.push_str("\">");
+        super::push_escaped(&mut doc, text);
+        doc.push_str("</t>");
+        let parsed = roxmltree::Document::parse(&doc).unwrap();
+        let root = parsed.root_element();
+        assert_eq!(root.text(), Some(text));
+        assert_eq!(root.attribute("a"), Some(text));
+    }
+}

@@ -60,18 +60,22 @@ fn detect_prints_the_schema_and_draws_an_svg() {
     }
     let picture = std::fs::read_to_string(&svg).unwrap();
     assert!(picture.starts_with("<svg") && picture.contains("hole 0"));
-    // Well-formed XML (a browser shows nothing otherwise), with the candidates' details, which
-    // hold `<`, escaped and read back intact.
+    // Well-formed XML (a browser shows nothing otherwise), whose titles read back each
+    // candidate's reason and detail exactly as the JSON gives them.
     let doc = roxmltree::Document::parse(&picture).unwrap_or_else(|e| panic!("svg: {e}"));
     let titles: Vec<&str> = doc
         .descendants()
         .filter(|n| n.has_tag_name("title"))
         .filter_map(|n| n.text())
         .collect();
-    assert!(
-        titles.iter().any(|t| t.contains(" < ")),
-        "no candidate detail with a comparison: {titles:?}"
-    );
+    for c in v["candidates"].as_array().unwrap() {
+        let t = format!(
+            "{}: {}",
+            c["reason"].as_str().unwrap(),
+            c["detail"].as_str().unwrap()
+        );
+        assert!(titles.contains(&t.as_str()), "no title {t:?} in {titles:?}");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 
