@@ -343,6 +343,15 @@ pub fn validate_options(o: &DetectOptions) -> Result<(), DetectError> {
             "must lie in [0, 1]".into(),
         ));
     }
+    if !(o.hole.pole_plateau_px.is_finite() && o.hole.pole_plateau_px >= 0.0) {
+        return Err(bad(
+            "hole.pole_plateau_px",
+            format!(
+                "must be a non-negative number, got {}",
+                o.hole.pole_plateau_px
+            ),
+        ));
+    }
     if o.max_points.0 == 0 {
         return Err(bad("max_points", "must be at least 1".into()));
     }

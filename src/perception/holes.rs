@@ -85,6 +85,9 @@ pub struct HoleOptions {
     pub min_score: Real,
     /// Normal estimator used for `normal_camera`.
     pub normal_method: NormalMethod,
+    /// The pole is the middle of the region whose clearance is within this many pixels (at the
+    /// hole's depth) of the largest (see [`central_pole`]); 0 takes the largest.
+    pub pole_plateau_px: Real,
 }
 
 impl Default for HoleOptions {
@@ -101,6 +104,7 @@ impl Default for HoleOptions {
             max_tilt_rad: 75f64.to_radians(),
             min_score: 0.15,
             normal_method: NormalMethod::Auto,
+            pole_plateau_px: 1.5,
         }
     }
 }
@@ -335,56 +339,62 @@ pub fn robust_contour_normal(pts: &[Point], threshold_m: Real) -> Option<Vec3> {
     pca_normal(&inl).or(Some(n))
 }
 
+/// Signed distance from `q` to the boundary of a simple polygon (positive inside), but only
+/// when it can beat `floor`: as soon as one edge is closer than `floor` the point is rejected
+/// without visiting the others.
+fn clearance_above(poly: &[[Real; 2]], q: [Real; 2], floor: Real) -> Option<Real> {
+    let mut inside = false;
+    let floor2 = if floor > 0.0 { floor * floor } else { 0.0 };
+    let mut best = Real::MAX;
+    let n = poly.len();
+    for i in 0..n {
+        let a = poly[i];
+        let b = poly[(i + 1) % n];
+        if (a[1] > q[1]) != (b[1] > q[1]) {
+            let x = a[0] + (q[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
+            if q[0] < x {
+                inside = !inside;
+            }
+        }
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len2 = dx * dx + dy * dy;
+        let t = if len2 > 0.0 {
+            (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let (ex, ey) = (a[0] + t * dx - q[0], a[1] + t * dy - q[1]);
+        best = best.min(ex * ex + ey * ey);
+        if best <= floor2 {
+            return None;
+        }
+    }
+    let d = best.sqrt();
+    Some(if inside { d } else { -d })
+}
+
+/// Bounding box of a polygon: (x0, y0, x1, y1).
+fn bounds(poly: &[[Real; 2]]) -> (Real, Real, Real, Real) {
+    poly.iter().fold(
+        (Real::MAX, Real::MAX, Real::MIN, Real::MIN),
+        |(x0, y0, x1, y1), p| (x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1])),
+    )
+}
+
 /// Largest distance from a point inside a simple polygon to its boundary (pole of
 /// inaccessibility), by a coarse-to-fine grid search. Returns (point, distance).
 pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> {
     if poly.len() < 3 {
         return None;
     }
-    let (mut x0, mut y0, mut x1, mut y1) = (Real::MAX, Real::MAX, Real::MIN, Real::MIN);
-    for p in poly {
-        x0 = x0.min(p[0]);
-        y0 = y0.min(p[1]);
-        x1 = x1.max(p[0]);
-        y1 = y1.max(p[1]);
-    }
-    // Signed distance to the boundary, but only when it can beat `floor`: as soon as one edge
-    // is closer than `floor` the point is rejected without visiting the others.
-    let signed_above = |q: [Real; 2], floor: Real| -> Option<Real> {
-        let mut inside = false;
-        let floor2 = if floor > 0.0 { floor * floor } else { 0.0 };
-        let mut best = Real::MAX;
-        let n = poly.len();
-        for i in 0..n {
-            let a = poly[i];
-            let b = poly[(i + 1) % n];
-            if (a[1] > q[1]) != (b[1] > q[1]) {
-                let x = a[0] + (q[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
-                if q[0] < x {
-                    inside = !inside;
-                }
-            }
-            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-            let len2 = dx * dx + dy * dy;
-            let t = if len2 > 0.0 {
-                (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let (ex, ey) = (a[0] + t * dx - q[0], a[1] + t * dy - q[1]);
-            best = best.min(ex * ex + ey * ey);
-            if best <= floor2 {
-                return None;
-            }
-        }
-        let d = best.sqrt();
-        Some(if inside { d } else { -d })
-    };
-    let signed = |q: [Real; 2]| signed_above(q, Real::MIN).unwrap_or(Real::MIN);
+    let (x0, y0, x1, y1) = bounds(poly);
     let steps = 10usize;
     let (mut cx, mut cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let (mut hx, mut hy) = (0.5 * (x1 - x0), 0.5 * (y1 - y0));
-    let mut best = ([cx, cy], signed([cx, cy]));
+    let mut best = (
+        [cx, cy],
+        clearance_above(poly, [cx, cy], Real::MIN).unwrap_or(Real::MIN),
+    );
     for _level in 0..4 {
         for i in 0..=steps {
             for j in 0..=steps {
@@ -392,7 +402,7 @@ pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> 
                     cx - hx + 2.0 * hx * i as Real / steps as Real,
                     cy - hy + 2.0 * hy * j as Real / steps as Real,
                 ];
-                if let Some(d) = signed_above(q, best.1)
+                if let Some(d) = clearance_above(poly, q, best.1)
                     && d > best.1
                 {
                     best = (q, d);
@@ -405,6 +415,47 @@ pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> 
         hy *= 2.5 / steps as Real;
     }
     (best.1 > 0.0).then_some(best)
+}
+
+/// The pole of inaccessibility taken at the middle of its plateau: along a slot the clearance
+/// is nearly the same over the whole length, and where the noise of a contour known to a pixel
+/// puts the largest value is arbitrary. The points whose clearance is within `tolerance` of the
+/// largest form the plateau; their centroid, each weighted by how far its clearance exceeds
+/// the plateau's floor (so a tapered slot's centre stays towards its wide end), is moved to the
+/// nearest plateau point, which is returned with the largest clearance. A round hole's plateau
+/// is a small disc about the pole; a gourd's larger lobe still wins when it is more than
+/// `tolerance` wider.
+pub fn central_pole(poly: &[[Real; 2]], tolerance: Real) -> Option<([Real; 2], Real)> {
+    let (pole, r_max) = pole_of_inaccessibility(poly)?;
+    if tolerance <= 0.0 {
+        return Some((pole, r_max));
+    }
+    let (x0, y0, x1, y1) = bounds(poly);
+    // Square cells of half the tolerance (across a slot the plateau is about twice the
+    // tolerance wide), coarser only where that would make more than 128 x 128 of them.
+    let cell = (0.5 * tolerance).max(((x1 - x0) * (y1 - y0)).sqrt() / 128.0);
+    let floor = r_max - tolerance;
+    let mut plateau = vec![(pole, tolerance)];
+    let (nx, ny) = (((x1 - x0) / cell) as usize, ((y1 - y0) / cell) as usize);
+    for j in 0..=ny {
+        for i in 0..=nx {
+            let q = [x0 + i as Real * cell, y0 + j as Real * cell];
+            if let Some(d) = clearance_above(poly, q, floor).filter(|d| *d > floor) {
+                plateau.push((q, d - floor));
+            }
+        }
+    }
+    let (sx, sy, k) = plateau.iter().fold((0.0, 0.0, 0.0), |(sx, sy, k), (q, w)| {
+        (sx + w * q[0], sy + w * q[1], k + w)
+    });
+    let c = [sx / k, sy / k];
+    let d2 = |q: &[Real; 2]| (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2);
+    let centre = plateau
+        .iter()
+        .map(|(q, _)| *q)
+        .min_by(|a, b| d2(a).total_cmp(&d2(b)))
+        .unwrap_or(pole);
+    Some((centre, r_max))
 }
 
 /// Every k-th vertex of a polygon, so that at most about `max` remain (contours are dense at
@@ -1123,7 +1174,7 @@ pub fn analyse_loop(
         .collect();
     let area_m2 = polygon_area(&poly).abs();
     let pixel_m = z_ref * ctx.pitch;
-    let (pole, width_m) = match pole_of_inaccessibility(&decimate(&poly, 96)) {
+    let (pole, width_m) = match central_pole(&decimate(&poly, 96), o.pole_plateau_px * pixel_m) {
         // Contour pixels lie on the material; the true edge is half a pixel farther out.
         Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + pixel_m),
         None => (plane_centre, 0.0),
@@ -1455,6 +1506,72 @@ mod tests {
         assert!(
             (r - 0.5).abs() < 2e-3 && (p[1] - 0.5).abs() < 5e-3,
             "{p:?} {r}"
+        );
+    }
+
+    /// A 200 x 26 slot widened by 0.3 between x = 60 and x = 80: the largest clearance is
+    /// there, the plateau within 1 of it spans nearly the whole slot.
+    fn slot_with_a_wider_stretch() -> Vec<[Real; 2]> {
+        let mut outline: Vec<[Real; 2]> = (0..=200)
+            .map(|i| {
+                let x = -100.0 + i as Real;
+                [
+                    x,
+                    if (60.0..=80.0).contains(&x) {
+                        13.3
+                    } else {
+                        13.0
+                    },
+                ]
+            })
+            .collect();
+        let bottom: Vec<[Real; 2]> = outline.iter().rev().map(|p| [p[0], -p[1]]).collect();
+        outline.extend(bottom);
+        outline
+    }
+
+    #[test]
+    fn central_pole_takes_the_middle_of_a_slot() {
+        let slot = slot_with_a_wider_stretch();
+        let (p, r) = pole_of_inaccessibility(&slot).unwrap();
+        assert!(
+            (55.0..=85.0).contains(&p[0]) && (r - 13.3).abs() < 0.05,
+            "{p:?} {r}"
+        );
+        let (c, rc) = central_pole(&slot, 1.0).unwrap();
+        assert_eq!(rc, r, "the width stays the largest clearance");
+        assert!(c[0].abs() < 20.0 && c[1].abs() < 0.5, "{c:?}");
+        // On the plateau, as a reaching point must be.
+        assert!(clearance_above(&slot, c, Real::MIN).unwrap() > r - 1.0);
+        // Tolerance 0 is the plain pole; one below the stretch's excess keeps the stretch.
+        assert_eq!(central_pole(&slot, 0.0).unwrap().0, p);
+        let narrow = central_pole(&slot, 0.2).unwrap().0;
+        assert!((55.0..=85.0).contains(&narrow[0]), "{narrow:?}");
+    }
+
+    #[test]
+    fn central_pole_keeps_a_gourds_larger_lobe() {
+        // The union of two discs, radius 10 at x = 0 and radius 7 at x = 14 (a gourd), walked
+        // by angle about (5, 0), a point inside both: the cuboid centre falls in the waist; the
+        // central pole stays in the big lobe.
+        let reach = |dir: [Real; 2], cx: Real, rad: Real| {
+            let ox = 5.0 - cx;
+            let b = ox * dir[0];
+            let disc = b * b - (ox * ox - rad * rad);
+            if disc < 0.0 { 0.0 } else { -b + disc.sqrt() }
+        };
+        let gourd: Vec<[Real; 2]> = (0..720)
+            .map(|k| {
+                let a = k as Real / 720.0 * std::f64::consts::TAU;
+                let dir = [a.cos(), a.sin()];
+                let t = reach(dir, 0.0, 10.0).max(reach(dir, 14.0, 7.0));
+                [5.0 + t * dir[0], t * dir[1]]
+            })
+            .collect();
+        let (c, r) = central_pole(&gourd, 1.0).unwrap();
+        assert!(
+            (r - 10.0).abs() < 0.1 && c[0].abs() < 1.0 && c[1].abs() < 1.0,
+            "{c:?} {r}"
         );
     }
 
