@@ -51,7 +51,7 @@ impl Default for GapOptions {
             max_depth_step_m: 0.08,
             min_range_m: 0.8,
             near_range_margin_m: 0.03,
-            near_range_fill_px: 40,
+            near_range_fill_px: 80,
             projector_baseline_m: 0.075,
             keep_deep_shadows_open: true,
         }

@@ -109,6 +109,10 @@ impl Default for HoleOptions {
     }
 }
 
+/// A hole's plane and position are estimated from its measured contour points; with fewer,
+/// the loop is a candidate (`contour_unmeasured`).
+pub const MIN_MEASURED_CONTOUR_POINTS: usize = 5;
+
 /// Why a loop is not an accepted hole.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -117,6 +121,7 @@ pub enum RejectReason {
     TooSmall,
     NotSeenThrough,
     InteriorUnmeasured,
+    ContourUnmeasured,
     LowScore,
 }
 
@@ -128,6 +133,7 @@ impl RejectReason {
             Self::TooSmall => "too_small",
             Self::NotSeenThrough => "not_seen_through",
             Self::InteriorUnmeasured => "interior_unmeasured",
+            Self::ContourUnmeasured => "contour_unmeasured",
             Self::LowScore => "low_score",
         }
     }
@@ -867,7 +873,7 @@ pub fn analyse_loop(
         .filter(|(_, g)| !**g)
         .map(|(p, _)| *p)
         .collect();
-    let geo_pts: &[Point] = if measured_pts.len() >= 5 {
+    let geo_pts: &[Point] = if measured_pts.len() >= MIN_MEASURED_CONTOUR_POINTS {
         &measured_pts
     } else {
         &pts
@@ -1005,6 +1011,20 @@ pub fn analyse_loop(
             format!(
                 "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2}, lower bound {:.2} < {:.2})",
                 o.min_seen_through_fraction, lower, o.min_seen_through_lower_bound
+            ),
+            None,
+            contour_centre,
+        ));
+    }
+    // A loop of material that is all (or all but a few pixels) nearer than the sensor's range
+    // has no measured point to place it by: its plane, depth and direction would be guesses.
+    if measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS {
+        return Err(reject(
+            RejectReason::ContourUnmeasured,
+            format!(
+                "only {} of {} contour points have depth, need {MIN_MEASURED_CONTOUR_POINTS} (the rest is material nearer than the sensor's range)",
+                measured_pts.len(),
+                pts.len()
             ),
             None,
             contour_centre,

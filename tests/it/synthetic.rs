@@ -168,3 +168,59 @@ fn a_handle_whose_mug_body_is_nearer_than_the_sensor_range_is_found() {
         "without the fill the loop stays open"
     );
 }
+
+#[test]
+fn a_pitcher_whose_near_half_is_unmeasured_is_closed_by_the_80_pixel_fill() {
+    // Scene 30313: a YCB pitcher with its slot 0.80 m deep; the handle and most of the body
+    // are nearer than the range, and the measured part that seeds the fill lies 40-80 pixels
+    // from the slot's far end.
+    let scene = generate(30313);
+    let camera = scene.camera();
+    let cloud = scene.render(30313);
+    let c = Point::from(Vec3::from(scene.objects[0].holes[0].center_base));
+    let found = |opts: &DetectOptions| {
+        detect(&cloud, opts, &Viewpoint::from_camera(camera))
+            .unwrap()
+            .holes
+            .iter()
+            .any(|h| {
+                (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
+                    < 0.01
+            })
+    };
+    assert!(found(&DetectOptions::default()), "slot found");
+    let mut short = DetectOptions::default();
+    short.gaps.near_range_fill_px = 40;
+    assert!(!found(&short), "a 40-pixel fill leaves the loop open");
+}
+
+#[test]
+fn a_loop_of_unmeasured_material_only_is_a_candidate_not_a_hole() {
+    // Scene 9060: a YCB mug whose handle and the body next to it are all nearer than the
+    // range; the filled loop has no measured point, so its depth and direction are guesses.
+    let scene = generate(9060);
+    let camera = scene.camera();
+    let cloud = scene.render(9060);
+    let det = detect(
+        &cloud,
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(camera),
+    )
+    .unwrap();
+    let c_cam = camera.inverse() * Point::from(Vec3::from(scene.objects[0].holes[0].center_base));
+    let cand = det
+        .candidates
+        .iter()
+        .find(|k| k.reason == holeplan::perception::holes::RejectReason::ContourUnmeasured)
+        .expect("a contour_unmeasured candidate");
+    let at = Point::from(Vec3::from(cand.center_camera.unwrap()));
+    assert!((at - c_cam).norm() < 0.05, "{at} vs {c_cam}");
+    assert!(
+        cand.detail.contains("contour points have depth"),
+        "{}",
+        cand.detail
+    );
+    assert!(det.holes.iter().all(|h| {
+        (Point::from(Vec3::from(h.camera.reaching_point_pole)) - c_cam).norm() > 0.05
+    }));
+}
