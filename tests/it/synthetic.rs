@@ -224,3 +224,36 @@ fn a_loop_of_unmeasured_material_only_is_a_candidate_not_a_hole() {
         (Point::from(Vec3::from(h.camera.reaching_point_pole)) - c_cam).norm() > 0.05
     }));
 }
+
+#[test]
+fn no_false_hole_inside_a_cup_whose_rim_is_nearer_than_the_range() {
+    // Scene 90032: an open cup whose rim and outer wall are nearer than 0.8 m; the near-range
+    // fill makes them material, and a sliver between that guessed rim and the measured inner
+    // wall was taken as seen through, since every measured depth lies behind a guessed one.
+    let scene = generate(90032);
+    let camera = scene.camera();
+    let cloud = scene.render(90032);
+    let cam_from_base = camera.inverse();
+    let det = detect(
+        &cloud,
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(camera),
+    )
+    .unwrap();
+    let cups: Vec<_> = scene.objects.iter().filter_map(|o| o.cavity).collect();
+    assert!(!cups.is_empty(), "the scene has an open cup");
+    for hole in &det.holes {
+        let p = Point::from(Vec3::from(hole.base.as_ref().unwrap().reaching_point_pole));
+        for (bottom, axis, r, h) in &cups {
+            let d = p - Point::from(Vec3::from(*bottom));
+            let a = Vec3::from(*axis);
+            let along = d.dot(&a);
+            assert!(
+                (d - a * along).norm() >= *r || along <= 0.0 || along >= *h,
+                "false hole inside the cup at {:?} (camera {:?})",
+                p,
+                cam_from_base * p
+            );
+        }
+    }
+}
