@@ -882,21 +882,22 @@ pub fn analyse_loop(
     let contour_centre = Some([contour_mean.x, contour_mean.y, contour_mean.z]);
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
     // Seen through means behind the nearby contour: each interior pixel is compared with the
-    // mean depth of its three nearest contour vertices (in the image), so a tilted hole or a
-    // ring standing on the table is judged locally, and a cup's bottom (level with its own
-    // contour) is not taken for the table behind a hole. Guessed vertices are left out when
-    // enough are measured: their depth only says "nearer than the range", so anything measured
-    // is behind them (a cup's inner wall next to its rim, which is too near to be measured).
+    // mean depth of its three nearest measured contour vertices (in the image), so a tilted
+    // hole or a ring standing on the table is judged locally, and a cup's bottom (level with
+    // its own contour) is not taken for the table behind a hole. Guessed vertices only say
+    // "nearer than the range", so anything measured is behind them (a cup's inner wall next to
+    // its rim, too near to be measured): they count only when too few are measured, and such
+    // a loop is rejected below.
     let use_guessed = measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS;
-    let depth_px: Vec<(&[u32; 2], &Point)> = contour_px
+    let depth_vertices: Vec<(&[u32; 2], &Point)> = contour_px
         .iter()
         .zip(&pts)
         .zip(&guessed)
         .filter(|(_, g)| use_guessed || !**g)
-        .map(|(a, _)| a)
+        .map(|(vertex, _)| vertex)
         .collect();
-    let keep = (depth_px.len() / 64).max(1);
-    let contour_uvz: Vec<(Real, Real, Real)> = depth_px
+    let keep = (depth_vertices.len() / 64).max(1);
+    let contour_uvz: Vec<(Real, Real, Real)> = depth_vertices
         .iter()
         .step_by(keep)
         .map(|(px, p)| (px[0] as Real, px[1] as Real, p.z))
