@@ -6,6 +6,36 @@ use holeplan::synth::mesh;
 use holeplan::synth::scene::{GtObject, ObjectKind, Scene, demo_scene, generate};
 use holeplan::{DetectOptions, Viewpoint, detect};
 
+/// Benchmark scene `seed` as the default Kinect sees it, and detection with default options.
+fn detect_benchmark_scene(seed: u64) -> (Scene, Iso3, holeplan::perception::detect::Detection) {
+    let scene = generate(seed);
+    let camera = scene.camera();
+    let det = detect(
+        &scene.render(seed),
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(camera),
+    )
+    .unwrap();
+    (scene, camera, det)
+}
+
+/// The accepted hole whose reaching point (base frame) lies within 1 cm of `c`.
+fn hole_near(
+    cloud: &holeplan::PointCloud,
+    camera: Iso3,
+    c: &Point,
+    opts: &DetectOptions,
+) -> Option<holeplan::perception::holes::Hole> {
+    detect(cloud, opts, &Viewpoint::from_camera(camera))
+        .unwrap()
+        .holes
+        .into_iter()
+        .find(|h| {
+            (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
+                < 0.01
+        })
+}
+
 fn scene_of(objects: Vec<(mesh::TriMesh, Iso3)>) -> Scene {
     let camera = default_base_from_camera();
     let mut all = mesh::TriMesh::default();
@@ -143,16 +173,7 @@ fn a_handle_whose_mug_body_is_nearer_than_the_sensor_range_is_found() {
     let gt = &scene.objects[0].holes[0];
     let c = Point::from(Vec3::from(gt.center_base));
     let a = Vec3::from(gt.axis_base);
-    let found = |opts: &DetectOptions| {
-        detect(&cloud, opts, &Viewpoint::from_camera(camera))
-            .unwrap()
-            .holes
-            .into_iter()
-            .find(|h| {
-                (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
-                    < 0.01
-            })
-    };
+    let found = |opts: &DetectOptions| hole_near(&cloud, camera, &c, opts);
     let h = found(&DetectOptions::default()).expect("handle hole found");
     let n = Vec3::from(h.base.as_ref().unwrap().normal);
     let err = angle_between(&n, &a)
@@ -178,16 +199,7 @@ fn a_pitcher_whose_near_half_is_unmeasured_is_closed_by_the_80_pixel_fill() {
     let camera = scene.camera();
     let cloud = scene.render(30313);
     let c = Point::from(Vec3::from(scene.objects[0].holes[0].center_base));
-    let found = |opts: &DetectOptions| {
-        detect(&cloud, opts, &Viewpoint::from_camera(camera))
-            .unwrap()
-            .holes
-            .iter()
-            .any(|h| {
-                (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
-                    < 0.01
-            })
-    };
+    let found = |opts: &DetectOptions| hole_near(&cloud, camera, &c, opts).is_some();
     assert!(found(&DetectOptions::default()), "slot found");
     let mut short = DetectOptions::default();
     short.gaps.near_range_fill_px = 40;
@@ -198,15 +210,7 @@ fn a_pitcher_whose_near_half_is_unmeasured_is_closed_by_the_80_pixel_fill() {
 fn a_loop_of_unmeasured_material_only_is_a_candidate_not_a_hole() {
     // Scene 9060: a YCB mug whose handle and the body next to it are all nearer than the
     // range; the filled loop has no measured point, so its depth and direction are guesses.
-    let scene = generate(9060);
-    let camera = scene.camera();
-    let cloud = scene.render(9060);
-    let det = detect(
-        &cloud,
-        &DetectOptions::default(),
-        &Viewpoint::from_camera(camera),
-    )
-    .unwrap();
+    let (scene, camera, det) = detect_benchmark_scene(9060);
     let c_cam = camera.inverse() * Point::from(Vec3::from(scene.objects[0].holes[0].center_base));
     let cand = det
         .candidates
@@ -230,16 +234,8 @@ fn no_false_hole_inside_a_cup_whose_rim_is_nearer_than_the_range() {
     // Scene 90032: an open cup whose rim and outer wall are nearer than 0.8 m; the near-range
     // fill makes them material, and a sliver between that guessed rim and the measured inner
     // wall was taken as seen through, since every measured depth lies behind a guessed one.
-    let scene = generate(90032);
-    let camera = scene.camera();
-    let cloud = scene.render(90032);
+    let (scene, camera, det) = detect_benchmark_scene(90032);
     let cam_from_base = camera.inverse();
-    let det = detect(
-        &cloud,
-        &DetectOptions::default(),
-        &Viewpoint::from_camera(camera),
-    )
-    .unwrap();
     let cups: Vec<_> = scene.objects.iter().filter_map(|o| o.cavity).collect();
     assert!(!cups.is_empty(), "the scene has an open cup");
     for hole in &det.holes {
