@@ -873,11 +873,10 @@ pub fn analyse_loop(
         .filter(|(_, g)| !**g)
         .map(|(p, _)| *p)
         .collect();
-    let geo_pts: &[Point] = if measured_pts.len() >= MIN_MEASURED_CONTOUR_POINTS {
-        &measured_pts
-    } else {
-        &pts
-    };
+    // Too few measured points to place the loop by: it is rejected below as
+    // `contour_unmeasured`; until then its guessed points stand in.
+    let few_measured = measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS;
+    let geo_pts: &[Point] = if few_measured { &pts } else { &measured_pts };
     let contour_mean = centroid(geo_pts);
     let contour_centre = Some([contour_mean.x, contour_mean.y, contour_mean.z]);
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
@@ -886,21 +885,15 @@ pub fn analyse_loop(
     // hole or a ring standing on the table is judged locally, and a cup's bottom (level with
     // its own contour) is not taken for the table behind a hole. Guessed vertices only say
     // "nearer than the range", so anything measured is behind them (a cup's inner wall next to
-    // its rim, too near to be measured): they count only when too few are measured, and such
-    // a loop is rejected below.
-    let use_guessed = measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS;
-    let depth_vertices: Vec<(&[u32; 2], &Point)> = contour_px
+    // its rim, too near to be measured): they count only when too few are measured.
+    let keep = (geo_pts.len() / 64).max(1);
+    let contour_uvz: Vec<(Real, Real, Real)> = contour_px
         .iter()
         .zip(&pts)
         .zip(&guessed)
-        .filter(|(_, g)| use_guessed || !**g)
-        .map(|(vertex, _)| vertex)
-        .collect();
-    let keep = (depth_vertices.len() / 64).max(1);
-    let contour_uvz: Vec<(Real, Real, Real)> = depth_vertices
-        .iter()
+        .filter(|(_, g)| few_measured || !**g)
         .step_by(keep)
-        .map(|(px, p)| (px[0] as Real, px[1] as Real, p.z))
+        .map(|((px, p), _)| (px[0] as Real, px[1] as Real, p.z))
         .collect();
     let local_depth = |u: usize, v: usize| -> Real {
         let mut best = [(Real::MAX, 0.0); 3];
@@ -1028,7 +1021,7 @@ pub fn analyse_loop(
     }
     // A loop of material that is all (or all but a few pixels) nearer than the sensor's range
     // has no measured point to place it by: its plane, depth and direction would be guesses.
-    if measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS {
+    if few_measured {
         return Err(reject(
             RejectReason::ContourUnmeasured,
             format!(
