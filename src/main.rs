@@ -184,6 +184,13 @@ enum BenchCommand {
         duration_s: f64,
         #[arg(long, default_value_t = 500)]
         deadline_ms: u64,
+        /// The server's HTTP address (host:port): during the open-loop phase, also send the
+        /// hostile mix (unbounded plan options, compression bombs, slow headers and bodies,
+        /// `--idle-connections` idle TCP connections per port) and report its outcomes.
+        #[arg(long)]
+        hostile_http: Option<String>,
+        #[arg(long, default_value_t = 2000)]
+        idle_connections: usize,
         #[command(flatten)]
         tls: TlsArgs,
     },
@@ -1260,6 +1267,8 @@ fn run(cli: Cli) -> Result<()> {
                 factor,
                 duration_s,
                 deadline_ms,
+                hostile_http,
+                idle_connections,
                 tls,
             } => {
                 use holeplan::service::load;
@@ -1268,19 +1277,42 @@ fn run(cli: Cli) -> Result<()> {
                     factor.is_finite() && factor > 0.0,
                     "--factor must be positive"
                 );
+                let duration = std::time::Duration::from_secs_f64(duration_s);
                 let report = on_bench_target(server, |url| async move {
-                    load::run_overload(
-                        &url,
-                        tls.as_ref(),
-                        factor,
-                        std::time::Duration::from_secs_f64(duration_s),
-                        std::time::Duration::from_millis(deadline_ms),
-                        server_pid,
-                    )
-                    .await
+                    let hostile = hostile_http.map(|http_addr| load::HostileTargets {
+                        http_addr,
+                        grpc_addr: url.trim_start_matches("http://").to_string(),
+                        idle_connections,
+                    });
+                    let (overload, hostile) = tokio::join!(
+                        load::run_overload(
+                            &url,
+                            tls.as_ref(),
+                            factor,
+                            duration,
+                            std::time::Duration::from_millis(deadline_ms),
+                            server_pid,
+                        ),
+                        async {
+                            let Some(h) = &hostile else { return Ok(None) };
+                            // Warm-up, baseline and capacity come first (17 s).
+                            tokio::time::sleep(std::time::Duration::from_secs(17)).await;
+                            load::run_hostile(h, tls.as_ref(), duration).await.map(Some)
+                        }
+                    );
+                    Ok::<_, String>((overload?, hostile?))
                 })?;
+                let (report, hostile) = report;
                 eprintln!("{}", load::overload_table(&report));
-                out!("{}", serde_json::to_string_pretty(&report)?);
+                if let Some(h) = &hostile {
+                    eprintln!("{}", serde_json::to_string_pretty(h)?);
+                }
+                out!(
+                    "{}",
+                    serde_json::to_string_pretty(
+                        &serde_json::json!({"overload": report, "hostile": hostile})
+                    )?
+                );
             }
             BenchCommand::Plan { reps } => {
                 let r = holeplan::bench::bench_plan(reps).map_err(anyhow::Error::msg)?;

@@ -21,6 +21,9 @@ pub type Vec3 = Vector3<Real>;
 /// A rigid transform.
 pub type Iso3 = Isometry3<Real>;
 
+/// Largest translation of a pose (camera or robot), metres: a robot cell, with room.
+pub const MAX_TRANSLATION_M: Real = 100.0;
+
 /// Errors in geometric inputs given by users (poses on the command line or over the wire).
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PoseError {
@@ -33,6 +36,9 @@ pub enum PoseError {
     /// A value was NaN or infinite.
     #[error("pose value {index} is not finite")]
     NotFinite { index: usize },
+    /// A translation beyond [`MAX_TRANSLATION_M`].
+    #[error("pose value {index} ({value:.4e} m) is beyond 100 m: not a camera or robot pose")]
+    TooFar { index: usize, value: Real },
     /// The quaternion is far from unit length.
     #[error("pose quaternion has norm {norm:.6}, expected 1 (within 1e-3)")]
     NonUnitQuaternion { norm: Real },
@@ -48,6 +54,12 @@ pub fn pose_from_xyz_quat(t: [Real; 3], q_xyzw: [Real; 4]) -> Result<Iso3, PoseE
         if !v.is_finite() {
             return Err(PoseError::NotFinite { index });
         }
+    }
+    if let Some(index) = t.iter().position(|v| v.abs() > MAX_TRANSLATION_M) {
+        return Err(PoseError::TooFar {
+            index,
+            value: t[index],
+        });
     }
     let q = Quaternion::new(q_xyzw[3], q_xyzw[0], q_xyzw[1], q_xyzw[2]);
     let norm = q.norm();

@@ -27,7 +27,8 @@ impl Intrinsics {
         cy: 239.5,
     };
 
-    /// Checks that focal lengths are positive and everything is finite.
+    /// Checks that everything is finite and in a physical range: focal lengths
+    /// [`MIN_FOCAL_PX`]..[`MAX_FOCAL_PX`], the principal point within [`MAX_PRINCIPAL_PX`].
     ///
     /// # Errors
     /// [`CloudError::BadIntrinsics`] naming the offending value.
@@ -42,10 +43,18 @@ impl Intrinsics {
                 return Err(CloudError::BadIntrinsics(format!("{name} is not finite")));
             }
         }
-        if self.fx <= 0.0 || self.fy <= 0.0 {
+        if !(MIN_FOCAL_PX..=MAX_FOCAL_PX).contains(&self.fx)
+            || !(MIN_FOCAL_PX..=MAX_FOCAL_PX).contains(&self.fy)
+        {
             return Err(CloudError::BadIntrinsics(format!(
-                "focal lengths must be positive, got fx={} fy={}",
+                "focal lengths must be between {MIN_FOCAL_PX} and {MAX_FOCAL_PX} px, got fx={:.4e} fy={:.4e}",
                 self.fx, self.fy
+            )));
+        }
+        if self.cx.abs() > MAX_PRINCIPAL_PX || self.cy.abs() > MAX_PRINCIPAL_PX {
+            return Err(CloudError::BadIntrinsics(format!(
+                "the principal point must be within {MAX_PRINCIPAL_PX} px of the origin, got cx={:.4e} cy={:.4e}",
+                self.cx, self.cy
             )));
         }
         Ok(())
@@ -77,6 +86,13 @@ impl Intrinsics {
         Ok(k)
     }
 }
+
+/// Focal lengths a depth camera can have, pixels (a fish-eye of a few pixels' width to a
+/// telephoto on a 100-megapixel sensor).
+pub const MIN_FOCAL_PX: f64 = 1.0;
+pub const MAX_FOCAL_PX: f64 = 1.0e5;
+/// Largest principal-point coordinate, pixels.
+pub const MAX_PRINCIPAL_PX: f64 = 1.0e5;
 
 /// Default upper bound on the number of points a reader accepts (about 4x a 1280x960 cloud).
 pub const DEFAULT_MAX_POINTS: usize = 5_000_000;
@@ -213,7 +229,7 @@ impl PointCloud {
     ///
     /// # Errors
     /// [`CloudError::NothingInFront`] when no finite point has z > 0, or
-    /// [`CloudError::TooManyPoints`] when the virtual grid would exceed `max_points` pixels.
+    /// [`CloudError::GridTooLarge`] when the virtual grid would exceed `max_points` pixels.
     pub fn to_organized(&self, max_points: usize) -> Result<PointCloud, CloudError> {
         if self.is_organized() {
             let mut c = self.clone();
@@ -258,8 +274,10 @@ impl PointCloud {
         let width = (u1 - u0 + 1.0).max(1.0);
         let height = (v1 - v0 + 1.0).max(2.0);
         if width * height > max_points as f64 {
-            return Err(CloudError::TooManyPoints {
-                points: (width * height) as usize,
+            return Err(CloudError::GridTooLarge {
+                points: self.points.len(),
+                width: width.min(1e15) as u64,
+                height: height.min(1e15) as u64,
                 limit: max_points,
             });
         }

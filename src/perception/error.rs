@@ -30,6 +30,19 @@ pub enum CloudError {
     Empty,
     #[error("the cloud has {points} points, over the limit of {limit}")]
     TooManyPoints { points: usize, limit: usize },
+    #[error(
+        "the unorganized cloud of {points} points spans a {width} x {height} pixel grid through its intrinsics, over the limit of {limit} pixels (wrong intrinsics, or points far off the camera axis?)"
+    )]
+    GridTooLarge {
+        points: usize,
+        width: u64,
+        height: u64,
+        limit: usize,
+    },
+    #[error(
+        "the compressed body decodes to {needed} bytes before its x y z end, over the budget of {budget}"
+    )]
+    DecodeBudget { needed: usize, budget: usize },
     #[error("width {width} x height {height} does not match {points} points")]
     SizeMismatch {
         width: usize,

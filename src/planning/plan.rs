@@ -375,56 +375,91 @@ fn arm_setup(model: &RobotModel, arm: &str, opts: &PlanOptions) -> Result<ArmSet
     })
 }
 
+/// Physical ranges of the planning options: every accepted value keeps every loop and
+/// allocation of planning bounded (sample counts, IK and RRT work), so no accepted request
+/// runs past its deadline by more than one stage's bound. `(name, lowest, highest)`.
+pub const OPTION_RANGES: &[(&str, Real, Real)] = &[
+    ("cartesian_step_m", 0.001, 0.05),
+    ("max_joint_jump_rad", 0.01, 1.0),
+    ("approach_time_s", 0.01, 30.0),
+    ("collision_resolution_rad", 0.002, 0.5),
+    ("roll_step_deg", 1.0, 180.0),
+    ("lift_height_m", 0.0, 0.5),
+    ("width_margin_m", 0.0, 0.05),
+    ("table_padding_m", 0.0, 0.1),
+    ("insert_table_padding_m", 0.0, 0.1),
+    ("object_padding_m", 0.0, 0.1),
+    ("approach_target_padding_m", 0.0, 0.1),
+    ("insert_target_padding_m", 0.0, 0.1),
+    ("joint_tolerance_rad", 0.0, 0.2),
+    ("approach_distance_m", 0.01, 1.0),
+    ("min_lift_axis_angle_deg", 0.0, 90.0),
+    ("velocity_scaling", 0.01, 1.0),
+    ("acceleration_scaling", 0.01, 1.0),
+    ("acceleration_limits", 0.01, 100.0),
+];
+
+/// Most rolls sampled on each side of the aligned one, and most holes tried.
+pub const MAX_ROLL_SAMPLES_EACH_SIDE: usize = 18;
+pub const MAX_HOLES: usize = 16;
+
+/// Checks one option against [`OPTION_RANGES`].
+fn in_range(name: &str, v: Real) -> Result<(), String> {
+    let &(_, lo, hi) = OPTION_RANGES
+        .iter()
+        .find(|r| r.0 == name)
+        .expect("every validated option has a range");
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(format!("{name} must be between {lo} and {hi}, got {v}"))
+    }
+}
+
 /// Validates the options.
 ///
 /// # Errors
-/// The first option out of range, by name.
+/// The first option out of its physical range ([`OPTION_RANGES`]), by name.
 pub fn validate_options(o: &PlanOptions) -> Result<(), String> {
-    let pos = |v: Real, name: &str| -> Result<(), String> {
-        if v.is_finite() && v > 0.0 {
-            Ok(())
-        } else {
-            Err(format!("{name} must be a positive number, got {v}"))
-        }
-    };
-    let nonneg = |v: Real, name: &str| -> Result<(), String> {
-        if v.is_finite() && v >= 0.0 {
-            Ok(())
-        } else {
-            Err(format!("{name} must be zero or positive, got {v}"))
-        }
-    };
-    pos(o.cartesian_step_m, "cartesian_step_m")?;
-    pos(o.max_joint_jump_rad, "max_joint_jump_rad")?;
-    pos(o.approach_time_s, "approach_time_s")?;
-    pos(o.collision_resolution_rad, "collision_resolution_rad")?;
-    pos(o.roll_step_deg, "roll_step_deg")?;
-    nonneg(o.lift_height_m, "lift_height_m")?;
-    nonneg(o.width_margin_m, "width_margin_m")?;
-    nonneg(o.table_padding_m, "table_padding_m")?;
-    nonneg(o.insert_table_padding_m, "insert_table_padding_m")?;
-    nonneg(o.object_padding_m, "object_padding_m")?;
-    nonneg(o.approach_target_padding_m, "approach_target_padding_m")?;
-    nonneg(o.insert_target_padding_m, "insert_target_padding_m")?;
-    nonneg(o.joint_tolerance_rad, "joint_tolerance_rad")?;
-    if let Some(a) = o.approach_distance_m {
-        pos(a, "approach_distance_m")?;
-    }
-    for (v, n) in [
-        (o.velocity_scaling, "velocity_scaling"),
-        (o.acceleration_scaling, "acceleration_scaling"),
+    for (name, v) in [
+        ("cartesian_step_m", o.cartesian_step_m),
+        ("max_joint_jump_rad", o.max_joint_jump_rad),
+        ("approach_time_s", o.approach_time_s),
+        ("collision_resolution_rad", o.collision_resolution_rad),
+        ("roll_step_deg", o.roll_step_deg),
+        ("lift_height_m", o.lift_height_m),
+        ("width_margin_m", o.width_margin_m),
+        ("table_padding_m", o.table_padding_m),
+        ("insert_table_padding_m", o.insert_table_padding_m),
+        ("object_padding_m", o.object_padding_m),
+        ("approach_target_padding_m", o.approach_target_padding_m),
+        ("insert_target_padding_m", o.insert_target_padding_m),
+        ("joint_tolerance_rad", o.joint_tolerance_rad),
+        ("min_lift_axis_angle_deg", o.min_lift_axis_angle_deg),
+        ("velocity_scaling", o.velocity_scaling),
+        ("acceleration_scaling", o.acceleration_scaling),
     ] {
-        if !(v > 0.0 && v <= 1.0) {
-            return Err(format!("{n} must be in (0, 1], got {v}"));
+        in_range(name, v)?;
+    }
+    if let Some(a) = o.approach_distance_m {
+        in_range("approach_distance_m", a)?;
+    }
+    if let Some(a) = &o.acceleration_limits {
+        for &v in a {
+            in_range("acceleration_limits", v)?;
         }
     }
-    if let Some(a) = &o.acceleration_limits
-        && a.iter().any(|v| !(v.is_finite() && *v > 0.0))
-    {
-        return Err("acceleration_limits must all be positive numbers".into());
+    if o.max_holes == 0 || o.max_holes > MAX_HOLES {
+        return Err(format!(
+            "max_holes must be between 1 and {MAX_HOLES}, got {}",
+            o.max_holes
+        ));
     }
-    if o.max_holes == 0 {
-        return Err("max_holes must be at least 1".into());
+    if o.roll_samples_each_side > MAX_ROLL_SAMPLES_EACH_SIDE {
+        return Err(format!(
+            "roll_samples_each_side must be at most {MAX_ROLL_SAMPLES_EACH_SIDE}, got {}",
+            o.roll_samples_each_side
+        ));
     }
     Ok(())
 }
@@ -574,14 +609,15 @@ pub fn cross_section_fits(goal: &Goal, cross: &CrossSection, margin_m: Real) -> 
         return Ok(());
     }
     Err(format!(
-        "{:.1} x {:.1} mm, too small for {:.1} x {:.1} mm ({:.1} x {:.1} mm + {:.1} mm on each side)",
-        big_w * 1e3,
-        big_l * 1e3,
+        "the {:.1} x {:.1} mm cross-section ({:.1} x {:.1} mm + {:.1} mm on each side) does not fit inside the {:.1} x {:.1} mm opening taken as an ellipse: its corners reach {:.2} of the ellipse's radius",
         w * 1e3,
         l * 1e3,
         cross.width_m * 1e3,
         cross.length_m * 1e3,
-        margin_m * 1e3
+        margin_m * 1e3,
+        big_w * 1e3,
+        big_l * 1e3,
+        fill.sqrt()
     ))
 }
 
@@ -600,6 +636,11 @@ fn limit_margin(kin: &Kinematics, q: &[Real]) -> Real {
         .zip(&kin.limits)
         .map(|(v, l)| ((v - l.lower).min(l.upper - v) / (l.upper - l.lower)).max(0.0))
         .fold(Real::MAX, Real::min)
+}
+
+/// Whether the job was cancelled (the client went away or its deadline passed).
+fn is_cancelled(cancel: Option<&AtomicBool>) -> bool {
+    cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed))
 }
 
 /// The obstacles of each segment.
@@ -723,6 +764,12 @@ fn plan_one(
     let mut in_collision = 0;
     let mut collision_example = String::new();
     for &off in &offsets {
+        if is_cancelled(cancel) {
+            return Err((
+                FailureCode::Cancelled,
+                "cancelled during the goal search".into(),
+            ));
+        }
         let rot = tool_rotation(&n, &long, long_is_y, off.to_radians());
         let target = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
         let Ok(sol) = ik::solve(&arm.kin, &target, &q0, &ik_opts) else {
@@ -782,7 +829,7 @@ fn plan_one(
     let mut best_partial: Option<(Real, String, FailureCode)> = None;
     let mut chosen: Option<RollPlan> = None;
     for (off, rot, q_w, margin) in &candidates {
-        if cancel.is_some_and(|c| c.load(std::sync::atomic::Ordering::Relaxed)) {
+        if is_cancelled(cancel) {
             return Err((FailureCode::Cancelled, "cancelled during insertion".into()));
         }
         let mut valid_insert = |a: &[Real], b: &[Real]| {
@@ -1514,9 +1561,9 @@ mod tests {
 
     #[test]
     fn refusals_carry_codes_and_numbers() {
-        // Every hole too narrow for a 10 cm margin.
+        // Every hole too narrow for a 5 cm margin.
         let e = demo_plan(&PlanOptions {
-            width_margin_m: 0.1,
+            width_margin_m: 0.05,
             ..Default::default()
         })
         .unwrap_err();
@@ -1547,6 +1594,48 @@ mod tests {
         })
         .unwrap_err();
         assert_eq!(e.code, FailureCode::InvalidOptions);
+        // Values that pass a plain positivity check but would make planning unbounded.
+        for (o, name) in [
+            (
+                PlanOptions {
+                    velocity_scaling: 1e-300,
+                    ..Default::default()
+                },
+                "velocity_scaling",
+            ),
+            (
+                PlanOptions {
+                    acceleration_scaling: 1e-5,
+                    ..Default::default()
+                },
+                "acceleration_scaling",
+            ),
+            (
+                PlanOptions {
+                    insert_target_padding_m: 100.0,
+                    ..Default::default()
+                },
+                "insert_target_padding_m",
+            ),
+            (
+                PlanOptions {
+                    approach_time_s: 1e308,
+                    ..Default::default()
+                },
+                "approach_time_s",
+            ),
+            (
+                PlanOptions {
+                    roll_samples_each_side: 1_000_000,
+                    ..Default::default()
+                },
+                "roll_samples_each_side",
+            ),
+        ] {
+            let e = validate_options(&o).unwrap_err();
+            assert!(e.contains(name), "{e}");
+        }
+        assert!(validate_options(&PlanOptions::default()).is_ok());
         // Too vertical to lift when a lift is required.
         let e = demo_plan(&PlanOptions {
             min_lift_axis_angle_deg: 89.0,

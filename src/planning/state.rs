@@ -84,7 +84,7 @@ pub enum StateError {
     #[error("robot state: joint {name:?} is {value} (not finite)")]
     NotFinite { name: String, value: Real },
     #[error(
-        "robot state: joint {name:?} is at {value:.4} rad, outside its limits [{lower:.4}, {upper:.4}] by more than the tolerance {tolerance} rad"
+        "robot state: joint {name:?} is at {value:.4e} rad, outside its limits [{lower:.4}, {upper:.4}] by more than the tolerance {tolerance} rad"
     )]
     OutOfLimits {
         name: String,

@@ -266,6 +266,9 @@ fn inconsistent_vertex(samples: &[Sample]) -> Option<usize> {
     None
 }
 
+/// Most uniform samples of one single-edge run (points spread further apart beyond).
+pub const MAX_EDGE_SAMPLES: usize = 2000;
+
 /// Times one rest-to-rest piece (a polyline of at least two distinct waypoints).
 fn time_piece(
     w: &[Vec<Real>],
@@ -312,7 +315,8 @@ fn time_piece(
     times.push(prof.t_acc);
     times.push(prof.t_acc + prof.t_cruise);
     if m == 1 {
-        let n = (prof.duration() / max_dt_s).ceil() as usize;
+        // Bounded whatever the limits: a controller interpolates between points anyway.
+        let n = ((prof.duration() / max_dt_s).ceil() as usize).min(MAX_EDGE_SAMPLES);
         for k in 1..n {
             times.push(prof.duration() * k as Real / n as Real);
         }
@@ -378,6 +382,19 @@ mod tests {
             velocity_scaling: 1.0,
             acceleration_scaling: 1.0,
         }
+    }
+
+    #[test]
+    fn tiny_scaling_keeps_the_sample_count_bounded() {
+        let l = Limits {
+            velocity_scaling: 1e-300,
+            acceleration_scaling: 1e-300,
+            ..limits()
+        };
+        let runs = vec![vec![vec![0.0, 0.0], vec![2.0, 0.5]]];
+        let (pts, _) = parameterize(&runs, &l, 0.1);
+        assert!(pts.len() <= MAX_EDGE_SAMPLES + 4, "{} points", pts.len());
+        assert_eq!(pts.last().unwrap().positions, vec![2.0, 0.5]);
     }
 
     #[test]

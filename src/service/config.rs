@@ -6,6 +6,9 @@ use std::net::SocketAddr;
 
 use serde::{Deserialize, Serialize};
 
+/// Most worker threads `workers` may ask for.
+pub const MAX_WORKERS: usize = 256;
+
 /// Every setting of `holeplan serve`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -54,6 +57,32 @@ pub struct ServeConfig {
     /// CA bundle (PEM) for client certificates: when set, every connection (health checks too)
     /// must present a certificate it signed (mutual TLS).
     pub tls_client_ca: Option<String>,
+    /// Most bytes a `binary_compressed` PCD may decode to (up to its last x y z block) per
+    /// request; a body declaring more is refused before anything is allocated.
+    pub max_decoded_bytes: usize,
+    /// Open connections per listener; above it a connection is closed at once (the HTTP
+    /// listener keeps `/healthz` and `/readyz` answering on a small reserve beyond the cap).
+    pub max_connections: usize,
+    /// A connection with no request in flight for this long is closed, seconds (both
+    /// listeners; also a connection that never sends a request).
+    pub idle_timeout_s: f64,
+    /// A response (a gRPC stream's event, an HTTP body) its client does not take for this long
+    /// closes the connection, seconds.
+    pub unread_timeout_s: f64,
+    /// An HTTP request's header must arrive within this, seconds.
+    pub header_read_timeout_s: f64,
+    /// An HTTP request (body read, job and answer) or a gRPC call must end within this,
+    /// seconds (a gRPC deadline shorter than it wins).
+    pub request_timeout_s: f64,
+    /// HTTP/2 keepalive: the server pings a connection this often, seconds, and closes it when
+    /// a ping is not answered within `http2_keepalive_timeout_s`.
+    pub http2_keepalive_interval_s: f64,
+    pub http2_keepalive_timeout_s: f64,
+    /// A gRPC connection is asked to go away (GOAWAY) after this long, seconds, and closed
+    /// `max_connection_age_grace_s` later whatever it is doing (a stream its client never reads
+    /// ends there).
+    pub max_connection_age_s: f64,
+    pub max_connection_age_grace_s: f64,
     /// The accepted tokens, read at start-up (never from the config file itself).
     #[serde(skip)]
     pub auth_tokens: Vec<String>,
@@ -82,6 +111,16 @@ impl Default for ServeConfig {
             tls_cert: None,
             tls_key: None,
             tls_client_ca: None,
+            max_decoded_bytes: 64 << 20,
+            max_connections: 1024,
+            idle_timeout_s: 60.0,
+            header_read_timeout_s: 10.0,
+            unread_timeout_s: 30.0,
+            request_timeout_s: 30.0,
+            http2_keepalive_interval_s: 30.0,
+            http2_keepalive_timeout_s: 10.0,
+            max_connection_age_s: 3600.0,
+            max_connection_age_grace_s: 60.0,
             auth_tokens: Vec::new(),
         }
     }
@@ -150,6 +189,25 @@ impl ServeConfig {
         n!("HOLEPLAN_MAX_URDF_BYTES", max_urdf_bytes);
         n!("HOLEPLAN_SLOW_READER_TIMEOUT_S", slow_reader_timeout_s);
         n!("HOLEPLAN_STREAM_BUFFER_EVENTS", stream_buffer_events);
+        n!("HOLEPLAN_MAX_DECODED_BYTES", max_decoded_bytes);
+        n!("HOLEPLAN_MAX_CONNECTIONS", max_connections);
+        n!("HOLEPLAN_IDLE_TIMEOUT_S", idle_timeout_s);
+        n!("HOLEPLAN_HEADER_READ_TIMEOUT_S", header_read_timeout_s);
+        n!("HOLEPLAN_UNREAD_TIMEOUT_S", unread_timeout_s);
+        n!("HOLEPLAN_REQUEST_TIMEOUT_S", request_timeout_s);
+        n!(
+            "HOLEPLAN_HTTP2_KEEPALIVE_INTERVAL_S",
+            http2_keepalive_interval_s
+        );
+        n!(
+            "HOLEPLAN_HTTP2_KEEPALIVE_TIMEOUT_S",
+            http2_keepalive_timeout_s
+        );
+        n!("HOLEPLAN_MAX_CONNECTION_AGE_S", max_connection_age_s);
+        n!(
+            "HOLEPLAN_MAX_CONNECTION_AGE_GRACE_S",
+            max_connection_age_grace_s
+        );
         if let Some(v) = get("HOLEPLAN_REGISTER_ROBOT") {
             self.register_robot = parse_bool("HOLEPLAN_REGISTER_ROBOT", &v)?;
         }
@@ -169,12 +227,19 @@ impl ServeConfig {
             }
         }
         if let Some(v) = get("HOLEPLAN_AUTH_TOKENS") {
+            let before = self.auth_tokens.len();
             self.auth_tokens.extend(
                 v.split(',')
                     .map(str::trim)
                     .filter(|t| !t.is_empty())
                     .map(str::to_string),
             );
+            // Set but empty would silently mean "no authentication": refuse instead.
+            if self.auth_tokens.len() == before {
+                return Err(format!(
+                    "HOLEPLAN_AUTH_TOKENS is set but holds no token ({v:?}); unset it to run without authentication"
+                ));
+            }
         }
         Ok(())
     }
@@ -187,12 +252,18 @@ impl ServeConfig {
         if let Some(p) = &self.auth_tokens_file {
             let text =
                 std::fs::read_to_string(p).map_err(|e| format!("auth_tokens_file {p}: {e}"))?;
+            let before = self.auth_tokens.len();
             self.auth_tokens.extend(
                 text.lines()
                     .map(str::trim)
                     .filter(|l| !l.is_empty() && !l.starts_with('#'))
                     .map(str::to_string),
             );
+            if self.auth_tokens.len() == before {
+                return Err(format!(
+                    "auth_tokens_file {p} holds no token (only blank lines or comments); a configured token source must yield one"
+                ));
+            }
         }
         Ok(())
     }
@@ -211,30 +282,76 @@ impl ServeConfig {
         if g == h && g.port() != 0 {
             return Err(format!("grpc_addr and http_addr are both {g}"));
         }
-        if self.max_message_bytes < 1024 {
-            return Err(format!(
-                "max_message_bytes {} is below 1024",
-                self.max_message_bytes
-            ));
-        }
-        if self.max_points == 0 {
-            return Err("max_points must be at least 1".into());
-        }
-        if self.max_concurrent_streams == 0 {
-            return Err("max_concurrent_streams must be at least 1".into());
-        }
-        if !(self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0) {
-            return Err(format!(
-                "drain_timeout_s {} must be zero or positive",
-                self.drain_timeout_s
-            ));
-        }
-        if !(self.slow_reader_timeout_s.is_finite() && self.slow_reader_timeout_s > 0.0) {
-            return Err(format!(
-                "slow_reader_timeout_s {} must be positive",
-                self.slow_reader_timeout_s
-            ));
-        }
+        let count = |name: &str, v: usize, lo: usize, hi: usize| -> Result<(), String> {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} {v} must be between {lo} and {hi}"))
+            }
+        };
+        count("workers", self.workers, 0, MAX_WORKERS)?;
+        count("queue_capacity", self.queue_capacity, 0, 4096)?;
+        count("max_message_bytes", self.max_message_bytes, 1024, 1 << 30)?;
+        count("max_points", self.max_points, 1, 50_000_000)?;
+        count("max_decoded_bytes", self.max_decoded_bytes, 1024, 1 << 32)?;
+        count(
+            "max_concurrent_streams",
+            self.max_concurrent_streams as usize,
+            1,
+            10_000,
+        )?;
+        count("max_connections", self.max_connections, 1, 100_000)?;
+        count("recent_jobs", self.recent_jobs, 0, 10_000)?;
+        count("model_cache", self.model_cache, 1, 1024)?;
+        count("max_urdf_bytes", self.max_urdf_bytes, 1024, 1 << 30)?;
+        count("stream_buffer_events", self.stream_buffer_events, 1, 4096)?;
+        let secs = |name: &str, v: f64, lo: f64, hi: f64| -> Result<(), String> {
+            if v.is_finite() && v >= lo && v <= hi {
+                Ok(())
+            } else {
+                Err(format!("{name} {v} must be between {lo} and {hi} seconds"))
+            }
+        };
+        secs("drain_timeout_s", self.drain_timeout_s, 0.0, 3600.0)?;
+        secs(
+            "slow_reader_timeout_s",
+            self.slow_reader_timeout_s,
+            0.01,
+            3600.0,
+        )?;
+        secs("idle_timeout_s", self.idle_timeout_s, 0.1, 86_400.0)?;
+        secs(
+            "header_read_timeout_s",
+            self.header_read_timeout_s,
+            0.1,
+            3600.0,
+        )?;
+        secs("unread_timeout_s", self.unread_timeout_s, 0.1, 3600.0)?;
+        secs("request_timeout_s", self.request_timeout_s, 0.1, 3600.0)?;
+        secs(
+            "http2_keepalive_interval_s",
+            self.http2_keepalive_interval_s,
+            1.0,
+            86_400.0,
+        )?;
+        secs(
+            "http2_keepalive_timeout_s",
+            self.http2_keepalive_timeout_s,
+            0.1,
+            3600.0,
+        )?;
+        secs(
+            "max_connection_age_s",
+            self.max_connection_age_s,
+            1.0,
+            604_800.0,
+        )?;
+        secs(
+            "max_connection_age_grace_s",
+            self.max_connection_age_grace_s,
+            0.0,
+            3600.0,
+        )?;
         if self.log_format != "text" && self.log_format != "json" {
             return Err(format!(
                 "log_format {:?} must be text or json",
@@ -243,12 +360,6 @@ impl ServeConfig {
         }
         if self.auth_tokens.iter().any(|t| t.len() < 16) {
             return Err("auth tokens must be at least 16 characters".into());
-        }
-        if self.stream_buffer_events == 0 {
-            return Err("stream_buffer_events must be at least 1".into());
-        }
-        if self.model_cache == 0 {
-            return Err("model_cache must be at least 1".into());
         }
         match (&self.tls_cert, &self.tls_key) {
             (Some(_), None) => return Err("tls_cert is set but tls_key is not".into()),
@@ -294,5 +405,46 @@ mod tests {
         assert!(c.validate().unwrap_err().contains("http_addr"));
         let bad: Result<ServeConfig, _> = serde_json::from_str(r#"{"wokers": 2}"#);
         assert!(bad.is_err());
+        // Upper bounds: thousands of threads or a terabyte message are refused by name.
+        for (json, name) in [
+            (r#"{"workers": 3000}"#, "workers"),
+            (
+                r#"{"max_message_bytes": 1000000000000}"#,
+                "max_message_bytes",
+            ),
+            (r#"{"idle_timeout_s": 1e308}"#, "idle_timeout_s"),
+            (r#"{"max_decoded_bytes": 10}"#, "max_decoded_bytes"),
+        ] {
+            let c: ServeConfig = serde_json::from_str(json).unwrap();
+            let e = c.validate().unwrap_err();
+            assert!(e.contains(name), "{json}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_token_source_that_yields_no_token_stops_the_start() {
+        for v in [",,", " ", ""] {
+            let mut c = ServeConfig::default();
+            let e = c
+                .apply_env(|k| (k == "HOLEPLAN_AUTH_TOKENS").then(|| v.to_string()))
+                .unwrap_err();
+            assert!(e.contains("HOLEPLAN_AUTH_TOKENS"), "{v:?}: {e}");
+        }
+        let dir = std::env::temp_dir().join(format!("holeplan-tokens-{}", std::process::id()));
+        std::fs::write(&dir, "\n   \n# only a comment\n").unwrap();
+        let mut c = ServeConfig {
+            auth_tokens_file: Some(dir.display().to_string()),
+            ..Default::default()
+        };
+        let e = c.load_tokens().unwrap_err();
+        assert!(e.contains("auth_tokens_file"), "{e}");
+        std::fs::write(&dir, "# a comment\n0123456789abcdef\n").unwrap();
+        let mut c = ServeConfig {
+            auth_tokens_file: Some(dir.display().to_string()),
+            ..Default::default()
+        };
+        c.load_tokens().unwrap();
+        assert_eq!(c.auth_tokens, vec!["0123456789abcdef".to_string()]);
+        let _ = std::fs::remove_file(&dir);
     }
 }

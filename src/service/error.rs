@@ -109,11 +109,17 @@ pub fn draining() -> ServiceError {
 
 pub fn from_cloud(field: &str, e: &CloudError) -> ServiceError {
     match e {
-        CloudError::TooManyPoints { .. } => ServiceError {
+        CloudError::TooManyPoints { .. } | CloudError::GridTooLarge { .. } => ServiceError {
             code: Code::InvalidArgument,
             reason: proto::FailureCode::InvalidInput,
             field: Some(field.into()),
             message: format!("{field}: {e} (the server's max_points limit)"),
+        },
+        CloudError::DecodeBudget { .. } => ServiceError {
+            code: Code::InvalidArgument,
+            reason: proto::FailureCode::InvalidInput,
+            field: Some(field.into()),
+            message: format!("{field}: {e} (the server's max_decoded_bytes limit)"),
         },
         _ => ServiceError::invalid(field, e.to_string()),
     }

@@ -60,13 +60,11 @@ fn status_of(e: &ServiceError, request_id: &str) -> Status {
 
 impl Service {
     fn ctx<T>(&self, req: &Request<T>) -> JobCtx {
-        let request_id = req
-            .metadata()
-            .get("x-request-id")
-            .and_then(|v| v.to_str().ok())
-            .filter(|s| !s.is_empty() && s.len() <= 128)
-            .map(str::to_string)
-            .unwrap_or_else(|| self.state.request_id());
+        let request_id = self.state.request_id_from(
+            req.metadata()
+                .get("x-request-id")
+                .and_then(|v| v.to_str().ok()),
+        );
         let arrived = Instant::now();
         let deadline = req
             .metadata()

@@ -39,6 +39,21 @@ pub fn router(state: Arc<AppState>) -> Router {
         .with_state(state)
 }
 
+/// The routes a connection over `max_connections` still gets: liveness and readiness.
+pub fn health_router(state: Arc<AppState>) -> Router {
+    Router::new()
+        .route("/healthz", get(|| async { "ok\n" }))
+        .route("/readyz", get(readyz))
+        .fallback(|| async {
+            (
+                StatusCode::SERVICE_UNAVAILABLE,
+                [(header::RETRY_AFTER, "1")],
+                "over max_connections: only /healthz and /readyz are served on this connection\n",
+            )
+        })
+        .with_state(state)
+}
+
 /// Bearer tokens on every route but the health checks (and `/metrics` unless configured).
 async fn require_token(
     State(st): State<Arc<AppState>>,
@@ -51,11 +66,15 @@ async fn require_token(
         || (path == "/metrics" && !st.config.metrics_require_auth);
     let h = req
         .headers()
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok());
+        .get_all(header::AUTHORIZATION)
+        .iter()
+        .map(|v| v.to_str().unwrap_or(""));
     if open || crate::service::auth::authorized(&st.config.auth_tokens, h) {
         next.run(req).await
     } else {
+        // One label for every route: a path chosen by an unauthenticated client must not
+        // grow the metrics.
+        st.metrics.request("http", "Unauthenticated");
         (
             StatusCode::UNAUTHORIZED,
             [(header::WWW_AUTHENTICATE, "Bearer")],
@@ -103,6 +122,19 @@ async fn readyz(State(st): State<Arc<AppState>>) -> Response {
 
 async fn status(State(st): State<Arc<AppState>>) -> Response {
     let (hits, misses, held) = st.models.stats();
+    let connections: Vec<serde_json::Value> = [&st.grpc_conns, &st.http_conns]
+        .iter()
+        .map(|c| {
+            serde_json::json!({
+                "listener": c.name,
+                "open": c.open(),
+                "max": c.max_connections,
+                "refused": c.refused.load(Ordering::Relaxed),
+                "closed_idle": c.closed_idle.load(Ordering::Relaxed),
+                "closed_unread": c.closed_unread.load(Ordering::Relaxed),
+            })
+        })
+        .collect();
     json(
         200,
         serde_json::json!({
@@ -118,6 +150,7 @@ async fn status(State(st): State<Arc<AppState>>) -> Response {
                 "depth": st.pool.stats.queued.load(Ordering::SeqCst),
                 "capacity": st.pool.capacity,
             },
+            "connections": connections,
             "requests": st.metrics.requests(),
             "latency_ms": st.metrics.percentiles(),
             "models": {"held": held, "hits": hits, "misses": misses, "baxter_id": st.baxter_id},
@@ -176,13 +209,56 @@ async fn metrics(State(st): State<Arc<AppState>>) -> Response {
 async fn detect_body(
     State(st): State<Arc<AppState>>,
     Query(q): Query<HashMap<String, String>>,
-    body: Bytes,
+    headers: axum::http::HeaderMap,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> Response {
-    let request_id = st.request_id();
+    let request_id = st.request_id_from(headers.get("x-request-id").and_then(|v| v.to_str().ok()));
+    let mut resp = detect_response(st, q, body, &request_id).await;
+    if let Ok(v) = request_id.parse() {
+        resp.headers_mut().insert("x-request-id", v);
+    }
+    resp
+}
+
+async fn detect_response(
+    st: Arc<AppState>,
+    q: HashMap<String, String>,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+    request_id: &str,
+) -> Response {
+    let request_id = request_id.to_string();
     let arrived = Instant::now();
     if st.draining.load(Ordering::SeqCst) {
         return error(&crate::service::error::draining(), &request_id);
     }
+    let body = match body {
+        Ok(b) => b,
+        Err(rej) => {
+            let status = rej.status();
+            let e = ServiceError {
+                code: if status == StatusCode::PAYLOAD_TOO_LARGE {
+                    Code::ResourceExhausted
+                } else {
+                    Code::InvalidArgument
+                },
+                reason: proto::FailureCode::InvalidInput,
+                field: Some("body".into()),
+                message: if status == StatusCode::PAYLOAD_TOO_LARGE {
+                    format!(
+                        "body: over the max_message_bytes limit of {} bytes",
+                        st.config.max_message_bytes
+                    )
+                } else {
+                    format!("body: {}", rej.body_text())
+                },
+            };
+            st.metrics
+                .request("POST /v1/detect", &format!("{:?}", e.code));
+            let mut r = error(&e, &request_id);
+            *r.status_mut() = status;
+            return r;
+        }
+    };
     let st2 = st.clone();
     let rid = request_id.clone();
     let job = move || -> Result<(serde_json::Value, usize, usize, String), ServiceError> {
@@ -205,7 +281,11 @@ async fn detect_body(
             }
         });
         let mut cloud = match format {
-            "pcd" => crate::perception::io::pcd::parse_pcd(&body, max),
+            "pcd" => crate::perception::io::pcd::parse_pcd_limited(
+                &body,
+                max,
+                st2.config.max_decoded_bytes,
+            ),
             "ply" => crate::perception::io::ply::parse_ply_cloud(&body, max),
             other => {
                 return Err(ServiceError::invalid(

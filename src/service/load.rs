@@ -448,3 +448,241 @@ pub fn overload_table(r: &OverloadReport) -> String {
     );
     t
 }
+
+/// Where the hostile mix of `holeplan bench overload --hostile-http` is sent, and how much.
+#[derive(Debug, Clone)]
+pub struct HostileTargets {
+    /// The server's HTTP address (host:port) and gRPC address.
+    pub http_addr: String,
+    pub grpc_addr: String,
+    /// Plain TCP connections opened (and held, sending nothing) on each port.
+    pub idle_connections: usize,
+}
+
+/// What the hostile mix sent and how each kind was answered.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct HostileReport {
+    /// Kind of hostile request -> outcome -> count.
+    pub outcomes: BTreeMap<String, BTreeMap<String, usize>>,
+    /// Idle connections the server had closed by the end (of those opened).
+    pub idle_opened: usize,
+    pub idle_closed_by_server: usize,
+    /// Workers busy and jobs queued on `/v1/status` 3 s after the run.
+    pub busy_after: Option<u64>,
+    pub queued_after: Option<u64>,
+}
+
+/// A `binary_compressed` PCD declaring `points * (4 * extra + 12)` bytes (a field of COUNT
+/// `extra` before x y z) in a body of runs of zeros: a compression bomb.
+pub fn compression_bomb(points: usize, extra: usize) -> Vec<u8> {
+    let declared = points * (4 * extra + 12);
+    let mut body = vec![0u8, 0u8];
+    let mut made = 1usize;
+    while made + 264 <= declared {
+        body.extend_from_slice(&[0xE0, 255, 0]);
+        made += 264;
+    }
+    let mut f = format!(
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS pad x y z\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT {extra} 1 1 1\nWIDTH {points}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {points}\nDATA binary_compressed\n"
+    )
+    .into_bytes();
+    f.extend_from_slice(&(body.len() as u32).to_le_bytes());
+    f.extend_from_slice(&(declared.min(u32::MAX as usize) as u32).to_le_bytes());
+    f.extend_from_slice(&body);
+    f
+}
+
+/// One raw HTTP/1.1 exchange; the status code, or what went wrong.
+async fn raw_http(addr: &str, request: &[u8], within: Duration) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let go = async {
+        let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
+        s.write_all(request).await.ok()?;
+        let mut buf = Vec::new();
+        s.read_to_end(&mut buf).await.ok()?;
+        String::from_utf8_lossy(buf.get(9..12)?).parse::<u16>().ok()
+    };
+    match tokio::time::timeout(within, go).await {
+        Ok(Some(code)) => format!("http {code}"),
+        Ok(None) => "closed".into(),
+        Err(_) => "no answer".into(),
+    }
+}
+
+/// The hostile mix for `duration`: plans whose options would once have run without bound
+/// (velocity scaling 1e-300, insert padding 100 m), full-size compression bombs (1 M points,
+/// a field of COUNT 1000: 4 GB declared in 45 MB), slow headers and slow bodies (a byte a
+/// second), and `idle_connections` plain TCP connections held open on each port.
+pub async fn run_hostile(
+    t: &HostileTargets,
+    tls: Option<&crate::service::tls::ClientTls>,
+    duration: Duration,
+) -> Result<HostileReport, String> {
+    use tokio::io::AsyncWriteExt;
+    let server = format!("http://{}", t.grpc_addr);
+    let base = crate::service::client::connect(&server, tls).await?;
+    let bomb = std::sync::Arc::new({
+        let b = compression_bomb(1_000_000, 1000);
+        let mut req = format!(
+            "POST /v1/detect HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Length: {}\r\n\r\n",
+            b.len()
+        )
+        .into_bytes();
+        req.extend_from_slice(&b);
+        req
+    });
+    let t0 = Instant::now();
+    // Idle connections, held to the end.
+    let mut idle = Vec::new();
+    for addr in [&t.http_addr, &t.grpc_addr] {
+        for _ in 0..t.idle_connections {
+            match tokio::net::TcpStream::connect(addr.as_str()).await {
+                Ok(s) => idle.push(s),
+                Err(_) => break,
+            }
+        }
+    }
+    let mut tasks: tokio::task::JoinSet<(String, String)> = tokio::task::JoinSet::new();
+    let (sensor, camera) = demo_depth();
+    let mut tick = tokio::time::interval(Duration::from_millis(500));
+    let mut k = 0u64;
+    while t0.elapsed() < duration {
+        tick.tick().await;
+        k += 1;
+        // Two hostile plans every half second.
+        for (kind, opts) in [
+            (
+                "plan velocity_scaling=1e-300",
+                proto::PlanOptions {
+                    velocity_scaling: 1e-300,
+                    ..Default::default()
+                },
+            ),
+            (
+                "plan insert_padding_m=100",
+                proto::PlanOptions {
+                    insert_padding_m: 100.0,
+                    ..Default::default()
+                },
+            ),
+        ] {
+            let mut c = base.clone();
+            let mut req = crate::service::client::plan_request(
+                sensor.clone(),
+                &crate::planning::state::RobotState::baxter_untucked(),
+                &camera,
+            );
+            req.options = Some(opts);
+            let mut req = tonic::Request::new(req);
+            req.set_timeout(Duration::from_secs(5));
+            tasks.spawn(async move {
+                let outcome = match c.plan_insertion(req).await {
+                    Err(e) => format!("{:?}", e.code()),
+                    Ok(resp) => {
+                        let mut s = resp.into_inner();
+                        loop {
+                            match s.message().await {
+                                Err(e) => break format!("{:?}", e.code()),
+                                Ok(Some(_)) => continue,
+                                Ok(None) => break "Ok".to_string(),
+                            }
+                        }
+                    }
+                };
+                (kind.to_string(), outcome)
+            });
+        }
+        // A bomb every 2 s.
+        if k.is_multiple_of(4) {
+            let bomb = bomb.clone();
+            let addr = t.http_addr.clone();
+            tasks.spawn(async move {
+                (
+                    "POST /v1/detect compression bomb".to_string(),
+                    raw_http(&addr, &bomb, Duration::from_secs(30)).await,
+                )
+            });
+        }
+        // A slow header and a slow body every second.
+        if k.is_multiple_of(2) {
+            for (kind, head) in [
+                (
+                    "slow header (a byte a second)",
+                    "GET /v1/status HTTP/1.1\r\nHost: x\r\nX-Slow: ".to_string(),
+                ),
+                (
+                    "slow body (a byte a second)",
+                    "POST /v1/detect HTTP/1.1\r\nHost: x\r\nContent-Length: 100000\r\n\r\n"
+                        .to_string(),
+                ),
+            ] {
+                let addr = t.http_addr.clone();
+                tasks.spawn(async move {
+                    let Ok(mut s) = tokio::net::TcpStream::connect(addr.as_str()).await else {
+                        return (kind.to_string(), "refused".to_string());
+                    };
+                    if kind.starts_with("slow body") {
+                        let _ = s.write_all(head.as_bytes()).await;
+                    }
+                    let start = Instant::now();
+                    let mut bytes = head.bytes().cycle();
+                    let outcome = loop {
+                        if start.elapsed() > Duration::from_secs(300) {
+                            break "still open after 300 s".to_string();
+                        }
+                        let b = bytes.next().unwrap_or(b'a');
+                        if s.write_all(&[b]).await.is_err() {
+                            break format!("cut off after {:.0} s", start.elapsed().as_secs_f64());
+                        }
+                        tokio::time::sleep(Duration::from_secs(1)).await;
+                    };
+                    (kind.to_string(), outcome)
+                });
+            }
+        }
+    }
+    let mut report = HostileReport::default();
+    while let Some(r) = tasks.join_next().await {
+        let (kind, outcome) = r.map_err(|e| e.to_string())?;
+        *report
+            .outcomes
+            .entry(kind)
+            .or_default()
+            .entry(outcome)
+            .or_default() += 1;
+    }
+    report.idle_opened = idle.len();
+    for s in &mut idle {
+        let mut buf = [0u8; 64];
+        let closed = matches!(
+            tokio::time::timeout(
+                Duration::from_millis(20),
+                tokio::io::AsyncReadExt::read(s, &mut buf)
+            )
+            .await,
+            Ok(Ok(0)) | Ok(Err(_))
+        );
+        report.idle_closed_by_server += usize::from(closed);
+    }
+    drop(idle);
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let status = async {
+        use tokio::io::AsyncReadExt;
+        let mut s = tokio::net::TcpStream::connect(t.http_addr.as_str())
+            .await
+            .ok()?;
+        s.write_all(b"GET /v1/status HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+            .await
+            .ok()?;
+        let mut buf = Vec::new();
+        s.read_to_end(&mut buf).await.ok()?;
+        let text = String::from_utf8_lossy(&buf).to_string();
+        let body = text.split_once("\r\n\r\n")?.1.to_string();
+        serde_json::from_str::<serde_json::Value>(&body).ok()
+    };
+    if let Ok(Some(v)) = tokio::time::timeout(Duration::from_secs(10), status).await {
+        report.busy_after = v["workers"]["busy"].as_u64();
+        report.queued_after = v["queue"]["depth"].as_u64();
+    }
+    Ok(report)
+}

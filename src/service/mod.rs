@@ -13,6 +13,7 @@
 pub mod auth;
 pub mod client;
 pub mod config;
+pub mod conn;
 pub mod convert;
 pub mod error;
 pub mod grpc;
@@ -101,14 +102,14 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     .max_encoding_message_size(config.max_message_bytes);
     // Bearer tokens on the planner and on reflection; the health service stays open.
     let tokens = Arc::new(config.auth_tokens.clone());
+    let st_auth = state.clone();
     let check = move |req: tonic::Request<()>| -> Result<tonic::Request<()>, tonic::Status> {
-        let h = req
-            .metadata()
-            .get("authorization")
-            .and_then(|v| v.to_str().ok());
+        let values = req.metadata().get_all("authorization");
+        let h = values.iter().map(|v| v.to_str().unwrap_or(""));
         if auth::authorized(&tokens, h) {
             Ok(req)
         } else {
+            st_auth.metrics.request("grpc", "Unauthenticated");
             Err(tonic::Status::unauthenticated(auth::REFUSAL))
         }
     };
@@ -118,45 +119,72 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let reflection_v1alpha =
         tonic::service::interceptor::InterceptedService::new(reflection_v1alpha, check);
     let grpc_stop = stop_servers.clone();
-    let mut builder = tonic::transport::Server::builder();
+    let secs = Duration::from_secs_f64;
+    let mut builder = tonic::transport::Server::builder()
+        .timeout(secs(config.request_timeout_s))
+        .http2_keepalive_interval(Some(secs(config.http2_keepalive_interval_s)))
+        .http2_keepalive_timeout(Some(secs(config.http2_keepalive_timeout_s)))
+        .max_connection_age(secs(config.max_connection_age_s))
+        .max_connection_age_grace(secs(config.max_connection_age_grace_s))
+        .tcp_keepalive(Some(Duration::from_secs(60)));
     if let Some(files) = &tls {
         builder = builder
             .tls_config(files.grpc_config())
             .map_err(|e| format!("gRPC TLS: {e}"))?;
     }
+    let grpc_rules = state.grpc_conns.clone();
+    let grpc_incoming = tokio_stream::StreamExt::filter_map(
+        tokio_stream::wrappers::TcpListenerStream::new(grpc_listener),
+        move |accepted| {
+            // No Nagle: a small response would otherwise wait for the peer's delayed ACK
+            // (40 ms per call for a single client).
+            let tcp = accepted.ok()?;
+            let _ = tcp.set_nodelay(true);
+            let (_, track) = grpc_rules.admit();
+            Some(Ok::<_, std::io::Error>(conn::Tracked::new(tcp, track?)))
+        },
+    );
     let grpc = builder
         .max_concurrent_streams(config.max_concurrent_streams)
+        .layer(conn::TrackLayer)
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
         .add_service(svc)
-        .serve_with_incoming_shutdown(
-            // No Nagle: a small response would otherwise wait for the peer's delayed ACK
-            // (40 ms per call for a single client).
-            tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true)),
-            async move { grpc_stop.cancelled().await },
-        );
-    let http_stop = stop_servers.clone();
+        .serve_with_incoming_shutdown(grpc_incoming, async move { grpc_stop.cancelled().await });
     let app = http::router(state.clone());
-    let http: std::pin::Pin<Box<dyn Future<Output = std::io::Result<()>> + Send>> = match &tls {
+    let reserve_app = http::health_router(state.clone());
+    let timeouts = conn::HttpTimeouts {
+        header_read: secs(config.header_read_timeout_s),
+        request: secs(config.request_timeout_s),
+    };
+    let http_rules = state.http_conns.clone();
+    let http_stop = stop_servers.clone();
+    let http: std::pin::Pin<Box<dyn Future<Output = ()> + Send>> = match &tls {
         Some(files) => {
             let listener = tls::TlsListener::start(http_listener, files, stop_servers.clone())?;
-            Box::pin(
-                axum::serve(listener, app)
-                    .with_graceful_shutdown(async move { http_stop.cancelled().await })
-                    .into_future(),
-            )
+            Box::pin(conn::serve_http(
+                listener,
+                http_rules,
+                app,
+                reserve_app,
+                timeouts,
+                http_stop,
+            ))
         }
         None => {
             use axum::serve::ListenerExt;
             let listener = http_listener.tap_io(|tcp| {
                 let _ = tcp.set_nodelay(true);
             });
-            Box::pin(
-                axum::serve(listener, app)
-                    .with_graceful_shutdown(async move { http_stop.cancelled().await })
-                    .into_future(),
-            )
+            Box::pin(conn::serve_http(
+                listener,
+                http_rules,
+                app,
+                reserve_app,
+                timeouts,
+                http_stop,
+            ))
         }
     };
     let st = state.clone();
@@ -164,9 +192,8 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let drain = Duration::from_secs_f64(config.drain_timeout_s);
     let done = tokio::spawn(async move {
         let servers = tokio::spawn(async move {
-            let (a, b) = tokio::join!(grpc, http);
-            a.map_err(|e| format!("gRPC server: {e}"))?;
-            b.map_err(|e| format!("HTTP server: {e}"))
+            let (a, ()) = tokio::join!(grpc, http);
+            a.map_err(|e| format!("gRPC server: {e}"))
         });
         sd.cancelled().await;
         tracing::info!("shutting down: draining");
@@ -182,13 +209,22 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
         if left > 0 {
             tracing::warn!(left, "drain timeout: jobs still running");
         }
+        let drained = left == 0;
         // Let the last responses leave before the servers stop.
         tokio::time::sleep(Duration::from_millis(100)).await;
         stop_servers.cancel();
         st.pool.close();
         let r = servers.await.map_err(|e| e.to_string())?;
         tracing::info!("stopped");
-        r
+        r?;
+        if drained {
+            Ok(())
+        } else {
+            Err(format!(
+                "drain_timeout_s ({:.1} s) passed with {left} job(s) still running",
+                drain.as_secs_f64()
+            ))
+        }
     });
     tracing::info!(
         %grpc_addr,
@@ -235,12 +271,21 @@ pub async fn serve(config: ServeConfig) -> Result<(), String> {
                 _ = ctrl_c => {}
                 _ = term.recv() => {}
             }
+            sd.cancel();
+            // A second SIGTERM or SIGINT while draining: stop now.
+            let ctrl_c = tokio::signal::ctrl_c();
+            tokio::select! {
+                _ = ctrl_c => {}
+                _ = term.recv() => {}
+            }
+            eprintln!("holeplan: second signal while draining, exiting now");
+            std::process::exit(130);
         }
         #[cfg(not(unix))]
         {
             let _ = ctrl_c.await;
+            sd.cancel();
         }
-        sd.cancel();
     });
     running.done.await.map_err(|e| e.to_string())?
 }

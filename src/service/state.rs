@@ -47,6 +47,9 @@ pub struct AppState {
     pub baxter_id: String,
     pub draining: AtomicBool,
     pub metrics: Metrics,
+    /// The connection rules and counts of each listener.
+    pub grpc_conns: Arc<crate::service::conn::Listener>,
+    pub http_conns: Arc<crate::service::conn::Listener>,
     pub recent: Mutex<VecDeque<JobRecord>>,
     pub started: Instant,
     next_id: AtomicU64,
@@ -86,7 +89,18 @@ impl AppState {
         let mut planners = HashMap::new();
         planners.insert(baxter_id.clone(), Arc::new(Planner::new(baxter)));
         let pool = Pool::new(config.worker_count(), config.queue_capacity);
+        let rules = |name| {
+            Arc::new(crate::service::conn::Listener::new(
+                name,
+                config.max_connections,
+                std::time::Duration::from_secs_f64(config.idle_timeout_s),
+                std::time::Duration::from_secs_f64(config.unread_timeout_s),
+            ))
+        };
+        let (grpc_conns, http_conns) = (rules("grpc"), rules("http"));
         Ok(AppState {
+            grpc_conns,
+            http_conns,
             pool,
             models,
             planners: Mutex::new(planners),
@@ -102,13 +116,19 @@ impl AppState {
         })
     }
 
-    /// A new request id (unique per process: start time and a counter).
+    /// A new request id: 128 random bits in hex (not guessable from another client's id).
     pub fn request_id(&self) -> String {
-        let n = self.next_id.fetch_add(1, Ordering::Relaxed);
-        let t = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_millis());
-        format!("{t:x}-{n}")
+        self.next_id.fetch_add(1, Ordering::Relaxed);
+        let v: u128 = rand::random();
+        format!("{v:032x}")
+    }
+
+    /// The client's `x-request-id` when it is usable (1-128 visible ASCII characters), else a
+    /// new one.
+    pub fn request_id_from(&self, given: Option<&str>) -> String {
+        given
+            .filter(|s| !s.is_empty() && s.len() <= 128 && s.bytes().all(|b| b.is_ascii_graphic()))
+            .map_or_else(|| self.request_id(), str::to_string)
     }
 
     pub fn limits(&self) -> Limits {

@@ -2,6 +2,7 @@
 
 mod cli;
 mod fuzz_corpus;
+mod hardening;
 mod kinematics;
 mod planning;
 mod properties;

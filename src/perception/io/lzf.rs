@@ -9,9 +9,25 @@ use crate::perception::error::CloudError;
 /// [`CloudError::Lzf`] on a back-reference before the start of the output, a literal run past
 /// the input, or an output length other than `expected_len`.
 pub fn decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, CloudError> {
-    let mut out: Vec<u8> = Vec::with_capacity(expected_len);
+    decompress_prefix(input, expected_len, expected_len)
+}
+
+/// Decompresses the first `keep_len` bytes of a stream that declares `expected_len` in all, and
+/// stops there: memory and time are bounded by `keep_len`, not by what the header declares
+/// (the rest of the stream is not read, so it is not checked either).
+///
+/// # Errors
+/// As [`decompress`]; a stream that ends before `keep_len` bytes.
+pub fn decompress_prefix(
+    input: &[u8],
+    expected_len: usize,
+    keep_len: usize,
+) -> Result<Vec<u8>, CloudError> {
+    let keep_len = keep_len.min(expected_len);
+    // A back-reference writes at most 264 bytes past the kept prefix.
+    let mut out: Vec<u8> = Vec::with_capacity(keep_len.saturating_add(264));
     let mut ip = 0usize;
-    while ip < input.len() {
+    while ip < input.len() && (out.len() < keep_len || keep_len == expected_len) {
         let ctrl = input[ip] as usize;
         ip += 1;
         if ctrl < 32 {
@@ -62,12 +78,13 @@ pub fn decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, CloudErr
             }
         }
     }
-    if out.len() != expected_len {
+    if out.len() < keep_len || (keep_len == expected_len && out.len() != expected_len) {
         return Err(CloudError::Lzf(format!(
             "decompressed {} bytes, header declared {expected_len}",
             out.len()
         )));
     }
+    out.truncate(keep_len);
     Ok(out)
 }
 
@@ -100,6 +117,23 @@ mod tests {
         // literal "ab", then a back-reference of length 6 (ctrl len field 4) at distance 2.
         let stream = [1u8, b'a', b'b', (4 << 5), 1];
         assert_eq!(decompress(&stream, 8).unwrap(), b"abababab");
+    }
+
+    #[test]
+    fn a_prefix_stops_early_and_matches_the_whole() {
+        let data: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
+        let mut stream = encode_literals(&data);
+        // What follows the prefix is never read: garbage there is not looked at.
+        let cut = stream.len() / 2;
+        for b in &mut stream[cut..] {
+            *b = 0xff;
+        }
+        assert_eq!(
+            decompress_prefix(&stream, data.len(), 300).unwrap(),
+            &data[..300]
+        );
+        assert!(decompress(&stream, data.len()).is_err());
+        assert!(decompress_prefix(&stream[..10], data.len(), 300).is_err());
     }
 
     #[test]

@@ -207,12 +207,37 @@ fn read_float(bytes: &[u8], size: usize) -> f32 {
     }
 }
 
-/// Parses a PCD file held in memory.
+/// Bytes of decompressed `binary_compressed` data a parse may hold per point it is allowed
+/// ([`parse_pcd`]'s budget: `max_points` times this): x y z (12) plus up to 52 bytes of fields
+/// laid out before them (rgb, normals, curvature, labels).
+pub const DECODED_BYTES_PER_POINT: usize = 64;
+
+/// Parses a PCD file held in memory, with a decompression budget of
+/// [`DECODED_BYTES_PER_POINT`] per allowed point.
+///
+/// # Errors
+/// As [`parse_pcd_limited`].
+pub fn parse_pcd(bytes: &[u8], max_points: usize) -> Result<PointCloud, CloudError> {
+    parse_pcd_limited(
+        bytes,
+        max_points,
+        max_points.saturating_mul(DECODED_BYTES_PER_POINT),
+    )
+}
+
+/// Parses a PCD file held in memory. A `binary_compressed` body is decompressed only as far as
+/// its last x/y/z block, and only when that prefix fits `max_decoded_bytes`: a small file that
+/// declares gigabytes (a compression bomb) is refused before anything is allocated.
 ///
 /// # Errors
 /// [`CloudError`] for a malformed header, an unknown `DATA` kind, missing x/y/z, a truncated
-/// body, a point count over `max_points`, or corrupt compressed data.
-pub fn parse_pcd(bytes: &[u8], max_points: usize) -> Result<PointCloud, CloudError> {
+/// body, a point count over `max_points`, a decoded size over `max_decoded_bytes`, or corrupt
+/// compressed data.
+pub fn parse_pcd_limited(
+    bytes: &[u8],
+    max_points: usize,
+    max_decoded_bytes: usize,
+) -> Result<PointCloud, CloudError> {
     let h = parse_header(bytes)?;
     if h.points > max_points {
         return Err(CloudError::TooManyPoints {
@@ -221,12 +246,19 @@ pub fn parse_pcd(bytes: &[u8], max_points: usize) -> Result<PointCloud, CloudErr
         });
     }
     let layout = xyz_layout(&h.fields)?;
-    let record: usize = h.fields.iter().map(|f| f.size * f.count).sum();
+    let record = h
+        .fields
+        .iter()
+        .try_fold(0usize, |acc, f| {
+            f.size.checked_mul(f.count).and_then(|b| acc.checked_add(b))
+        })
+        .ok_or_else(|| header_err("the fields' SIZE x COUNT overflows"))?;
+    let overflow = || header_err(format!("{} points of {record} bytes overflow", h.points));
     let body = &bytes[h.body_offset.min(bytes.len())..];
     let n = h.points;
     let points = match h.data {
         DataKind::Binary => {
-            let needed = n * record;
+            let needed = n.checked_mul(record).ok_or_else(overflow)?;
             if body.len() < needed {
                 return Err(CloudError::Truncated {
                     needed,
@@ -249,7 +281,7 @@ pub fn parse_pcd(bytes: &[u8], max_points: usize) -> Result<PointCloud, CloudErr
             }
             let csize = u32::from_le_bytes([body[0], body[1], body[2], body[3]]) as usize;
             let usize_ = u32::from_le_bytes([body[4], body[5], body[6], body[7]]) as usize;
-            let needed = n * record;
+            let needed = n.checked_mul(record).ok_or_else(overflow)?;
             if usize_ != needed {
                 return Err(CloudError::PcdHeader(format!(
                     "compressed block declares {usize_} uncompressed bytes, {n} points need {needed}"
@@ -267,14 +299,25 @@ pub fn parse_pcd(bytes: &[u8], max_points: usize) -> Result<PointCloud, CloudErr
                     "{csize} compressed bytes cannot hold {needed} bytes"
                 )));
             }
-            let raw = lzf::decompress(&body[8..8 + csize], needed)?;
             // Field after field: each field's block holds all points' values.
             let mut block_start = Vec::with_capacity(h.fields.len());
             let mut acc = 0usize;
             for f in &h.fields {
                 block_start.push(acc);
-                acc += f.size * f.count * n;
+                acc += f.size * f.count * n; // at most `needed`, checked above
             }
+            let keep = layout
+                .iter()
+                .map(|&(fi, _, size)| block_start[fi] + size * n)
+                .max()
+                .unwrap_or(0);
+            if keep > max_decoded_bytes {
+                return Err(CloudError::DecodeBudget {
+                    needed: keep,
+                    budget: max_decoded_bytes,
+                });
+            }
+            let raw = lzf::decompress_prefix(&body[8..8 + csize], needed, keep)?;
             let mut pts = Vec::with_capacity(n);
             for i in 0..n {
                 pts.push(layout.map(|(fi, _, size)| {
