@@ -93,7 +93,7 @@ fn axis_error_deg(n: &[Real; 3], axis: &Vec3) -> Real {
 /// ray is not `blocked`. `blocked(origin, direction, t_max)` says whether the ray from the
 /// camera to the sample point (`t` = 1 at the point) meets something before `t_max`, which
 /// lies `beyond_m` metres past the point.
-fn disc_visibility(
+pub(crate) fn disc_visibility(
     blocked: impl Fn(&Point, &Vec3, Real) -> bool,
     cam: &Point,
     c: &Point,

@@ -1,13 +1,16 @@
 //! The insertion benchmark in simulation (`holeplan eval --insertion N`): scenes of
-//! [`generate_insertion`], perceived through the Kinect model, planned from Baxter's untucked
-//! pose with the default options, and judged against the ground truth.
+//! [`generate_insertion`] (rings, procedural mugs, the scanned YCB mug and pitcher; on the table
+//! or raised on a box; with or without a floor seen beyond the table), perceived through the
+//! Kinect model, planned from Baxter's untucked pose with the default options, and judged
+//! against the ground truth.
 //!
-//! A scene counts (is *eligible*) when its true hole is within 45 degrees of horizontal, admits
-//! an arm's passable cross-section grown by 10 mm (5 mm a side; the hole as the ellipse of its
-//! width and length, see [`cross_section_fits`]), and is *reachable*: the same planner, given the
-//! true hole (centre, axis, size) and the true obstacles (table, the clutter's bounding boxes,
-//! the target's mesh vertices as points), finds a plan. A plan on the perceived scene then
-//! *succeeds* when, judged on the true geometry:
+//! The population is decided from the truth alone, never by a planner: every true hole that
+//! is seen through (its centre within the depth camera's range, and half of its disc seen past,
+//! up to 1 cm behind it), admits the narrowest
+//! passable cross-section of either arm (one open finger) grown by 5 mm a side at normal
+//! incidence (the grown rectangle's diagonal within the hole's width), has its axis within 45
+//! degrees of horizontal, and has its centre within x 0.5-0.9 m, |y| <= 0.4 m of the base. A
+//! plan on the perceived scene *succeeds* when, judged on the true geometry:
 //! - the tool point (the finger's centre line) crosses the true hole's plane inside the disc of
 //!   half its width around the true centre during the insertion;
 //! - over the approach and the insertion, sampled at 0.01 rad, no gripper shape (gripper base,
@@ -17,6 +20,11 @@
 //! - the lift moves the finger into the handle: its travel across the true axis is more than the
 //!   hole's half width, while its travel along the axis stays shorter than the finger beyond
 //!   the tool point (the finger does not slide out).
+//!
+//! The upper bound: the same planner given the exact hole (centre, axis, width) and the true
+//! obstacles, with a long search budget, judged the same way. Where it fails, no direction the
+//! planner searches reaches the hole; where it succeeds and the perceived plan does not, the
+//! difference is perception's.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -30,7 +38,7 @@ use serde::Serialize;
 use crate::geometry::{Iso3, Point, Real, Vec3};
 use crate::perception::detect::{DetectOptions, Viewpoint, detect};
 use crate::planning::plan::{
-    Envs, FailureCode, Goal, Plan, PlanOptions, Planner, cross_section_fits, plan, plan_goals,
+    Envs, FailureCode, Goal, Plan, PlanOptions, Planner, plan, plan_goals,
 };
 use crate::planning::state::RobotState;
 use crate::robot::collision::{Environment, to_pose};
@@ -38,7 +46,7 @@ use crate::robot::gripper;
 use crate::synth::scene::{Scene, generate_insertion};
 
 /// First seed of the insertion benchmark (fixed before any tuning on it).
-pub const INSERTION_FIRST_SEED: u64 = 20_000;
+pub const INSERTION_FIRST_SEED: u64 = 40_000;
 
 /// Largest accepted penetration, metres.
 pub const MAX_PENETRATION_M: Real = 0.001;
@@ -48,19 +56,28 @@ pub const MAX_PENETRATION_M: Real = 0.001;
 pub struct InsertionRow {
     pub seed: u64,
     pub kind: String,
+    /// The target stands on a box; a floor is seen beyond the table.
+    pub raised: bool,
+    pub floor: bool,
     pub true_width_mm: Real,
     pub axis_from_horizontal_deg: Real,
-    /// Why the scene does not count, when it does not.
+    /// Why the hole is not in the population (decided from the truth), when it is not.
     pub ineligible: Option<String>,
     pub planned: bool,
     pub failure: Option<FailureCode>,
     pub failure_message: Option<String>,
     pub arm: Option<String>,
+    /// `pair` (closed fingers) or `one_finger`, and the entry's tilt from the hole's axis.
+    pub opening: Option<String>,
+    pub tilt_deg: Option<Real>,
     pub crossing_offset_mm: Option<Real>,
     pub through_hole: bool,
     pub max_penetration_mm: Option<Real>,
     pub lift_into_handle: Option<bool>,
     pub success: bool,
+    /// The same planner on the exact hole and obstacles with a long budget, judged alike.
+    pub upper_bound_success: Option<bool>,
+    pub upper_bound_failure: Option<String>,
     pub perception_ms: Real,
     pub plan_ms: Real,
 }
@@ -89,7 +106,21 @@ fn true_envs(scene: &Scene, opts: &PlanOptions) -> Envs {
             [e[1] - e[0], e[3] - e[2], 0.02],
             table_pad,
         );
-        for o in &scene.objects[1..] {
+        if let Some((pose, size)) = scene.support_box {
+            let p = crate::geometry::pose_from_xyz_quat(
+                [pose[0], pose[1], pose[2]],
+                [pose[3], pose[4], pose[5], pose[6]],
+            )
+            .unwrap_or_else(|_| Iso3::identity());
+            // The box's pose is its bottom centre.
+            env.add_box(
+                p * Iso3::translation(0.0, 0.0, 0.5 * size[2]),
+                size,
+                table_pad,
+            );
+        }
+        let skip_support = usize::from(scene.support_box.is_some());
+        for o in scene.objects.iter().skip(1).skip(skip_support) {
             let r = o.bound_radius_m;
             env.add_box(
                 Iso3::translation(
@@ -385,6 +416,78 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
     }
 }
 
+/// Why a true hole is not in the population, decided from the truth alone; `None` when it is.
+fn population_exclusion(scene: &Scene, planner: &Planner) -> Result<(), String> {
+    let Some(gt) = scene.objects.first().and_then(|o| o.holes.first()) else {
+        return Err("the target has no true hole".into());
+    };
+    let axis = Vec3::from(gt.axis_base).normalize();
+    let c = Point::from(Vec3::from(gt.center_base));
+    let from_horizontal = axis.z.abs().min(1.0).asin().to_degrees();
+    if from_horizontal > 45.0 {
+        return Err("axis more than 45 deg from horizontal".into());
+    }
+    if !(0.5..=0.9).contains(&c.x) || c.y.abs() > 0.4 {
+        return Err("centre outside x 0.5-0.9 m, |y| <= 0.4 m".into());
+    }
+    // The narrowest passable cross-section of either arm (one open finger), grown by 5 mm a
+    // side, at normal incidence: its diagonal within the hole's width (a disc).
+    let narrowest = ["left", "right"]
+        .iter()
+        .filter_map(|arm| {
+            let open = gripper::max_opening_m(&planner.model, arm).ok()?;
+            let cs = gripper::cross_section(&planner.model, arm, open).ok()?;
+            Some((cs.width_m + 0.01).hypot(cs.length_m + 0.01))
+        })
+        .fold(Real::MAX, Real::min);
+    if narrowest > gt.width_m {
+        return Err("narrower than one finger's cross-section + 5 mm a side".into());
+    }
+    // Seen: within the depth camera's range (the Kinect model's 0.8-4 m of depth).
+    let kinect = crate::synth::kinect::KinectModel::default();
+    let depth = (scene.camera().inverse() * c).z;
+    if depth < kinect.min_range_m + 0.02 || depth > kinect.max_range_m {
+        return Err("outside the depth camera's range".into());
+    }
+    let target = scene.target();
+    let cam = Point::from(scene.camera().translation.vector);
+    let seen = crate::eval::disc_visibility(
+        |o, d, t| {
+            use crate::synth::kinect::RayTarget;
+            target.cast(o, d, 1e-6, t).is_some()
+        },
+        &cam,
+        &c,
+        &axis,
+        0.5 * gt.width_m,
+        0.01,
+    );
+    if seen < 0.5 {
+        return Err("not seen through".into());
+    }
+    Ok(())
+}
+
+/// A plan judged against the truth: (success, through the hole, crossing offset, penetration,
+/// lift into the handle).
+type Judged = (bool, bool, Option<Real>, Real, Option<bool>);
+
+fn judged(planner: &Planner, scene: &Scene, p: &Plan) -> Option<Judged> {
+    let gt = &scene.objects[0].holes[0];
+    let mut j = Judge::new(scene)?;
+    let v = judge(planner, scene, &mut j, p);
+    let through = v.crossing_offset_m.is_some_and(|x| x <= 0.5 * gt.width_m);
+    let ok =
+        through && v.max_penetration_m <= MAX_PENETRATION_M && v.lift_into_handle != Some(false);
+    Some((
+        ok,
+        through,
+        v.crossing_offset_m,
+        v.max_penetration_m,
+        v.lift_into_handle,
+    ))
+}
+
 /// Runs the benchmark over `count` scenes from `first_seed`.
 pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<InsertionRow> {
     let planner = Planner::new(Arc::new(
@@ -394,30 +497,47 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
     let mut rows = Vec::new();
     for seed in first_seed..first_seed + count as u64 {
         let scene = generate_insertion(seed);
-        let Some(gt) = scene.objects.first().and_then(|o| o.holes.first()) else {
-            continue;
-        };
-        let axis = Vec3::from(gt.axis_base).normalize();
-        let axis_from_horizontal_deg = axis.z.abs().min(1.0).asin().to_degrees();
+        let target = &scene.objects[0];
+        let gt = target.holes.first();
+        let axis_from_horizontal_deg = gt.map_or(Real::NAN, |g| {
+            Vec3::from(g.axis_base)
+                .normalize()
+                .z
+                .abs()
+                .min(1.0)
+                .asin()
+                .to_degrees()
+        });
         let mut row = InsertionRow {
             seed,
-            kind: format!("{:?}", scene.objects[0].kind).to_lowercase(),
-            true_width_mm: gt.width_m * 1e3,
+            kind: format!("{:?}", target.kind).to_lowercase(),
+            raised: scene.support_box.is_some(),
+            floor: scene.floor_z_m.is_some(),
+            true_width_mm: gt.map_or(Real::NAN, |g| g.width_m * 1e3),
             axis_from_horizontal_deg,
-            ineligible: None,
+            ineligible: population_exclusion(&scene, &planner).err(),
             planned: false,
             failure: None,
             failure_message: None,
             arm: None,
+            opening: None,
+            tilt_deg: None,
             crossing_offset_mm: None,
             through_hole: false,
             max_penetration_mm: None,
             lift_into_handle: None,
             success: false,
+            upper_bound_success: None,
+            upper_bound_failure: None,
             perception_ms: 0.0,
             plan_ms: 0.0,
         };
-        // Eligibility from the truth.
+        let Some(gt) = gt.filter(|_| row.ineligible.is_none()) else {
+            rows.push(row);
+            continue;
+        };
+        // The upper bound: the exact hole and obstacles, a long budget.
+        let axis = Vec3::from(gt.axis_base).normalize();
         let perp = crate::geometry::any_perpendicular(&axis);
         let goal = Goal {
             id: 0,
@@ -426,41 +546,30 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
             long_axis: [perp.x, perp.y, perp.z],
             width_m: gt.width_m,
             length_m: gt.width_m,
+            depth_m: None,
         };
-        let fits = ["left", "right"].iter().any(|arm| {
-            let opening = match opts.opening {
-                crate::planning::plan::Opening::Closed => 0.0,
-                crate::planning::plan::Opening::OneFinger => {
-                    gripper::max_opening_m(&planner.model, arm).unwrap_or(0.0)
-                }
-            };
-            gripper::cross_section(&planner.model, arm, opening)
-                .map(|cs| cross_section_fits(&goal, &cs, 0.005).is_ok())
-                .unwrap_or(false)
-        });
-        if axis_from_horizontal_deg > 45.0 {
-            row.ineligible = Some("axis more than 45 deg from horizontal".into());
-        } else if !fits {
-            row.ineligible = Some("narrower than the cross-section + 10 mm".into());
-        } else if let Err(e) = plan_goals(
+        let ub_opts = PlanOptions {
+            search_time_s: 5.0,
+            ..opts.clone()
+        };
+        match plan_goals(
             &planner,
-            &[(goal, true_envs(&scene, opts))],
+            &[(goal, true_envs(&scene, &ub_opts))],
             &state,
-            opts,
+            &ub_opts,
             None,
         ) {
-            row.ineligible = Some(format!("unreachable with the true hole: {:?}", e.code));
-            row.failure_message = Some(
-                e.attempts
-                    .iter()
-                    .map(|a| format!("{}: {}", a.arm, a.message))
-                    .collect::<Vec<_>>()
-                    .join(" | "),
-            );
-        }
-        if row.ineligible.is_some() {
-            rows.push(row);
-            continue;
+            Ok(o) => {
+                let v = judged(&planner, &scene, &o.plan);
+                row.upper_bound_success = Some(v.is_some_and(|v| v.0));
+                if !v.is_some_and(|v| v.0) {
+                    row.upper_bound_failure = Some("planned, but the judge failed it".into());
+                }
+            }
+            Err(e) => {
+                row.upper_bound_success = Some(false);
+                row.upper_bound_failure = Some(format!("{:?}", e.code));
+            }
         }
         let camera = scene.camera();
         let cloud = scene.render(seed);
@@ -502,19 +611,19 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
             Ok(o) => {
                 row.planned = true;
                 row.arm = Some(o.plan.arm.clone());
-                let Some(mut j) = Judge::new(&scene) else {
+                row.opening = Some(format!("{:?}", o.plan.gripper.inserted).to_lowercase());
+                row.tilt_deg = Some(o.plan.hole.tilt_deg);
+                let Some((ok, through, cross, pen, lift)) = judged(&planner, &scene, &o.plan)
+                else {
                     row.failure_message = Some("scene mesh could not be judged".into());
                     rows.push(row);
                     continue;
                 };
-                let v = judge(&planner, &scene, &mut j, &o.plan);
-                row.crossing_offset_mm = v.crossing_offset_m.map(|x| x * 1e3);
-                row.through_hole = v.crossing_offset_m.is_some_and(|x| x <= 0.5 * gt.width_m);
-                row.max_penetration_mm = Some(v.max_penetration_m * 1e3);
-                row.lift_into_handle = v.lift_into_handle;
-                row.success = row.through_hole
-                    && v.max_penetration_m <= MAX_PENETRATION_M
-                    && v.lift_into_handle != Some(false);
+                row.crossing_offset_mm = cross.map(|x| x * 1e3);
+                row.through_hole = through;
+                row.max_penetration_mm = Some(pen * 1e3);
+                row.lift_into_handle = lift;
+                row.success = ok;
             }
         }
         rows.push(row);
@@ -522,20 +631,10 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
     rows
 }
 
-/// The markdown summary.
+/// The markdown summary: success over the population, by kind and by on the table / raised
+/// and floor / no floor, the upper bound, the failure codes, and who is not in the population.
 pub fn markdown(rows: &[InsertionRow]) -> String {
-    let eligible: Vec<&InsertionRow> = rows.iter().filter(|r| r.ineligible.is_none()).collect();
-    let n = eligible.len();
-    let ok = eligible.iter().filter(|r| r.success).count();
-    let planned = eligible.iter().filter(|r| r.planned).count();
-    let bad_checked = eligible
-        .iter()
-        .filter(|r| {
-            r.planned
-                && r.max_penetration_mm
-                    .is_some_and(|p| p > MAX_PENETRATION_M * 1e3)
-        })
-        .count();
+    let pop: Vec<&InsertionRow> = rows.iter().filter(|r| r.ineligible.is_none()).collect();
     let pct = |a: usize, b: usize| {
         if b == 0 {
             0.0
@@ -544,84 +643,91 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
         }
     };
     let mut out = format!(
-        "Insertion benchmark: {} scenes (seeds {}..), {} eligible.
-
-| | count | share of eligible |
-|---|---:|---:|
-",
+        "Insertion benchmark: {} scenes (seeds {}..), {} true holes in the population.\n\n| group | holes | success | upper bound (exact hole) | planned | penetrating > 1 mm |\n|---|---:|---:|---:|---:|---:|\n",
         rows.len(),
         rows.first().map_or(0, |r| r.seed),
-        n
+        pop.len()
     );
-    out += &format!(
-        "| planned and passed the checker | {planned} | {:.1} % |
-",
-        pct(planned, n)
-    );
-    out += &format!("| **success** (through the true hole, no penetration > 1 mm, lift into the handle) | {ok} | **{:.1} %** |
-", pct(ok, n));
-    out += &format!(
-        "| planned but missing the true hole | {} | {:.1} % |
-",
-        eligible
+    let line = |name: &str, f: &dyn Fn(&InsertionRow) -> bool| -> String {
+        let g: Vec<&&InsertionRow> = pop.iter().filter(|r| f(r)).collect();
+        let n = g.len();
+        let ok = g.iter().filter(|r| r.success).count();
+        let ub = g
             .iter()
-            .filter(|r| r.planned && !r.through_hole)
-            .count(),
-        pct(
-            eligible
-                .iter()
-                .filter(|r| r.planned && !r.through_hole)
-                .count(),
-            n
-        )
-    );
-    out += &format!(
-        "| planned, passed the checker, yet penetrating > 1 mm | {bad_checked} | {:.1} % |
-",
-        pct(bad_checked, n)
-    );
-    out += &format!(
-        "| planned but the lift slides out | {} | {:.1} % |
-",
-        eligible
+            .filter(|r| r.upper_bound_success == Some(true))
+            .count();
+        let planned = g.iter().filter(|r| r.planned).count();
+        let bad = g
             .iter()
-            .filter(|r| r.lift_into_handle == Some(false))
-            .count(),
-        pct(
-            eligible
-                .iter()
-                .filter(|r| r.lift_into_handle == Some(false))
-                .count(),
-            n
+            .filter(|r| {
+                r.planned
+                    && r.max_penetration_mm
+                        .is_some_and(|p| p > MAX_PENETRATION_M * 1e3)
+            })
+            .count();
+        format!(
+            "| {name} | {n} | {ok} ({:.1} %) | {ub} ({:.1} %) | {planned} | {bad} |\n",
+            pct(ok, n),
+            pct(ub, n)
         )
-    );
+    };
+    out += &line("**all**", &|_| true);
+    for k in ["ring", "mug", "ycbmug", "ycbpitcher"] {
+        out += &line(k, &|r| r.kind == k);
+    }
+    out += &line("on the table", &|r| !r.raised);
+    out += &line("raised on a box", &|r| r.raised);
+    out += &line("no floor seen", &|r| !r.floor);
+    out += &line("floor seen beyond the table", &|r| r.floor);
     let mut codes: std::collections::BTreeMap<String, usize> = Default::default();
-    for r in &eligible {
-        if let Some(c) = r.failure {
-            *codes.entry(format!("{c:?}")).or_default() += 1;
-        } else if !r.planned {
-            *codes.entry("perception error".into()).or_default() += 1;
+    for r in &pop {
+        if r.success {
+            continue;
         }
+        let c = if let Some(c) = r.failure {
+            format!("{c:?}")
+        } else if !r.planned {
+            "perception error".into()
+        } else if !r.through_hole {
+            "planned but missing the true hole".into()
+        } else if r.lift_into_handle == Some(false) {
+            "planned but the lift slides out".into()
+        } else {
+            "planned but penetrating > 1 mm".into()
+        };
+        *codes.entry(c).or_default() += 1;
     }
+    out += "\nFailures:\n";
     for (c, k) in codes {
-        out += &format!(
-            "| failed: {c} | {k} | {:.1} % |
-",
-            pct(k, n)
-        );
+        out += &format!("- {c}: {k}\n");
     }
+    let ub_fail: Vec<String> = pop
+        .iter()
+        .filter(|r| r.upper_bound_success == Some(false))
+        .map(|r| {
+            format!(
+                "{} ({}, {})",
+                r.seed,
+                r.kind,
+                r.upper_bound_failure.clone().unwrap_or_default()
+            )
+        })
+        .collect();
+    out += &format!(
+        "\nUpper bound failures (no searched direction reaches the exact hole): {}\n",
+        if ub_fail.is_empty() {
+            "none".to_string()
+        } else {
+            ub_fail.join(", ")
+        }
+    );
     let mut why: std::collections::BTreeMap<String, usize> = Default::default();
     for r in rows.iter().filter_map(|r| r.ineligible.as_ref()) {
         *why.entry(r.clone()).or_default() += 1;
     }
-    out += "
-Not counted:
-";
+    out += "\nNot in the population (decided from the truth):\n";
     for (w, k) in why {
-        out += &format!(
-            "- {w}: {k}
-"
-        );
+        out += &format!("- {w}: {k}\n");
     }
     let med = |mut v: Vec<Real>| -> Real {
         if v.is_empty() {
@@ -630,13 +736,19 @@ Not counted:
         v.sort_by(Real::total_cmp);
         v[v.len() / 2]
     };
+    let tilted = pop
+        .iter()
+        .filter(|r| r.success && r.tilt_deg.is_some_and(|t| t > 0.0))
+        .count();
     out += &format!(
-        "
-Median crossing offset from the true centre {:.1} mm; median perception {:.1} ms, planning {:.1} ms per scene.
-",
-        med(eligible.iter().filter_map(|r| r.crossing_offset_mm).collect()),
-        med(eligible.iter().map(|r| r.perception_ms).collect()),
-        med(eligible.iter().filter(|r| r.planned).map(|r| r.plan_ms).collect())
+        "\nSuccessful plans entering tilted from the axis: {tilted}. Median crossing offset from the true centre {:.1} mm; median perception {:.1} ms, planning {:.1} ms per scene.\n",
+        med(pop.iter().filter_map(|r| r.crossing_offset_mm).collect()),
+        med(pop.iter().map(|r| r.perception_ms).collect()),
+        med(pop
+            .iter()
+            .filter(|r| r.planned)
+            .map(|r| r.plan_ms)
+            .collect())
     );
     out
 }
@@ -655,8 +767,48 @@ mod tests {
             table_z_m: -0.15,
             table_extent_m: [0.3, 1.6, -0.8, 0.8],
             objects: vec![],
+            floor_z_m: None,
+            support_box: None,
             mesh: m,
         }
+    }
+
+    #[test]
+    fn a_ring_standing_low_on_the_table_gets_a_tilted_plan_through_its_opening() {
+        // Centre 5 cm above the table, facing the robot: along the axis the wrist would sit in
+        // the table, so the plan enters tilted; it passes the checker, and the finger's line
+        // crosses the true opening without penetrating the ring.
+        let scene = crate::synth::scene::standing_ring_scene(0.7, 0.1, 0.04, 0.008, [-1.0, 0.0]);
+        let gt = &scene.objects[0].holes[0];
+        assert!((gt.center_base[2] - scene.table_z_m - 0.049).abs() < 0.002);
+        let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
+        let opts = PlanOptions::default();
+        let axis = Vec3::from(gt.axis_base);
+        let perp = crate::geometry::any_perpendicular(&axis);
+        let goal = Goal {
+            id: 0,
+            reaching_point: gt.center_base,
+            normal: gt.axis_base,
+            long_axis: [perp.x, perp.y, perp.z],
+            width_m: gt.width_m,
+            length_m: gt.width_m,
+            depth_m: None,
+        };
+        let o = plan_goals(
+            &planner,
+            &[(goal, true_envs(&scene, &opts))],
+            &RobotState::baxter_untucked(),
+            &opts,
+            None,
+        )
+        .unwrap();
+        assert!(o.plan.check.passed);
+        assert!(o.plan.hole.tilt_deg > 0.0, "{:?}", o.plan.hole);
+        let (ok, through, cross, pen, lift) = judged(&planner, &scene, &o.plan).unwrap();
+        assert!(through, "crossing {cross:?}, width {}", gt.width_m);
+        assert!(pen <= MAX_PENETRATION_M, "penetration {pen}");
+        assert_ne!(lift, Some(false));
+        assert!(ok);
     }
 
     #[test]

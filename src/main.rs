@@ -270,7 +270,7 @@ struct EvalArgs {
     #[arg(long, default_value_t = holeplan::eval_insertion::INSERTION_FIRST_SEED)]
     insertion_first_seed: u64,
     /// Gripper opening of the insertion benchmark.
-    #[arg(long, value_enum, default_value = "closed")]
+    #[arg(long, value_enum, default_value = "auto")]
     opening: holeplan::planning::plan::Opening,
     /// Write the insertion rows as JSON.
     #[arg(long)]
@@ -448,7 +448,7 @@ struct PlanArgs {
     joints: Option<String>,
     #[arg(long, value_enum, default_value = "auto")]
     arm: holeplan::planning::plan::ArmChoice,
-    #[arg(long, value_enum, default_value = "closed")]
+    #[arg(long, value_enum, default_value = "auto")]
     opening: holeplan::planning::plan::Opening,
     #[arg(long, value_enum, default_value = "pole")]
     reaching_point: holeplan::planning::plan::ReachingPoint,

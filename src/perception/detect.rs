@@ -109,7 +109,10 @@ pub struct ClusterLoops {
 #[derive(Debug, Clone, Serialize)]
 pub struct Detection {
     pub cloud: CloudSummary,
+    /// The support plane the objects stand on (see [`crate::perception::plane`]).
     pub plane: Plane,
+    /// Every plane extracted, with the numbers of the support-plane rule.
+    pub planes: Vec<crate::perception::plane::PlaneFound>,
     pub clusters: Vec<Cluster>,
     /// Accepted holes, best first.
     pub holes: Vec<Hole>,
@@ -167,6 +170,7 @@ pub fn detect(
     }
     let search = find_table(grid, &popts).map_err(DetectError::NoPlane)?;
     let plane = search.table;
+    let planes = search.extracted;
     let plane_ms = ms(t);
 
     let t = Instant::now();
@@ -269,6 +273,7 @@ pub fn detect(
             intrinsics,
         },
         plane,
+        planes,
         clusters,
         holes,
         candidates,

@@ -1,6 +1,7 @@
 //! Table-plane detection: RANSAC plane hypotheses with least-squares refinement, extracted one
-//! after another, and the choice of the table as the plane of largest area (the paper's "largest
-//! plane"), optionally preferring planes whose normal is close to an expected up direction.
+//! after another, and the choice of the support plane (the paper's "largest plane", read as the
+//! surface the objects stand on): of the planes meeting the up prior, the one with the most
+//! points resting on it, then the most inliers.
 //!
 //! Hypotheses are found and scored on a strided subsample of the grid, which keeps the cost
 //! independent of the resolution; the chosen plane is then refined once on every point.
@@ -99,9 +100,29 @@ impl Plane {
 #[derive(Debug, Clone, Serialize)]
 pub struct PlaneSearch {
     pub table: Plane,
-    /// Area of each extracted plane (m^2), in extraction order, and whether it met the up prior.
-    pub extracted: Vec<(Real, bool)>,
+    /// Every extracted plane, in extraction order, with what decided the choice.
+    pub extracted: Vec<PlaneFound>,
 }
+
+/// One extracted plane and the numbers of the support-plane rule.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlaneFound {
+    /// Unit normal (camera frame, towards the camera) and offset: the camera's height above it.
+    pub normal: [Real; 3],
+    pub offset_m: Real,
+    /// Inliers among the sampled points, and the area they cover (pixel footprints), m^2.
+    pub sample_inliers: usize,
+    pub area_m2: Real,
+    /// Whether the normal is within the up prior's tolerance.
+    pub meets_up: bool,
+    /// Sampled points standing on it: 2 thresholds to `RESTING_BAND_M` above it, over its
+    /// extent (the objects it carries).
+    pub resting_points: usize,
+    pub chosen: bool,
+}
+
+/// Points up to this height above a plane, over its extent, count as resting on it.
+pub const RESTING_BAND_M: Real = 0.35;
 
 struct Hypothesis {
     n: Vec3,
@@ -167,7 +188,7 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let mut rng = Pcg64Mcg::seed_from_u64(opts.seed);
     let mut alive = vec![true; sample.len()];
     let min_support = ((sample.len() as Real * opts.min_fraction) as usize).max(30);
-    let mut found: Vec<(Hypothesis, Real, bool)> = Vec::new();
+    let mut found: Vec<(Hypothesis, Real, bool, usize)> = Vec::new();
     for _ in 0..opts.max_planes {
         let idx: Vec<usize> = (0..sample.len()).filter(|&i| alive[i]).collect();
         if idx.len() < min_support {
@@ -237,7 +258,7 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             alive[i] = false;
         }
         let meets = angle_between(&n, &up) <= up_tol;
-        found.push((Hypothesis { n, d }, area, meets));
+        found.push((Hypothesis { n, d }, area, meets, inl.len()));
     }
     if found.is_empty() {
         return Err(format!(
@@ -246,17 +267,43 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             opts.threshold_m
         ));
     }
-    let extracted: Vec<(Real, bool)> = found.iter().map(|(_, a, m)| (*a, *m)).collect();
-    let best = found
+    // The support plane: of the planes that meet the up prior, the one with the most points
+    // resting on it (the objects stand on the table, not on the floor 75 cm below or on a wall
+    // behind), then the most inliers; never the largest by metric area alone, which a far
+    // floor wins (its pixels cover more area each).
+    // Points of any extracted plane are surfaces, not objects: a floor seen beyond the table
+    // must not count as resting on a plane tilted through it.
+    let on_a_plane: Vec<bool> = sample
+        .iter()
+        .map(|p| {
+            found
+                .iter()
+                .any(|(h, _, _, _)| (h.n.dot(&p.coords) + h.d).abs() < opts.threshold_m)
+        })
+        .collect();
+    let resting: Vec<usize> = found
+        .iter()
+        .map(|(h, _, _, _)| resting_points(&sample, &on_a_plane, h, opts.threshold_m))
+        .collect();
+    let best = (0..found.len())
+        .max_by_key(|&i| (found[i].2, resting[i], found[i].3))
+        .unwrap_or(0);
+    let extracted: Vec<PlaneFound> = found
         .iter()
         .enumerate()
-        .max_by(|(_, a), (_, b)| {
-            (a.2, a.1)
-                .partial_cmp(&(b.2, b.1))
-                .unwrap_or(std::cmp::Ordering::Equal)
+        .map(|(i, (h, area, meets, inl))| {
+            let (n, d) = orient(h.n, h.d);
+            PlaneFound {
+                normal: [n.x, n.y, n.z],
+                offset_m: d,
+                sample_inliers: *inl,
+                area_m2: *area,
+                meets_up: *meets,
+                resting_points: resting[i],
+                chosen: i == best,
+            }
         })
-        .map(|(i, _)| i)
-        .unwrap_or(0);
+        .collect();
     if opts.up_in_camera.is_some() && !found[best].2 {
         return Err(format!(
             "no plane within {:.1} degrees of the expected up direction (largest plane is {:.1} degrees off)",
@@ -326,6 +373,41 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         },
         extracted,
     })
+}
+
+/// Sampled points standing on the plane: between two thresholds and [`RESTING_BAND_M`] above
+/// it (on the camera's side), inside the convex hull of its inliers, and on no extracted plane.
+fn resting_points(
+    sample: &[Point],
+    on_a_plane: &[bool],
+    h: &Hypothesis,
+    threshold_m: Real,
+) -> usize {
+    let (n, d) = orient(h.n, h.d);
+    let e1 = any_perpendicular(&n);
+    let e2 = n.cross(&e1);
+    let mut inl: Vec<[Real; 2]> = sample
+        .iter()
+        .filter(|p| (n.dot(&p.coords) + d).abs() < threshold_m)
+        .map(|p| [e1.dot(&p.coords), e2.dot(&p.coords)])
+        .collect();
+    let keep = (inl.len() / 600).max(1);
+    let mut inl: Vec<[Real; 2]> = inl.drain(..).step_by(keep).collect();
+    let hull = convex_hull(&mut inl);
+    if hull.len() < 3 {
+        return 0;
+    }
+    sample
+        .iter()
+        .zip(on_a_plane)
+        .filter(|(_, surface)| !**surface)
+        .filter(|(p, _)| {
+            let z = n.dot(&p.coords) + d;
+            z > 2.0 * threshold_m
+                && z < RESTING_BAND_M
+                && convex_contains(&hull, [e1.dot(&p.coords), e2.dot(&p.coords)])
+        })
+        .count()
 }
 
 /// Convex hull (Andrew's monotone chain), counter-clockwise, no collinear points.

@@ -7,10 +7,12 @@
 //! - `state`: the robot state as Baxter publishes it, to joint vectors.
 //! - `timing`: time parameterisation and the ROS `JointTrajectory` shape.
 //! - `check`: the checker every plan passes.
+//! - `cone`: the admissible insertion directions through a hole's rim.
 //! - `plan`: goal frames, roll, approach, insertion, lift: the whole plan.
 
 pub mod arm_problem;
 pub mod check;
+pub mod cone;
 pub mod plan;
 pub mod rrt;
 pub mod state;

@@ -17,6 +17,7 @@ use crate::perception::cloud::PointCloud;
 use crate::perception::detect::Detection;
 use crate::perception::holes::Hole;
 use crate::planning::check::{CheckArm, CheckReport, CheckSegment, check};
+use crate::planning::cone;
 use crate::planning::rrt::{self, RrtFailure, RrtOptions};
 use crate::planning::state::{Clamped, RobotState, StateError, full_joint_vector};
 use crate::planning::timing::{self, Header, JointTrajectory, Limits};
@@ -44,10 +45,12 @@ pub enum ArmChoice {
 #[serde(rename_all = "snake_case")]
 pub enum Opening {
     /// Fingers closed, acting as one hook.
-    #[default]
     Closed,
     /// Fully open; the first finger (`*_l_finger`) goes through, the other stays outside.
     OneFinger,
+    /// Closed where the closed fingers pass, one finger otherwise (closed is tried first).
+    #[default]
+    Auto,
 }
 
 /// Which reaching point of the hole.
@@ -119,13 +122,33 @@ pub struct PlanOptions {
     pub joint_tolerance_rad: Real,
     /// Edges of the approach are checked at this resolution (L2, radians).
     pub collision_resolution_rad: Real,
+    /// Depth of a hole's rim along its axis where it is not measured, metres (a mug or kettle
+    /// handle's bar is 8-15 mm thick).
+    pub rim_depth_m: Real,
+    /// How far the fingertip goes past the rim's far face, metres (the tool point stops
+    /// there, at most at the reaching point).
+    pub tip_past_rim_m: Real,
+    /// The insertion cone searched: tilts from the hole's axis up to this, in steps of
+    /// `tilt_step_deg`, at azimuths every `azimuth_step_deg`.
+    pub max_tilt_deg: Real,
+    pub tilt_step_deg: Real,
+    pub azimuth_step_deg: Real,
+    /// Also enter from the side opposite to equation 1's (after every candidate of its side).
+    pub both_sides: bool,
+    /// Collision-free IK solutions sought per pre-insertion pose when the first collides, and
+    /// the random seeds tried for them.
+    pub ik_solutions: usize,
+    pub ik_seeds: usize,
+    /// Budget of the goal search (directions, rolls, IK, insertion, lift) per hole and arm,
+    /// seconds.
+    pub search_time_s: Real,
 }
 
 impl Default for PlanOptions {
     fn default() -> Self {
         PlanOptions {
             arm: ArmChoice::Auto,
-            opening: Opening::Closed,
+            opening: Opening::Auto,
             reaching_point: ReachingPoint::Pole,
             hole: HoleChoice::Best,
             max_holes: 3,
@@ -150,6 +173,15 @@ impl Default for PlanOptions {
             approach_time_s: 2.0,
             joint_tolerance_rad: 0.01,
             collision_resolution_rad: 0.02,
+            rim_depth_m: 0.02,
+            tip_past_rim_m: 0.04,
+            max_tilt_deg: 50.0,
+            tilt_step_deg: 10.0,
+            azimuth_step_deg: 45.0,
+            both_sides: true,
+            ik_solutions: 3,
+            ik_seeds: 8,
+            search_time_s: 0.5,
         }
     }
 }
@@ -228,12 +260,28 @@ pub struct InsertionReport {
 pub struct PlannedHole {
     pub id: usize,
     pub reaching_point_base: [Real; 3],
-    /// n_hat, sign from the hand start by equation 1.
+    /// The hole's axis as entered (the side of the chosen direction).
     pub normal_base: [Real; 3],
     pub waypoint_base: [Real; 3],
+    /// Where the tool point stops on the insertion line (the fingertip `tip_past_rim_m` past
+    /// the rim's far face; at most the reaching point), base frame.
+    pub insertion_end_base: [Real; 3],
     pub width_m: Real,
-    /// Roll of the tool about n_hat relative to the aligned roll, degrees.
+    /// Roll of the tool about the insertion direction relative to the aligned roll, degrees.
     pub roll_offset_deg: Real,
+    /// The insertion direction (the finger's line), base frame, and its tilt from n_hat and
+    /// azimuth about it (from the hole's long axis), degrees.
+    pub direction_base: [Real; 3],
+    pub tilt_deg: Real,
+    pub azimuth_deg: Real,
+    /// Entered from the side opposite to equation 1's.
+    pub entered_from_far_side: bool,
+    /// Margin per side with which the cross-section passes the rim along the direction
+    /// (the cone's clearance), metres; and the rim depth it assumed.
+    pub clearance_m: Real,
+    pub rim_depth_m: Real,
+    /// What the goal search tried.
+    pub search: SearchStats,
 }
 
 /// A successful plan.
@@ -307,6 +355,8 @@ struct ArmSetup {
     kin: Kinematics,
     tool: Iso3,
     cross: CrossSection,
+    /// The cross-section's bounds in the tool frame (x from, x to, y from, y to), metres.
+    section_in_tool: [Real; 4],
     opening_m: Real,
     /// Model joint index of each arm joint.
     joint_index: Vec<usize>,
@@ -319,12 +369,18 @@ struct ArmSetup {
     acceleration: Vec<Real>,
 }
 
-fn arm_setup(model: &RobotModel, arm: &str, opts: &PlanOptions) -> Result<ArmSetup, String> {
+fn arm_setup(
+    model: &RobotModel,
+    arm: &str,
+    one_finger: bool,
+    opts: &PlanOptions,
+) -> Result<ArmSetup, String> {
     let e = |x: crate::robot::error::RobotError| format!("{arm} arm: {x}");
     let kin = Kinematics::new(model, "base", &format!("{arm}_gripper")).map_err(e)?;
-    let opening_m = match opts.opening {
-        Opening::Closed => 0.0,
-        Opening::OneFinger => gripper::max_opening_m(model, arm).map_err(e)?,
+    let opening_m = if one_finger {
+        gripper::max_opening_m(model, arm).map_err(e)?
+    } else {
+        0.0
     };
     let tool =
         gripper::tool_in_tip(model, arm, opening_m, gripper::DEFAULT_TOOL_DISTANCE_M).map_err(e)?;
@@ -360,12 +416,20 @@ fn arm_setup(model: &RobotModel, arm: &str, opts: &PlanOptions) -> Result<ArmSet
             .collect(),
     };
     let velocity = kin.limits.iter().map(|l| l.velocity).collect();
+    // The cross-section is measured in the gripper base's frame; the tool frame is the same
+    // frame moved to the tool point.
+    let t = gripper::tool_in_gripper_base(model, arm, opening_m, gripper::DEFAULT_TOOL_DISTANCE_M)
+        .map_err(e)?
+        .translation;
+    let b = cross.bounds_m;
+    let section_in_tool = [b[0] - t.x, b[1] - t.x, b[2] - t.y, b[3] - t.y];
     Ok(ArmSetup {
         name: arm.to_string(),
         finger_length_m: gripper::finger_length_m(model, arm).map_err(e)?,
         kin,
         tool,
         cross,
+        section_in_tool,
         opening_m,
         joint_index,
         links,
@@ -397,6 +461,12 @@ pub const OPTION_RANGES: &[(&str, Real, Real)] = &[
     ("velocity_scaling", 0.01, 1.0),
     ("acceleration_scaling", 0.01, 1.0),
     ("acceleration_limits", 0.01, 100.0),
+    ("rim_depth_m", 0.0, 0.1),
+    ("tip_past_rim_m", 0.0, 0.5),
+    ("max_tilt_deg", 0.0, 80.0),
+    ("tilt_step_deg", 1.0, 80.0),
+    ("azimuth_step_deg", 5.0, 360.0),
+    ("search_time_s", 0.01, 30.0),
 ];
 
 /// Most rolls sampled on each side of the aligned one, and most holes tried.
@@ -438,8 +508,20 @@ pub fn validate_options(o: &PlanOptions) -> Result<(), String> {
         ("min_lift_axis_angle_deg", o.min_lift_axis_angle_deg),
         ("velocity_scaling", o.velocity_scaling),
         ("acceleration_scaling", o.acceleration_scaling),
+        ("rim_depth_m", o.rim_depth_m),
+        ("tip_past_rim_m", o.tip_past_rim_m),
+        ("max_tilt_deg", o.max_tilt_deg),
+        ("tilt_step_deg", o.tilt_step_deg),
+        ("azimuth_step_deg", o.azimuth_step_deg),
+        ("search_time_s", o.search_time_s),
     ] {
         in_range(name, v)?;
+    }
+    if o.ik_solutions == 0 || o.ik_solutions > 32 || o.ik_seeds > 256 {
+        return Err(format!(
+            "ik_solutions must be between 1 and 32 and ik_seeds at most 256, got {} and {}",
+            o.ik_solutions, o.ik_seeds
+        ));
     }
     if let Some(a) = o.approach_distance_m {
         in_range("approach_distance_m", a)?;
@@ -562,6 +644,8 @@ pub struct Goal {
     /// Inscribed circle diameter and extent along the long axis, metres.
     pub width_m: Real,
     pub length_m: Real,
+    /// Depth of the rim's material along the axis, metres, when measured.
+    pub depth_m: Option<Real>,
 }
 
 impl Goal {
@@ -578,6 +662,8 @@ impl Goal {
             long_axis: g.long_axis,
             width_m: hole.width_m,
             length_m: hole.camera.cuboid.extents_m[0].max(hole.width_m),
+            // The contour's extent along the normal: what the camera saw of the rim's depth.
+            depth_m: Some(hole.camera.cuboid.extents_m[2].clamp(0.0, 0.06)),
         })
     }
 }
@@ -621,14 +707,274 @@ pub fn cross_section_fits(goal: &Goal, cross: &CrossSection, margin_m: Real) -> 
     ))
 }
 
-/// A fully evaluated roll: joints at p_w, the insertion and lift paths.
-struct RollPlan {
+/// One insertion line and roll the search may try: the direction u (from the robot's side
+/// through the hole), its tilt from the hole's axis and azimuth about it, the roll, and the
+/// cone's clearance for the cross-section along it.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    u: Vec3,
+    /// Entered from the side opposite to equation 1's.
+    flipped: bool,
+    tilt_deg: Real,
+    azimuth_deg: Real,
     roll_offset_deg: Real,
+    roll_rad: Real,
+    long_is_y: bool,
+    /// Extra margin per side beyond `width_margin_m` with which the section passes, metres.
+    clearance_m: Real,
+    cost: Real,
+}
+
+/// What the goal search did (reported with the plan and in failures).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct SearchStats {
+    /// Candidate directions x rolls in the cone, and how many were tried.
+    pub candidates: usize,
+    pub tried: usize,
+    /// IK solves run, and the collision-free pre-insertion solutions they gave.
+    pub ik_solves: usize,
+    pub ik_free_solutions: usize,
+    pub unreachable: usize,
+    pub in_collision: usize,
+    pub insertion_blocked: usize,
+    pub lift_blocked: usize,
+}
+
+/// A fully evaluated candidate: joints at p_w, the insertion and lift paths.
+struct RollPlan {
+    candidate: Candidate,
     rot: UnitQuaternion<Real>,
+    p_w: Vec3,
+    /// Where the tool point stops: on the line, with the fingertip `tip_past_rim_m` beyond the
+    /// rim's far face.
+    p_e: Vec3,
+    lift_dir: Option<Vec3>,
     q_w: Vec<Real>,
     insert: Vec<Vec<Real>>,
     lift: Option<Vec<Vec<Real>>>,
-    margin: Real,
+}
+
+/// Depth of the hole's rim along its axis: the measured one where larger than `rim_depth_m`.
+fn hole_depth_m(hole: &Goal, opts: &PlanOptions) -> Real {
+    // The camera sees only part of the rim's inner surface, so a measured extent is a lower
+    // bound of the depth: the larger of it and the default is used.
+    hole.depth_m
+        .map_or(opts.rim_depth_m, |d| d.max(opts.rim_depth_m))
+}
+
+/// The cone's candidates, cheapest first. Directions: the axis, then tilts of
+/// `tilt_step_deg` up to `max_tilt_deg` at azimuths every `azimuth_step_deg`, on equation 1's
+/// side and (with `both_sides`) the other; rolls as before (the wide side along the hole's
+/// long axis, `roll_samples_each_side` offsets of `roll_step_deg` each way, and each turned by
+/// 180 degrees). A candidate is kept when the cross-section grown by `width_margin_m` passes
+/// the rim along it. Cost (lower first): tilt / 10 deg + |roll offset| / 60 deg + 4 for the
+/// other side - extra clearance / 2 mm (capped at 5 mm).
+fn insertion_candidates(
+    hole: &Goal,
+    n_eq1: &Vec3,
+    section_in_tool: &[Real; 4],
+    opts: &PlanOptions,
+) -> Vec<Candidate> {
+    let b = *section_in_tool;
+    let long_is_y = (b[3] - b[2]) >= (b[1] - b[0]);
+    let long = v3(hole.long_axis);
+    let mut offsets = vec![0.0];
+    for k in 1..=opts.roll_samples_each_side {
+        let d = k as Real * opts.roll_step_deg;
+        offsets.push(d);
+        offsets.push(-d);
+    }
+    let offsets: Vec<Real> = offsets
+        .iter()
+        .copied()
+        .chain(offsets.iter().map(|o| o + 180.0))
+        .collect();
+    let mut out = Vec::new();
+    let sides: &[bool] = if opts.both_sides {
+        &[false, true]
+    } else {
+        &[false]
+    };
+    for &flipped in sides {
+        let axis = if flipped { -n_eq1 } else { *n_eq1 };
+        let opening = cone::Opening {
+            axis,
+            long_axis: long,
+            length_m: hole.length_m.max(hole.width_m),
+            width_m: hole.width_m,
+            depth_m: hole_depth_m(hole, opts),
+        };
+        let n_tilts = (opts.max_tilt_deg / opts.tilt_step_deg).floor() as usize;
+        for it in 0..=n_tilts {
+            let tilt_deg = it as Real * opts.tilt_step_deg;
+            let azimuths: Vec<Real> = if it == 0 {
+                vec![0.0]
+            } else {
+                let n_az = (360.0_f64 / opts.azimuth_step_deg).round().max(1.0) as usize;
+                (0..n_az)
+                    .map(|k| k as Real * 360.0 / n_az as Real)
+                    .collect()
+            };
+            for az in azimuths {
+                let u = opening.direction(tilt_deg.to_radians(), az.to_radians());
+                for &off in &offsets {
+                    let roll_rad = off.to_radians();
+                    let (x, y) = cone::tool_axes(&u, &long, long_is_y, roll_rad);
+                    let section = cone::Section { x, y, bounds_m: b };
+                    let Some(clear) = opening.clearance(&u, &section, opts.width_margin_m + 0.005)
+                    else {
+                        continue;
+                    };
+                    if clear < opts.width_margin_m {
+                        continue;
+                    }
+                    let extra = clear - opts.width_margin_m;
+                    let roll_from_aligned = {
+                        let r = off.rem_euclid(180.0);
+                        r.min(180.0 - r)
+                    };
+                    let cost = tilt_deg / 10.0
+                        + roll_from_aligned / 60.0
+                        + if flipped { 4.0 } else { 0.0 }
+                        - extra.min(0.005) * 1e3 / 2.0;
+                    out.push(Candidate {
+                        u,
+                        flipped,
+                        tilt_deg,
+                        azimuth_deg: az,
+                        roll_offset_deg: off,
+                        roll_rad,
+                        long_is_y,
+                        clearance_m: clear,
+                        cost,
+                    });
+                }
+            }
+        }
+    }
+    out.sort_by(|x, y| x.cost.total_cmp(&y.cost));
+    out
+}
+
+/// Collision-free IK solutions of the pre-insertion pose: first from the current state (with
+/// restarts); when that one collides, more from random seeds across the joint box (other
+/// branches and other elbow positions of the seven-joint arm's self-motion), up to
+/// `ik_solutions` free ones from `ik_seeds` seeds. Ranked by limit margin and closeness to the
+/// current state. Empty when the pose has no solution at all.
+#[allow(clippy::too_many_arguments)]
+fn free_ik(
+    arm: &ArmSetup,
+    cm: &CollisionModel,
+    model: &RobotModel,
+    full: &dyn Fn(&[Real]) -> Vec<Real>,
+    env: &Environment,
+    target: &Iso3,
+    q0: &[Real],
+    opts: &PlanOptions,
+    stats: &mut SearchStats,
+    collision_example: &mut String,
+) -> Vec<Vec<Real>> {
+    use rand::{Rng, SeedableRng};
+    let first_opts = IkOptions {
+        timeout_s: 0.005,
+        tool: arm.tool,
+        max_restarts: 10,
+        rng_seed: opts.seed,
+        ..Default::default()
+    };
+    stats.ik_solves += 1;
+    let Ok(first) = ik::solve(&arm.kin, target, q0, &first_opts) else {
+        stats.unreachable += 1;
+        return Vec::new();
+    };
+    let mut free: Vec<Vec<Real>> = Vec::new();
+    let mut seen: Vec<Vec<Real>> = Vec::new();
+    let mut consider = |q: Vec<Real>, stats: &mut SearchStats, free: &mut Vec<Vec<Real>>| {
+        if seen
+            .iter()
+            .any(|s| s.iter().zip(&q).all(|(a, b)| (a - b).abs() < 0.05))
+        {
+            return;
+        }
+        seen.push(q.clone());
+        let fq = full(&q);
+        let self_hits = cm.self_collisions(model, &fq);
+        let env_hits = cm.environment_collisions(model, &fq, &arm.links, env);
+        if self_hits.is_empty() && env_hits.is_empty() {
+            stats.ik_free_solutions += 1;
+            free.push(q);
+        } else {
+            stats.in_collision += 1;
+            if collision_example.is_empty() {
+                let mut names: Vec<String> =
+                    self_hits.iter().map(|(a, b)| format!("{a}-{b}")).collect();
+                names.extend(env_hits.iter().map(|l| format!("{l}-environment")));
+                *collision_example = names.join(", ");
+            }
+        }
+    };
+    consider(first.q, stats, &mut free);
+    if free.is_empty() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(opts.seed ^ 0x5eed_1c0de);
+        let seed_opts = IkOptions {
+            timeout_s: 0.003,
+            max_restarts: 1,
+            ..first_opts
+        };
+        for k in 0..opts.ik_seeds {
+            if free.len() >= opts.ik_solutions {
+                break;
+            }
+            let seed: Vec<Real> = arm
+                .kin
+                .limits
+                .iter()
+                .map(|l| rng.random_range(l.lower..=l.upper))
+                .collect();
+            stats.ik_solves += 1;
+            let o = IkOptions {
+                rng_seed: opts.seed.wrapping_add(k as u64 + 1),
+                ..seed_opts
+            };
+            if let Ok(s) = ik::solve(&arm.kin, target, &seed, &o) {
+                consider(s.q, stats, &mut free);
+            }
+        }
+    }
+    let dist = |q: &Vec<Real>| {
+        q.iter()
+            .zip(q0)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<Real>()
+            .sqrt()
+    };
+    free.sort_by(|x, y| {
+        let cx = dist(x) - 2.0 * limit_margin(&arm.kin, x);
+        let cy = dist(y) - 2.0 * limit_margin(&arm.kin, y);
+        cx.total_cmp(&cy)
+    });
+    free
+}
+
+/// The hooking lift's direction: up, with the part along the hole's axis removed, so the
+/// finger rises against the upper rim (the paper's lift); when the finger is tilted so that
+/// this would also draw it back out along its own axis, that part is removed too (the lift is
+/// then perpendicular to the finger). `None` when nothing of "up" is left.
+fn lift_direction(u: &Vec3, axis: &Vec3) -> Option<Vec3> {
+    let up = Vec3::z();
+    let mut d = up - axis * axis.dot(&up);
+    if d.norm() < 1e-6 {
+        return None;
+    }
+    d = d.normalize();
+    if d.dot(u) < 0.0 {
+        d -= u * d.dot(u);
+        if d.norm() < 1e-6 {
+            return None;
+        }
+        d = d.normalize();
+    }
+    Some(d)
 }
 
 fn limit_margin(kin: &Kinematics, q: &[Real]) -> Real {
@@ -666,53 +1012,33 @@ fn plan_one(
     let model = &*planner.model;
     let cm = &*planner.collision;
     let mut timings = PlanTimings::default();
-    // Does the cross-section fit, with the margin on every side?
-    if let Err(why) = cross_section_fits(hole, &arm.cross, opts.width_margin_m) {
-        return Err((
-            FailureCode::HoleTooNarrow,
-            format!(
-                "hole {}: {why} for the {} arm's {}",
-                hole.id,
-                arm.name,
-                match arm.cross.inserted {
-                    Inserted::Pair => "closed fingers",
-                    Inserted::OneFinger => "open finger",
-                }
-            ),
-        ));
-    }
     let q0: Vec<Real> = arm.joint_index.iter().map(|&j| q_full[j]).collect();
     let p_h = (arm.kin.tip_pose_unchecked(&q0) * arm.tool)
         .translation
         .vector;
     let p_l = v3(hole.reaching_point);
-    let n_r = v3(hole.normal);
-    let n = if (p_l - p_h).dot(&n_r) >= 0.0 {
+    let n_r = v3(hole.normal).normalize();
+    // Equation 1: the side the hand is on enters first; the other side is searched after.
+    let n_eq1 = if (p_l - p_h).dot(&n_r) >= 0.0 {
         n_r
     } else {
         -n_r
-    }
-    .normalize();
+    };
     let a = opts
         .approach_distance_m
         .unwrap_or(arm.finger_length_m + 0.05);
-    let p_w = p_l - n * a;
     let up = Vec3::z();
-    let axis_from_vertical = n.dot(&up).abs().min(1.0).acos().to_degrees();
-    let lift_dir = if axis_from_vertical < opts.min_lift_axis_angle_deg {
-        if opts.require_lift {
-            return Err((
-                FailureCode::HoleTooVertical,
-                format!(
-                    "hole axis is {axis_from_vertical:.1} deg from vertical (a lift needs at least {} deg)",
-                    opts.min_lift_axis_angle_deg
-                ),
-            ));
-        }
-        None
-    } else {
-        Some((up - n * n.dot(&up)).normalize())
-    };
+    let axis_from_vertical = n_r.dot(&up).abs().min(1.0).acos().to_degrees();
+    let lift_wanted = axis_from_vertical >= opts.min_lift_axis_angle_deg;
+    if !lift_wanted && opts.require_lift {
+        return Err((
+            FailureCode::HoleTooVertical,
+            format!(
+                "hole axis is {axis_from_vertical:.1} deg from vertical (a lift needs at least {} deg)",
+                opts.min_lift_axis_angle_deg
+            ),
+        ));
+    }
     let full = |q_arm: &[Real]| -> Vec<Real> {
         let mut q = q_full.to_vec();
         for (k, &j) in arm.joint_index.iter().enumerate() {
@@ -736,161 +1062,196 @@ fn plan_one(
             ),
         ));
     }
-    // Rolls: the wide side along the hole's long axis, then offsets on each side, and the same
-    // turned by 180 degrees.
-    let b = arm.cross.bounds_m;
-    let long_is_y = (b[3] - b[2]) >= (b[1] - b[0]);
-    let long = v3(hole.long_axis);
-    let mut offsets = vec![0.0];
-    for k in 1..=opts.roll_samples_each_side {
-        let d = k as Real * opts.roll_step_deg;
-        offsets.push(d);
-        offsets.push(-d);
+    // The admissible directions (the cone) and rolls, ranked by cost.
+    let candidates = insertion_candidates(hole, &n_eq1, &arm.section_in_tool, opts);
+    if candidates.is_empty() {
+        let why = cross_section_fits(hole, &arm.cross, opts.width_margin_m)
+            .err()
+            .unwrap_or_else(|| "the cross-section passes at no roll".into());
+        return Err((
+            FailureCode::HoleTooNarrow,
+            format!(
+                "hole {}: {why} for the {} arm's {}, and no direction tilted up to {} deg passes the rim ({:.0} mm deep)",
+                hole.id,
+                arm.name,
+                match arm.cross.inserted {
+                    Inserted::Pair => "closed fingers",
+                    Inserted::OneFinger => "open finger",
+                },
+                opts.max_tilt_deg,
+                hole_depth_m(hole, opts) * 1e3
+            ),
+        ));
     }
-    let offsets: Vec<Real> = offsets
-        .iter()
-        .copied()
-        .chain(offsets.iter().map(|o| o + 180.0))
-        .collect();
-    let ik_opts = IkOptions {
-        timeout_s: 0.05,
-        tool: arm.tool,
-        max_restarts: 40,
-        rng_seed: opts.seed,
+    // The finger need not bury its whole length: the tool point stops where the fingertip is
+    // `tip_past_rim_m` beyond the rim's far face (never past the reaching point), so a
+    // tilted finger does not reach down into the table behind a low hole.
+    let tip_beyond_tool = arm.finger_length_m - gripper::DEFAULT_TOOL_DISTANCE_M;
+    let insert_past_centre =
+        (0.5 * hole_depth_m(hole, opts) + opts.tip_past_rim_m - tip_beyond_tool).min(0.0);
+    let deadline = t_start + std::time::Duration::from_secs_f64(opts.search_time_s);
+    let mut search = SearchStats {
+        candidates: candidates.len(),
         ..Default::default()
     };
-    let mut candidates = Vec::new();
-    let mut unreachable = 0;
-    let mut in_collision = 0;
     let mut collision_example = String::new();
-    for &off in &offsets {
+    let mut best_partial: Option<(Real, String, FailureCode)> = None;
+    let mut chosen: Option<RollPlan> = None;
+    let mut hopeless: Vec<(bool, i64, i64)> = Vec::new();
+    let mut unreachable_of: std::collections::HashMap<(bool, i64, i64), usize> =
+        std::collections::HashMap::new();
+    let mut blocked_of: std::collections::HashMap<(bool, i64, i64), usize> =
+        std::collections::HashMap::new();
+    let mut budget_spent = false;
+    for c in &candidates {
         if is_cancelled(cancel) {
             return Err((
                 FailureCode::Cancelled,
                 "cancelled during the goal search".into(),
             ));
         }
-        let rot = tool_rotation(&n, &long, long_is_y, off.to_radians());
-        let target = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
-        let Ok(sol) = ik::solve(&arm.kin, &target, &q0, &ik_opts) else {
-            unreachable += 1;
-            continue;
-        };
-        // The pose at p_l must be reachable too.
-        let target_l = Iso3::from_parts(nalgebra::Translation3::from(p_l), rot);
-        if ik::solve(&arm.kin, &target_l, &sol.q, &ik_opts).is_err() {
-            unreachable += 1;
+        if Instant::now() >= deadline {
+            budget_spent = true;
+            break;
+        }
+        let dir_key = (
+            c.flipped,
+            c.tilt_deg.round() as i64,
+            c.azimuth_deg.round() as i64,
+        );
+        if hopeless.contains(&dir_key) {
             continue;
         }
-        let fq = full(&sol.q);
-        let mut hits: Vec<String> = cm
-            .self_collisions(model, &fq)
-            .into_iter()
-            .map(|(a, b)| format!("{a}-{b}"))
-            .collect();
-        hits.extend(
-            cm.environment_collisions(model, &fq, &arm.links, &envs.approach)
-                .into_iter()
-                .map(|l| format!("{l}-environment")),
+        search.tried += 1;
+        let p_w = p_l - c.u * a;
+        let p_e = p_l + c.u * insert_past_centre;
+        let rot = tool_rotation(&c.u, &v3(hole.long_axis), c.long_is_y, c.roll_rad);
+        let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
+        let sols = free_ik(
+            arm,
+            cm,
+            model,
+            &full,
+            &envs.approach,
+            &target_w,
+            &q0,
+            opts,
+            &mut search,
+            &mut collision_example,
         );
-        if !hits.is_empty() {
-            in_collision += 1;
-            if collision_example.is_empty() {
-                collision_example = hits.join(", ");
+        if sols.is_empty() {
+            let k = unreachable_of.entry(dir_key).or_default();
+            *k += 1;
+            // A direction whose first rolls all fail is not tried at its other rolls.
+            if *k >= 3 {
+                hopeless.push(dir_key);
             }
             continue;
         }
-        candidates.push((off, rot, sol.q.clone(), limit_margin(&arm.kin, &sol.q)));
+        let lift_dir = lift_wanted.then(|| lift_direction(&c.u, &n_r)).flatten();
+        for q_w in sols.iter().take(2) {
+            let mut valid_insert = |a: &[Real], b: &[Real]| {
+                cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.insert)
+                    .map_err(|e| e.1.join(", "))
+            };
+            let (insert, frac, why) =
+                cartesian(arm, q_w, &rot, &p_w, &p_e, opts, &mut valid_insert);
+            if frac < 1.0 {
+                search.insertion_blocked += 1;
+                let k = blocked_of.entry(dir_key).or_default();
+                *k += 1;
+                if *k >= 3 {
+                    hopeless.push(dir_key);
+                }
+                if best_partial.as_ref().is_none_or(|b| frac > b.0) {
+                    best_partial = Some((frac, why, FailureCode::InsertionBlocked));
+                }
+                continue;
+            }
+            let lift = match lift_dir {
+                None => None,
+                Some(d) => {
+                    let q_l = insert.last().expect("insertion has points").clone();
+                    let mut valid_lift = |a: &[Real], b: &[Real]| {
+                        cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.lift)
+                            .map_err(|e| e.1.join(", "))
+                    };
+                    let to = p_e + d * opts.lift_height_m;
+                    let (lp, lf, lwhy) =
+                        cartesian(arm, &q_l, &rot, &p_e, &to, opts, &mut valid_lift);
+                    if lf < 1.0 {
+                        search.lift_blocked += 1;
+                        if best_partial
+                            .as_ref()
+                            .is_none_or(|b| b.2 == FailureCode::InsertionBlocked)
+                        {
+                            best_partial = Some((
+                                lf,
+                                format!("lift blocked at {:.0} %: {lwhy}", 100.0 * lf),
+                                FailureCode::LiftBlocked,
+                            ));
+                        }
+                        continue;
+                    }
+                    Some(lp)
+                }
+            };
+            chosen = Some(RollPlan {
+                candidate: *c,
+                rot,
+                p_w,
+                p_e,
+                lift_dir,
+                q_w: q_w.clone(),
+                insert,
+                lift,
+            });
+            break;
+        }
+        if chosen.is_some() {
+            break;
+        }
     }
     timings.goals_ms = t_start.elapsed().as_secs_f64() * 1e3;
-    if candidates.is_empty() {
-        return Err((
-            FailureCode::Unreachable,
-            format!(
-                "the {} arm reaches no roll of the pre-insertion pose at ({:.3}, {:.3}, {:.3}) m: {} of {} rolls have no IK solution, {} are in collision{}",
-                arm.name,
-                p_w.x,
-                p_w.y,
-                p_w.z,
-                unreachable,
-                offsets.len(),
-                in_collision,
-                if collision_example.is_empty() {
-                    String::new()
-                } else {
-                    format!(" (e.g. {collision_example})")
-                }
-            ),
-        ));
-    }
-    candidates.sort_by(|x, y| y.3.total_cmp(&x.3));
-    // Insertion and lift for the rolls, best margin first; the first that works is kept.
-    let t_ins = Instant::now();
-    let mut best_partial: Option<(Real, String, FailureCode)> = None;
-    let mut chosen: Option<RollPlan> = None;
-    for (off, rot, q_w, margin) in &candidates {
-        if is_cancelled(cancel) {
-            return Err((FailureCode::Cancelled, "cancelled during insertion".into()));
-        }
-        let mut valid_insert = |a: &[Real], b: &[Real]| {
-            cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.insert)
-                .map_err(|e| e.1.join(", "))
-        };
-        let (insert, frac, why) = cartesian(arm, q_w, rot, &p_w, &p_l, opts, &mut valid_insert);
-        if frac < 1.0 {
-            if best_partial.as_ref().is_none_or(|b| frac > b.0) {
-                best_partial = Some((frac, why, FailureCode::InsertionBlocked));
-            }
-            continue;
-        }
-        let lift = match lift_dir {
-            None => None,
-            Some(d) => {
-                let q_l = insert.last().expect("insertion has points").clone();
-                let mut valid_lift = |a: &[Real], b: &[Real]| {
-                    cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.lift)
-                        .map_err(|e| e.1.join(", "))
-                };
-                let to = p_l + d * opts.lift_height_m;
-                let (lp, lf, lwhy) = cartesian(arm, &q_l, rot, &p_l, &to, opts, &mut valid_lift);
-                if lf < 1.0 {
-                    if best_partial
-                        .as_ref()
-                        .is_none_or(|b| b.2 == FailureCode::InsertionBlocked)
-                    {
-                        best_partial = Some((
-                            lf,
-                            format!("lift blocked at {:.0} %: {lwhy}", 100.0 * lf),
-                            FailureCode::LiftBlocked,
-                        ));
-                    }
-                    continue;
-                }
-                Some(lp)
-            }
-        };
-        chosen = Some(RollPlan {
-            roll_offset_deg: *off,
-            rot: *rot,
-            q_w: q_w.clone(),
-            insert,
-            lift,
-            margin: *margin,
-        });
-        break;
-    }
-    timings.insertion_ms = t_ins.elapsed().as_secs_f64() * 1e3;
+    timings.insertion_ms = 0.0;
     let Some(roll) = chosen else {
-        let (frac, why, code) =
-            best_partial.unwrap_or((0.0, String::new(), FailureCode::InsertionBlocked));
-        let msg = if code == FailureCode::InsertionBlocked {
-            format!("insertion blocked at fraction {frac:.2} for every roll tried ({why})")
-        } else {
-            why
-        };
-        return Err((code, msg));
+        let summary = format!(
+            "{} of {} candidate directions x rolls tried in {:.0} ms{}: {} IK solves, {} pre-insertion poses unreachable, {} in collision{}, {} insertions and {} lifts blocked",
+            search.tried,
+            search.candidates,
+            t_start.elapsed().as_secs_f64() * 1e3,
+            if budget_spent {
+                format!(" (search_time_s {} spent)", opts.search_time_s)
+            } else {
+                String::new()
+            },
+            search.ik_solves,
+            search.unreachable,
+            search.in_collision,
+            if collision_example.is_empty() {
+                String::new()
+            } else {
+                format!(" (e.g. {collision_example})")
+            },
+            search.insertion_blocked,
+            search.lift_blocked,
+        );
+        return Err(match best_partial {
+            Some((frac, why, FailureCode::InsertionBlocked)) => (
+                FailureCode::InsertionBlocked,
+                format!("insertion blocked at fraction {frac:.2} at best ({why}); {summary}"),
+            ),
+            Some((_, why, code)) => (code, format!("{why}; {summary}")),
+            None => (
+                FailureCode::Unreachable,
+                format!(
+                    "the {} arm reaches no candidate pre-insertion pose {:.3} m out from ({:.3}, {:.3}, {:.3}) m: {summary}",
+                    arm.name, a, p_l.x, p_l.y, p_l.z
+                ),
+            ),
+        });
     };
-    let _ = roll.margin;
+    let (n, p_w, p_e, lift_dir) = (roll.candidate.u, roll.p_w, roll.p_e, roll.lift_dir);
     // Approach: direct if free, else RRT-Connect, then shortcut.
     let t_app = Instant::now();
     let lower: Vec<Real> = arm.kin.limits.iter().map(|l| l.lower).collect();
@@ -970,7 +1331,7 @@ fn plan_one(
     } else {
         (points.len() - 1, None)
     };
-    let target_l = Iso3::from_parts(nalgebra::Translation3::from(p_l), roll.rot);
+    let target_l = Iso3::from_parts(nalgebra::Translation3::from(p_e), roll.rot);
     let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), roll.rot);
     let mut segs = vec![
         CheckSegment {
@@ -995,7 +1356,7 @@ fn plan_one(
             last: l,
             env: &envs.lift,
             tool_target: Some(Iso3::from_parts(
-                nalgebra::Translation3::from(p_l + d * opts.lift_height_m),
+                nalgebra::Translation3::from(p_e + d * opts.lift_height_m),
                 roll.rot,
             )),
         });
@@ -1048,10 +1409,21 @@ fn plan_one(
         hole: PlannedHole {
             id: hole.id,
             reaching_point_base: [p_l.x, p_l.y, p_l.z],
-            normal_base: [n.x, n.y, n.z],
+            insertion_end_base: [p_e.x, p_e.y, p_e.z],
+            normal_base: {
+                let side = if roll.candidate.flipped { -n_eq1 } else { n_eq1 };
+                [side.x, side.y, side.z]
+            },
             waypoint_base: [p_w.x, p_w.y, p_w.z],
             width_m: hole.width_m,
-            roll_offset_deg: roll.roll_offset_deg,
+            roll_offset_deg: roll.candidate.roll_offset_deg,
+            direction_base: [n.x, n.y, n.z],
+            tilt_deg: roll.candidate.tilt_deg,
+            azimuth_deg: roll.candidate.azimuth_deg,
+            entered_from_far_side: roll.candidate.flipped,
+            clearance_m: roll.candidate.clearance_m,
+            rim_depth_m: hole_depth_m(hole, opts),
+            search,
         },
         gripper: GripperCommand {
             arm: arm.name.clone(),
@@ -1205,16 +1577,27 @@ pub fn plan_goals(
         ArmChoice::Right => vec!["right"],
         ArmChoice::Auto => vec!["left", "right"],
     };
-    let mut setups = Vec::new();
+    // Per arm, the openings to try in order: `auto` is closed fingers first, then one finger.
+    let openings: &[bool] = match opts.opening {
+        Opening::Closed => &[false],
+        Opening::OneFinger => &[true],
+        Opening::Auto => &[false, true],
+    };
+    let mut setups: Vec<Vec<ArmSetup>> = Vec::new();
     for a in &arms {
-        setups.push(
-            arm_setup(model, a, opts).map_err(|m| fail(FailureCode::InvalidOptions, m, vec![]))?,
-        );
+        let mut per_arm = Vec::new();
+        for &one in openings {
+            per_arm.push(
+                arm_setup(model, a, one, opts)
+                    .map_err(|m| fail(FailureCode::InvalidOptions, m, vec![]))?,
+            );
+        }
+        setups.push(per_arm);
     }
     // Every planned arm's joints are required; the others take what the state gives.
     let required: Vec<String> = setups
         .iter()
-        .flat_map(|s| s.kin.joint_names.clone())
+        .flat_map(|s| s[0].kin.joint_names.clone())
         .collect();
     let (mut q_full, clamped) =
         full_joint_vector(model, state, &required, opts.joint_tolerance_rad)
@@ -1230,7 +1613,10 @@ pub fn plan_goals(
     let mut last = (FailureCode::NoHole, String::new());
     for (hole, envs) in targets {
         let mut plans = Vec::new();
-        for s in &setups {
+        for s in setups.iter().flatten() {
+            if plans.iter().any(|p: &Plan| p.arm == s.name) {
+                continue; // this arm planned with closed fingers already
+            }
             // Fingers at the insertion opening.
             if let Ok(fv) = gripper::finger_joint_values(model, &s.name, s.opening_m) {
                 for (j, v) in fv {
@@ -1243,7 +1629,15 @@ pub fn plan_goals(
                         hole_id: hole.id,
                         arm: s.name.clone(),
                         code: None,
-                        message: format!("planned: {:.2} s", p.duration_s),
+                        message: format!(
+                            "planned with {}: {:.2} s, tilt {:.0} deg",
+                            match s.cross.inserted {
+                                Inserted::Pair => "closed fingers",
+                                Inserted::OneFinger => "one finger",
+                            },
+                            p.duration_s,
+                            p.hole.tilt_deg
+                        ),
                     });
                     plans.push(p);
                 }
@@ -1385,6 +1779,87 @@ mod tests {
         })
     }
 
+    #[test]
+    fn a_pose_whose_first_ik_solution_collides_gets_a_free_one() {
+        // Right-arm hand poses across the body, in front of the torso: the solution nearest
+        // the untucked start often puts the elbow into the torso; the seeded search must find
+        // a free one for such a pose.
+        let f = fixture();
+        let model = &*f.planner.model;
+        let cm = &*f.planner.collision;
+        let opts = PlanOptions::default();
+        let arm = arm_setup(model, "right", false, &opts).unwrap();
+        let state = RobotState::baxter_untucked();
+        let (q_full, _) = full_joint_vector(model, &state, &arm.kin.joint_names, 0.01).unwrap();
+        let q0: Vec<Real> = arm.joint_index.iter().map(|&j| q_full[j]).collect();
+        let full = |q_arm: &[Real]| -> Vec<Real> {
+            let mut q = q_full.clone();
+            for (k, &j) in arm.joint_index.iter().enumerate() {
+                q[j] = q_arm[k];
+            }
+            q
+        };
+        let env = Environment::default();
+        let mut found = 0;
+        'poses: for x in [0.45, 0.55, 0.65] {
+            for y in [0.0, 0.1, 0.2] {
+                for z in [-0.1, 0.05, 0.2] {
+                    for roll in [0.0f64, 90.0, 180.0, 270.0] {
+                        let rot = tool_rotation(&Vec3::x(), &Vec3::z(), true, roll.to_radians());
+                        let target = Iso3::from_parts(nalgebra::Translation3::new(x, y, z), rot);
+                        let first_opts = IkOptions {
+                            timeout_s: 0.005,
+                            tool: arm.tool,
+                            max_restarts: 10,
+                            rng_seed: opts.seed,
+                            ..Default::default()
+                        };
+                        let Ok(first) = ik::solve(&arm.kin, &target, &q0, &first_opts) else {
+                            continue;
+                        };
+                        if cm.self_collisions(model, &full(&first.q)).is_empty() {
+                            continue;
+                        }
+                        let mut stats = SearchStats::default();
+                        let mut example = String::new();
+                        let free = free_ik(
+                            &arm,
+                            cm,
+                            model,
+                            &full,
+                            &env,
+                            &target,
+                            &q0,
+                            &PlanOptions {
+                                ik_seeds: 64,
+                                ..opts.clone()
+                            },
+                            &mut stats,
+                            &mut example,
+                        );
+                        if let Some(q) = free.first() {
+                            assert!(cm.self_collisions(model, &full(q)).is_empty());
+                            let tip = arm.kin.tip_pose_unchecked(q) * arm.tool;
+                            assert!(
+                                (tip.translation.vector - target.translation.vector).norm() < 1e-4
+                            );
+                            assert!(tip.rotation.angle_to(&target.rotation) < 1e-3);
+                            assert!(stats.in_collision >= 1, "{stats:?}");
+                            found += 1;
+                            if found >= 2 {
+                                break 'poses;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            found >= 1,
+            "no pose whose first solution collides got a free one"
+        );
+    }
+
     fn demo_plan(opts: &PlanOptions) -> Result<PlanOutcome, PlanFailure> {
         let f = fixture();
         let state = RobotState::baxter_untucked();
@@ -1410,7 +1885,13 @@ mod tests {
     ) -> CheckReport {
         let f = fixture();
         let opts = PlanOptions::default();
-        let arm = arm_setup(&f.planner.model, &p.arm, &opts).unwrap();
+        let arm = arm_setup(
+            &f.planner.model,
+            &p.arm,
+            p.gripper.inserted == Inserted::OneFinger,
+            &opts,
+        )
+        .unwrap();
         let state = RobotState::baxter_untucked();
         let (mut q_full, _) =
             full_joint_vector(&f.planner.model, &state, &arm.kin.joint_names, 0.01).unwrap();
@@ -1479,13 +1960,18 @@ mod tests {
             p.segments.last().unwrap().last_point,
             p.trajectory.points.len() - 1
         );
-        // The lift pulls up and never along n_hat.
+        // The lift pulls up across the hole's axis (or, where that would draw the finger back
+        // out, perpendicular to the finger), never back along the finger.
         let lift = &p.segments[2];
         let ins = &p.segments[1];
         let a = Vec3::from(ins.tool_pose_end.translation_m);
         let b = Vec3::from(lift.tool_pose_end.translation_m);
         let n = Vec3::from(p.hole.normal_base);
-        assert!((b - a).z > 0.05 && (b - a).dot(&n).abs() < 1e-3);
+        let u = Vec3::from(p.hole.direction_base);
+        let d = b - a;
+        assert!(d.z > 0.05, "{d}");
+        assert!(d.dot(&u) > -1e-3, "{d} against the finger {u}");
+        assert!(d.dot(&n).abs() < 1e-3 || d.dot(&u).abs() < 1e-3, "{d}");
         // Same seed, same plan.
         let o2 = demo_plan(&PlanOptions::default()).unwrap();
         let q = |o: &PlanOutcome| -> Vec<Vec<Real>> {

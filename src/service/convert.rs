@@ -266,6 +266,7 @@ pub fn plan_options(o: Option<&proto::PlanOptions>) -> Result<PlanOptions, Servi
     p.opening = match proto::Opening::try_from(o.opening) {
         Ok(proto::Opening::Closed) => Opening::Closed,
         Ok(proto::Opening::OneFinger) => Opening::OneFinger,
+        Ok(proto::Opening::Auto) => Opening::Auto,
         Err(_) => {
             return Err(ServiceError::invalid(
                 "options.opening",
@@ -532,6 +533,20 @@ pub fn trajectory(p: &Plan, chosen: bool) -> proto::Trajectory {
         normal_base: Some(v3(p.hole.normal_base)),
         insertion_clearance_m: p.insertion.min_clearance_m,
         lift_skipped: p.lift_skipped.clone().unwrap_or_default(),
+        direction_base: Some(v3(p.hole.direction_base)),
+        tilt_deg: p.hole.tilt_deg,
+        azimuth_deg: p.hole.azimuth_deg,
+        entered_from_far_side: p.hole.entered_from_far_side,
+        cone_clearance_m: p.hole.clearance_m,
+        rim_depth_m: p.hole.rim_depth_m,
+        candidates: p.hole.search.candidates as u32,
+        candidates_tried: p.hole.search.tried as u32,
+        ik_solves: p.hole.search.ik_solves as u32,
+        ik_free_solutions: p.hole.search.ik_free_solutions as u32,
+        opening: match p.gripper.inserted {
+            crate::robot::gripper::Inserted::Pair => proto::Opening::Closed,
+            crate::robot::gripper::Inserted::OneFinger => proto::Opening::OneFinger,
+        } as i32,
         check: p
             .check
             .items

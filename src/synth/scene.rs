@@ -77,6 +77,13 @@ pub struct Scene {
     /// Table top extent in x and y, base frame.
     pub table_extent_m: [Real; 4],
     pub objects: Vec<GtObject>,
+    /// A floor seen beyond the table's edges, at this height (base frame), when there is one.
+    #[serde(default)]
+    pub floor_z_m: Option<Real>,
+    /// The box the target stands on, when it is raised: its pose (bottom centre, base frame)
+    /// and its size, metres.
+    #[serde(default)]
+    pub support_box: Option<([Real; 7], [Real; 3])>,
     #[serde(skip)]
     pub mesh: TriMesh,
 }
@@ -120,6 +127,7 @@ impl Scene {
             mesh: self.mesh.clone(),
             table_z: self.table_z_m,
             extent: self.table_extent_m,
+            floor_z: self.floor_z_m,
         }
     }
 }
@@ -130,6 +138,7 @@ pub struct SceneTarget {
     mesh: TriMesh,
     table_z: Real,
     extent: [Real; 4],
+    floor_z: Option<Real>,
 }
 
 impl RayTarget for SceneTarget {
@@ -144,6 +153,18 @@ impl RayTarget for SceneTarget {
                 if p.x >= e[0] && p.x <= e[1] && p.y >= e[2] && p.y <= e[3] {
                     best = Some((t, Vec3::z()));
                     t_hi = t;
+                }
+            }
+            // The floor, wherever the table is not above it (the table is a slab).
+            if let Some(fz) = self.floor_z {
+                let t = (fz - o.z) / d.z;
+                if t > t_min && t < t_hi {
+                    let p = o + d * t;
+                    let e = self.extent;
+                    if !(p.x >= e[0] && p.x <= e[1] && p.y >= e[2] && p.y <= e[3]) {
+                        best = Some((t, Vec3::z()));
+                        t_hi = t;
+                    }
                 }
             }
         }
@@ -588,48 +609,227 @@ pub fn generate(seed: u64) -> Scene {
         table_z_m: table_z,
         table_extent_m: [0.3, 1.6, -0.8, 0.8],
         objects,
+        floor_z_m: None,
+        support_box: None,
         mesh,
     }
 }
 
-/// A scene of the insertion benchmark (`holeplan eval --insertion`): the default camera pose
-/// exactly, the table of [`generate`], and one target placed within Baxter's reach for a hook:
-/// a hoop (a ring, bag handle or coiled cable: major radius 4-7 cm, tube 5-9 mm) standing on the
-/// table with its axis 0-40 degrees above horizontal and turned up to 45 degrees from facing the
-/// camera. Clutter as in [`generate`]. Seeds give the same scene.
+/// The head camera of Baxter's default set-up with the jitter of [`generate`] (position
+/// +-5 cm, +8 cm up; pitch 38-52 degrees; yaw +-8 degrees).
+fn jittered_head_camera(rng: &mut Pcg64Mcg) -> Iso3 {
+    let pos = Vec3::new(
+        0.043 + rng.random_range(-0.05..0.05),
+        rng.random_range(-0.05..0.05),
+        0.557 + rng.random_range(-0.05..0.08),
+    );
+    let pitch: Real = rng.random_range(38.0f64..52.0).to_radians();
+    let yaw: Real = rng.random_range(-8.0f64..8.0).to_radians();
+    let fwd = Vec3::new(
+        pitch.cos() * yaw.cos(),
+        pitch.cos() * yaw.sin(),
+        -pitch.sin(),
+    );
+    let right = Vec3::new(yaw.sin(), -yaw.cos(), 0.0);
+    let down = fwd.cross(&right);
+    let rot = nalgebra::Rotation3::from_basis_unchecked(&[right, down, fwd]);
+    Iso3::from_parts(
+        nalgebra::Translation3::from(pos),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
+/// A scene of the insertion benchmark (`holeplan eval --insertion`): Baxter's head camera
+/// with jitter, and one target within reach for a hook, standing upright: a hoop (a ring, bag
+/// handle or coiled cable: major radius 3.5-7 cm, tube 5-9 mm) with its axis 0-40 degrees
+/// above horizontal and turned up to 60 degrees from facing the camera (4 in 10), a procedural
+/// mug or kettle with a handle loop of 4-5.5 cm radius (3 in 10), the scanned YCB mug or
+/// pitcher (3 in 10), each turned about the vertical at random. Variations, drawn independently: the target stands on a box 8-20 cm tall (half of
+/// the scenes), and a floor 75 cm below the table is seen beyond a table 80 cm deep (half).
+/// Clutter as in [`generate`]. Seeds give the same scene.
 pub fn generate_insertion(seed: u64) -> Scene {
-    let mut rng = Pcg64Mcg::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x1A5E);
+    let mut rng = Pcg64Mcg::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x2B5E);
     let table_z = -0.15;
-    let camera = crate::geometry::default_base_from_camera();
+    let camera = jittered_head_camera(&mut rng);
     let cam_p = Point::from(camera.translation.vector);
     let mut mesh = TriMesh::default();
     let mut objects: Vec<GtObject> = Vec::new();
-    let tx = rng.random_range(0.7..0.9);
+    let raised = rng.random_bool(0.5).then(|| rng.random_range(0.08..0.20));
+    // A raised target stands farther out, where the depth camera (0.8 m minimum range) still
+    // sees it.
+    let tx = if raised.is_some() {
+        rng.random_range(0.75..0.9)
+    } else {
+        rng.random_range(0.6..0.85)
+    };
     let ty = rng.random_range(-0.3..0.3);
-    // One draw kept so that the fixed benchmark seeds keep their scenes: a draft drew the YCB
-    // pitcher here one time in four, but its 26 mm handle never admits Baxter's closed fingers.
-    let _family: u32 = rng.random_range(0..4);
-    let big_r = rng.random_range(0.04..0.07);
-    let small_r = rng.random_range(0.005..0.009);
-    let to_cam = cam_p - Point::new(tx, ty, table_z);
-    let flat = Vec3::new(to_cam.x, to_cam.y, 0.0).normalize();
-    let yaw: Real = rng.random_range(-45.0f64..45.0).to_radians();
-    let elev: Real = rng.random_range(0.0f64..40.0).to_radians();
-    let flat = nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw) * flat;
-    let axis = (flat * elev.cos() + Vec3::z() * elev.sin()).normalize();
-    let lift = big_r * elev.cos() + small_r + 0.001;
-    let pose = Iso3::from_parts(
-        nalgebra::Translation3::new(tx, ty, table_z + lift),
-        rot_z_to(&axis),
-    );
-    push_ring(&mut mesh, &mut objects, &pose, &axis, big_r, small_r);
+    let with_floor = rng.random_bool(0.5);
+    let mut support_z = table_z;
+    let mut support_box = None;
+    if let Some(h) = raised {
+        let (bx, by) = (rng.random_range(0.14..0.22), rng.random_range(0.14..0.22));
+        let m = mesh::cuboid(bx, by, h);
+        let pose = Iso3::from_parts(
+            nalgebra::Translation3::new(tx, ty, table_z),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), rng.random_range(-0.4..0.4)),
+        );
+        let (t, c, r) = place(&m, &pose);
+        mesh.append(&t);
+        objects.push(GtObject {
+            kind: ObjectKind::Box,
+            base_from_object: pose7(&pose),
+            bound_center_base: [c.x, c.y, c.z],
+            bound_radius_m: r,
+            holes: vec![],
+            cavity: None,
+        });
+        support_z = table_z + h;
+        support_box = Some((pose7(&pose), [bx, by, h]));
+    }
+    let kind = match rng.random_range(0..10) {
+        0..=3 => ObjectKind::Ring,
+        4..=6 => ObjectKind::Mug,
+        7..=8 => ObjectKind::YcbMug,
+        _ => ObjectKind::YcbPitcher,
+    };
+    let upright = |rng: &mut Pcg64Mcg| {
+        nalgebra::UnitQuaternion::from_axis_angle(
+            &Vec3::z_axis(),
+            rng.random_range(0.0..std::f64::consts::TAU),
+        )
+    };
+    let stand = |m: &TriMesh, rot: nalgebra::UnitQuaternion<Real>| {
+        let z0 = m
+            .vertices
+            .iter()
+            .map(|p| (rot * p).z)
+            .fold(Real::MAX, Real::min);
+        Iso3::from_parts(
+            nalgebra::Translation3::new(tx, ty, support_z - z0 + 0.0005),
+            rot,
+        )
+    };
+    let target = match kind {
+        ObjectKind::Ring => {
+            let big_r = rng.random_range(0.035..0.07);
+            let small_r = rng.random_range(0.005..0.009);
+            let to_cam = cam_p - Point::new(tx, ty, support_z);
+            let flat = Vec3::new(to_cam.x, to_cam.y, 0.0).normalize();
+            let yaw: Real = rng.random_range(-60.0f64..60.0).to_radians();
+            let elev: Real = rng.random_range(0.0f64..40.0).to_radians();
+            let flat = nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), yaw) * flat;
+            let axis = (flat * elev.cos() + Vec3::z() * elev.sin()).normalize();
+            let lift = big_r * elev.cos() + small_r + 0.001;
+            let pose = Iso3::from_parts(
+                nalgebra::Translation3::new(tx, ty, support_z + lift),
+                rot_z_to(&axis),
+            );
+            push_ring(&mut mesh, &mut objects, &pose, &axis, big_r, small_r);
+            None
+        }
+        ObjectKind::Mug => {
+            let rb = rng.random_range(0.035..0.045);
+            let height = rng.random_range(0.08..0.11);
+            let tube = rng.random_range(0.004..0.006);
+            // Mugs and kettles with handles a finger can pass (4-5.5 cm loop radius).
+            let big_r = rng.random_range(0.04..0.055f64);
+            let hc = height * rng.random_range(0.5..0.6);
+            let (m, handle_c) = procedural_mug(rb, height, tube, big_r, hc);
+            let rot = upright(&mut rng);
+            let pose = stand(&m, rot);
+            let (centre, width) = mug_hole(rb, handle_c, big_r - tube);
+            let up = pose.rotation * Vec3::z();
+            let bottom = pose * Point::origin();
+            Some((
+                m,
+                pose,
+                Some((centre, Vec3::y(), width)),
+                Some((
+                    [bottom.x, bottom.y, bottom.z],
+                    [up.x, up.y, up.z],
+                    rb,
+                    height,
+                )),
+            ))
+        }
+        _ => {
+            let (m, gt) = ycb_truth(kind).unwrap_or_default();
+            let rot = upright(&mut rng);
+            let pose = stand(&m, rot);
+            Some((m, pose, gt, None))
+        }
+    };
+    if let Some((m, pose, gt, cavity)) = target {
+        let (t, c, r) = place(&m, &pose);
+        mesh.append(&t);
+        let holes = gt
+            .map(|(centre, axis, width)| {
+                let cb = pose * centre;
+                let ab = pose.rotation * axis;
+                vec![GtHole {
+                    center_base: [cb.x, cb.y, cb.z],
+                    axis_base: [ab.x, ab.y, ab.z],
+                    width_m: width,
+                }]
+            })
+            .unwrap_or_default();
+        objects.push(GtObject {
+            kind,
+            base_from_object: pose7(&pose),
+            bound_center_base: [c.x, c.y, c.z],
+            bound_radius_m: r,
+            holes,
+            cavity,
+        });
+    }
+    // The target first; its box (when raised) after it, as an obstacle.
+    if raised.is_some() {
+        objects.rotate_left(1);
+    }
     add_clutter(&mut rng, &mut mesh, &mut objects, &cam_p, table_z);
     Scene {
         seed,
         base_from_camera: pose7(&camera),
         table_z_m: table_z,
+        table_extent_m: if with_floor {
+            [0.3, 1.1, -0.6, 0.6]
+        } else {
+            [0.3, 1.6, -0.8, 0.8]
+        },
+        objects,
+        floor_z_m: with_floor.then_some(table_z - 0.75),
+        support_box,
+        mesh,
+    }
+}
+
+/// A ring (centre-line radius `big_r`, tube `small_r`) standing on the default table at
+/// (`x`, `y`), its hole's axis horizontal along `axis_xy` (normalized), seen from the default
+/// camera: nothing else in the scene. For tests of reach.
+pub fn standing_ring_scene(
+    x: Real,
+    y: Real,
+    big_r: Real,
+    small_r: Real,
+    axis_xy: [Real; 2],
+) -> Scene {
+    let table_z = -0.15;
+    let axis = Vec3::new(axis_xy[0], axis_xy[1], 0.0).normalize();
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(x, y, table_z + big_r + small_r + 0.001),
+        rot_z_to(&axis),
+    );
+    let mut mesh = TriMesh::default();
+    let mut objects = Vec::new();
+    push_ring(&mut mesh, &mut objects, &pose, &axis, big_r, small_r);
+    Scene {
+        seed: 0,
+        base_from_camera: pose7(&crate::geometry::default_base_from_camera()),
+        table_z_m: table_z,
         table_extent_m: [0.3, 1.6, -0.8, 0.8],
         objects,
+        floor_z_m: None,
+        support_box: None,
         mesh,
     }
 }
@@ -800,6 +1000,8 @@ pub fn demo_scene() -> Scene {
         table_z_m: table_z,
         table_extent_m: [0.3, 1.6, -0.8, 0.8],
         objects,
+        floor_z_m: None,
+        support_box: None,
         mesh,
     }
 }

@@ -66,6 +66,8 @@ fn scene_of(objects: Vec<(mesh::TriMesh, Iso3)>) -> Scene {
         table_z_m: -0.15,
         table_extent_m: [0.3, 1.6, -0.8, 0.8],
         objects: gt,
+        floor_z_m: None,
+        support_box: None,
         mesh: all,
     }
 }
