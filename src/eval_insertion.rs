@@ -562,8 +562,18 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
             Ok(o) => {
                 let v = judged(&planner, &scene, &o.plan);
                 row.upper_bound_success = Some(v.is_some_and(|v| v.0));
-                if !v.is_some_and(|v| v.0) {
-                    row.upper_bound_failure = Some("planned, but the judge failed it".into());
+                if let Some((false, through, cross, pen, lift)) = v {
+                    row.upper_bound_failure = Some(format!(
+                        "planned, but judged: {} (crossing {} mm from the centre, half width {:.1} mm), penetration {:.1} mm, lift into the handle {lift:?}",
+                        if through {
+                            "through"
+                        } else {
+                            "missing the hole"
+                        },
+                        cross.map_or("-".into(), |c| format!("{:.1}", c * 1e3)),
+                        0.5 * gt.width_m * 1e3,
+                        pen * 1e3
+                    ));
                 }
             }
             Err(e) => {

@@ -1063,7 +1063,16 @@ fn plan_one(
         ));
     }
     // The admissible directions (the cone) and rolls, ranked by cost.
-    let candidates = insertion_candidates(hole, &n_eq1, &arm.section_in_tool, opts);
+    // The cone is taken by the section centred on the line; the tool point is offset so.
+    let b = arm.section_in_tool;
+    let section_centre = [0.5 * (b[0] + b[1]), 0.5 * (b[2] + b[3])];
+    let centred = [
+        b[0] - section_centre[0],
+        b[1] - section_centre[0],
+        b[2] - section_centre[1],
+        b[3] - section_centre[1],
+    ];
+    let candidates = insertion_candidates(hole, &n_eq1, &centred, opts);
     if candidates.is_empty() {
         let why = cross_section_fits(hole, &arm.cross, opts.width_margin_m)
             .err()
@@ -1123,9 +1132,11 @@ fn plan_one(
             continue;
         }
         search.tried += 1;
-        let p_w = p_l - c.u * a;
-        let p_e = p_l + c.u * insert_past_centre;
         let rot = tool_rotation(&c.u, &v3(hole.long_axis), c.long_is_y, c.roll_rad);
+        // The section's centre (not the tool point) travels along the line through p_l.
+        let centre_off = rot * Vec3::new(section_centre[0], section_centre[1], 0.0);
+        let p_w = p_l - c.u * a - centre_off;
+        let p_e = p_l + c.u * insert_past_centre - centre_off;
         let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
         let sols = free_ik(
             arm,
@@ -1599,9 +1610,8 @@ pub fn plan_goals(
         .iter()
         .flat_map(|s| s[0].kin.joint_names.clone())
         .collect();
-    let (mut q_full, clamped) =
-        full_joint_vector(model, state, &required, opts.joint_tolerance_rad)
-            .map_err(|e: StateError| fail(FailureCode::InvalidRobotState, e.to_string(), vec![]))?;
+    let (q_full, clamped) = full_joint_vector(model, state, &required, opts.joint_tolerance_rad)
+        .map_err(|e: StateError| fail(FailureCode::InvalidRobotState, e.to_string(), vec![]))?;
     if targets.is_empty() {
         return Err(fail(
             FailureCode::NoHole,
@@ -1612,47 +1622,86 @@ pub fn plan_goals(
     let mut attempts = Vec::new();
     let mut last = (FailureCode::NoHole, String::new());
     for (hole, envs) in targets {
+        // Each arm on its own thread (two cores plan both arms in the time of the slower),
+        // its openings in order: closed fingers first under `auto`, one finger if they fail.
+        let per_arm: Vec<Vec<(Attempt, Option<Plan>)>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = setups
+                .iter()
+                .map(|arm_setups| {
+                    let mut q_arm = q_full.clone();
+                    let clamped = &clamped;
+                    scope.spawn(move || {
+                        let mut out = Vec::new();
+                        for s in arm_setups {
+                            // Fingers at the insertion opening.
+                            if let Ok(fv) =
+                                gripper::finger_joint_values(model, &s.name, s.opening_m)
+                            {
+                                for (j, v) in fv {
+                                    q_arm[j] = v;
+                                }
+                            }
+                            match plan_one(planner, s, hole, envs, &q_arm, clamped, opts, cancel) {
+                                Ok(p) => {
+                                    let a = Attempt {
+                                        hole_id: hole.id,
+                                        arm: s.name.clone(),
+                                        code: None,
+                                        message: format!(
+                                            "planned with {}: {:.2} s, tilt {:.0} deg",
+                                            match s.cross.inserted {
+                                                Inserted::Pair => "closed fingers",
+                                                Inserted::OneFinger => "one finger",
+                                            },
+                                            p.duration_s,
+                                            p.hole.tilt_deg
+                                        ),
+                                    };
+                                    out.push((a, Some(p)));
+                                    break;
+                                }
+                                Err((code, message)) => {
+                                    let stop = code == FailureCode::Cancelled;
+                                    out.push((
+                                        Attempt {
+                                            hole_id: hole.id,
+                                            arm: s.name.clone(),
+                                            code: Some(code),
+                                            message,
+                                        },
+                                        None,
+                                    ));
+                                    if stop {
+                                        break;
+                                    }
+                                }
+                            }
+                        }
+                        out
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_default())
+                .collect()
+        });
         let mut plans = Vec::new();
-        for s in setups.iter().flatten() {
-            if plans.iter().any(|p: &Plan| p.arm == s.name) {
-                continue; // this arm planned with closed fingers already
+        for (a, p) in per_arm.into_iter().flatten() {
+            if a.code == Some(FailureCode::Cancelled) {
+                let m = a.message.clone();
+                attempts.push(a);
+                return Err(fail(FailureCode::Cancelled, m, attempts));
             }
-            // Fingers at the insertion opening.
-            if let Ok(fv) = gripper::finger_joint_values(model, &s.name, s.opening_m) {
-                for (j, v) in fv {
-                    q_full[j] = v;
-                }
+            if let Some(code) = a.code {
+                last = (
+                    code,
+                    format!("hole {}, {} arm: {}", hole.id, a.arm, a.message),
+                );
             }
-            match plan_one(planner, s, hole, envs, &q_full, &clamped, opts, cancel) {
-                Ok(p) => {
-                    attempts.push(Attempt {
-                        hole_id: hole.id,
-                        arm: s.name.clone(),
-                        code: None,
-                        message: format!(
-                            "planned with {}: {:.2} s, tilt {:.0} deg",
-                            match s.cross.inserted {
-                                Inserted::Pair => "closed fingers",
-                                Inserted::OneFinger => "one finger",
-                            },
-                            p.duration_s,
-                            p.hole.tilt_deg
-                        ),
-                    });
-                    plans.push(p);
-                }
-                Err((code, message)) => {
-                    if code == FailureCode::Cancelled {
-                        return Err(fail(code, message, attempts));
-                    }
-                    attempts.push(Attempt {
-                        hole_id: hole.id,
-                        arm: s.name.clone(),
-                        code: Some(code),
-                        message: message.clone(),
-                    });
-                    last = (code, format!("hole {}, {} arm: {message}", hole.id, s.name));
-                }
+            attempts.push(a);
+            if let Some(p) = p {
+                plans.push(p);
             }
         }
         if !plans.is_empty() {

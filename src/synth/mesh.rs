@@ -120,14 +120,28 @@ fn tube(m: &mut TriMesh, r: Real, z0: Real, z1: Real, n: usize) {
     });
 }
 
-/// An open-topped cylindrical shell (a cup or mug body) standing on z = 0, axis z.
+/// Reverses the winding of the triangles from index `from` on (their normals turn over).
+fn flip_from(m: &mut TriMesh, from: usize) {
+    for t in &mut m.triangles[from..] {
+        t.swap(1, 2);
+    }
+}
+
+/// An open-topped cylindrical shell (a cup or mug body) standing on z = 0, axis z. Every face
+/// is wound with its normal out of the material (the inner wall faces the cavity, the rim up),
+/// so inside tests by pseudo-normals see the wall as solid and the cavity as empty.
 pub fn cup(r_out: Real, height: Real, wall: Real, bottom: Real, n: usize) -> TriMesh {
     let mut m = TriMesh::default();
+    // Grids wind with normals along (angle x second parameter): tubes outwards, discs down.
     tube(&mut m, r_out, 0.0, height, n);
+    let k = m.triangles.len();
     tube(&mut m, r_out - wall, bottom, height, n);
     annulus(&mut m, r_out - wall, r_out, height, n);
+    flip_from(&mut m, k);
     annulus(&mut m, 0.0, r_out, 0.0, n);
+    let k = m.triangles.len();
     annulus(&mut m, 0.0, r_out - wall, bottom, n);
+    flip_from(&mut m, k);
     m
 }
 
