@@ -653,15 +653,21 @@ pub async fn run_hostile(
     }
     report.idle_opened = idle.len();
     for s in &mut idle {
-        let mut buf = [0u8; 64];
-        let closed = matches!(
-            tokio::time::timeout(
+        // Read what the server sent (an HTTP/2 preface's SETTINGS, a GOAWAY) until the end of
+        // the stream, or until nothing comes for 20 ms (still open).
+        let mut buf = [0u8; 256];
+        let closed = loop {
+            match tokio::time::timeout(
                 Duration::from_millis(20),
-                tokio::io::AsyncReadExt::read(s, &mut buf)
+                tokio::io::AsyncReadExt::read(s, &mut buf),
             )
-            .await,
-            Ok(Ok(0)) | Ok(Err(_))
-        );
+            .await
+            {
+                Ok(Ok(0)) | Ok(Err(_)) => break true,
+                Ok(Ok(_)) => continue,
+                Err(_) => break false,
+            }
+        };
         report.idle_closed_by_server += usize::from(closed);
     }
     drop(idle);
