@@ -488,6 +488,22 @@ fn judged(planner: &Planner, scene: &Scene, p: &Plan) -> Option<Judged> {
     ))
 }
 
+/// The planning goal of a true hole: its centre, axis and width (a disc; rim depth not
+/// given, so the planner's default applies).
+fn true_goal(gt: &crate::synth::scene::GtHole) -> Goal {
+    let axis = Vec3::from(gt.axis_base).normalize();
+    let perp = crate::geometry::any_perpendicular(&axis);
+    Goal {
+        id: 0,
+        reaching_point: gt.center_base,
+        normal: gt.axis_base,
+        long_axis: [perp.x, perp.y, perp.z],
+        width_m: gt.width_m,
+        length_m: gt.width_m,
+        depth_m: None,
+    }
+}
+
 /// Runs the benchmark over `count` scenes from `first_seed`.
 pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<InsertionRow> {
     let planner = Planner::new(Arc::new(
@@ -537,17 +553,7 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
             continue;
         };
         // The upper bound: the exact hole and obstacles, a long budget.
-        let axis = Vec3::from(gt.axis_base).normalize();
-        let perp = crate::geometry::any_perpendicular(&axis);
-        let goal = Goal {
-            id: 0,
-            reaching_point: gt.center_base,
-            normal: gt.axis_base,
-            long_axis: [perp.x, perp.y, perp.z],
-            width_m: gt.width_m,
-            length_m: gt.width_m,
-            depth_m: None,
-        };
+        let goal = true_goal(gt);
         let ub_opts = PlanOptions {
             search_time_s: 5.0,
             ..opts.clone()
@@ -793,17 +799,7 @@ mod tests {
         assert!((gt.center_base[2] - scene.table_z_m - 0.049).abs() < 0.002);
         let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
         let opts = PlanOptions::default();
-        let axis = Vec3::from(gt.axis_base);
-        let perp = crate::geometry::any_perpendicular(&axis);
-        let goal = Goal {
-            id: 0,
-            reaching_point: gt.center_base,
-            normal: gt.axis_base,
-            long_axis: [perp.x, perp.y, perp.z],
-            width_m: gt.width_m,
-            length_m: gt.width_m,
-            depth_m: None,
-        };
+        let goal = true_goal(gt);
         let o = plan_goals(
             &planner,
             &[(goal, true_envs(&scene, &opts))],

@@ -2130,40 +2130,24 @@ mod tests {
         .unwrap_err();
         assert_eq!(e.code, FailureCode::InvalidOptions);
         // Values that pass a plain positivity check but would make planning unbounded.
+        let with = |f: &dyn Fn(&mut PlanOptions)| {
+            let mut o = PlanOptions::default();
+            f(&mut o);
+            o
+        };
         for (o, name) in [
+            (with(&|o| o.velocity_scaling = 1e-300), "velocity_scaling"),
             (
-                PlanOptions {
-                    velocity_scaling: 1e-300,
-                    ..Default::default()
-                },
-                "velocity_scaling",
-            ),
-            (
-                PlanOptions {
-                    acceleration_scaling: 1e-5,
-                    ..Default::default()
-                },
+                with(&|o| o.acceleration_scaling = 1e-5),
                 "acceleration_scaling",
             ),
             (
-                PlanOptions {
-                    insert_target_padding_m: 100.0,
-                    ..Default::default()
-                },
+                with(&|o| o.insert_target_padding_m = 100.0),
                 "insert_target_padding_m",
             ),
+            (with(&|o| o.approach_time_s = 1e308), "approach_time_s"),
             (
-                PlanOptions {
-                    approach_time_s: 1e308,
-                    ..Default::default()
-                },
-                "approach_time_s",
-            ),
-            (
-                PlanOptions {
-                    roll_samples_each_side: 1_000_000,
-                    ..Default::default()
-                },
+                with(&|o| o.roll_samples_each_side = 1_000_000),
                 "roll_samples_each_side",
             ),
         ] {

@@ -195,6 +195,40 @@ fn place(m: &TriMesh, pose: &Iso3) -> (TriMesh, Point, Real) {
     (t, c, r)
 }
 
+/// An object mesh (object frame) placed at `pose`: added to the scene mesh and, with its hole
+/// (centre, axis and width in the object frame) and cavity, to the objects.
+fn push_object(
+    mesh: &mut TriMesh,
+    objects: &mut Vec<GtObject>,
+    kind: ObjectKind,
+    m: &TriMesh,
+    pose: &Iso3,
+    hole: Option<(Point, Vec3, Real)>,
+    cavity: Option<([Real; 3], [Real; 3], Real, Real)>,
+) {
+    let (t, c, r) = place(m, pose);
+    mesh.append(&t);
+    let holes = hole
+        .map(|(centre, axis, width)| {
+            let cb = pose * centre;
+            let ab = pose.rotation * axis;
+            vec![GtHole {
+                center_base: [cb.x, cb.y, cb.z],
+                axis_base: [ab.x, ab.y, ab.z],
+                width_m: width,
+            }]
+        })
+        .unwrap_or_default();
+    objects.push(GtObject {
+        kind,
+        base_from_object: pose7(pose),
+        bound_center_base: [c.x, c.y, c.z],
+        bound_radius_m: r,
+        holes,
+        cavity,
+    });
+}
+
 /// Rotation taking the z axis to `a`.
 /// A torus ring (tube radius `small_r`, centre-line radius `big_r`) at `pose`, whose hole's
 /// axis is `axis` (base frame): added to the mesh and, with its ground truth, to the objects.
@@ -578,27 +612,7 @@ pub fn generate(seed: u64) -> Scene {
             let (m, gt) = ycb_truth(kind).unwrap_or_default();
             let local_axis = gt.map(|g| g.1).unwrap_or_else(Vec3::y);
             let pose = mug_pose(&mut rng, &m, &local_axis, [tx, ty, table_z], &cam_p);
-            let (t, c, r) = place(&m, &pose);
-            mesh.append(&t);
-            let holes = gt
-                .map(|(centre, axis, width)| {
-                    let cb = pose * centre;
-                    let ab = pose.rotation * axis;
-                    vec![GtHole {
-                        center_base: [cb.x, cb.y, cb.z],
-                        axis_base: [ab.x, ab.y, ab.z],
-                        width_m: width,
-                    }]
-                })
-                .unwrap_or_default();
-            objects.push(GtObject {
-                kind,
-                base_from_object: pose7(&pose),
-                bound_center_base: [c.x, c.y, c.z],
-                bound_radius_m: r,
-                holes,
-                cavity: None,
-            });
+            push_object(&mut mesh, &mut objects, kind, &m, &pose, gt, None);
         }
         _ => {}
     }
@@ -760,27 +774,7 @@ pub fn generate_insertion(seed: u64) -> Scene {
         }
     };
     if let Some((m, pose, gt, cavity)) = target {
-        let (t, c, r) = place(&m, &pose);
-        mesh.append(&t);
-        let holes = gt
-            .map(|(centre, axis, width)| {
-                let cb = pose * centre;
-                let ab = pose.rotation * axis;
-                vec![GtHole {
-                    center_base: [cb.x, cb.y, cb.z],
-                    axis_base: [ab.x, ab.y, ab.z],
-                    width_m: width,
-                }]
-            })
-            .unwrap_or_default();
-        objects.push(GtObject {
-            kind,
-            base_from_object: pose7(&pose),
-            bound_center_base: [c.x, c.y, c.z],
-            bound_radius_m: r,
-            holes,
-            cavity,
-        });
+        push_object(&mut mesh, &mut objects, kind, &m, &pose, gt, cavity);
     }
     // The target first; its box (when raised) after it, as an obstacle.
     if raised.is_some() {

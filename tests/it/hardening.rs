@@ -179,33 +179,22 @@ fn a_cancelled_plan_stops_inside_its_stages() {
     assert_eq!(e.code, holeplan::planning::plan::FailureCode::Cancelled);
 }
 
-/// A `binary_compressed` PCD of `points` points whose first field has COUNT `extra` (before
-/// x y z): it declares `points * (4 * extra + 12)` bytes but holds one LZF run of zeros.
-fn bomb(points: usize, extra: usize) -> Vec<u8> {
-    let declared = points * (4 * extra + 12);
-    let mut body = Vec::new();
-    // Literal of 1 zero byte, then back-references of 264 bytes at distance 1.
-    body.extend_from_slice(&[0u8, 0u8]);
-    let mut made = 1usize;
-    while made + 264 <= declared {
-        body.extend_from_slice(&[0xE0, 255, 0]);
-        made += 264;
-    }
-    let mut f = format!(
-        "# .PCD v0.7\nVERSION 0.7\nFIELDS pad x y z\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT {extra} 1 1 1\nWIDTH {points}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {points}\nDATA binary_compressed\n"
+/// A POST of `body` to `/v1/detect`.
+fn post_detect(body: &[u8]) -> Vec<u8> {
+    let mut req = format!(
+        "POST /v1/detect HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Length: {}\r\n\r\n",
+        body.len()
     )
     .into_bytes();
-    f.extend_from_slice(&(body.len() as u32).to_le_bytes());
-    f.extend_from_slice(&(declared as u32).to_le_bytes());
-    f.extend_from_slice(&body);
-    f
+    req.extend_from_slice(body);
+    req
 }
 
 #[tokio::test]
 async fn a_compression_bomb_is_refused_before_it_is_decoded() {
     // 1/100 of the reported bomb: 10k points, a field of COUNT 1000 before x y z: 40 MB
     // declared in a body of about 450 kB; the budget scaled down to 1 MiB.
-    let file = bomb(10_000, 1000);
+    let file = holeplan::service::load::compression_bomb(10_000, 1000);
     assert!(file.len() < 1 << 20, "{}", file.len());
     let e = holeplan::perception::io::pcd::parse_pcd_limited(&file, 1_000_000, 1 << 20)
         .unwrap_err()
@@ -217,13 +206,7 @@ async fn a_compression_bomb_is_refused_before_it_is_decoded() {
     })
     .await
     .unwrap();
-    let mut req = format!(
-        "POST /v1/detect HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Length: {}\r\n\r\n",
-        file.len()
-    )
-    .into_bytes();
-    req.extend_from_slice(&file);
-    let (code, text) = http(r.http_addr, &req).await;
+    let (code, text) = http(r.http_addr, &post_detect(&file)).await;
     assert_eq!(code, 400, "{text}");
     assert!(text.contains("max_decoded_bytes"), "{text}");
     // An over-limit body gets the JSON error too.
@@ -233,13 +216,7 @@ async fn a_compression_bomb_is_refused_before_it_is_decoded() {
     })
     .await
     .unwrap();
-    let mut req = format!(
-        "POST /v1/detect HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Length: {}\r\n\r\n",
-        file.len()
-    )
-    .into_bytes();
-    req.extend_from_slice(&file);
-    let (code, text) = http(r2.http_addr, &req).await;
+    let (code, text) = http(r2.http_addr, &post_detect(&file)).await;
     assert_eq!(code, 413, "{text}");
     assert!(text.contains("\"field\": \"body\""), "{text}");
     for r in [r, r2] {
