@@ -1,5 +1,6 @@
-//! LZF decompression (the codec of PCD `DATA binary_compressed`), plus a literal-only encoder
-//! used to write valid compressed PCDs. Every read and back-reference is bounds-checked.
+//! LZF (the codec of PCD `DATA binary_compressed`): decompression with every read and
+//! back-reference bounds-checked, and a compressor (a hash of the next three bytes finds the
+//! last position they were seen at, within LZF's 8 KiB window; matches of 3-264 bytes).
 
 use crate::perception::error::CloudError;
 
@@ -88,20 +89,72 @@ pub fn decompress_prefix(
     Ok(out)
 }
 
-/// Encodes `data` as a valid LZF stream made of literal runs only (no compression). Enough to
-/// write `binary_compressed` files that any PCD reader accepts.
-pub fn encode_literals(data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(data.len() + data.len() / 32 + 1);
-    for chunk in data.chunks(32) {
-        out.push((chunk.len() - 1) as u8);
-        out.extend_from_slice(chunk);
+/// Compresses `data` into an LZF stream that [`decompress`] (and any PCD reader) reads back.
+pub fn compress(data: &[u8]) -> Vec<u8> {
+    const HASH_BITS: u32 = 14;
+    const MAX_DISTANCE: usize = 1 << 13;
+    const MAX_MATCH: usize = 264;
+    const MAX_LITERAL: usize = 32;
+    let n = data.len();
+    let mut out = Vec::with_capacity(n / 2 + 16);
+    let mut table = vec![usize::MAX; 1 << HASH_BITS];
+    let hash = |i: usize| -> usize {
+        let v = u32::from(data[i]) << 16 | u32::from(data[i + 1]) << 8 | u32::from(data[i + 2]);
+        (v.wrapping_mul(0x9E37_79B1) >> (32 - HASH_BITS)) as usize
+    };
+    let literals = |out: &mut Vec<u8>, from: usize, to: usize| {
+        for chunk in data[from..to].chunks(MAX_LITERAL) {
+            out.push((chunk.len() - 1) as u8);
+            out.extend_from_slice(chunk);
+        }
+    };
+    let (mut i, mut pending) = (0usize, 0usize);
+    while i + 2 < n {
+        let h = hash(i);
+        let r = table[h];
+        table[h] = i;
+        if r != usize::MAX && i - r <= MAX_DISTANCE && data[r..r + 3] == data[i..i + 3] {
+            let max = (n - i).min(MAX_MATCH);
+            let mut len = 3;
+            while len < max && data[r + len] == data[i + len] {
+                len += 1;
+            }
+            literals(&mut out, pending, i);
+            let (off, l) = (i - r - 1, len - 2);
+            if l < 7 {
+                out.push(((l << 5) | (off >> 8)) as u8);
+            } else {
+                out.push(((7 << 5) | (off >> 8)) as u8);
+                out.push((l - 7) as u8);
+            }
+            out.push((off & 0xff) as u8);
+            // The positions inside the match are hashed too (the next matches start there).
+            for k in (i + 1..i + len).take_while(|k| k + 2 < n) {
+                table[hash(k)] = k;
+            }
+            i += len;
+            pending = i;
+        } else {
+            i += 1;
+        }
     }
+    literals(&mut out, pending, n);
     out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `data` as an LZF stream of literal runs only (a stream whose layout the tests know).
+    fn encode_literals(data: &[u8]) -> Vec<u8> {
+        let mut out = Vec::with_capacity(data.len() + data.len() / 32 + 1);
+        for chunk in data.chunks(32) {
+            out.push((chunk.len() - 1) as u8);
+            out.extend_from_slice(chunk);
+        }
+        out
+    }
 
     #[test]
     fn literal_roundtrip() {
@@ -110,6 +163,36 @@ mod tests {
             decompress(&encode_literals(&data), data.len()).unwrap(),
             data
         );
+    }
+
+    #[test]
+    fn compress_round_trips_and_compresses() {
+        let mut rng = 12345u64;
+        let mut next = || {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (rng >> 33) as u8
+        };
+        let random: Vec<u8> = (0..5000).map(|_| next()).collect();
+        let runs: Vec<u8> = (0..20000u32).map(|i| (i / 700) as u8).collect();
+        let floats: Vec<u8> = (0..4000u32)
+            .flat_map(|i| (1.0f32 + (i / 8) as f32 * 0.001).to_le_bytes())
+            .collect();
+        for data in [
+            Vec::new(),
+            vec![7u8],
+            vec![1, 2],
+            random.clone(),
+            runs.clone(),
+            floats,
+        ] {
+            let c = compress(&data);
+            assert_eq!(decompress(&c, data.len()).unwrap(), data);
+        }
+        // Long runs shrink a lot; random bytes grow by at most the literal headers.
+        assert!(compress(&runs).len() * 20 < runs.len());
+        assert!(compress(&random).len() <= random.len() + random.len() / 32 + 1);
     }
 
     #[test]

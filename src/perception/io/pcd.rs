@@ -435,7 +435,7 @@ pub fn write_pcd(cloud: &PointCloud, encoding: PcdEncoding) -> Vec<u8> {
                     raw.extend_from_slice(&p[axis].to_le_bytes());
                 }
             }
-            let comp = lzf::encode_literals(&raw);
+            let comp = lzf::compress(&raw);
             out.extend_from_slice(&(comp.len() as u32).to_le_bytes());
             out.extend_from_slice(&(raw.len() as u32).to_le_bytes());
             out.extend_from_slice(&comp);
