@@ -351,7 +351,6 @@ fn fit_intrinsics(cloud: &PointCloud) -> Option<Intrinsics> {
 /// Median angular distance (radians on the image plane z = 1) from a sample of points to their
 /// nearest neighbour, using a hash grid on the normalised image coordinates.
 fn median_angular_spacing(points: &[[f32; 3]]) -> f64 {
-    use std::collections::HashMap;
     let uv: Vec<(f64, f64)> = points
         .iter()
         .map(|p| (p[0] as f64 / p[2] as f64, p[1] as f64 / p[2] as f64))
@@ -364,29 +363,48 @@ fn median_angular_spacing(points: &[[f32; 3]]) -> f64 {
         vmax = vmax.max(v);
     }
     let area = ((umax - umin) * (vmax - vmin)).max(1e-12);
-    // A cell size that puts a few points in each cell if the cloud filled its bounding box.
+    // A cell size that puts a few points in each cell if the cloud filled its bounding box;
+    // the cells are a dense array filled by a counting sort (no hashing).
     let cell = (area / uv.len() as f64 * 4.0).sqrt().max(1e-7);
-    let mut grid: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    let nx = (((umax - umin) / cell).floor() as usize + 1).min(1 << 16);
+    let ny = (((vmax - vmin) / cell).floor() as usize + 1).min(1 << 16);
+    let cell_of = |u: f64, v: f64| -> (usize, usize) {
+        (
+            (((u - umin) / cell) as usize).min(nx - 1),
+            (((v - vmin) / cell) as usize).min(ny - 1),
+        )
+    };
+    let mut start = vec![0u32; nx * ny + 1];
+    for &(u, v) in &uv {
+        let (cx, cy) = cell_of(u, v);
+        start[cy * nx + cx + 1] += 1;
+    }
+    for i in 1..start.len() {
+        start[i] += start[i - 1];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0u32; uv.len()];
     for (i, &(u, v)) in uv.iter().enumerate() {
-        grid.entry(((u / cell).floor() as i64, (v / cell).floor() as i64))
-            .or_default()
-            .push(i);
+        let (cx, cy) = cell_of(u, v);
+        let c = cy * nx + cx;
+        order[fill[c] as usize] = i as u32;
+        fill[c] += 1;
     }
     let step = (uv.len() / 2000).max(1);
     let mut d: Vec<f64> = Vec::new();
     for i in (0..uv.len()).step_by(step) {
         let (u, v) = uv[i];
-        let (cu, cv) = ((u / cell).floor() as i64, (v / cell).floor() as i64);
+        let (cx, cy) = cell_of(u, v);
         let mut best = f64::MAX;
-        for du in -1..=1 {
-            for dv in -1..=1 {
-                if let Some(list) = grid.get(&(cu + du, cv + dv)) {
-                    for &j in list {
-                        if j != i {
-                            let dd = (uv[j].0 - u).hypot(uv[j].1 - v);
-                            if dd > 0.0 && dd < best {
-                                best = dd;
-                            }
+        for gy in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
+            for gx in cx.saturating_sub(1)..=(cx + 1).min(nx - 1) {
+                let c = gy * nx + gx;
+                for &j in &order[start[c] as usize..start[c + 1] as usize] {
+                    let j = j as usize;
+                    if j != i {
+                        let dd = (uv[j].0 - u).hypot(uv[j].1 - v);
+                        if dd > 0.0 && dd < best {
+                            best = dd;
                         }
                     }
                 }
