@@ -856,6 +856,17 @@ fn insertion_candidates(
     out
 }
 
+/// The IK search from the current joints for a pre-insertion pose: 10 restarts within 5 ms.
+fn first_ik_options(arm: &ArmSetup, seed: u64) -> IkOptions {
+    IkOptions {
+        timeout_s: 0.005,
+        tool: arm.tool,
+        max_restarts: 10,
+        rng_seed: seed,
+        ..Default::default()
+    }
+}
+
 /// Collision-free IK solutions of the pre-insertion pose: first from the current state (with
 /// restarts); when that one collides, more from random seeds across the joint box (other
 /// branches and other elbow positions of the seven-joint arm's self-motion), up to
@@ -875,13 +886,7 @@ fn free_ik(
     collision_example: &mut String,
 ) -> Vec<Vec<Real>> {
     use rand::{Rng, SeedableRng};
-    let first_opts = IkOptions {
-        timeout_s: 0.005,
-        tool: arm.tool,
-        max_restarts: 10,
-        rng_seed: opts.seed,
-        ..Default::default()
-    };
+    let first_opts = first_ik_options(arm, opts.seed);
     stats.ik_solves += 1;
     let Ok(first) = ik::solve(&arm.kin, target, q0, &first_opts) else {
         stats.unreachable += 1;
@@ -1856,13 +1861,7 @@ mod tests {
                     for roll in [0.0f64, 90.0, 180.0, 270.0] {
                         let rot = tool_rotation(&Vec3::x(), &Vec3::z(), true, roll.to_radians());
                         let target = Iso3::from_parts(nalgebra::Translation3::new(x, y, z), rot);
-                        let first_opts = IkOptions {
-                            timeout_s: 0.005,
-                            tool: arm.tool,
-                            max_restarts: 10,
-                            rng_seed: opts.seed,
-                            ..Default::default()
-                        };
+                        let first_opts = first_ik_options(&arm, opts.seed);
                         let Ok(first) = ik::solve(&arm.kin, &target, &q0, &first_opts) else {
                             continue;
                         };

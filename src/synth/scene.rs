@@ -532,26 +532,8 @@ pub fn generate(seed: u64) -> Scene {
     let mut rng = Pcg64Mcg::seed_from_u64(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0xB0A7);
     let table_z = -0.15;
     // Camera: jitter around the default set-up.
-    let pos = Vec3::new(
-        0.043 + rng.random_range(-0.05..0.05),
-        rng.random_range(-0.05..0.05),
-        0.557 + rng.random_range(-0.05..0.08),
-    );
-    let pitch: Real = rng.random_range(38.0f64..52.0).to_radians();
-    let yaw: Real = rng.random_range(-8.0f64..8.0).to_radians();
-    let fwd = Vec3::new(
-        pitch.cos() * yaw.cos(),
-        pitch.cos() * yaw.sin(),
-        -pitch.sin(),
-    );
-    let right = Vec3::new(yaw.sin(), -yaw.cos(), 0.0);
-    let down = fwd.cross(&right);
-    let rot = nalgebra::Rotation3::from_basis_unchecked(&[right, down, fwd]);
-    let camera = Iso3::from_parts(
-        nalgebra::Translation3::from(pos),
-        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
-    );
-    let cam_p = Point::from(pos);
+    let camera = jittered_head_camera(&mut rng);
+    let cam_p = Point::from(camera.translation.vector);
 
     let mut mesh = TriMesh::default();
     let mut objects: Vec<GtObject> = Vec::new();
