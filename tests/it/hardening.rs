@@ -9,30 +9,11 @@ use std::time::Duration;
 use holeplan::service::client::{plan_request, sensor_from_cloud};
 use holeplan::service::config::ServeConfig;
 use holeplan::service::proto;
-use holeplan::service::proto::insertion_planner_client::InsertionPlannerClient;
-use holeplan::service::{Running, start};
+use holeplan::service::start;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tonic::Code;
 
-fn config() -> ServeConfig {
-    ServeConfig {
-        grpc_addr: "127.0.0.1:0".into(),
-        http_addr: "127.0.0.1:0".into(),
-        workers: 2,
-        queue_capacity: 4,
-        max_points: 1_000_000,
-        max_message_bytes: 16 << 20,
-        ..Default::default()
-    }
-}
-
-async fn client(r: &Running) -> InsertionPlannerClient<tonic::transport::Channel> {
-    InsertionPlannerClient::connect(format!("http://{}", r.grpc_addr))
-        .await
-        .unwrap()
-        .max_decoding_message_size(64 << 20)
-        .max_encoding_message_size(64 << 20)
-}
+use crate::service::{client, config};
 
 /// One HTTP/1.1 exchange on a fresh connection: (status, headers and body as text).
 async fn http(addr: std::net::SocketAddr, request: &[u8]) -> (u16, String) {

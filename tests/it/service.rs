@@ -14,7 +14,7 @@ use holeplan::service::{Running, start};
 use tonic::Code;
 use tonic_types::StatusExt;
 
-fn config() -> ServeConfig {
+pub(crate) fn config() -> ServeConfig {
     ServeConfig {
         grpc_addr: "127.0.0.1:0".into(),
         http_addr: "127.0.0.1:0".into(),
@@ -53,7 +53,7 @@ async fn stop(r: Running) {
     r.done.await.unwrap().unwrap();
 }
 
-async fn client(r: &Running) -> InsertionPlannerClient<tonic::transport::Channel> {
+pub(crate) async fn client(r: &Running) -> InsertionPlannerClient<tonic::transport::Channel> {
     InsertionPlannerClient::connect(format!("http://{}", r.grpc_addr))
         .await
         .unwrap()
