@@ -22,7 +22,6 @@ use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
 use crate::geometry::{Iso3, Point, Real, Vec3};
-use crate::perception::holes::pole_of_inaccessibility;
 use crate::synth::bvh::Bvh;
 use crate::synth::kinect::RayTarget;
 use crate::synth::mesh::{self, TriMesh, triangle_normal};
@@ -472,22 +471,16 @@ fn procedural_mug(rb: Real, height: Real, tube: Real, big_r: Real, hc: Real) -> 
     (m, handle_c)
 }
 
-/// GT of the procedural mug's handle hole in the mug frame.
+/// GT of the procedural mug's handle hole in the mug frame, computed in closed form (not by
+/// the detector's pole search): the region inside the circle (centre `handle_c` in the x-z
+/// plane, radius `inner_r`) with x > rb, a disc cut by the wall at distance d = handle_c.x - rb
+/// behind its centre. Its largest inscribed circle lies on the axis at t from the centre with
+/// radius min(t + d, R - t): largest at t = (R - d) / 2, radius (R + d) / 2.
 fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real) {
-    // Region: inside the circle (centre handle_c in the x-z plane, radius inner_r) with x > rb:
-    // the arc on the outer side, closed by the straight wall segment.
-    let theta_w = ((rb - handle_c.x) / inner_r).clamp(-1.0, 1.0).acos();
-    let poly: Vec<[Real; 2]> = (0..=256)
-        .map(|k| {
-            let a = -theta_w + 2.0 * theta_w * k as Real / 256.0;
-            [
-                handle_c.x + inner_r * a.cos(),
-                handle_c.z + inner_r * a.sin(),
-            ]
-        })
-        .collect();
-    let (p, r) = pole_of_inaccessibility(&poly).unwrap_or(([handle_c.x, handle_c.z], 0.0));
-    (Point::new(p[0], 0.0, p[1]), 2.0 * r)
+    let d = (handle_c.x - rb).clamp(-inner_r, inner_r);
+    let t = 0.5 * (inner_r - d);
+    let radius = 0.5 * (inner_r + d);
+    (Point::new(handle_c.x + t, 0.0, handle_c.z), 2.0 * radius)
 }
 
 /// A pose for a mug-like object: half of the time upright with a random yaw, otherwise tipped
