@@ -106,15 +106,20 @@ async fn plan_options_that_would_run_unbounded_are_refused_by_name() {
         assert_eq!(e.code(), Code::InvalidArgument, "{name}: {e:?}");
         assert!(e.message().contains(name), "{name}: {}", e.message());
     }
-    // Nobody is left busy, and detection still answers.
-    assert_eq!(
+    // Nobody is left busy (a worker may still be handing back its refusal: wait for it, up
+    // to 10 s), and detection still answers.
+    let busy = || {
         r.state
             .pool
             .stats
             .busy
-            .load(std::sync::atomic::Ordering::SeqCst),
-        0
-    );
+            .load(std::sync::atomic::Ordering::SeqCst)
+    };
+    let t = std::time::Instant::now();
+    while busy() > 0 && t.elapsed() < Duration::from_secs(10) {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    assert_eq!(busy(), 0, "a worker stayed busy after refused plans");
     let s = holeplan::synth::scene::demo_scene();
     let d = c
         .detect_holes(proto::DetectRequest {
