@@ -87,11 +87,10 @@ pub struct InsertionRow {
 fn true_envs(scene: &Scene, opts: &PlanOptions) -> Envs {
     let target = &scene.objects[0];
     let c = Point::from(Vec3::from(target.bound_center_base));
-    let target_pts: Vec<Point> = scene
-        .mesh
-        .vertices
-        .iter()
-        .copied()
+    // The target's surface, sampled every 4 mm over its triangles (its vertices alone leave
+    // a cylinder's wall empty between its rims).
+    let target_pts: Vec<Point> = triangle_samples(&scene.mesh, 0.004)
+        .into_iter()
         .filter(|p| (p - c).norm() <= target.bound_radius_m + 1e-6)
         .collect();
     let e = scene.table_extent_m;
@@ -148,6 +147,24 @@ fn true_envs(scene: &Scene, opts: &PlanOptions) -> Envs {
 }
 
 /// Points of a shape's surface layer (within `spacing` inside its boundary), shape frame.
+/// Points on every triangle of a mesh, at most `spacing_m` apart along its edges (a
+/// barycentric grid).
+fn triangle_samples(mesh: &crate::synth::mesh::TriMesh, spacing_m: Real) -> Vec<Point> {
+    let mut out = Vec::new();
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+        let longest = (b - a).norm().max((c - b).norm()).max((a - c).norm());
+        let n = ((longest / spacing_m).ceil() as usize).clamp(1, 200);
+        for i in 0..=n {
+            for j in 0..=n - i {
+                let (u, v) = (i as Real / n as Real, j as Real / n as Real);
+                out.push(a + (b - a) * u + (c - a) * v);
+            }
+        }
+    }
+    out
+}
+
 fn surface_samples(shape: &dyn parry3d_f64::shape::Shape, spacing: Real) -> Vec<Vector> {
     let aabb = shape.compute_local_aabb();
     let (lo, hi) = (aabb.mins, aabb.maxs);
@@ -180,6 +197,8 @@ struct Judge {
     vertex_grid: HashMap<(i64, i64, i64), Vec<u32>>,
     vertices: Vec<Point>,
     table_z: Real,
+    /// The table top's extent (x0, x1, y0, y1): beyond its edges nothing is below it.
+    table_extent: [Real; 4],
     /// Per gripper shape: its surface samples (shape frame).
     samples: HashMap<(usize, usize), Vec<Vector>>,
 }
@@ -196,14 +215,31 @@ fn cell(p: &Point) -> (i64, i64, i64) {
 
 impl Judge {
     fn new(scene: &Scene) -> Option<Judge> {
-        let v: Vec<Vector> = scene
+        // Vertices at the same place are welded first: the generator's parts (a cup's walls,
+        // rim and bottom) each have their own, and an edge between two parts would otherwise
+        // be a border, whose pseudo-normal misjudges inside from outside near it.
+        let mut index: HashMap<[i64; 3], u32> = HashMap::new();
+        let mut v: Vec<Vector> = Vec::new();
+        let remap: Vec<u32> = scene
             .mesh
             .vertices
             .iter()
-            .map(|p| Vector::new(p.x, p.y, p.z))
+            .map(|p| {
+                let key = [p.x, p.y, p.z].map(|c| (c * 1e7).round() as i64);
+                *index.entry(key).or_insert_with(|| {
+                    v.push(Vector::new(p.x, p.y, p.z));
+                    (v.len() - 1) as u32
+                })
+            })
             .collect();
-        let mesh =
-            ParryMesh::with_flags(v, scene.mesh.triangles.clone(), TriMeshFlags::ORIENTED).ok()?;
+        let triangles: Vec<[u32; 3]> = scene
+            .mesh
+            .triangles
+            .iter()
+            .map(|t| t.map(|i| remap[i as usize]))
+            .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
+            .collect();
+        let mesh = ParryMesh::with_flags(v, triangles, TriMeshFlags::ORIENTED).ok()?;
         let oriented = mesh.pseudo_normals().is_some();
         let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
         for (i, p) in scene.mesh.vertices.iter().enumerate() {
@@ -215,6 +251,7 @@ impl Judge {
             vertex_grid: grid,
             vertices: scene.mesh.vertices.clone(),
             table_z: scene.table_z_m,
+            table_extent: scene.table_extent_m,
             samples: HashMap::new(),
         })
     }
@@ -238,9 +275,12 @@ impl Judge {
         // Below the table.
         let low = pose.translation.z - radius;
         if low < self.table_z {
+            let e = self.table_extent;
             for s in samples.iter() {
                 let w = pp * *s;
-                worst = worst.max(self.table_z - w.z);
+                if (e[0]..=e[1]).contains(&w.x) && (e[2]..=e[3]).contains(&w.y) {
+                    worst = worst.max(self.table_z - w.z);
+                }
             }
         }
         if !check_mesh {
@@ -491,15 +531,13 @@ fn judged(planner: &Planner, scene: &Scene, p: &Plan) -> Option<Judged> {
 /// The planning goal of a true hole: its centre, axis and width (a disc; rim depth not
 /// given, so the planner's default applies).
 fn true_goal(gt: &crate::synth::scene::GtHole) -> Goal {
-    let axis = Vec3::from(gt.axis_base).normalize();
-    let perp = crate::geometry::any_perpendicular(&axis);
     Goal {
         id: 0,
         reaching_point: gt.center_base,
         normal: gt.axis_base,
-        long_axis: [perp.x, perp.y, perp.z],
+        long_axis: gt.long_axis_base,
         width_m: gt.width_m,
-        length_m: gt.width_m,
+        length_m: gt.length_m,
         depth_m: None,
     }
 }
@@ -584,7 +622,15 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
             }
             Err(e) => {
                 row.upper_bound_success = Some(false);
-                row.upper_bound_failure = Some(format!("{:?}", e.code));
+                row.upper_bound_failure = Some(format!(
+                    "{:?}: {}",
+                    e.code,
+                    e.attempts
+                        .iter()
+                        .map(|a| format!("{}: {}", a.arm, a.message))
+                        .collect::<Vec<_>>()
+                        .join(" | ")
+                ));
             }
         }
         let camera = scene.camera();
@@ -725,7 +771,12 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
                 "{} ({}, {})",
                 r.seed,
                 r.kind,
-                r.upper_bound_failure.clone().unwrap_or_default()
+                r.upper_bound_failure
+                    .as_deref()
+                    .unwrap_or_default()
+                    .split(':')
+                    .next()
+                    .unwrap_or_default()
             )
         })
         .collect();
@@ -794,7 +845,8 @@ mod tests {
         // Centre 5 cm above the table, facing the robot: along the axis the wrist would sit in
         // the table, so the plan enters tilted; it passes the checker, and the finger's line
         // crosses the true opening without penetrating the ring.
-        let scene = crate::synth::scene::standing_ring_scene(0.7, 0.1, 0.04, 0.008, [-1.0, 0.0]);
+        let scene =
+            crate::synth::scene::standing_ring_scene(0.7, 0.1, 0.04, 0.008, [-1.0, 0.0], None);
         let gt = &scene.objects[0].holes[0];
         assert!((gt.center_base[2] - scene.table_z_m - 0.049).abs() < 0.002);
         let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
@@ -810,6 +862,63 @@ mod tests {
         .unwrap();
         assert!(o.plan.check.passed);
         assert!(o.plan.hole.tilt_deg > 0.0, "{:?}", o.plan.hole);
+        let (ok, through, cross, pen, lift) = judged(&planner, &scene, &o.plan).unwrap();
+        assert!(through, "crossing {cross:?}, width {}", gt.width_m);
+        assert!(pen <= MAX_PENETRATION_M, "penetration {pen}");
+        assert_ne!(lift, Some(false));
+        assert!(ok);
+    }
+
+    #[test]
+    fn a_ring_on_a_box_is_perceived_apart_from_the_box_and_planned_through_its_opening() {
+        // A 9 cm ring on a 12 cm box: the box top seen through the ring is one cluster with
+        // it unless the raised support is taken out; with it taken out the hole is found at
+        // its true size and place, and the plan from perception goes through the true opening.
+        let scene = crate::synth::scene::standing_ring_scene(
+            0.8,
+            -0.1,
+            0.045,
+            0.007,
+            [-1.0, 0.3],
+            Some(0.12),
+        );
+        let gt = &scene.objects[0].holes[0];
+        let camera = scene.camera();
+        let cloud = scene.render(7);
+        let view = Viewpoint::from_camera(camera);
+        let det = detect(&cloud, &DetectOptions::default(), &view).unwrap();
+        assert_eq!(det.supports.len(), 1, "{:?}", det.supports);
+        assert!((det.supports[0].height_m - 0.12).abs() < 0.005);
+        let near_truth = |h: &crate::perception::holes::Hole| {
+            let c = Vec3::from(h.base.as_ref().unwrap().reaching_point_pole);
+            (c - Vec3::from(gt.center_base)).norm() < 0.006
+                && (h.width_m - gt.width_m).abs() < 0.006
+        };
+        assert!(
+            det.holes.iter().any(near_truth),
+            "{:?} vs {gt:?}",
+            det.holes
+        );
+        let without = DetectOptions {
+            support: crate::perception::support::SupportOptions {
+                enabled: false,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let det_without = detect(&cloud, &without, &view).unwrap();
+        assert!(!det_without.holes.iter().any(near_truth));
+
+        let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
+        let state = RobotState::baxter_untucked();
+        let input = crate::planning::plan::PlanInput {
+            detection: &det,
+            cloud: &cloud,
+            base_from_camera: camera,
+            state: &state,
+        };
+        let o = plan(&planner, &input, &PlanOptions::default(), None).unwrap();
+        assert!(o.plan.check.passed);
         let (ok, through, cross, pen, lift) = judged(&planner, &scene, &o.plan).unwrap();
         assert!(through, "crossing {cross:?}, width {}", gt.width_m);
         assert!(pen <= MAX_PENETRATION_M, "penetration {pen}");

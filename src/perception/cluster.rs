@@ -10,6 +10,7 @@ use serde::Serialize;
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
 use crate::perception::plane::Plane;
+use crate::perception::support::Support;
 
 /// Options of the object and cluster stages (metres).
 #[derive(Debug, Clone, Serialize)]
@@ -115,6 +116,18 @@ pub fn clusters_labels_counts(
     plane: &Plane,
     opts: &ClusterOptions,
 ) -> (Vec<Cluster>, Vec<u32>, ValueCounts) {
+    clusters_labels_counts_excluding(cloud, plane, opts, &[])
+}
+
+/// [`clusters_labels_counts`] without the points that belong to raised supports (see
+/// [`crate::perception::support`]).
+pub fn clusters_labels_counts_excluding(
+    cloud: &PointCloud,
+    plane: &Plane,
+    opts: &ClusterOptions,
+    supports: &[Support],
+) -> (Vec<Cluster>, Vec<u32>, ValueCounts) {
+    let plane_from_camera = plane.camera_from_plane.inverse();
     let (w, h) = (cloud.width, cloud.height);
     let n = cloud.points.len();
     // One pass: candidate pixels get compact ids (the union-find runs over them only).
@@ -164,6 +177,13 @@ pub fn clusters_labels_counts(
                 for (j, (&flag, slot)) in in_range[..m].iter().zip(block_ids.iter_mut()).enumerate()
                 {
                     if flag != 0 {
+                        if !supports.is_empty() {
+                            let q = plane_from_camera * crate::geometry::p3(block[j]);
+                            let ht = heights[j] as Real;
+                            if supports.iter().any(|s| s.excludes(ht, [q.x, q.y])) {
+                                continue;
+                            }
+                        }
                         *slot = pixels.len() as u32;
                         pixels.push((offset + b * BLOCK + j) as u32);
                     }
@@ -223,7 +243,6 @@ pub fn clusters_labels_counts(
         }
         groups[slot[r] as usize].push(pi);
     }
-    let plane_from_camera = plane.camera_from_plane.inverse();
     let mut out: Vec<Cluster> = groups
         .into_iter()
         .filter(|g| g.len() >= opts.min_points)

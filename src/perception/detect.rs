@@ -7,13 +7,16 @@ use serde::Serialize;
 
 use crate::geometry::{Iso3, Point, Real};
 use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
-use crate::perception::cluster::{Cluster, ClusterOptions, clusters_labels_counts};
+use crate::perception::cluster::{
+    Cluster, ClusterOptions, clusters_labels_counts, clusters_labels_counts_excluding,
+};
 use crate::perception::error::DetectError;
 use crate::perception::gaps::{GapOptions, fill_near_range, group_and_bridge};
 use crate::perception::grid::Grid;
 use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
 use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
 use crate::perception::plane::{Plane, PlaneOptions, find_table};
+use crate::perception::support::{Support, SupportOptions, find_raised_supports};
 
 /// Every option of detection. `Default` gives the documented defaults.
 #[derive(Debug, Clone, Serialize, Default)]
@@ -21,6 +24,7 @@ pub struct DetectOptions {
     pub max_points: MaxPoints,
     pub plane: PlaneOptions,
     pub cluster: ClusterOptions,
+    pub support: SupportOptions,
     pub gaps: GapOptions,
     pub mesh: MeshOptions,
     pub hole: HoleOptions,
@@ -113,6 +117,9 @@ pub struct Detection {
     pub plane: Plane,
     /// Every plane extracted, with the numbers of the support-plane rule.
     pub planes: Vec<crate::perception::plane::PlaneFound>,
+    /// Raised support surfaces (box tops with objects on them), taken out of the clusters
+    /// like the table (see [`crate::perception::support`]).
+    pub supports: Vec<Support>,
     pub clusters: Vec<Cluster>,
     /// Accepted holes, best first.
     pub holes: Vec<Hole>,
@@ -174,9 +181,21 @@ pub fn detect(
     let plane_ms = ms(t);
 
     let t = Instant::now();
-    let (clusters, mut label, counts) = clusters_labels_counts(grid, &plane, &opts.cluster);
+    let (mut clusters, mut label, counts) = clusters_labels_counts(grid, &plane, &opts.cluster);
     if counts.any_infinite {
         grid.validate_values()?;
+    }
+    let supports = find_raised_supports(
+        grid,
+        &plane,
+        &clusters,
+        pitch,
+        opts.cluster.min_height_m,
+        &opts.support,
+    );
+    if !supports.is_empty() {
+        (clusters, label, _) =
+            clusters_labels_counts_excluding(grid, &plane, &opts.cluster, &supports);
     }
     let finite_points = counts.finite;
     let clusters_ms = ms(t);
@@ -274,6 +293,7 @@ pub fn detect(
         },
         plane,
         planes,
+        supports,
         clusters,
         holes,
         candidates,

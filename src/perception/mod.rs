@@ -5,6 +5,7 @@
 //! - `io`: PCD, PLY and depth-PNG readers and writers.
 //! - `plane`: RANSAC table plane.
 //! - `cluster`: objects above the table, Euclidean clusters on the grid.
+//! - `support`: raised support surfaces (a box top) that objects stand on.
 //! - `gaps`: joining loose ends: grouping clusters and bridging gaps of missing depth.
 //! - `mesh2d`: the perspective-projected planar mesh of a cluster and its boundary loops.
 //! - `grid`: a read-only view of the cloud with the bridge pixels over it.
@@ -23,4 +24,5 @@ pub mod holes;
 pub mod io;
 pub mod mesh2d;
 pub mod plane;
+pub mod support;
 pub mod svg;

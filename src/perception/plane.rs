@@ -115,7 +115,7 @@ pub struct PlaneFound {
     pub area_m2: Real,
     /// Whether the normal is within the up prior's tolerance.
     pub meets_up: bool,
-    /// Sampled points standing on it: 2 thresholds to `RESTING_BAND_M` above it, over its
+    /// Sampled points standing on it: from `resting_floor_m` to `RESTING_BAND_M` above it, over its
     /// extent (the objects it carries).
     pub resting_points: usize,
     pub chosen: bool,
@@ -375,7 +375,15 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     })
 }
 
-/// Sampled points standing on the plane: between two thresholds and [`RESTING_BAND_M`] above
+/// The lowest height above a plane at which a point at `range_m` from the camera stands on
+/// it rather than being the plane's own noise: two thresholds, and three standard deviations
+/// of a structured-light sensor's depth noise (1.5 mm at 1 m, growing with the square of the
+/// range), so that a noisy floor 2-3 m away does not count its own points as objects.
+pub fn resting_floor_m(threshold_m: Real, range_m: Real) -> Real {
+    2.0 * threshold_m + 3.0 * 0.0015 * range_m * range_m
+}
+
+/// Sampled points standing on the plane: from [`resting_floor_m`] to [`RESTING_BAND_M`] above
 /// it (on the camera's side), inside the convex hull of its inliers, and on no extracted plane.
 fn resting_points(
     sample: &[Point],
@@ -403,7 +411,7 @@ fn resting_points(
         .filter(|(_, surface)| !**surface)
         .filter(|(p, _)| {
             let z = n.dot(&p.coords) + d;
-            z > 2.0 * threshold_m
+            z > resting_floor_m(threshold_m, p.coords.norm())
                 && z < RESTING_BAND_M
                 && convex_contains(&hull, [e1.dot(&p.coords), e2.dot(&p.coords)])
         })

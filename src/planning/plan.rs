@@ -882,16 +882,18 @@ fn free_ik(
     target: &Iso3,
     q0: &[Real],
     opts: &PlanOptions,
+    wider: bool,
     stats: &mut SearchStats,
     collision_example: &mut String,
 ) -> Vec<Vec<Real>> {
     use rand::{Rng, SeedableRng};
     let first_opts = first_ik_options(arm, opts.seed);
     stats.ik_solves += 1;
-    let Ok(first) = ik::solve(&arm.kin, target, q0, &first_opts) else {
+    let first = ik::solve(&arm.kin, target, q0, &first_opts);
+    if first.is_err() && !wider {
         stats.unreachable += 1;
         return Vec::new();
-    };
+    }
     let mut free: Vec<Vec<Real>> = Vec::new();
     let mut seen: Vec<Vec<Real>> = Vec::new();
     let mut consider = |q: Vec<Real>, stats: &mut SearchStats, free: &mut Vec<Vec<Real>>| {
@@ -918,15 +920,25 @@ fn free_ik(
             }
         }
     };
-    consider(first.q, stats, &mut free);
+    let first_failed = first.is_err();
+    if let Ok(first) = first {
+        consider(first.q, stats, &mut free);
+    }
     if free.is_empty() {
-        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(opts.seed ^ 0x5eed_1c0de);
+        // The wider search (the second pass over the cone) takes four times the seeds, other
+        // ones, and goes on when the solve from the current state failed.
+        let (salt, seeds) = if wider {
+            (0x71de_5eed, (4 * opts.ik_seeds).clamp(16, 256))
+        } else {
+            (0x5eed_1c0de, opts.ik_seeds)
+        };
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(opts.seed ^ salt);
         let seed_opts = IkOptions {
             timeout_s: 0.003,
             max_restarts: 1,
             ..first_opts
         };
-        for k in 0..opts.ik_seeds {
+        for k in 0..seeds {
             if free.len() >= opts.ik_solutions {
                 break;
             }
@@ -938,13 +950,16 @@ fn free_ik(
                 .collect();
             stats.ik_solves += 1;
             let o = IkOptions {
-                rng_seed: opts.seed.wrapping_add(k as u64 + 1),
+                rng_seed: opts.seed.wrapping_add(k as u64 + 1) ^ if wider { salt } else { 0 },
                 ..seed_opts
             };
             if let Ok(s) = ik::solve(&arm.kin, target, &seed, &o) {
                 consider(s.q, stats, &mut free);
             }
         }
+    }
+    if first_failed && seen.is_empty() {
+        stats.unreachable += 1;
     }
     let dist = |q: &Vec<Real>| {
         q.iter()
@@ -1117,114 +1132,123 @@ fn plan_one(
     let mut blocked_of: std::collections::HashMap<(bool, i64, i64), usize> =
         std::collections::HashMap::new();
     let mut budget_spent = false;
-    for c in &candidates {
-        if is_cancelled(cancel) {
-            return Err((
-                FailureCode::Cancelled,
-                "cancelled during the goal search".into(),
-            ));
-        }
-        if Instant::now() >= deadline {
-            budget_spent = true;
-            break;
-        }
-        let dir_key = (
-            c.flipped,
-            c.tilt_deg.round() as i64,
-            c.azimuth_deg.round() as i64,
-        );
-        if hopeless.contains(&dir_key) {
-            continue;
-        }
-        search.tried += 1;
-        let rot = tool_rotation(&c.u, &v3(hole.long_axis), c.long_is_y, c.roll_rad);
-        // The section's centre (not the tool point) travels along the line through p_l.
-        let centre_off = rot * Vec3::new(section_centre[0], section_centre[1], 0.0);
-        let p_w = p_l - c.u * a - centre_off;
-        let p_e = p_l + c.u * insert_past_centre - centre_off;
-        let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
-        let sols = free_ik(
-            arm,
-            cm,
-            model,
-            &full,
-            &envs.approach,
-            &target_w,
-            &q0,
-            opts,
-            &mut search,
-            &mut collision_example,
-        );
-        if sols.is_empty() {
-            let k = unreachable_of.entry(dir_key).or_default();
-            *k += 1;
-            // A direction whose first rolls all fail is not tried at its other rolls.
-            if *k >= 3 {
-                hopeless.push(dir_key);
+    // Two passes over the ranked candidates: the first quick (a direction whose first rolls
+    // are unreachable or blocked is dropped); the second, with what is left of the budget,
+    // tries every candidate again with the wider IK search and more of its solutions.
+    'passes: for wider in [false, true] {
+        for c in &candidates {
+            if is_cancelled(cancel) {
+                return Err((
+                    FailureCode::Cancelled,
+                    "cancelled during the goal search".into(),
+                ));
             }
-            continue;
-        }
-        let lift_dir = lift_wanted.then(|| lift_direction(&c.u, &n_r)).flatten();
-        for q_w in sols.iter().take(2) {
-            let mut valid_insert = |a: &[Real], b: &[Real]| {
-                cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.insert)
-                    .map_err(|e| e.1.join(", "))
-            };
-            let (insert, frac, why) =
-                cartesian(arm, q_w, &rot, &p_w, &p_e, opts, &mut valid_insert);
-            if frac < 1.0 {
-                search.insertion_blocked += 1;
-                let k = blocked_of.entry(dir_key).or_default();
+            if Instant::now() >= deadline {
+                budget_spent = true;
+                break;
+            }
+            let dir_key = (
+                c.flipped,
+                c.tilt_deg.round() as i64,
+                c.azimuth_deg.round() as i64,
+            );
+            if !wider && hopeless.contains(&dir_key) {
+                continue;
+            }
+            search.tried += 1;
+            let rot = tool_rotation(&c.u, &v3(hole.long_axis), c.long_is_y, c.roll_rad);
+            // The section's centre (not the tool point) travels along the line through p_l.
+            let centre_off = rot * Vec3::new(section_centre[0], section_centre[1], 0.0);
+            let p_w = p_l - c.u * a - centre_off;
+            let p_e = p_l + c.u * insert_past_centre - centre_off;
+            let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
+            let sols = free_ik(
+                arm,
+                cm,
+                model,
+                &full,
+                &envs.approach,
+                &target_w,
+                &q0,
+                opts,
+                wider,
+                &mut search,
+                &mut collision_example,
+            );
+            if sols.is_empty() {
+                let k = unreachable_of.entry(dir_key).or_default();
                 *k += 1;
+                // A direction whose first rolls all fail is not tried at its other rolls.
                 if *k >= 3 {
                     hopeless.push(dir_key);
                 }
-                if best_partial.as_ref().is_none_or(|b| frac > b.0) {
-                    best_partial = Some((frac, why, FailureCode::InsertionBlocked));
-                }
                 continue;
             }
-            let lift = match lift_dir {
-                None => None,
-                Some(d) => {
-                    let q_l = insert.last().expect("insertion has points").clone();
-                    let mut valid_lift = |a: &[Real], b: &[Real]| {
-                        cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.lift)
-                            .map_err(|e| e.1.join(", "))
-                    };
-                    let to = p_e + d * opts.lift_height_m;
-                    let (lp, lf, lwhy) =
-                        cartesian(arm, &q_l, &rot, &p_e, &to, opts, &mut valid_lift);
-                    if lf < 1.0 {
-                        search.lift_blocked += 1;
-                        if best_partial
-                            .as_ref()
-                            .is_none_or(|b| b.2 == FailureCode::InsertionBlocked)
-                        {
-                            best_partial = Some((
-                                lf,
-                                format!("lift blocked at {:.0} %: {lwhy}", 100.0 * lf),
-                                FailureCode::LiftBlocked,
-                            ));
-                        }
-                        continue;
+            let lift_dir = lift_wanted.then(|| lift_direction(&c.u, &n_r)).flatten();
+            for q_w in sols.iter().take(if wider { 4 } else { 2 }) {
+                let mut valid_insert = |a: &[Real], b: &[Real]| {
+                    cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.insert)
+                        .map_err(|e| e.1.join(", "))
+                };
+                let (insert, frac, why) =
+                    cartesian(arm, q_w, &rot, &p_w, &p_e, opts, &mut valid_insert);
+                if frac < 1.0 {
+                    search.insertion_blocked += 1;
+                    let k = blocked_of.entry(dir_key).or_default();
+                    *k += 1;
+                    if *k >= 3 {
+                        hopeless.push(dir_key);
                     }
-                    Some(lp)
+                    if best_partial.as_ref().is_none_or(|b| frac > b.0) {
+                        best_partial = Some((frac, why, FailureCode::InsertionBlocked));
+                    }
+                    continue;
                 }
-            };
-            chosen = Some(RollPlan {
-                candidate: *c,
-                rot,
-                p_w,
-                p_e,
-                lift_dir,
-                q_w: q_w.clone(),
-                insert,
-                lift,
-            });
-            break;
+                let lift = match lift_dir {
+                    None => None,
+                    Some(d) => {
+                        let q_l = insert.last().expect("insertion has points").clone();
+                        let mut valid_lift = |a: &[Real], b: &[Real]| {
+                            cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.lift)
+                                .map_err(|e| e.1.join(", "))
+                        };
+                        let to = p_e + d * opts.lift_height_m;
+                        let (lp, lf, lwhy) =
+                            cartesian(arm, &q_l, &rot, &p_e, &to, opts, &mut valid_lift);
+                        if lf < 1.0 {
+                            search.lift_blocked += 1;
+                            if best_partial
+                                .as_ref()
+                                .is_none_or(|b| b.2 == FailureCode::InsertionBlocked)
+                            {
+                                best_partial = Some((
+                                    lf,
+                                    format!("lift blocked at {:.0} %: {lwhy}", 100.0 * lf),
+                                    FailureCode::LiftBlocked,
+                                ));
+                            }
+                            continue;
+                        }
+                        Some(lp)
+                    }
+                };
+                chosen = Some(RollPlan {
+                    candidate: *c,
+                    rot,
+                    p_w,
+                    p_e,
+                    lift_dir,
+                    q_w: q_w.clone(),
+                    insert,
+                    lift,
+                });
+                break;
+            }
+            if chosen.is_some() {
+                break 'passes;
+            }
         }
-        if chosen.is_some() {
+        if budget_spent {
             break;
         }
     }
@@ -1882,6 +1906,7 @@ mod tests {
                                 ik_seeds: 64,
                                 ..opts.clone()
                             },
+                            false,
                             &mut stats,
                             &mut example,
                         );

@@ -710,6 +710,23 @@ impl Environment {
                 pad.table_m,
             );
         }
+        // A raised support (a box top the target stands on) left the clusters: it is a slab
+        // 2 cm thick under its face, over the face's extent.
+        for s in &det.supports {
+            let (mut x0, mut x1, mut y0, mut y1) = (Real::MAX, Real::MIN, Real::MAX, Real::MIN);
+            for p in &s.hull_in_plane {
+                x0 = x0.min(p[0]);
+                x1 = x1.max(p[0]);
+                y0 = y0.min(p[1]);
+                y1 = y1.max(p[1]);
+            }
+            let centre = Iso3::translation(0.5 * (x0 + x1), 0.5 * (y0 + y1), s.height_m - 0.01);
+            env.add_box(
+                base_from_camera * plane.camera_from_plane * centre,
+                [x1 - x0, y1 - y0, 0.02],
+                pad.table_m,
+            );
+        }
         let mut target_points = Vec::new();
         for c in &det.clusters {
             let pts = c

@@ -51,7 +51,35 @@ pub struct GtHole {
     pub center_base: [Real; 3],
     /// Unit axis (sign arbitrary).
     pub axis_base: [Real; 3],
+    /// Diameter of the largest circle inside the opening.
     pub width_m: Real,
+    /// The opening as an ellipse inside it, centred on that circle, `width_m` across: its
+    /// extent along `long_axis_base` (the width itself for a round opening, and where the
+    /// shape is not known in closed form).
+    pub length_m: Real,
+    pub long_axis_base: [Real; 3],
+}
+
+impl GtHole {
+    /// A round opening (or one of unknown shape): the ellipse is the circle.
+    fn round(center: Point, axis: Vec3, width_m: Real) -> GtHole {
+        let long = crate::geometry::any_perpendicular(&axis.normalize());
+        GtHole {
+            center_base: [center.x, center.y, center.z],
+            axis_base: [axis.x, axis.y, axis.z],
+            width_m,
+            length_m: width_m,
+            long_axis_base: [long.x, long.y, long.z],
+        }
+    }
+
+    /// With a known long axis and length (base frame).
+    fn with_length(mut self, long_axis: Vec3, length_m: Real) -> GtHole {
+        let long = long_axis.normalize();
+        self.long_axis_base = [long.x, long.y, long.z];
+        self.length_m = length_m.max(self.width_m);
+        self
+    }
 }
 
 /// A ground-truth object.
@@ -211,11 +239,7 @@ fn push_object(
         .map(|(centre, axis, width)| {
             let cb = pose * centre;
             let ab = pose.rotation * axis;
-            vec![GtHole {
-                center_base: [cb.x, cb.y, cb.z],
-                axis_base: [ab.x, ab.y, ab.z],
-                width_m: width,
-            }]
+            vec![GtHole::round(cb, ab, width)]
         })
         .unwrap_or_default();
     objects.push(GtObject {
@@ -247,11 +271,11 @@ fn push_ring(
         base_from_object: pose7(pose),
         bound_center_base: [c.x, c.y, c.z],
         bound_radius_m: r,
-        holes: vec![GtHole {
-            center_base: [centre.x, centre.y, centre.z],
-            axis_base: [axis.x, axis.y, axis.z],
-            width_m: 2.0 * (big_r - small_r),
-        }],
+        holes: vec![GtHole::round(
+            Point::from(centre),
+            *axis,
+            2.0 * (big_r - small_r),
+        )],
         cavity: None,
     });
 }
@@ -476,11 +500,29 @@ fn procedural_mug(rb: Real, height: Real, tube: Real, big_r: Real, hc: Real) -> 
 /// plane, radius `inner_r`) with x > rb, a disc cut by the wall at distance d = handle_c.x - rb
 /// behind its centre. Its largest inscribed circle lies on the axis at t from the centre with
 /// radius min(t + d, R - t): largest at t = (R - d) / 2, radius (R + d) / 2.
-fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real) {
+///
+/// Also the length of the tallest ellipse inside the region centred on that circle with the
+/// circle's radius r across (along x), its long axis along z (the wall's chord): the ellipse
+/// (t + r cos s, b sin s) stays in the disc while (t + r cos s)^2 + b^2 sin^2 s <= R^2 for
+/// every s, so b^2 is the smallest (R^2 - (t + r cos s)^2) / sin^2 s (taken over 2000 values of
+/// s; it touches the wall at s = pi by construction). Returns (centre, width, length).
+fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real, Real) {
     let d = (handle_c.x - rb).clamp(-inner_r, inner_r);
     let t = 0.5 * (inner_r - d);
     let radius = 0.5 * (inner_r + d);
-    (Point::new(handle_c.x + t, 0.0, handle_c.z), 2.0 * radius)
+    let b2 = (1..2000)
+        .map(|k| {
+            let s = std::f64::consts::PI * k as Real / 2000.0;
+            let x = t + radius * s.cos();
+            (inner_r * inner_r - x * x) / (s.sin() * s.sin())
+        })
+        .fold(Real::MAX, Real::min);
+    let b = b2.max(0.0).sqrt().max(radius);
+    (
+        Point::new(handle_c.x + t, 0.0, handle_c.z),
+        2.0 * radius,
+        2.0 * b,
+    )
 }
 
 /// A pose for a mug-like object: half of the time upright with a random yaw, otherwise tipped
@@ -560,7 +602,7 @@ pub fn generate(seed: u64) -> Scene {
             let pose = mug_pose(&mut rng, &m, &Vec3::y(), [tx, ty, table_z], &cam_p);
             let (t, c, r) = place(&m, &pose);
             mesh.append(&t);
-            let (centre, width) = mug_hole(rb, handle_c, big_r - rh_tube);
+            let (centre, width, length) = mug_hole(rb, handle_c, big_r - rh_tube);
             let cb = pose * centre;
             let ab = pose.rotation * Vec3::y();
             let bottom = pose * Point::origin();
@@ -570,11 +612,7 @@ pub fn generate(seed: u64) -> Scene {
                 base_from_object: pose7(&pose),
                 bound_center_base: [c.x, c.y, c.z],
                 bound_radius_m: r,
-                holes: vec![GtHole {
-                    center_base: [cb.x, cb.y, cb.z],
-                    axis_base: [ab.x, ab.y, ab.z],
-                    width_m: width,
-                }],
+                holes: vec![GtHole::round(cb, ab, width).with_length(up, length)],
                 cavity: Some((
                     [bottom.x, bottom.y, bottom.z],
                     [up.x, up.y, up.z],
@@ -698,6 +736,7 @@ pub fn generate_insertion(seed: u64) -> Scene {
             rot,
         )
     };
+    let mut mug_long = None;
     let target = match kind {
         ObjectKind::Ring => {
             let big_r = rng.random_range(0.035..0.07);
@@ -726,8 +765,9 @@ pub fn generate_insertion(seed: u64) -> Scene {
             let (m, handle_c) = procedural_mug(rb, height, tube, big_r, hc);
             let rot = upright(&mut rng);
             let pose = stand(&m, rot);
-            let (centre, width) = mug_hole(rb, handle_c, big_r - tube);
+            let (centre, width, length) = mug_hole(rb, handle_c, big_r - tube);
             let up = pose.rotation * Vec3::z();
+            mug_long = Some((up, length));
             let bottom = pose * Point::origin();
             Some((
                 m,
@@ -750,6 +790,12 @@ pub fn generate_insertion(seed: u64) -> Scene {
     };
     if let Some((m, pose, gt, cavity)) = target {
         push_object(&mut mesh, &mut objects, kind, &m, &pose, gt, cavity);
+        if let (Some((long, length)), Some(h)) = (
+            mug_long,
+            objects.last_mut().and_then(|o| o.holes.first_mut()),
+        ) {
+            *h = h.clone().with_length(long, length);
+        }
     }
     // The target first; its box (when raised) after it, as an obstacle.
     if raised.is_some() {
@@ -773,24 +819,46 @@ pub fn generate_insertion(seed: u64) -> Scene {
 }
 
 /// A ring (centre-line radius `big_r`, tube `small_r`) standing on the default table at
-/// (`x`, `y`), its hole's axis horizontal along `axis_xy` (normalized), seen from the default
-/// camera: nothing else in the scene. For tests of reach.
+/// (`x`, `y`), or on an 18 x 18 cm box `raised_on_box_m` tall there, its hole's axis
+/// horizontal along `axis_xy` (normalized), seen from the default camera: nothing else in the
+/// scene. For tests of reach and of raised supports.
 pub fn standing_ring_scene(
     x: Real,
     y: Real,
     big_r: Real,
     small_r: Real,
     axis_xy: [Real; 2],
+    raised_on_box_m: Option<Real>,
 ) -> Scene {
     let table_z = -0.15;
     let axis = Vec3::new(axis_xy[0], axis_xy[1], 0.0).normalize();
-    let pose = Iso3::from_parts(
-        nalgebra::Translation3::new(x, y, table_z + big_r + small_r + 0.001),
-        rot_z_to(&axis),
-    );
     let mut mesh = TriMesh::default();
     let mut objects = Vec::new();
+    let mut support_box = None;
+    let mut support_z = table_z;
+    if let Some(h) = raised_on_box_m {
+        let (bx, by) = (0.18, 0.18);
+        let box_pose = Iso3::translation(x, y, table_z);
+        let (t, c, r) = place(&mesh::cuboid(bx, by, h), &box_pose);
+        mesh.append(&t);
+        objects.push(GtObject {
+            kind: ObjectKind::Box,
+            base_from_object: pose7(&box_pose),
+            bound_center_base: [c.x, c.y, c.z],
+            bound_radius_m: r,
+            holes: vec![],
+            cavity: None,
+        });
+        support_box = Some((pose7(&box_pose), [bx, by, h]));
+        support_z = table_z + h;
+    }
+    let pose = Iso3::from_parts(
+        nalgebra::Translation3::new(x, y, support_z + big_r + small_r + 0.001),
+        rot_z_to(&axis),
+    );
     push_ring(&mut mesh, &mut objects, &pose, &axis, big_r, small_r);
+    // The ring first, as the benchmark's scenes have their target first.
+    objects.rotate_right(1);
     Scene {
         seed: 0,
         base_from_camera: pose7(&crate::geometry::default_base_from_camera()),
@@ -798,7 +866,7 @@ pub fn standing_ring_scene(
         table_extent_m: [0.3, 1.6, -0.8, 0.8],
         objects,
         floor_z_m: None,
-        support_box: None,
+        support_box,
         mesh,
     }
 }
@@ -918,11 +986,11 @@ pub fn demo_scene() -> Scene {
         base_from_object: pose7(&pose),
         bound_center_base: [at.x, at.y, table_z + lift],
         bound_radius_m: big_r + small_r,
-        holes: vec![GtHole {
-            center_base: [at.x, at.y, table_z + lift],
-            axis_base: [axis.x, axis.y, axis.z],
-            width_m: 2.0 * (big_r - small_r),
-        }],
+        holes: vec![GtHole::round(
+            Point::new(at.x, at.y, table_z + lift),
+            axis,
+            2.0 * (big_r - small_r),
+        )],
         cavity: None,
     });
     // Mug: body 4 cm radius, 10 cm tall, handle (R 3 cm, tube 5 mm) to the right, its hole facing the camera.
@@ -933,7 +1001,7 @@ pub fn demo_scene() -> Scene {
         nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), -75f64.to_radians()),
     );
     mesh.append(&m.transformed(&pose));
-    let (centre, width) = mug_hole(rb, handle_c, hr - tube);
+    let (centre, width, length) = mug_hole(rb, handle_c, hr - tube);
     let cb = pose * centre;
     let ab = pose.rotation * Vec3::y();
     let bottom = pose * Point::origin();
@@ -942,11 +1010,7 @@ pub fn demo_scene() -> Scene {
         base_from_object: pose7(&pose),
         bound_center_base: [0.72, -0.10, table_z + 0.05],
         bound_radius_m: 0.09,
-        holes: vec![GtHole {
-            center_base: [cb.x, cb.y, cb.z],
-            axis_base: [ab.x, ab.y, ab.z],
-            width_m: width,
-        }],
+        holes: vec![GtHole::round(cb, ab, width).with_length(pose.rotation * Vec3::z(), length)],
         cavity: Some(([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], rb, height)),
     });
     // A box behind, between them.
@@ -983,7 +1047,15 @@ mod tests {
     fn mesh_derivation_agrees_with_the_procedural_mug() {
         let (rb, height, tube, big_r, hc) = (0.04, 0.1, 0.005, 0.032, 0.05);
         let (m, handle_c) = procedural_mug(rb, height, tube, big_r, hc);
-        let (c_an, w_an) = mug_hole(rb, handle_c, big_r - tube);
+        let (c_an, w_an, l_an) = mug_hole(rb, handle_c, big_r - tube);
+        // The tallest ellipse r across inside a half disc of radius R (r = R / 2) is R / sqrt 2
+        // high on each side.
+        let inner = big_r - tube;
+        assert!(
+            (l_an - (2.0 as Real).sqrt() * inner).abs() < 0.002,
+            "{l_an} vs {}",
+            (2.0 as Real).sqrt() * inner
+        );
         let (c, axis, w) = derive_handle_hole(&m).unwrap();
         assert!((c - c_an).norm() < 0.0015, "{c} vs {c_an}");
         assert!((w - w_an).abs() < 0.0015, "{w} vs {w_an}");

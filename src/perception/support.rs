@@ -1,0 +1,220 @@
+//! Raised support surfaces: the horizontal face of a box (or of any object) that another
+//! object stands on, found inside the clusters above the table.
+//!
+//! An object standing on a box is one cluster with the box (they touch), and the box top seen
+//! through a ring or handle fills its opening in the image, so no loop is found. The table
+//! has the same effect on objects standing on it and is taken out by height (points within
+//! `min_height_m` of it are not objects). A raised support is taken out the same way: a face
+//! parallel to the table, filled (its points cover most of their convex hull, unlike a
+//! horizontal slice through a wall), large enough (`min_area_m2`) and with object points
+//! standing on it inside its hull. Its points, and those within `min_height_m` above it,
+//! leave the clusters; the objects on it become clusters of their own and their openings
+//! empty, exactly as on the table. A box with nothing on it is left alone.
+
+use serde::Serialize;
+
+use crate::geometry::Real;
+use crate::perception::cloud::PointCloud;
+use crate::perception::cluster::Cluster;
+use crate::perception::plane::{Plane, convex_contains, convex_hull};
+
+/// Options of the raised-support stage.
+#[derive(Debug, Clone, Serialize)]
+pub struct SupportOptions {
+    /// Look for raised supports at all (default on).
+    pub enabled: bool,
+    /// Half thickness of the face's height band (default 4 mm: Kinect noise on a face seen
+    /// at about 1 m).
+    pub band_m: Real,
+    /// Fewest points on a face (default 300).
+    pub min_points: usize,
+    /// Smallest face, convex-hull area (default 80 cm2: twice the largest curved patch of a
+    /// mug or can that passed the other tests in the benchmarks).
+    pub min_area_m2: Real,
+    /// Smallest fraction of the hull its points cover (default 0.5; a filled face is near 1,
+    /// a horizontal slice through a wall far below).
+    pub min_fill: Real,
+    /// Fewest points of the cluster standing on the face: more than `resting_above_m` above
+    /// it, inside its hull (default 40).
+    pub min_resting_points: usize,
+    /// Height above the face from which a point stands on it (default 2 cm).
+    pub resting_above_m: Real,
+    /// Lowest face above the table (default 3 cm; below that the table's own band applies).
+    pub min_height_m: Real,
+}
+
+impl Default for SupportOptions {
+    fn default() -> Self {
+        SupportOptions {
+            enabled: true,
+            band_m: 0.004,
+            min_points: 300,
+            min_area_m2: 0.008,
+            min_fill: 0.5,
+            min_resting_points: 40,
+            resting_above_m: 0.02,
+            min_height_m: 0.03,
+        }
+    }
+}
+
+/// A raised support surface, in the table's plane frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct Support {
+    /// The cluster (of the first clustering) it was found in.
+    pub cluster_id: usize,
+    /// Height of the face above the table (median of its points).
+    pub height_m: Real,
+    /// Points on the face (within `band_m`).
+    pub points: usize,
+    /// Convex hull of the face in the table's plane frame (x, y), counter-clockwise.
+    pub hull_in_plane: Vec<[Real; 2]>,
+    pub area_m2: Real,
+    /// Fraction of the hull the face's points cover.
+    pub fill: Real,
+    /// Points of the cluster standing on it.
+    pub resting_points: usize,
+    /// Heights above the table that leave the clusters inside the hull: the face's band and
+    /// the objects' lowest `min_height_m` above it.
+    pub excluded_heights_m: [Real; 2],
+}
+
+impl Support {
+    /// True when a point at `height_m` above the table, at `xy` in the table's plane frame,
+    /// belongs to this support (and not to an object).
+    pub fn excludes(&self, height_m: Real, xy: [Real; 2]) -> bool {
+        height_m >= self.excluded_heights_m[0]
+            && height_m <= self.excluded_heights_m[1]
+            && convex_contains(&self.hull_in_plane, xy)
+    }
+}
+
+fn polygon_area(hull: &[[Real; 2]]) -> Real {
+    let n = hull.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (hull[i], hull[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum::<Real>()
+        .abs()
+        * 0.5
+}
+
+/// Finds the raised supports in the clusters of a first clustering: at most one per cluster
+/// (the face with the most points). `pitch` is the angle of one pixel (1 / focal length).
+pub fn find_raised_supports(
+    cloud: &PointCloud,
+    table: &Plane,
+    clusters: &[Cluster],
+    pitch: Real,
+    object_min_height_m: Real,
+    opts: &SupportOptions,
+) -> Vec<Support> {
+    if !opts.enabled {
+        return Vec::new();
+    }
+    const BIN_M: Real = 0.002;
+    let plane_from_camera = table.camera_from_plane.inverse();
+    let n = table.normal_vec();
+    let mut out = Vec::new();
+    for c in clusters {
+        if c.indices.len() < opts.min_points || c.height_range_m[1] < opts.min_height_m {
+            continue;
+        }
+        let heights: Vec<Real> = c
+            .indices
+            .iter()
+            .map(|&i| table.height(&cloud.points[i as usize]))
+            .collect();
+        let top = c.height_range_m[1].max(0.0);
+        let bins = ((top / BIN_M).ceil() as usize + 1).min(1000);
+        let mut hist = vec![0usize; bins];
+        for &h in &heights {
+            if h >= 0.0 {
+                hist[((h / BIN_M) as usize).min(bins - 1)] += 1;
+            }
+        }
+        // The densest band of `2 band_m` above the lowest face height.
+        let half = ((opts.band_m / BIN_M).round() as usize).max(1);
+        let first = (opts.min_height_m / BIN_M).ceil() as usize;
+        let Some((centre, count)) = (first..bins)
+            .map(|b| {
+                let lo = b.saturating_sub(half);
+                let hi = (b + half).min(bins - 1);
+                (b, hist[lo..=hi].iter().sum::<usize>())
+            })
+            .max_by_key(|&(b, n)| (n, std::cmp::Reverse(b)))
+        else {
+            continue;
+        };
+        if count < opts.min_points {
+            continue;
+        }
+        let rough = (centre as Real + 0.5) * BIN_M;
+        let mut band: Vec<Real> = heights
+            .iter()
+            .copied()
+            .filter(|h| (h - rough).abs() <= opts.band_m + BIN_M)
+            .collect();
+        band.sort_by(Real::total_cmp);
+        let face_h = band[band.len() / 2];
+        let mut xy = Vec::new();
+        let mut footprint_m2 = 0.0;
+        for (&i, &h) in c.indices.iter().zip(&heights) {
+            if (h - face_h).abs() > opts.band_m {
+                continue;
+            }
+            let p = crate::geometry::p3(cloud.points[i as usize]);
+            let q = plane_from_camera * p;
+            xy.push([q.x, q.y]);
+            // The pixel's footprint on a horizontal face.
+            let r = p.coords.norm().max(1e-6);
+            let cos = (n.dot(&p.coords) / r).abs().max(0.2);
+            let side = p.coords.norm() * pitch;
+            footprint_m2 += side * side / cos;
+        }
+        if xy.len() < opts.min_points {
+            continue;
+        }
+        let points = xy.len();
+        let keep = (xy.len() / 800).max(1);
+        let mut sample: Vec<[Real; 2]> = xy.iter().copied().step_by(keep).collect();
+        let hull = convex_hull(&mut sample);
+        if hull.len() < 3 {
+            continue;
+        }
+        let area_m2 = polygon_area(&hull);
+        let fill = footprint_m2 / area_m2.max(1e-12);
+        if area_m2 < opts.min_area_m2 || fill < opts.min_fill {
+            continue;
+        }
+        let resting_points = c
+            .indices
+            .iter()
+            .zip(&heights)
+            .filter(|&(_, &h)| h > face_h + opts.resting_above_m)
+            .filter(|&(&i, _)| {
+                let q = plane_from_camera * crate::geometry::p3(cloud.points[i as usize]);
+                convex_contains(&hull, [q.x, q.y])
+            })
+            .count();
+        if resting_points < opts.min_resting_points {
+            continue;
+        }
+        out.push(Support {
+            cluster_id: c.id,
+            height_m: face_h,
+            points,
+            hull_in_plane: hull,
+            area_m2,
+            fill,
+            resting_points,
+            excluded_heights_m: [
+                face_h - 2.0 * opts.band_m,
+                face_h + object_min_height_m.max(opts.band_m),
+            ],
+        });
+    }
+    out
+}
