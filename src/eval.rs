@@ -13,7 +13,7 @@ use serde::Serialize;
 use crate::geometry::{Point, Real, Vec3, angle_between};
 use crate::perception::detect::{DetectOptions, Viewpoint, detect};
 use crate::synth::kinect::{KinectModel, RayTarget, render};
-use crate::synth::scene::{ObjectKind, generate};
+use crate::synth::scene::{ObjectKind, Variation, generate_varied};
 
 /// The first seed of the benchmark set (fixed before tuning).
 pub const BENCHMARK_FIRST_SEED: u64 = 1000;
@@ -62,6 +62,10 @@ pub struct HoleOutcome {
 #[derive(Debug, Clone, Serialize)]
 pub struct SynthReport {
     pub scenes: usize,
+    /// The room the scenes were in.
+    pub variation: Variation,
+    /// Per detected scene, which surface the support plane is.
+    pub support_planes: Vec<PlaneChoice>,
     pub holes: Vec<HoleOutcome>,
     pub hole_free_objects: usize,
     pub hole_free_objects_with_false_holes: usize,
@@ -71,6 +75,19 @@ pub struct SynthReport {
     pub false_holes: Vec<(u64, ObjectKind)>,
     pub failures: Vec<String>,
     pub median_stage_ms: std::collections::BTreeMap<String, Real>,
+}
+
+/// Which surface a scene's support plane is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlaneChoice {
+    /// The surface the objects stand on (the table, or the platform of
+    /// [`Variation::Platform`]).
+    Standing,
+    /// The table under the platform (the platform is then a raised support).
+    Table,
+    /// Anything else: a floor, a wall, another table.
+    Other,
 }
 
 fn percentile(v: &mut [Real], p: Real) -> Real {
@@ -123,14 +140,25 @@ pub(crate) fn disc_visibility(
 
 /// Runs detection on `scenes` synthetic scenes starting at `first_seed`.
 pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) -> SynthReport {
+    evaluate_synthetic_varied(scenes, first_seed, opts, Variation::Plain)
+}
+
+/// [`evaluate_synthetic`] on the same seeds in the room of `variation`.
+pub fn evaluate_synthetic_varied(
+    scenes: usize,
+    first_seed: u64,
+    opts: &DetectOptions,
+    variation: Variation,
+) -> SynthReport {
     let model = KinectModel::default();
     let mut holes = Vec::new();
     let (mut free, mut free_false, mut cavity_false, mut other_false) = (0, 0, 0, 0);
     let mut failures = Vec::new();
     let mut false_list = Vec::new();
     let mut stage: std::collections::BTreeMap<String, Vec<Real>> = Default::default();
+    let mut planes = Vec::new();
     for seed in first_seed..first_seed + scenes as u64 {
-        let scene = generate(seed);
+        let scene = generate_varied(seed, variation);
         let camera = scene.camera();
         let target = scene.target();
         let cloud = render(&target, &camera, &model, seed);
@@ -143,6 +171,28 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
         };
         for (k, v) in det.timings_ms.named() {
             stage.entry(k.to_string()).or_default().push(v);
+        }
+        // Which surface the support plane is: its height (base frame) at the point under the
+        // camera, against the table's and the surface the objects stand on.
+        {
+            let n = camera.rotation * det.plane.normal_vec();
+            let p0 = camera * Point::from(det.plane.camera_from_plane.translation.vector);
+            let cam = Point::from(camera.translation.vector);
+            let z_here = if n.z.abs() > 1e-6 {
+                p0.z - (n.x * (cam.x - p0.x) + n.y * (cam.y - p0.y)) / n.z
+            } else {
+                Real::NAN
+            };
+            let table = scene.table_z_m;
+            let standing = table + variation.support_height_m();
+            let which = if (z_here - standing).abs() < 0.02 {
+                PlaneChoice::Standing
+            } else if (z_here - table).abs() < 0.02 {
+                PlaneChoice::Table
+            } else {
+                PlaneChoice::Other
+            };
+            planes.push(which);
         }
         let cam_p = Point::from(camera.translation.vector);
         let cam_from_base = camera.inverse();
@@ -290,6 +340,8 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
     }
     SynthReport {
         scenes,
+        variation,
+        support_planes: planes,
         holes,
         hole_free_objects: free,
         hole_free_objects_with_false_holes: free_false,
@@ -302,6 +354,42 @@ pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) 
             .map(|(k, mut v)| (k, percentile(&mut v, 0.5)))
             .collect(),
     }
+}
+
+/// One line per variation: detection of the in-spec holes at least half seen through, the
+/// centre error, false holes, and which surface the support plane was.
+pub fn variations_markdown(reports: &[SynthReport]) -> String {
+    let mut s = String::from(
+        "| variation | in-spec holes, half seen through | detected | centre err median / p90 (mm) | false holes on hole-free objects | support plane: standing surface / table under it / other | scenes failed |\n|---|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for r in reports {
+        let sel: Vec<&HoleOutcome> = r
+            .holes
+            .iter()
+            .filter(|h| h.in_spec && h.seen_through_fraction >= 0.5)
+            .collect();
+        let det = sel.iter().filter(|h| h.detected).count();
+        let mut ce: Vec<Real> = sel
+            .iter()
+            .filter_map(|h| h.center_error_m.map(|e| e * 1e3))
+            .collect();
+        let count = |c: PlaneChoice| r.support_planes.iter().filter(|p| **p == c).count();
+        s += &format!(
+            "| {} | {} | {:.1} % | {:.1} / {:.1} | {} of {} | {} / {} / {} | {} |\n",
+            r.variation.name(),
+            sel.len(),
+            100.0 * det as Real / sel.len().max(1) as Real,
+            percentile(&mut ce.clone(), 0.5),
+            percentile(&mut ce, 0.9),
+            r.hole_free_objects_with_false_holes,
+            r.hole_free_objects,
+            count(PlaneChoice::Standing),
+            count(PlaneChoice::Table),
+            count(PlaneChoice::Other),
+            r.failures.len()
+        );
+    }
+    s
 }
 
 /// Markdown summary of a synthetic report.

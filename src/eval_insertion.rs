@@ -61,6 +61,9 @@ pub struct InsertionRow {
     pub floor: bool,
     pub true_width_mm: Real,
     pub axis_from_horizontal_deg: Real,
+    /// Angle between the hole's axis (as a line) and the camera's ray to its centre: 0 facing
+    /// the camera, 90 edge-on.
+    pub view_from_axis_deg: Real,
     /// Why the hole is not in the population (decided from the truth), when it is not.
     pub ineligible: Option<String>,
     pub planned: bool,
@@ -569,6 +572,16 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
             floor: scene.floor_z_m.is_some(),
             true_width_mm: gt.map_or(Real::NAN, |g| g.width_m * 1e3),
             axis_from_horizontal_deg,
+            view_from_axis_deg: gt.map_or(Real::NAN, |g| {
+                let ray = Vec3::from(g.center_base) - scene.camera().translation.vector;
+                crate::geometry::angle_between(&ray, &Vec3::from(g.axis_base))
+                    .to_degrees()
+                    .min(
+                        180.0
+                            - crate::geometry::angle_between(&ray, &Vec3::from(g.axis_base))
+                                .to_degrees(),
+                    )
+            }),
             ineligible: population_exclusion(&scene, &planner).err(),
             planned: false,
             failure: None,
@@ -803,6 +816,16 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
         v.sort_by(Real::total_cmp);
         v[v.len() / 2]
     };
+    let failed: Vec<&&InsertionRow> = pop.iter().filter(|r| !r.success).collect();
+    let oblique = failed
+        .iter()
+        .filter(|r| r.view_from_axis_deg > 75.0)
+        .count();
+    let oblique_pop = pop.iter().filter(|r| r.view_from_axis_deg > 75.0).count();
+    out += &format!(
+        "\nSeen within 15 degrees of edge-on (the axis more than 75 degrees from the camera's ray, where the detector's tilt limit refuses a loop): {oblique_pop} of the population's holes, {oblique} of its {} failures.\n",
+        failed.len()
+    );
     let tilted = pop
         .iter()
         .filter(|r| r.success && r.tilt_deg.is_some_and(|t| t > 0.0))

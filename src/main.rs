@@ -248,6 +248,10 @@ struct SynthArgs {
     /// PCD encoding: ascii, binary or binary-compressed.
     #[arg(long, default_value = "binary-compressed")]
     pcd_encoding: String,
+    /// The room of a perception scene: plain, floor, wall, higher-bench or platform (see
+    /// `eval --variations`).
+    #[arg(long, default_value = "plain")]
+    variation: String,
 }
 
 #[derive(clap::Args)]
@@ -275,6 +279,10 @@ struct EvalArgs {
     /// Write the insertion rows as JSON.
     #[arg(long)]
     insertion_json: Option<PathBuf>,
+    /// Also run the synthetic scenes in every room variation (floor, wall, higher table,
+    /// platform) and print one line per variation.
+    #[arg(long)]
+    variations: bool,
 }
 
 #[derive(clap::Args)]
@@ -284,7 +292,7 @@ struct DetectArgs {
     #[arg(long)]
     intrinsics: Option<String>,
     /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     base_from_camera: Option<String>,
     /// Write an SVG picture of the detection.
     #[arg(long)]
@@ -1018,6 +1026,17 @@ fn run(cli: Cli) -> Result<()> {
                     "--pcd-encoding {other:?}: expected ascii, binary or binary-compressed"
                 ),
             };
+            use holeplan::synth::scene::Variation;
+            let variation = match a.variation.as_str() {
+                "plain" => Variation::Plain,
+                "floor" => Variation::Floor,
+                "wall" => Variation::Wall,
+                "higher-bench" => Variation::HigherBench,
+                "platform" => Variation::Platform,
+                other => anyhow::bail!(
+                    "--variation {other:?}: expected plain, floor, wall, higher-bench or platform"
+                ),
+            };
             let seeds: Vec<u64> = if a.demo {
                 vec![0]
             } else {
@@ -1029,7 +1048,7 @@ fn run(cli: Cli) -> Result<()> {
                 } else if a.insertion {
                     holeplan::synth::scene::generate_insertion(seed)
                 } else {
-                    holeplan::synth::scene::generate(seed)
+                    holeplan::synth::scene::generate_varied(seed, variation)
                 };
                 let cloud = scene.render(seed.max(1));
                 let stem = if a.demo {
@@ -1358,6 +1377,21 @@ fn run(cli: Cli) -> Result<()> {
             let r = holeplan::eval::evaluate_synthetic(a.scenes, a.first_seed, &opts);
             if a.scenes > 0 {
                 out!("{}", holeplan::eval::synth_markdown(&r));
+            }
+            if a.variations && a.scenes > 0 {
+                let mut reports = vec![r.clone()];
+                for v in holeplan::synth::scene::Variation::ALL.into_iter().skip(1) {
+                    reports.push(holeplan::eval::evaluate_synthetic_varied(
+                        a.scenes,
+                        a.first_seed,
+                        &opts,
+                        v,
+                    ));
+                }
+                out!(
+                    "Per room variation (the same seeds):\n\n{}",
+                    holeplan::eval::variations_markdown(&reports)
+                );
             }
             let rows: Vec<_> = holeplan::eval::SCANS
                 .iter()

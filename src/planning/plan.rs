@@ -1026,6 +1026,7 @@ fn plan_one(
     q_full: &[Real],
     clamped: &[Clamped],
     opts: &PlanOptions,
+    wider: bool,
     cancel: Option<&AtomicBool>,
 ) -> Result<Plan, (FailureCode, String)> {
     let t_start = Instant::now();
@@ -1132,123 +1133,118 @@ fn plan_one(
     let mut blocked_of: std::collections::HashMap<(bool, i64, i64), usize> =
         std::collections::HashMap::new();
     let mut budget_spent = false;
-    // Two passes over the ranked candidates: the first quick (a direction whose first rolls
-    // are unreachable or blocked is dropped); the second, with what is left of the budget,
-    // tries every candidate again with the wider IK search and more of its solutions.
-    'passes: for wider in [false, true] {
-        for c in &candidates {
-            if is_cancelled(cancel) {
-                return Err((
-                    FailureCode::Cancelled,
-                    "cancelled during the goal search".into(),
-                ));
+    // The quick pass drops a direction whose first rolls are unreachable or blocked; the
+    // wider pass (`plan_goals` runs it when no arm planned in the quick one) tries every
+    // candidate with the wider IK search and more of its solutions.
+    for c in &candidates {
+        if is_cancelled(cancel) {
+            return Err((
+                FailureCode::Cancelled,
+                "cancelled during the goal search".into(),
+            ));
+        }
+        if Instant::now() >= deadline {
+            budget_spent = true;
+            break;
+        }
+        let dir_key = (
+            c.flipped,
+            c.tilt_deg.round() as i64,
+            c.azimuth_deg.round() as i64,
+        );
+        if !wider && hopeless.contains(&dir_key) {
+            continue;
+        }
+        search.tried += 1;
+        let rot = tool_rotation(&c.u, &v3(hole.long_axis), c.long_is_y, c.roll_rad);
+        // The section's centre (not the tool point) travels along the line through p_l.
+        let centre_off = rot * Vec3::new(section_centre[0], section_centre[1], 0.0);
+        let p_w = p_l - c.u * a - centre_off;
+        let p_e = p_l + c.u * insert_past_centre - centre_off;
+        let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
+        let sols = free_ik(
+            arm,
+            cm,
+            model,
+            &full,
+            &envs.approach,
+            &target_w,
+            &q0,
+            opts,
+            wider,
+            &mut search,
+            &mut collision_example,
+        );
+        if sols.is_empty() {
+            let k = unreachable_of.entry(dir_key).or_default();
+            *k += 1;
+            // A direction whose first rolls all fail is not tried at its other rolls.
+            if *k >= 3 {
+                hopeless.push(dir_key);
             }
-            if Instant::now() >= deadline {
-                budget_spent = true;
-                break;
-            }
-            let dir_key = (
-                c.flipped,
-                c.tilt_deg.round() as i64,
-                c.azimuth_deg.round() as i64,
-            );
-            if !wider && hopeless.contains(&dir_key) {
-                continue;
-            }
-            search.tried += 1;
-            let rot = tool_rotation(&c.u, &v3(hole.long_axis), c.long_is_y, c.roll_rad);
-            // The section's centre (not the tool point) travels along the line through p_l.
-            let centre_off = rot * Vec3::new(section_centre[0], section_centre[1], 0.0);
-            let p_w = p_l - c.u * a - centre_off;
-            let p_e = p_l + c.u * insert_past_centre - centre_off;
-            let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
-            let sols = free_ik(
-                arm,
-                cm,
-                model,
-                &full,
-                &envs.approach,
-                &target_w,
-                &q0,
-                opts,
-                wider,
-                &mut search,
-                &mut collision_example,
-            );
-            if sols.is_empty() {
-                let k = unreachable_of.entry(dir_key).or_default();
+            continue;
+        }
+        let lift_dir = lift_wanted.then(|| lift_direction(&c.u, &n_r)).flatten();
+        for q_w in sols.iter().take(if wider { 4 } else { 2 }) {
+            let mut valid_insert = |a: &[Real], b: &[Real]| {
+                cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.insert)
+                    .map_err(|e| e.1.join(", "))
+            };
+            let (insert, frac, why) =
+                cartesian(arm, q_w, &rot, &p_w, &p_e, opts, &mut valid_insert);
+            if frac < 1.0 {
+                search.insertion_blocked += 1;
+                let k = blocked_of.entry(dir_key).or_default();
                 *k += 1;
-                // A direction whose first rolls all fail is not tried at its other rolls.
                 if *k >= 3 {
                     hopeless.push(dir_key);
                 }
+                if best_partial.as_ref().is_none_or(|b| frac > b.0) {
+                    best_partial = Some((frac, why, FailureCode::InsertionBlocked));
+                }
                 continue;
             }
-            let lift_dir = lift_wanted.then(|| lift_direction(&c.u, &n_r)).flatten();
-            for q_w in sols.iter().take(if wider { 4 } else { 2 }) {
-                let mut valid_insert = |a: &[Real], b: &[Real]| {
-                    cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.insert)
-                        .map_err(|e| e.1.join(", "))
-                };
-                let (insert, frac, why) =
-                    cartesian(arm, q_w, &rot, &p_w, &p_e, opts, &mut valid_insert);
-                if frac < 1.0 {
-                    search.insertion_blocked += 1;
-                    let k = blocked_of.entry(dir_key).or_default();
-                    *k += 1;
-                    if *k >= 3 {
-                        hopeless.push(dir_key);
-                    }
-                    if best_partial.as_ref().is_none_or(|b| frac > b.0) {
-                        best_partial = Some((frac, why, FailureCode::InsertionBlocked));
-                    }
-                    continue;
-                }
-                let lift = match lift_dir {
-                    None => None,
-                    Some(d) => {
-                        let q_l = insert.last().expect("insertion has points").clone();
-                        let mut valid_lift = |a: &[Real], b: &[Real]| {
-                            cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.lift)
-                                .map_err(|e| e.1.join(", "))
-                        };
-                        let to = p_e + d * opts.lift_height_m;
-                        let (lp, lf, lwhy) =
-                            cartesian(arm, &q_l, &rot, &p_e, &to, opts, &mut valid_lift);
-                        if lf < 1.0 {
-                            search.lift_blocked += 1;
-                            if best_partial
-                                .as_ref()
-                                .is_none_or(|b| b.2 == FailureCode::InsertionBlocked)
-                            {
-                                best_partial = Some((
-                                    lf,
-                                    format!("lift blocked at {:.0} %: {lwhy}", 100.0 * lf),
-                                    FailureCode::LiftBlocked,
-                                ));
-                            }
-                            continue;
+            let lift = match lift_dir {
+                None => None,
+                Some(d) => {
+                    let q_l = insert.last().expect("insertion has points").clone();
+                    let mut valid_lift = |a: &[Real], b: &[Real]| {
+                        cm.segment_free(model, &full(a), &full(b), 0.01, &arm.links, &envs.lift)
+                            .map_err(|e| e.1.join(", "))
+                    };
+                    let to = p_e + d * opts.lift_height_m;
+                    let (lp, lf, lwhy) =
+                        cartesian(arm, &q_l, &rot, &p_e, &to, opts, &mut valid_lift);
+                    if lf < 1.0 {
+                        search.lift_blocked += 1;
+                        if best_partial
+                            .as_ref()
+                            .is_none_or(|b| b.2 == FailureCode::InsertionBlocked)
+                        {
+                            best_partial = Some((
+                                lf,
+                                format!("lift blocked at {:.0} %: {lwhy}", 100.0 * lf),
+                                FailureCode::LiftBlocked,
+                            ));
                         }
-                        Some(lp)
+                        continue;
                     }
-                };
-                chosen = Some(RollPlan {
-                    candidate: *c,
-                    rot,
-                    p_w,
-                    p_e,
-                    lift_dir,
-                    q_w: q_w.clone(),
-                    insert,
-                    lift,
-                });
-                break;
-            }
-            if chosen.is_some() {
-                break 'passes;
-            }
+                    Some(lp)
+                }
+            };
+            chosen = Some(RollPlan {
+                candidate: *c,
+                rot,
+                p_w,
+                p_e,
+                lift_dir,
+                q_w: q_w.clone(),
+                insert,
+                lift,
+            });
+            break;
         }
-        if budget_spent {
+        if chosen.is_some() {
             break;
         }
     }
@@ -1651,113 +1647,118 @@ pub fn plan_goals(
     let mut attempts = Vec::new();
     let mut last = (FailureCode::NoHole, String::new());
     for (hole, envs) in targets {
-        // Each arm on its own thread (two cores plan both arms in the time of the slower),
-        // its openings in order: closed fingers first under `auto`, one finger if they fail.
-        let per_arm: Vec<Vec<(Attempt, Option<Plan>)>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = setups
-                .iter()
-                .map(|arm_setups| {
-                    let mut q_arm = q_full.clone();
-                    let clamped = &clamped;
-                    scope.spawn(move || {
-                        let mut out = Vec::new();
-                        for s in arm_setups {
-                            // Fingers at the insertion opening.
-                            if let Ok(fv) =
-                                gripper::finger_joint_values(model, &s.name, s.opening_m)
-                            {
-                                for (j, v) in fv {
-                                    q_arm[j] = v;
+        // The quick search first for every arm; only when no arm planned, the wider one.
+        for wider in [false, true] {
+            // Each arm on its own thread (two cores plan both arms in the time of the slower),
+            // its openings in order: closed fingers first under `auto`, one finger if they fail.
+            let per_arm: Vec<Vec<(Attempt, Option<Plan>)>> = std::thread::scope(|scope| {
+                let handles: Vec<_> = setups
+                    .iter()
+                    .map(|arm_setups| {
+                        let mut q_arm = q_full.clone();
+                        let clamped = &clamped;
+                        scope.spawn(move || {
+                            let mut out = Vec::new();
+                            for s in arm_setups {
+                                // Fingers at the insertion opening.
+                                if let Ok(fv) =
+                                    gripper::finger_joint_values(model, &s.name, s.opening_m)
+                                {
+                                    for (j, v) in fv {
+                                        q_arm[j] = v;
+                                    }
                                 }
-                            }
-                            match plan_one(planner, s, hole, envs, &q_arm, clamped, opts, cancel) {
-                                Ok(p) => {
-                                    let a = Attempt {
-                                        hole_id: hole.id,
-                                        arm: s.name.clone(),
-                                        code: None,
-                                        message: format!(
-                                            "planned with {}: {:.2} s, tilt {:.0} deg",
-                                            match s.cross.inserted {
-                                                Inserted::Pair => "closed fingers",
-                                                Inserted::OneFinger => "one finger",
-                                            },
-                                            p.duration_s,
-                                            p.hole.tilt_deg
-                                        ),
-                                    };
-                                    out.push((a, Some(p)));
-                                    break;
-                                }
-                                Err((code, message)) => {
-                                    let stop = code == FailureCode::Cancelled;
-                                    out.push((
-                                        Attempt {
+                                match plan_one(
+                                    planner, s, hole, envs, &q_arm, clamped, opts, wider, cancel,
+                                ) {
+                                    Ok(p) => {
+                                        let a = Attempt {
                                             hole_id: hole.id,
                                             arm: s.name.clone(),
-                                            code: Some(code),
-                                            message,
-                                        },
-                                        None,
-                                    ));
-                                    if stop {
+                                            code: None,
+                                            message: format!(
+                                                "planned with {}: {:.2} s, tilt {:.0} deg",
+                                                match s.cross.inserted {
+                                                    Inserted::Pair => "closed fingers",
+                                                    Inserted::OneFinger => "one finger",
+                                                },
+                                                p.duration_s,
+                                                p.hole.tilt_deg
+                                            ),
+                                        };
+                                        out.push((a, Some(p)));
                                         break;
+                                    }
+                                    Err((code, message)) => {
+                                        let stop = code == FailureCode::Cancelled;
+                                        out.push((
+                                            Attempt {
+                                                hole_id: hole.id,
+                                                arm: s.name.clone(),
+                                                code: Some(code),
+                                                message,
+                                            },
+                                            None,
+                                        ));
+                                        if stop {
+                                            break;
+                                        }
                                     }
                                 }
                             }
-                        }
-                        out
+                            out
+                        })
                     })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_default())
-                .collect()
-        });
-        let mut plans = Vec::new();
-        for (a, p) in per_arm.into_iter().flatten() {
-            if a.code == Some(FailureCode::Cancelled) {
-                let m = a.message.clone();
-                attempts.push(a);
-                return Err(fail(FailureCode::Cancelled, m, attempts));
-            }
-            if let Some(code) = a.code {
-                last = (
-                    code,
-                    format!("hole {}, {} arm: {}", hole.id, a.arm, a.message),
-                );
-            }
-            attempts.push(a);
-            if let Some(p) = p {
-                plans.push(p);
-            }
-        }
-        if !plans.is_empty() {
-            plans.sort_by(|a, b| a.duration_s.total_cmp(&b.duration_s));
-            let best = plans.remove(0);
-            let arm_reason = match (opts.arm, plans.first()) {
-                (ArmChoice::Auto, Some(other)) => format!(
-                    "both arms planned; the {} arm's plan is shorter ({:.2} s against {:.2} s)",
-                    best.arm, best.duration_s, other.duration_s
-                ),
-                (ArmChoice::Auto, None) => format!(
-                    "only the {} arm planned (the other: {})",
-                    best.arm,
-                    attempts
-                        .iter()
-                        .rev()
-                        .find(|a| a.hole_id == hole.id && a.code.is_some())
-                        .map_or("not tried".to_string(), |a| a.message.clone())
-                ),
-                _ => format!("the {} arm was requested", best.arm),
-            };
-            return Ok(PlanOutcome {
-                plan: best,
-                alternatives: plans,
-                attempts,
-                arm_reason,
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_default())
+                    .collect()
             });
+            let mut plans = Vec::new();
+            for (a, p) in per_arm.into_iter().flatten() {
+                if a.code == Some(FailureCode::Cancelled) {
+                    let m = a.message.clone();
+                    attempts.push(a);
+                    return Err(fail(FailureCode::Cancelled, m, attempts));
+                }
+                if let Some(code) = a.code {
+                    last = (
+                        code,
+                        format!("hole {}, {} arm: {}", hole.id, a.arm, a.message),
+                    );
+                }
+                attempts.push(a);
+                if let Some(p) = p {
+                    plans.push(p);
+                }
+            }
+            if !plans.is_empty() {
+                plans.sort_by(|a, b| a.duration_s.total_cmp(&b.duration_s));
+                let best = plans.remove(0);
+                let arm_reason = match (opts.arm, plans.first()) {
+                    (ArmChoice::Auto, Some(other)) => format!(
+                        "both arms planned; the {} arm's plan is shorter ({:.2} s against {:.2} s)",
+                        best.arm, best.duration_s, other.duration_s
+                    ),
+                    (ArmChoice::Auto, None) => format!(
+                        "only the {} arm planned (the other: {})",
+                        best.arm,
+                        attempts
+                            .iter()
+                            .rev()
+                            .find(|a| a.hole_id == hole.id && a.code.is_some())
+                            .map_or("not tried".to_string(), |a| a.message.clone())
+                    ),
+                    _ => format!("the {} arm was requested", best.arm),
+                };
+                return Ok(PlanOutcome {
+                    plan: best,
+                    alternatives: plans,
+                    attempts,
+                    arm_reason,
+                });
+            }
         }
     }
     Err(fail(last.0, last.1, attempts))

@@ -666,6 +666,109 @@ fn jittered_head_camera(rng: &mut Pcg64Mcg) -> Iso3 {
     )
 }
 
+/// A layout variation of a perception-benchmark scene (`holeplan eval --variations`): the
+/// same objects, in a room that has more planes than the table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variation {
+    /// The scene of [`generate`]: a table 1.3 m deep, nothing beyond it.
+    Plain,
+    /// The table cut to 80 x 120 cm, with a floor 75 cm below seen beyond its edges.
+    Floor,
+    /// The table cut at x = 1.25 m, with a wall just behind it (2 cm thick, 3 m wide, from the
+    /// floor's height to 85 cm above the table).
+    Wall,
+    /// The table cut at x = 1.1 m, with a second, higher table behind it (its top 15 cm above
+    /// the table, 60 x 160 cm).
+    HigherBench,
+    /// Every object raised 8 cm onto a 70 x 100 cm platform on the table: the objects stand on
+    /// another object, which stands on the table.
+    Platform,
+}
+
+impl Variation {
+    /// Every variation, in the order `eval --variations` reports them.
+    pub const ALL: [Variation; 5] = [
+        Variation::Plain,
+        Variation::Floor,
+        Variation::Wall,
+        Variation::HigherBench,
+        Variation::Platform,
+    ];
+
+    /// The name the report uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variation::Plain => "plain (benchmark)",
+            Variation::Floor => "floor beyond the table",
+            Variation::Wall => "wall behind the table",
+            Variation::HigherBench => "higher table behind",
+            Variation::Platform => "objects on an 8 cm platform",
+        }
+    }
+
+    /// Height above the table of the surface the objects stand on.
+    pub fn support_height_m(self) -> Real {
+        match self {
+            Variation::Platform => PLATFORM_HEIGHT_M,
+            _ => 0.0,
+        }
+    }
+}
+
+const PLATFORM_HEIGHT_M: Real = 0.08;
+
+/// Scene `seed` of [`generate`] in the room of `variation`. The ground truth moves with the
+/// objects (raised by the platform's height) and is otherwise that of [`generate`].
+pub fn generate_varied(seed: u64, variation: Variation) -> Scene {
+    let mut scene = generate(seed);
+    let tz = scene.table_z_m;
+    let slab = |mesh: &mut TriMesh, size: [Real; 3], bottom_centre: [Real; 3]| {
+        mesh.append(
+            &mesh::cuboid(size[0], size[1], size[2]).transformed(&Iso3::translation(
+                bottom_centre[0],
+                bottom_centre[1],
+                bottom_centre[2],
+            )),
+        );
+    };
+    match variation {
+        Variation::Plain => {}
+        Variation::Floor => {
+            scene.table_extent_m = [0.3, 1.1, -0.6, 0.6];
+            scene.floor_z_m = Some(tz - 0.75);
+        }
+        Variation::Wall => {
+            scene.table_extent_m[1] = 1.25;
+            slab(&mut scene.mesh, [0.02, 3.0, 1.6], [1.27, 0.0, tz - 0.75]);
+        }
+        Variation::HigherBench => {
+            scene.table_extent_m[1] = 1.1;
+            slab(&mut scene.mesh, [0.6, 1.6, 0.45], [1.42, 0.0, tz - 0.3]);
+        }
+        Variation::Platform => {
+            let h = PLATFORM_HEIGHT_M;
+            for v in &mut scene.mesh.vertices {
+                if v.z > tz + 1e-6 {
+                    v.z += h;
+                }
+            }
+            for o in &mut scene.objects {
+                o.base_from_object[2] += h;
+                o.bound_center_base[2] += h;
+                for hole in &mut o.holes {
+                    hole.center_base[2] += h;
+                }
+                if let Some(c) = &mut o.cavity {
+                    c.0[2] += h;
+                }
+            }
+            slab(&mut scene.mesh, [0.7, 1.0, h], [0.775, 0.0, tz]);
+        }
+    }
+    scene
+}
+
 /// A scene of the insertion benchmark (`holeplan eval --insertion`): Baxter's head camera
 /// with jitter, and one target within reach for a hook, standing upright: a hoop (a ring, bag
 /// handle or coiled cable: major radius 3.5-7 cm, tube 5-9 mm) with its axis 0-40 degrees

@@ -255,3 +255,30 @@ fn no_false_hole_inside_a_cup_whose_rim_is_nearer_than_the_range() {
         }
     }
 }
+
+#[test]
+fn a_floor_a_wall_or_a_higher_table_is_never_taken_for_the_table() {
+    use holeplan::synth::scene::{Variation, generate_varied};
+    for v in [Variation::Floor, Variation::Wall, Variation::HigherBench] {
+        let scene = generate_varied(1001, v);
+        let camera = scene.camera();
+        let det = detect(
+            &scene.render(1001),
+            &DetectOptions::default(),
+            &Viewpoint::from_camera(camera),
+        )
+        .unwrap();
+        // The chosen plane's height (base frame) under the camera.
+        let n = camera.rotation * det.plane.normal_vec();
+        let p0 = camera
+            * holeplan::geometry::Point::from(det.plane.camera_from_plane.translation.vector);
+        let c = camera.translation.vector;
+        let z = p0.z - (n.x * (c.x - p0.x) + n.y * (c.y - p0.y)) / n.z;
+        assert!(
+            (z - scene.table_z_m).abs() < 0.02,
+            "{v:?}: the support plane is at z = {z:.3}, the table at {}",
+            scene.table_z_m
+        );
+        assert!(det.planes.len() >= 2, "{v:?}: {:?}", det.planes);
+    }
+}
