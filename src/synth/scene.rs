@@ -666,6 +666,28 @@ fn jittered_head_camera(rng: &mut Pcg64Mcg) -> Iso3 {
     )
 }
 
+/// A box the target stands on (`m`, `size` x, y, height, posed at its bottom centre): added to
+/// the mesh and the objects; returns the scene's `support_box`.
+fn push_support_box(
+    mesh: &mut TriMesh,
+    objects: &mut Vec<GtObject>,
+    m: &TriMesh,
+    pose: &Iso3,
+    size: [Real; 3],
+) -> ([Real; 7], [Real; 3]) {
+    let (t, c, r) = place(m, pose);
+    mesh.append(&t);
+    objects.push(GtObject {
+        kind: ObjectKind::Box,
+        base_from_object: pose7(pose),
+        bound_center_base: [c.x, c.y, c.z],
+        bound_radius_m: r,
+        holes: vec![],
+        cavity: None,
+    });
+    (pose7(pose), size)
+}
+
 /// A layout variation of a perception-benchmark scene (`holeplan eval --variations`): the
 /// same objects, in a room that has more planes than the table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -803,18 +825,14 @@ pub fn generate_insertion(seed: u64) -> Scene {
             nalgebra::Translation3::new(tx, ty, table_z),
             nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), rng.random_range(-0.4..0.4)),
         );
-        let (t, c, r) = place(&m, &pose);
-        mesh.append(&t);
-        objects.push(GtObject {
-            kind: ObjectKind::Box,
-            base_from_object: pose7(&pose),
-            bound_center_base: [c.x, c.y, c.z],
-            bound_radius_m: r,
-            holes: vec![],
-            cavity: None,
-        });
+        support_box = Some(push_support_box(
+            &mut mesh,
+            &mut objects,
+            &m,
+            &pose,
+            [bx, by, h],
+        ));
         support_z = table_z + h;
-        support_box = Some((pose7(&pose), [bx, by, h]));
     }
     let kind = match rng.random_range(0..10) {
         0..=3 => ObjectKind::Ring,
@@ -942,17 +960,14 @@ pub fn standing_ring_scene(
     if let Some(h) = raised_on_box_m {
         let (bx, by) = (0.18, 0.18);
         let box_pose = Iso3::translation(x, y, table_z);
-        let (t, c, r) = place(&mesh::cuboid(bx, by, h), &box_pose);
-        mesh.append(&t);
-        objects.push(GtObject {
-            kind: ObjectKind::Box,
-            base_from_object: pose7(&box_pose),
-            bound_center_base: [c.x, c.y, c.z],
-            bound_radius_m: r,
-            holes: vec![],
-            cavity: None,
-        });
-        support_box = Some((pose7(&box_pose), [bx, by, h]));
+        let m = mesh::cuboid(bx, by, h);
+        support_box = Some(push_support_box(
+            &mut mesh,
+            &mut objects,
+            &m,
+            &box_pose,
+            [bx, by, h],
+        ));
         support_z = table_z + h;
     }
     let pose = Iso3::from_parts(

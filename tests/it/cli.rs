@@ -135,13 +135,9 @@ fn bench_rrt_solves_the_first_seed() {
 fn detect_takes_a_camera_pose_that_starts_with_a_minus_sign() {
     // A pose as a script prints it (x = -0.0) is a value, not an unknown flag.
     let scan = concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_learn33.pcd");
-    let out = Command::new(env!("CARGO_BIN_EXE_holeplan"))
-        .args([
-            "detect",
-            scan,
-            "--base-from-camera",
-            "-0.0,0,0.557,-0.653281,0.653281,-0.270598,0.270598",
-        ])
+    let pose = "-0.0,0,0.557,-0.653281,0.653281,-0.270598,0.270598";
+    let out = bin()
+        .args(["detect", scan, "--base-from-camera", pose])
         .output()
         .unwrap();
     assert!(
