@@ -60,6 +60,9 @@ pub struct ServeConfig {
     /// Most bytes a `binary_compressed` PCD may decode to (up to its last x y z block) per
     /// request; a body declaring more is refused before anything is allocated.
     pub max_decoded_bytes: usize,
+    /// Bytes that the request bodies being received may hold together, over every connection
+    /// and stream (see [`crate::service::budget`]); a body that would pass it fails.
+    pub max_inflight_body_bytes: usize,
     /// Open connections per listener; above it a connection is closed at once (the HTTP
     /// listener keeps `/healthz` and `/readyz` answering on a small reserve beyond the cap).
     pub max_connections: usize,
@@ -112,6 +115,7 @@ impl Default for ServeConfig {
             tls_key: None,
             tls_client_ca: None,
             max_decoded_bytes: 64 << 20,
+            max_inflight_body_bytes: 128 << 20,
             max_connections: 1024,
             idle_timeout_s: 60.0,
             header_read_timeout_s: 10.0,
@@ -190,6 +194,7 @@ impl ServeConfig {
         n!("HOLEPLAN_SLOW_READER_TIMEOUT_S", slow_reader_timeout_s);
         n!("HOLEPLAN_STREAM_BUFFER_EVENTS", stream_buffer_events);
         n!("HOLEPLAN_MAX_DECODED_BYTES", max_decoded_bytes);
+        n!("HOLEPLAN_MAX_INFLIGHT_BODY_BYTES", max_inflight_body_bytes);
         n!("HOLEPLAN_MAX_CONNECTIONS", max_connections);
         n!("HOLEPLAN_IDLE_TIMEOUT_S", idle_timeout_s);
         n!("HOLEPLAN_HEADER_READ_TIMEOUT_S", header_read_timeout_s);
@@ -294,6 +299,12 @@ impl ServeConfig {
         count("max_message_bytes", self.max_message_bytes, 1024, 1 << 30)?;
         count("max_points", self.max_points, 1, 50_000_000)?;
         count("max_decoded_bytes", self.max_decoded_bytes, 1024, 1 << 32)?;
+        count(
+            "max_inflight_body_bytes",
+            self.max_inflight_body_bytes,
+            1024,
+            1 << 34,
+        )?;
         count(
             "max_concurrent_streams",
             self.max_concurrent_streams as usize,
@@ -414,6 +425,10 @@ mod tests {
             ),
             (r#"{"idle_timeout_s": 1e308}"#, "idle_timeout_s"),
             (r#"{"max_decoded_bytes": 10}"#, "max_decoded_bytes"),
+            (
+                r#"{"max_inflight_body_bytes": 10}"#,
+                "max_inflight_body_bytes",
+            ),
         ] {
             let c: ServeConfig = serde_json::from_str(json).unwrap();
             let e = c.validate().unwrap_err();

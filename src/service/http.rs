@@ -32,11 +32,24 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/jobs/recent", get(recent))
         .route("/v1/jobs/{id}/overlay.svg", get(overlay))
         .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::map_request_with_state(
+            state.clone(),
+            budget_body,
+        ))
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             require_token,
         ))
         .with_state(state)
+}
+
+/// Every request body counts against the server's byte budget while it is received.
+async fn budget_body(
+    State(st): State<Arc<AppState>>,
+    req: axum::extract::Request,
+) -> axum::extract::Request {
+    let budget = st.body_budget.clone();
+    req.map(|b| axum::body::Body::new(crate::service::budget::BudgetBody::new(b, budget)))
 }
 
 /// The routes a connection over `max_connections` still gets: liveness and readiness.
@@ -151,6 +164,10 @@ async fn status(State(st): State<Arc<AppState>>) -> Response {
                 "capacity": st.pool.capacity,
             },
             "connections": connections,
+            "bodies_in_receipt": {
+                "bytes": st.body_budget.in_use(),
+                "max_inflight_body_bytes": st.body_budget.limit(),
+            },
             "requests": st.metrics.requests(),
             "latency_ms": st.metrics.percentiles(),
             "models": {"held": held, "hits": hits, "misses": misses, "baxter_id": st.baxter_id},

@@ -3,6 +3,7 @@
 //!
 //! - `config`: settings from defaults, file, environment and flags, validated at start.
 //! - `pool`: the fixed worker pool with its bounded queue.
+//! - `conn`: connection limits and timeouts. `budget`: the byte budget of bodies in receipt.
 //! - `state`: shared state and the jobs (detect, streamed plan, register).
 //! - `convert`: wire messages to library types and back, with every input check.
 //! - `error`: errors mapped once to status codes with details.
@@ -11,6 +12,7 @@
 //! - `client`: the reference client (`holeplan client`). `load`: `holeplan bench service`.
 
 pub mod auth;
+pub mod budget;
 pub mod client;
 pub mod config;
 pub mod conn;
@@ -133,6 +135,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
             .map_err(|e| format!("gRPC TLS: {e}"))?;
     }
     let grpc_rules = state.grpc_conns.clone();
+    let grpc_budget = state.body_budget.clone();
     let grpc_incoming = tokio_stream::StreamExt::filter_map(
         tokio_stream::wrappers::TcpListenerStream::new(grpc_listener),
         move |accepted| {
@@ -147,6 +150,12 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let grpc = builder
         .max_concurrent_streams(config.max_concurrent_streams)
         .layer(conn::TrackLayer)
+        .layer(tower::util::MapRequestLayer::new(
+            move |req: ::http::Request<tonic::body::Body>| {
+                let budget = grpc_budget.clone();
+                req.map(|b| tonic::body::Body::new(budget::BudgetBody::new(b, budget)))
+            },
+        ))
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)

@@ -49,6 +49,8 @@ pub struct AppState {
     pub metrics: Metrics,
     /// The connection rules and counts of each listener.
     pub grpc_conns: Arc<crate::service::conn::Listener>,
+    /// Bytes of request bodies in receipt, over both servers.
+    pub body_budget: Arc<crate::service::budget::ByteBudget>,
     pub http_conns: Arc<crate::service::conn::Listener>,
     pub recent: Mutex<VecDeque<JobRecord>>,
     pub started: Instant,
@@ -100,6 +102,7 @@ impl AppState {
         let (grpc_conns, http_conns) = (rules("grpc"), rules("http"));
         Ok(AppState {
             grpc_conns,
+            body_budget: crate::service::budget::ByteBudget::new(config.max_inflight_body_bytes),
             http_conns,
             pool,
             models,

@@ -212,6 +212,41 @@ async fn a_compression_bomb_is_refused_before_it_is_decoded() {
 }
 
 #[tokio::test]
+async fn bodies_in_receipt_are_held_to_the_byte_budget_on_both_servers() {
+    // A 64 KiB budget: a 200 kB REST body and the demo cloud over gRPC (3.7 MB) each fail
+    // naming the setting; the budget is given back and the server keeps serving.
+    let r = start(ServeConfig {
+        max_inflight_body_bytes: 64 << 10,
+        ..config()
+    })
+    .await
+    .unwrap();
+    let (code, text) = http(r.http_addr, &post_detect(&vec![b'x'; 200_000])).await;
+    assert_eq!(code, 400, "{text}");
+    assert!(text.contains("max_inflight_body_bytes"), "{text}");
+    let mut c = client(&r).await;
+    let s = holeplan::synth::scene::demo_scene();
+    let e = c
+        .detect_holes(proto::DetectRequest {
+            sensor: Some(sensor_from_cloud(&s.render(1))),
+            base_from_camera: None,
+            options: None,
+        })
+        .await
+        .unwrap_err();
+    assert!(e.message().contains("max_inflight_body_bytes"), "{e:?}");
+    let (code, text) = http(r.http_addr, &get("/v1/status")).await;
+    assert_eq!(code, 200, "{text}");
+    let body = &text[text.find("\r\n\r\n").unwrap() + 4..];
+    let v: serde_json::Value = serde_json::from_str(body).unwrap();
+    assert_eq!(v["bodies_in_receipt"]["bytes"], 0, "{v}");
+    assert_eq!(v["bodies_in_receipt"]["max_inflight_body_bytes"], 64 << 10);
+    assert_eq!(http(r.http_addr, &get("/healthz")).await.0, 200);
+    r.shutdown.cancel();
+    r.done.await.unwrap().unwrap();
+}
+
+#[tokio::test]
 async fn idle_slow_and_surplus_connections_are_closed_and_health_answers() {
     let r = start(ServeConfig {
         idle_timeout_s: 0.3,
