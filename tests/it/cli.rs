@@ -7,26 +7,27 @@ fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_holeplan"))
 }
 
-#[test]
-fn detect_prints_the_schema_and_draws_an_svg() {
-    let dir = std::env::temp_dir().join(format!("holeplan-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let svg = dir.join("out.svg");
-    let out = bin()
-        .args([
-            "detect",
-            concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_test64.pcd"),
-            "--svg",
-        ])
-        .arg(&svg)
-        .output()
-        .unwrap();
+/// `holeplan detect ARGS`: it succeeds, and its stdout is JSON.
+fn detect_json(args: &[&str]) -> serde_json::Value {
+    let out = bin().arg("detect").args(args).output().unwrap();
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn detect_prints_the_schema_and_draws_an_svg() {
+    let dir = std::env::temp_dir().join(format!("holeplan-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let svg = dir.join("out.svg");
+    let v = detect_json(&[
+        concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_test64.pcd"),
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
     for key in [
         "cloud",
         "plane",
@@ -136,15 +137,6 @@ fn detect_takes_a_camera_pose_that_starts_with_a_minus_sign() {
     // A pose as a script prints it (x = -0.0) is a value, not an unknown flag.
     let scan = concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_learn33.pcd");
     let pose = "-0.0,0,0.557,-0.653281,0.653281,-0.270598,0.270598";
-    let out = bin()
-        .args(["detect", scan, "--base-from-camera", pose])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = detect_json(&[scan, "--base-from-camera", pose]);
     assert!(v["plane"].is_object());
 }

@@ -44,6 +44,16 @@ async fn closed_within(s: &mut tokio::net::TcpStream, within: Duration) -> bool 
     false
 }
 
+/// DetectHoles on the demo scene's cloud (3.7 MB on the wire).
+fn demo_detect_request() -> proto::DetectRequest {
+    let s = holeplan::synth::scene::demo_scene();
+    proto::DetectRequest {
+        sensor: Some(sensor_from_cloud(&s.render(1))),
+        base_from_camera: None,
+        options: None,
+    }
+}
+
 fn demo_plan_request() -> proto::PlanRequest {
     let s = holeplan::synth::scene::demo_scene();
     plan_request(
@@ -120,15 +130,7 @@ async fn plan_options_that_would_run_unbounded_are_refused_by_name() {
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     assert_eq!(busy(), 0, "a worker stayed busy after refused plans");
-    let s = holeplan::synth::scene::demo_scene();
-    let d = c
-        .detect_holes(proto::DetectRequest {
-            sensor: Some(sensor_from_cloud(&s.render(1))),
-            base_from_camera: None,
-            options: None,
-        })
-        .await
-        .unwrap();
+    let d = c.detect_holes(demo_detect_request()).await.unwrap();
     assert!(!d.into_inner().holes.is_empty());
     r.shutdown.cancel();
     r.done.await.unwrap().unwrap();
@@ -225,15 +227,7 @@ async fn bodies_in_receipt_are_held_to_the_byte_budget_on_both_servers() {
     assert_eq!(code, 400, "{text}");
     assert!(text.contains("max_inflight_body_bytes"), "{text}");
     let mut c = client(&r).await;
-    let s = holeplan::synth::scene::demo_scene();
-    let e = c
-        .detect_holes(proto::DetectRequest {
-            sensor: Some(sensor_from_cloud(&s.render(1))),
-            base_from_camera: None,
-            options: None,
-        })
-        .await
-        .unwrap_err();
+    let e = c.detect_holes(demo_detect_request()).await.unwrap_err();
     assert!(e.message().contains("max_inflight_body_bytes"), "{e:?}");
     let (code, text) = http(r.http_addr, &get("/v1/status")).await;
     assert_eq!(code, 200, "{text}");
