@@ -77,6 +77,22 @@ pub struct SynthReport {
     pub median_stage_ms: std::collections::BTreeMap<String, Real>,
 }
 
+/// The base-frame height of a detected plane straight under (or over) the camera: which
+/// horizontal surface of the scene it is. NaN for a vertical plane.
+pub fn plane_height_under_camera(
+    plane: &crate::perception::plane::Plane,
+    base_from_camera: &crate::geometry::Iso3,
+) -> Real {
+    let n = base_from_camera.rotation * plane.normal_vec();
+    let p0 = base_from_camera * Point::from(plane.camera_from_plane.translation.vector);
+    let cam = Point::from(base_from_camera.translation.vector);
+    if n.z.abs() > 1e-6 {
+        p0.z - (n.x * (cam.x - p0.x) + n.y * (cam.y - p0.y)) / n.z
+    } else {
+        Real::NAN
+    }
+}
+
 /// Which surface a scene's support plane is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -175,14 +191,7 @@ pub fn evaluate_synthetic_varied(
         // Which surface the support plane is: its height (base frame) at the point under the
         // camera, against the table's and the surface the objects stand on.
         {
-            let n = camera.rotation * det.plane.normal_vec();
-            let p0 = camera * Point::from(det.plane.camera_from_plane.translation.vector);
-            let cam = Point::from(camera.translation.vector);
-            let z_here = if n.z.abs() > 1e-6 {
-                p0.z - (n.x * (cam.x - p0.x) + n.y * (cam.y - p0.y)) / n.z
-            } else {
-                Real::NAN
-            };
+            let z_here = plane_height_under_camera(&det.plane, &camera);
             let table = scene.table_z_m;
             let standing = table + variation.support_height_m();
             let which = if (z_here - standing).abs() < 0.02 {

@@ -574,13 +574,8 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
             axis_from_horizontal_deg,
             view_from_axis_deg: gt.map_or(Real::NAN, |g| {
                 let ray = Vec3::from(g.center_base) - scene.camera().translation.vector;
-                crate::geometry::angle_between(&ray, &Vec3::from(g.axis_base))
-                    .to_degrees()
-                    .min(
-                        180.0
-                            - crate::geometry::angle_between(&ray, &Vec3::from(g.axis_base))
-                                .to_degrees(),
-                    )
+                let a = crate::geometry::angle_between(&ray, &Vec3::from(g.axis_base)).to_degrees();
+                a.min(180.0 - a)
             }),
             ineligible: population_exclusion(&scene, &planner).err(),
             planned: false,

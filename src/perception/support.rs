@@ -169,9 +169,9 @@ pub fn find_raised_supports(
             let q = plane_from_camera * p;
             xy.push([q.x, q.y]);
             // The pixel's footprint on a horizontal face.
-            let r = p.coords.norm().max(1e-6);
-            let cos = (n.dot(&p.coords) / r).abs().max(0.2);
-            let side = p.coords.norm() * pitch;
+            let range_m = p.coords.norm();
+            let cos = (n.dot(&p.coords) / range_m.max(1e-6)).abs().max(0.2);
+            let side = range_m * pitch;
             footprint_m2 += side * side / cos;
         }
         if xy.len() < opts.min_points {

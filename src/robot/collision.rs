@@ -694,8 +694,13 @@ impl Environment {
     ) -> Environment {
         let mut env = Environment::default();
         let plane = &det.plane;
-        let hull = &plane.extent_hull_in_plane;
-        if !hull.is_empty() {
+        // A slab 2 cm thick under a face of the plane frame at `height_m`, over the extent of
+        // its hull (x, y): the table, and each raised support (a box top the target stands on,
+        // which left the clusters).
+        let mut slab_under = |hull: &[[Real; 2]], height_m: Real| {
+            if hull.is_empty() {
+                return;
+            }
             let (mut x0, mut x1, mut y0, mut y1) = (Real::MAX, Real::MIN, Real::MAX, Real::MIN);
             for p in hull {
                 x0 = x0.min(p[0]);
@@ -703,29 +708,16 @@ impl Environment {
                 y0 = y0.min(p[1]);
                 y1 = y1.max(p[1]);
             }
-            let centre = Iso3::translation(0.5 * (x0 + x1), 0.5 * (y0 + y1), -0.01);
+            let centre = Iso3::translation(0.5 * (x0 + x1), 0.5 * (y0 + y1), height_m - 0.01);
             env.add_box(
                 base_from_camera * plane.camera_from_plane * centre,
                 [x1 - x0, y1 - y0, 0.02],
                 pad.table_m,
             );
-        }
-        // A raised support (a box top the target stands on) left the clusters: it is a slab
-        // 2 cm thick under its face, over the face's extent.
+        };
+        slab_under(&plane.extent_hull_in_plane, 0.0);
         for s in &det.supports {
-            let (mut x0, mut x1, mut y0, mut y1) = (Real::MAX, Real::MIN, Real::MAX, Real::MIN);
-            for p in &s.hull_in_plane {
-                x0 = x0.min(p[0]);
-                x1 = x1.max(p[0]);
-                y0 = y0.min(p[1]);
-                y1 = y1.max(p[1]);
-            }
-            let centre = Iso3::translation(0.5 * (x0 + x1), 0.5 * (y0 + y1), s.height_m - 0.01);
-            env.add_box(
-                base_from_camera * plane.camera_from_plane * centre,
-                [x1 - x0, y1 - y0, 0.02],
-                pad.table_m,
-            );
+            slab_under(&s.hull_in_plane, s.height_m);
         }
         let mut target_points = Vec::new();
         for c in &det.clusters {

@@ -268,12 +268,7 @@ fn a_floor_a_wall_or_a_higher_table_is_never_taken_for_the_table() {
             &Viewpoint::from_camera(camera),
         )
         .unwrap();
-        // The chosen plane's height (base frame) under the camera.
-        let n = camera.rotation * det.plane.normal_vec();
-        let p0 = camera
-            * holeplan::geometry::Point::from(det.plane.camera_from_plane.translation.vector);
-        let c = camera.translation.vector;
-        let z = p0.z - (n.x * (c.x - p0.x) + n.y * (c.y - p0.y)) / n.z;
+        let z = holeplan::eval::plane_height_under_camera(&det.plane, &camera);
         assert!(
             (z - scene.table_z_m).abs() < 0.02,
             "{v:?}: the support plane is at z = {z:.3}, the table at {}",
