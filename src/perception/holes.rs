@@ -47,7 +47,7 @@ pub enum NormalMethod {
     BandFit,
     /// For a handle on a body of revolution (a mug, a pitcher, a kettle): the plane through
     /// the handle's band and the body's axis (its direction from the body's surface normals,
-    /// else along the band; see `bar_on_body_normal`); the band fit where no body is seen (a
+    /// else along the band; see `body_beside_bar`); the band fit where no body is seen (a
     /// ring).
     BodyAxis,
     /// Body axis for a handle on a body, band fit where thin material runs along the hole,
@@ -563,6 +563,20 @@ fn distance_transform(w: usize, h: usize, seeds: impl Iterator<Item = (usize, us
     d
 }
 
+/// The body of revolution a handle's band stands out from, as [`body_beside_bar`] fits it.
+#[derive(Debug, Clone, Copy)]
+struct BodyCylinder {
+    /// Unit axis direction.
+    axis: Vec3,
+    /// A point of the axis, level with the band's centroid.
+    centre: Point,
+    radius_m: Real,
+    /// Unit direction from the axis toward the band, perpendicular to the axis.
+    toward_band: Vec3,
+    /// The handle plane's normal: through the band and the axis.
+    hole_normal: Vec3,
+}
+
 /// The hole normal of a handle on a body of revolution (a mug, a pitcher, a kettle). A handle's
 /// visible band can be nearly a straight bar (a scanned mug's upright handle), which pins its
 /// plane about one axis only; but the body's axis lies in the handle's plane, so the plane is
@@ -573,12 +587,12 @@ fn distance_transform(w: usize, h: usize, seeds: impl Iterator<Item = (usize, us
 /// centre (algebraic circle fit, refitted twice without the points far off the circle) is the
 /// axis line. `None` when too little body is seen, or when the fit does not put the band outside
 /// a body of plausible radius (1.5-25 cm, the band within 10 cm of it): a ring has no body.
-fn bar_on_body_normal(
+fn body_beside_bar(
     band: &[Point],
     body: &[Point],
     axis: &Vec3,
     min_offset_m: Real,
-) -> Option<Vec3> {
+) -> Option<BodyCylinder> {
     if band.len() < 30 {
         return None;
     }
@@ -631,8 +645,43 @@ fn bar_on_body_normal(
     if !(0.015..=0.25).contains(&r) || reach <= r || reach > r + 0.1 {
         return None;
     }
-    let radial = a * out.x + b * out.y;
-    Some(bar.cross(&radial).normalize())
+    let toward_band = (a * out.x + b * out.y).normalize();
+    Some(BodyCylinder {
+        axis: bar,
+        centre: Point::from(a * c.x + b * c.y + bar * cb.dot(&bar)),
+        radius_m: r,
+        toward_band,
+        hole_normal: bar.cross(&toward_band).normalize(),
+    })
+}
+
+/// The opening of a handle's hole on its plane where the contour runs along the body: a body
+/// of revolution seen obliquely hides its own side, so the camera's rays that graze its
+/// silhouette meet the handle's plane in front of the body, farther from the axis than its
+/// surface (at `r / sin` of the angle between the ray and the plane), and the opening looks
+/// narrower than it is. Each contour point that lies on the body's surface (within 5 mm of
+/// the fitted radius) is moved, on the plane, to the body's radius at its height along the
+/// axis; every other point (the handle's own band) keeps its place on the plane.
+fn body_bounded_opening(pts: &[Point], on_plane: &[Point], body: &BodyCylinder) -> Vec<Point> {
+    const ON_SURFACE_M: Real = 0.005;
+    let radial_distance = |p: &Point| {
+        let d = p - body.centre;
+        (d - body.axis * d.dot(&body.axis)).norm()
+    };
+    pts.iter()
+        .zip(on_plane)
+        .map(|(p, q)| {
+            if (radial_distance(p) - body.radius_m).abs() > ON_SURFACE_M {
+                return *q;
+            }
+            let out = (q - body.centre).dot(&body.toward_band);
+            if out > body.radius_m {
+                q - body.toward_band * (out - body.radius_m)
+            } else {
+                *q
+            }
+        })
+        .collect()
 }
 
 /// The axis direction of a body of revolution from its surface normals: every normal of a
@@ -1086,7 +1135,7 @@ pub fn analyse_loop(
         }
         v
     };
-    let body_n = if body_px.is_empty() {
+    let body_cylinder = if body_px.is_empty() {
         None
     } else {
         let body: Vec<Point> = body_px
@@ -1094,13 +1143,13 @@ pub fn analyse_loop(
             .map(|&(x, y)| p3(ctx.cloud.point(y * w + x)))
             .collect();
         axis_from_surface_normals(ctx.cloud, mesh, lp.component, &body_px, 3)
-            .and_then(|axis| bar_on_body_normal(&band, &body, &axis, 0.015))
+            .and_then(|axis| body_beside_bar(&band, &body, &axis, 0.015))
             .or_else(|| {
                 let (_, _, axes) = principal_axes(&band)?;
-                bar_on_body_normal(&band, &body, &axes[2], 0.015)
+                body_beside_bar(&band, &body, &axes[2], 0.015)
             })
-            .map(orient)
     };
+    let body_n = body_cylinder.map(|c| orient(c.hole_normal));
     let band_centroid = band_ok.then(|| centroid(&band));
     // The handle on a body: the plane through the band and the body's axis, the band's plane
     // where there is no body (a ring). Measured on every loop near a true hole of seeds
@@ -1187,8 +1236,14 @@ pub fn analyse_loop(
     }
     let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
     let cuboid_center = contour_mean + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
-    let plane_centre = centroid(&on_plane);
-    let poly: Vec<[Real; 2]> = on_plane
+    // The opening is measured in the body's own handle plane only.
+    let in_body_plane = matches!(o.normal_method, NormalMethod::Auto | NormalMethod::BodyAxis);
+    let opening = match body_cylinder {
+        Some(c) if in_body_plane => body_bounded_opening(&pts, &on_plane, &c),
+        _ => on_plane.clone(),
+    };
+    let plane_centre = centroid(&opening);
+    let poly: Vec<[Real; 2]> = opening
         .iter()
         .map(|p| {
             let d = p - plane_centre;
@@ -1343,6 +1398,38 @@ mod tests {
     use rand_pcg::Pcg64Mcg;
 
     #[test]
+    fn a_body_seen_obliquely_bounds_the_opening_at_its_surface_not_its_silhouette() {
+        // A vertical mug body of radius 4 cm about the z axis; the handle's plane is y = 0,
+        // the handle toward +x. A camera ray grazing the body at 33 degrees to that plane
+        // touches it at t and meets the plane 4 cm / sin(33 deg) from the axis.
+        let r = 0.04;
+        let body = BodyCylinder {
+            axis: Vec3::z(),
+            centre: Point::origin(),
+            radius_m: r,
+            toward_band: Vec3::x(),
+            hole_normal: Vec3::y(),
+        };
+        let ray_angle = 33.0_f64.to_radians();
+        let ray = Vec3::new(ray_angle.cos(), ray_angle.sin(), 0.0);
+        let touch = Point::new(r * ray_angle.sin(), -r * ray_angle.cos(), 0.01);
+        let on_plane_at = touch + ray * (-touch.y / ray.y);
+        assert!((on_plane_at.x - r / ray_angle.sin()).abs() < 1e-9);
+        // A point of the handle's band, 3 cm off the body, where the contour meets the plane.
+        let band = Point::new(0.075, 0.0, 0.01);
+        let out = body_bounded_opening(&[touch, band], &[on_plane_at, band], &body);
+        assert!(
+            (out[0] - Point::new(r, 0.0, 0.01)).norm() < 1e-9,
+            "{:?}",
+            out[0]
+        );
+        assert_eq!(out[1], band);
+        // A contour point of the body that the plane already meets at the surface stays.
+        let level = Point::new(r, 0.0, -0.02);
+        assert_eq!(body_bounded_opening(&[level], &[level], &body)[0], level);
+    }
+
+    #[test]
     fn reject_reason_names_are_the_json_names() {
         for r in [
             RejectReason::TooFewEdges,
@@ -1447,14 +1534,16 @@ mod tests {
         let mut all = body.clone();
         all.extend_from_slice(&bar);
         let along = principal_axes(&bar).unwrap().2[2];
-        let n = bar_on_body_normal(&bar, &all, &along, 0.015).expect("a bar on a body");
+        let n = body_beside_bar(&bar, &all, &along, 0.015)
+            .map(|c| c.hole_normal)
+            .expect("a bar on a body");
         let err = n.angle(&side).min(std::f64::consts::PI - n.angle(&side));
         assert!(err.to_degrees() < 2.0, "{}", err.to_degrees());
         // A ring's band has no body beside it: no answer.
-        assert!(bar_on_body_normal(&bar, &bar, &along, 0.015).is_none());
+        assert!(body_beside_bar(&bar, &bar, &along, 0.015).is_none());
         // The bar inside the body's circle is not a handle on that body.
         let inner: Vec<Point> = bar.iter().map(|p| p - radial * 0.045).collect();
-        assert!(bar_on_body_normal(&inner, &body, &along, 0.015).is_none());
+        assert!(body_beside_bar(&inner, &body, &along, 0.015).is_none());
     }
 
     #[test]

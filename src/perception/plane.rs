@@ -447,13 +447,20 @@ pub fn convex_hull(pts: &mut [[Real; 2]]) -> Vec<[Real; 2]> {
 
 /// Point in a counter-clockwise convex polygon (boundary counts as inside).
 pub fn convex_contains(hull: &[[Real; 2]], p: [Real; 2]) -> bool {
+    convex_contains_within(hull, p, 0.0)
+}
+
+/// True when `p` is inside the counter-clockwise convex polygon `hull` grown by `margin_m`
+/// (each edge moved out by it; the corners stay sharp).
+pub fn convex_contains_within(hull: &[[Real; 2]], p: [Real; 2], margin_m: Real) -> bool {
     if hull.len() < 3 {
         return false;
     }
     for i in 0..hull.len() {
         let a = hull[i];
         let b = hull[(i + 1) % hull.len()];
-        if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) < 0.0 {
+        let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+        if cross < -margin_m * (b[0] - a[0]).hypot(b[1] - a[1]) {
             return false;
         }
     }
@@ -546,5 +553,10 @@ mod tests {
         assert_eq!(h.len(), 4);
         assert!(convex_contains(&h, [0.5, 0.2]));
         assert!(!convex_contains(&h, [1.5, 0.2]));
+        // Grown by a margin: each edge moves out by it, whatever the edge's length.
+        assert!(convex_contains_within(&h, [1.01, 0.2], 0.015));
+        assert!(!convex_contains_within(&h, [1.02, 0.2], 0.015));
+        assert!(convex_contains_within(&h, [0.5, -0.014], 0.015));
+        assert!(!convex_contains_within(&h, [0.5, 0.2], -0.4));
     }
 }

@@ -16,7 +16,7 @@ use serde::Serialize;
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
 use crate::perception::cluster::Cluster;
-use crate::perception::plane::{Plane, convex_contains, convex_hull};
+use crate::perception::plane::{Plane, convex_contains, convex_contains_within, convex_hull};
 
 /// Options of the raised-support stage.
 #[derive(Debug, Clone, Serialize)]
@@ -41,6 +41,10 @@ pub struct SupportOptions {
     pub resting_above_m: Real,
     /// Lowest face above the table (default 3 cm; below that the table's own band applies).
     pub min_height_m: Real,
+    /// How far beyond the face's hull points in its band still belong to it (default 1.5 cm:
+    /// a face's edge seen only through an object standing on it, such as the strip of a box
+    /// top behind a ring, lies just outside the hull of the rest of the face).
+    pub hull_margin_m: Real,
 }
 
 impl Default for SupportOptions {
@@ -54,6 +58,7 @@ impl Default for SupportOptions {
             min_resting_points: 40,
             resting_above_m: 0.02,
             min_height_m: 0.03,
+            hull_margin_m: 0.015,
         }
     }
 }
@@ -77,6 +82,8 @@ pub struct Support {
     /// Heights above the table that leave the clusters inside the hull: the face's band and
     /// the objects' lowest `min_height_m` above it.
     pub excluded_heights_m: [Real; 2],
+    /// Margin beyond the hull within which points in that band still belong to the face.
+    pub hull_margin_m: Real,
 }
 
 impl Support {
@@ -85,7 +92,7 @@ impl Support {
     pub fn excludes(&self, height_m: Real, xy: [Real; 2]) -> bool {
         height_m >= self.excluded_heights_m[0]
             && height_m <= self.excluded_heights_m[1]
-            && convex_contains(&self.hull_in_plane, xy)
+            && convex_contains_within(&self.hull_in_plane, xy, self.hull_margin_m)
     }
 }
 
@@ -214,6 +221,7 @@ pub fn find_raised_supports(
                 face_h - 2.0 * opts.band_m,
                 face_h + object_min_height_m.max(opts.band_m),
             ],
+            hull_margin_m: opts.hull_margin_m,
         });
     }
     out
