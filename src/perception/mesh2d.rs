@@ -41,6 +41,14 @@ pub struct MeshOptions {
     /// Scale of the depth-noise allowance added to the edge limit (Kinect v1 model: 3 sigma of
     /// the axial noise plus one disparity quantisation step).
     pub edge_noise_scale: Real,
+    /// Necks of an outer loop closed into inner loops (see [`neck_loops`]): at most this many
+    /// pixels across in the image (default 2; 0 turns it off)...
+    pub neck_max_px: usize,
+    /// ... and this far apart in 3-D (default 5 cm: a handle's end hidden behind its body's
+    /// silhouette lies 1-3 cm behind it) ...
+    pub neck_max_m: Real,
+    /// ... with at least this many loop vertices between the neck's ends (default 16).
+    pub neck_min_run: usize,
 }
 
 impl Default for MeshOptions {
@@ -48,6 +56,9 @@ impl Default for MeshOptions {
         MeshOptions {
             edge_spacing_factor: 6.0,
             edge_noise_scale: 1.0,
+            neck_max_px: 2,
+            neck_max_m: 0.05,
+            neck_min_run: 16,
         }
     }
 }
@@ -78,6 +89,9 @@ pub struct Loop {
     pub signed_area_px: Real,
     /// Mesh component (connected set of triangles) the loop bounds.
     pub component: u32,
+    /// For an inner loop cut from an outer one across a neck (see [`neck_loops`]): the two
+    /// global pixel indices of the neck, whose chord closes the loop.
+    pub neck: Option<[u32; 2]>,
 }
 
 /// The triangulated cluster on its local grid, with its loops.
@@ -332,9 +346,12 @@ pub fn mesh_cluster(
                     .collect(),
                 signed_area_px: 0.5 * area2,
                 component: comp,
+                neck: None,
             });
         }
     }
+    let necks = neck_loops(cloud, &loops, opts);
+    loops.extend(necks);
     ClusterMesh {
         u0,
         v0,
@@ -345,6 +362,95 @@ pub fn mesh_cluster(
         component_sizes,
         loops,
     }
+}
+
+/// Inner loops cut from outer ones across a neck. Where a handle's end disappears behind its
+/// body's silhouette, the two are a pixel apart in the image but centimetres apart in depth, so
+/// the mesh opens between them and the hole inside the handle joins the outside: the outer
+/// loop runs in through that neck, around the hole and out again. Two vertices of one outer
+/// loop at most `neck_max_px` apart in the image and `neck_max_m` in 3-D, with at least
+/// `neck_min_run` vertices between them, close the run between them into a loop; it is kept
+/// when it runs clockwise (around an empty region, not around material) and encloses at least
+/// a pixel. Whether its inside is seen through is decided, as for every loop, in `holes`; each
+/// neck is used once, the narrowest first, and runs that overlap a kept one are dropped.
+pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<Loop> {
+    let mut out = Vec::new();
+    if opts.neck_max_px == 0 {
+        return out;
+    }
+    let w = cloud.width as i64;
+    let reach = opts.neck_max_px as i64;
+    for lp in loops.iter().filter(|l| l.signed_area_px > 0.0) {
+        let n = lp.vertices.len();
+        if n < 2 * opts.neck_min_run {
+            continue;
+        }
+        let px: Vec<(i64, i64)> = lp
+            .vertices
+            .iter()
+            .map(|&g| (g as i64 % w, g as i64 / w))
+            .collect();
+        let mut at: std::collections::HashMap<(i64, i64), Vec<usize>> = Default::default();
+        for (k, &q) in px.iter().enumerate() {
+            at.entry(q).or_default().push(k);
+        }
+        // (image distance squared, 3-D distance, i, j): the run goes forward from i to j.
+        let mut necks: Vec<(i64, Real, usize, usize)> = Vec::new();
+        for (i, &(u, v)) in px.iter().enumerate() {
+            let pi = cloud.point(lp.vertices[i] as usize);
+            for du in -reach..=reach {
+                for dv in -reach..=reach {
+                    let Some(ks) = at.get(&(u + du, v + dv)) else {
+                        continue;
+                    };
+                    for &j in ks {
+                        let run = (j + n - i) % n;
+                        if run < opts.neck_min_run || n - run < opts.neck_min_run {
+                            continue;
+                        }
+                        let pj = cloud.point(lp.vertices[j] as usize);
+                        let d = ((pi[0] - pj[0]).powi(2)
+                            + (pi[1] - pj[1]).powi(2)
+                            + (pi[2] - pj[2]).powi(2))
+                        .sqrt() as Real;
+                        if d.is_finite() && d <= opts.neck_max_m {
+                            necks.push((du * du + dv * dv, d, i, j));
+                        }
+                    }
+                }
+            }
+        }
+        necks.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        let mut kept: Vec<(usize, usize)> = Vec::new();
+        for (_, _, i, j) in necks {
+            let within = |k: usize, a: usize, b: usize| (k + n - a) % n <= (b + n - a) % n;
+            if kept
+                .iter()
+                .any(|&(a, b)| within(i, a, b) || within(j, a, b) || within(a, i, j))
+            {
+                continue;
+            }
+            let run: Vec<u32> = (0..=(j + n - i) % n)
+                .map(|k| lp.vertices[(i + k) % n])
+                .collect();
+            let mut area2 = 0.0;
+            for k in 0..run.len() {
+                let (a, b) = (run[k] as i64, run[(k + 1) % run.len()] as i64);
+                area2 += ((a % w) * (b / w) - (b % w) * (a / w)) as Real;
+            }
+            if area2 > -2.0 {
+                continue;
+            }
+            kept.push((i, j));
+            out.push(Loop {
+                vertices: run,
+                signed_area_px: 0.5 * area2,
+                component: lp.component,
+                neck: Some([lp.vertices[i], lp.vertices[j]]),
+            });
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -398,6 +504,79 @@ mod tests {
         // the corner cells (three valid corners) hold one triangle each, cutting the corners.
         assert_eq!(inner[0].signed_area_px, -(7.0 * 7.0 - 4.0 * 0.5));
         assert_eq!(inner[0].vertices.len(), 24);
+    }
+
+    #[test]
+    fn a_loop_opened_by_a_depth_step_at_a_neck_is_closed_across_it() {
+        // A square ring whose right part leans back: 3 cm behind the left part at the top,
+        // level with it at the bottom. The top arm's step (2-3 cm between two neighbouring
+        // pixels) opens the mesh, so the hole joins the outside through a one-pixel neck.
+        let (w, pitch) = (24usize, 1.0 / 525.0);
+        let mut pts = Vec::new();
+        let mut idx = Vec::new();
+        for v in 0..w {
+            for u in 0..w {
+                let in_hole = (8..16).contains(&u) && (8..16).contains(&v);
+                let border = u == 0 || v == 0 || u == w - 1 || v == w - 1;
+                if in_hole || border {
+                    pts.push([f32::NAN; 3]);
+                    continue;
+                }
+                let z = if u >= 12 {
+                    1.0 + 0.03 * (w - 1 - v) as f64 / (w - 2) as f64
+                } else {
+                    1.0
+                };
+                idx.push((v * w + u) as u32);
+                pts.push([
+                    (u as f64 * pitch * z) as f32,
+                    (v as f64 * pitch * z) as f32,
+                    z as f32,
+                ]);
+            }
+        }
+        let c = PointCloud {
+            points: pts,
+            width: w,
+            height: w,
+            intrinsics: None,
+        };
+        let mesh =
+            |opts: &MeshOptions| mesh_cluster(&Grid::new(&c), &idx, [1, 1, 22, 22], pitch, opts);
+        let off = mesh(&MeshOptions {
+            neck_max_px: 0,
+            ..Default::default()
+        });
+        assert!(off.loops.iter().all(|l| l.signed_area_px > 0.0));
+        let on = mesh(&MeshOptions::default());
+        let inner: Vec<_> = on.loops.iter().filter(|l| l.signed_area_px < 0.0).collect();
+        assert_eq!(
+            inner.len(),
+            1,
+            "{:?}",
+            on.loops
+                .iter()
+                .map(|l| l.signed_area_px)
+                .collect::<Vec<_>>()
+        );
+        let [a, b] = inner[0].neck.expect("cut across a neck");
+        let (ua, ub) = (a as usize % w, b as usize % w);
+        assert!(
+            ua.abs_diff(ub) <= 2 && (11..=12).contains(&ua.min(ub)),
+            "{ua} {ub}"
+        );
+        // It bounds the 8 x 8 hole (and the neck's strip up to the outside), not the ring.
+        assert!(
+            (-120.0..=-56.0).contains(&inner[0].signed_area_px),
+            "{}",
+            inner[0].signed_area_px
+        );
+        // Too far apart in 3-D (a step of 3 cm against a 1 cm limit): no loop.
+        let strict = mesh(&MeshOptions {
+            neck_max_m: 0.01,
+            ..Default::default()
+        });
+        assert!(strict.loops.iter().all(|l| l.signed_area_px > 0.0));
     }
 
     #[test]
