@@ -390,9 +390,22 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
             .iter()
             .map(|&g| (g as i64 % w, g as i64 / w))
             .collect();
-        let mut at: std::collections::HashMap<(i64, i64), Vec<usize>> = Default::default();
-        for (k, &q) in px.iter().enumerate() {
-            at.entry(q).or_default().push(k);
+        // The loop's vertices by pixel, on a dense grid over its box: the head of each pixel's
+        // list, and each vertex's next one at the same pixel.
+        let (u_lo, v_lo) = px.iter().fold((i64::MAX, i64::MAX), |(a, b), &(u, v)| {
+            (a.min(u), b.min(v))
+        });
+        let (u_hi, v_hi) = px.iter().fold((i64::MIN, i64::MIN), |(a, b), &(u, v)| {
+            (a.max(u), b.max(v))
+        });
+        let bw = (u_hi - u_lo + 1) as usize;
+        let bh = (v_hi - v_lo + 1) as usize;
+        let mut head = vec![u32::MAX; bw * bh];
+        let mut next = vec![u32::MAX; n];
+        for (k, &(u, v)) in px.iter().enumerate() {
+            let cell = (v - v_lo) as usize * bw + (u - u_lo) as usize;
+            next[k] = head[cell];
+            head[cell] = k as u32;
         }
         // (image distance squared, 3-D distance, i, j): the run goes forward from i to j.
         let mut necks: Vec<(i64, Real, usize, usize)> = Vec::new();
@@ -400,10 +413,14 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
             let pi = cloud.point(lp.vertices[i] as usize);
             for du in -reach..=reach {
                 for dv in -reach..=reach {
-                    let Some(ks) = at.get(&(u + du, v + dv)) else {
+                    let (uu, vv) = (u + du - u_lo, v + dv - v_lo);
+                    if uu < 0 || vv < 0 || uu >= bw as i64 || vv >= bh as i64 {
                         continue;
-                    };
-                    for &j in ks {
+                    }
+                    let mut at = head[vv as usize * bw + uu as usize];
+                    while at != u32::MAX {
+                        let j = at as usize;
+                        at = next[j];
                         let run = (j + n - i) % n;
                         if run < opts.neck_min_run || n - run < opts.neck_min_run {
                             continue;
