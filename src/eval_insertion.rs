@@ -547,6 +547,23 @@ fn true_goal(gt: &crate::synth::scene::GtHole) -> Goal {
 
 /// Runs the benchmark over `count` scenes from `first_seed`.
 pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<InsertionRow> {
+    evaluate_explained(count, first_seed, opts, None).expect("no pictures are written")
+}
+
+/// [`evaluate`], and for every hole of the population that the upper bound cannot reach, a
+/// picture of why in `why_dir`: `SEED.why.ply` (base frame; the scene's cloud grey, every third
+/// point, the true
+/// opening green, every candidate line the search tried from its pre-insertion point to where
+/// its insertion stops, coloured by what became of it: red unreachable, orange in collision at
+/// the pre-insertion pose, magenta insertion blocked, purple lift blocked; and dark grey the
+/// arm's links at the pre-insertion pose of each blocked line) and `SEED.why.json` (the
+/// attempts with those lines and their numbers).
+pub fn evaluate_explained(
+    count: usize,
+    first_seed: u64,
+    opts: &PlanOptions,
+    why_dir: Option<&std::path::Path>,
+) -> std::io::Result<Vec<InsertionRow>> {
     let planner = Planner::new(Arc::new(
         crate::robot::urdf::baxter().expect("the embedded Baxter loads"),
     ));
@@ -602,8 +619,11 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
         let goal = true_goal(gt);
         let ub_opts = PlanOptions {
             search_time_s: 5.0,
+            record_lines: why_dir.is_some(),
             ..opts.clone()
         };
+        let camera = scene.camera();
+        let cloud = scene.render(seed);
         match plan_goals(
             &planner,
             &[(goal, true_envs(&scene, &ub_opts))],
@@ -629,6 +649,9 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
                 }
             }
             Err(e) => {
+                if let Some(dir) = why_dir {
+                    write_why(dir, seed, &cloud, &camera, gt, &e)?;
+                }
                 row.upper_bound_success = Some(false);
                 row.upper_bound_failure = Some(format!(
                     "{:?}: {}",
@@ -641,8 +664,6 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
                 ));
             }
         }
-        let camera = scene.camera();
-        let cloud = scene.render(seed);
         let t = Instant::now();
         let det = detect(
             &cloud,
@@ -698,7 +719,89 @@ pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<Insert
         }
         rows.push(row);
     }
-    rows
+    Ok(rows)
+}
+
+/// The picture of why the upper bound found no insertion (see [`evaluate_explained`]).
+fn write_why(
+    dir: &std::path::Path,
+    seed: u64,
+    cloud: &crate::perception::cloud::PointCloud,
+    base_from_camera: &Iso3,
+    gt: &crate::synth::scene::GtHole,
+    failure: &crate::planning::plan::PlanFailure,
+) -> std::io::Result<()> {
+    use crate::planning::plan::LineOutcome;
+    std::fs::create_dir_all(dir)?;
+    let mut pts: Vec<([f64; 3], [u8; 3])> = cloud
+        .points
+        .iter()
+        .filter(|p| crate::perception::cloud::is_finite(p))
+        .step_by(3)
+        .map(|p| {
+            let q = base_from_camera * Point::new(p[0] as Real, p[1] as Real, p[2] as Real);
+            ([q.x, q.y, q.z], [170, 170, 170])
+        })
+        .collect();
+    let mut segment = |a: [Real; 3], b: [Real; 3], colour: [u8; 3], step_m: Real| {
+        let (a, b) = (Vec3::from(a), Vec3::from(b));
+        let k = ((b - a).norm() / step_m).ceil().max(1.0) as usize;
+        for i in 0..=k {
+            let p = a + (b - a) * (i as Real / k as Real);
+            pts.push(([p.x, p.y, p.z], colour));
+        }
+    };
+    // The true opening: its ellipse and its axis, 4 cm either side.
+    let (c, n, long) = (
+        Vec3::from(gt.center_base),
+        Vec3::from(gt.axis_base).normalize(),
+        Vec3::from(gt.long_axis_base).normalize(),
+    );
+    let short = n.cross(&long);
+    let rim =
+        |t: Real| c + long * (0.5 * gt.length_m * t.cos()) + short * (0.5 * gt.width_m * t.sin());
+    for i in 0..72 {
+        let (t0, t1) = (
+            i as Real * 5f64.to_radians(),
+            (i + 1) as Real * 5f64.to_radians(),
+        );
+        segment(rim(t0).into(), rim(t1).into(), [0, 190, 0], 0.002);
+    }
+    segment(
+        (c - n * 0.04).into(),
+        (c + n * 0.04).into(),
+        [0, 190, 0],
+        0.002,
+    );
+    for a in &failure.attempts {
+        for l in &a.lines {
+            let colour = match l.outcome {
+                LineOutcome::Unreachable => [220, 40, 40],
+                LineOutcome::InCollision => [240, 150, 0],
+                LineOutcome::InsertionBlocked => [200, 0, 200],
+                LineOutcome::LiftBlocked => [120, 0, 200],
+                LineOutcome::Planned => [0, 90, 255],
+            };
+            segment(l.pre_insertion_base, l.insertion_end_base, colour, 0.005);
+            for w in l.arm_base.windows(2) {
+                segment(w[0], w[1], [60, 60, 60], 0.01);
+            }
+        }
+    }
+    std::fs::write(
+        dir.join(format!("{seed}.why.ply")),
+        crate::perception::io::ply::write_colored_ply(&pts),
+    )?;
+    let json = serde_json::json!({
+        "seed": seed,
+        "code": failure.code,
+        "message": failure.message,
+        "attempts": failure.attempts,
+    });
+    std::fs::write(
+        dir.join(format!("{seed}.why.json")),
+        serde_json::to_string_pretty(&json).map_err(std::io::Error::other)?,
+    )
 }
 
 /// The markdown summary: success over the population, by kind and by on the table / raised

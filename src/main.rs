@@ -279,6 +279,11 @@ struct EvalArgs {
     /// Write the insertion rows as JSON.
     #[arg(long)]
     insertion_json: Option<PathBuf>,
+    /// For every hole of the insertion population the upper bound cannot reach, write
+    /// SEED.why.ply (the scene and every candidate line tried, coloured by what became of it)
+    /// and SEED.why.json into this directory.
+    #[arg(long)]
+    insertion_why: Option<PathBuf>,
     /// Also run the synthetic scenes in every room variation (floor, wall, higher table,
     /// platform) and print one line per variation.
     #[arg(long)]
@@ -1406,8 +1411,12 @@ fn run(cli: Cli) -> Result<()> {
                     opening: a.opening,
                     ..Default::default()
                 };
-                let rows =
-                    holeplan::eval_insertion::evaluate(a.insertion, a.insertion_first_seed, &opts);
+                let rows = holeplan::eval_insertion::evaluate_explained(
+                    a.insertion,
+                    a.insertion_first_seed,
+                    &opts,
+                    a.insertion_why.as_deref(),
+                )?;
                 out!("{}", holeplan::eval_insertion::markdown(&rows));
                 if let Some(p) = a.insertion_json {
                     std::fs::write(p, serde_json::to_string_pretty(&rows)?)?;

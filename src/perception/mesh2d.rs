@@ -392,12 +392,12 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
             .collect();
         // The loop's vertices by pixel, on a dense grid over its box: the head of each pixel's
         // list, and each vertex's next one at the same pixel.
-        let (u_lo, v_lo) = px.iter().fold((i64::MAX, i64::MAX), |(a, b), &(u, v)| {
-            (a.min(u), b.min(v))
-        });
-        let (u_hi, v_hi) = px.iter().fold((i64::MIN, i64::MIN), |(a, b), &(u, v)| {
-            (a.max(u), b.max(v))
-        });
+        let (u_lo, v_lo) = px
+            .iter()
+            .fold((i64::MAX, i64::MAX), |(a, b), &(u, v)| (a.min(u), b.min(v)));
+        let (u_hi, v_hi) = px
+            .iter()
+            .fold((i64::MIN, i64::MIN), |(a, b), &(u, v)| (a.max(u), b.max(v)));
         let bw = (u_hi - u_lo + 1) as usize;
         let bh = (v_hi - v_lo + 1) as usize;
         let mut head = vec![u32::MAX; bw * bh];

@@ -142,6 +142,9 @@ pub struct PlanOptions {
     /// Budget of the goal search (directions, rolls, IK, insertion, lift) per hole and arm,
     /// seconds.
     pub search_time_s: Real,
+    /// Record every candidate line of the goal search in the failure's attempts
+    /// ([`Attempt::lines`]), for pictures of why a hole was refused (default off).
+    pub record_lines: bool,
 }
 
 impl Default for PlanOptions {
@@ -182,6 +185,7 @@ impl Default for PlanOptions {
             ik_solutions: 3,
             ik_seeds: 8,
             search_time_s: 0.5,
+            record_lines: false,
         }
     }
 }
@@ -211,6 +215,41 @@ pub struct Attempt {
     pub arm: String,
     pub code: Option<FailureCode>,
     pub message: String,
+    /// The candidate lines tried, when `PlanOptions::record_lines` is set.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub lines: Vec<TriedLine>,
+}
+
+/// What became of one candidate line of the goal search.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LineOutcome {
+    /// No IK solution reaches the pre-insertion pose.
+    Unreachable,
+    /// Every IK solution of the pre-insertion pose collides.
+    InCollision,
+    InsertionBlocked,
+    LiftBlocked,
+    Planned,
+}
+
+/// One candidate line of the goal search: where the tool point starts and stops, and what
+/// became of it (recorded with `PlanOptions::record_lines`).
+#[derive(Debug, Clone, Serialize)]
+pub struct TriedLine {
+    pub tilt_deg: Real,
+    pub azimuth_deg: Real,
+    pub roll_offset_deg: Real,
+    pub entered_from_far_side: bool,
+    /// The tool point at the pre-insertion pose and where the insertion stops, base frame.
+    pub pre_insertion_base: [Real; 3],
+    pub insertion_end_base: [Real; 3],
+    pub outcome: LineOutcome,
+    /// For a blocked insertion or lift, the fraction achieved.
+    pub fraction: Option<Real>,
+    /// The arm's link origins, shoulder to tool, at the pre-insertion solution where there is
+    /// one (base frame).
+    pub arm_base: Vec<[Real; 3]>,
 }
 
 /// A failed plan.
@@ -1028,6 +1067,7 @@ fn plan_one(
     opts: &PlanOptions,
     wider: bool,
     cancel: Option<&AtomicBool>,
+    lines: &mut Vec<TriedLine>,
 ) -> Result<Plan, (FailureCode, String)> {
     let t_start = Instant::now();
     let model = &*planner.model;
@@ -1162,6 +1202,33 @@ fn plan_one(
         let p_w = p_l - c.u * a - centre_off;
         let p_e = p_l + c.u * insert_past_centre - centre_off;
         let target_w = Iso3::from_parts(nalgebra::Translation3::from(p_w), rot);
+        let in_collision_before = search.in_collision;
+        let mut record = |outcome: LineOutcome, fraction: Option<Real>, q: Option<&[Real]>| {
+            if !opts.record_lines {
+                return;
+            }
+            let arm_base = q
+                .and_then(|q| arm.kin.link_poses(q).ok())
+                .map(|poses| {
+                    poses
+                        .iter()
+                        .map(|p| [p.translation.x, p.translation.y, p.translation.z])
+                        .chain(std::iter::once([p_w.x, p_w.y, p_w.z]))
+                        .collect()
+                })
+                .unwrap_or_default();
+            lines.push(TriedLine {
+                tilt_deg: c.tilt_deg,
+                azimuth_deg: c.azimuth_deg,
+                roll_offset_deg: c.roll_offset_deg,
+                entered_from_far_side: c.flipped,
+                pre_insertion_base: [p_w.x, p_w.y, p_w.z],
+                insertion_end_base: [p_e.x, p_e.y, p_e.z],
+                outcome,
+                fraction,
+                arm_base,
+            });
+        };
         let sols = free_ik(
             arm,
             cm,
@@ -1176,6 +1243,11 @@ fn plan_one(
             &mut collision_example,
         );
         if sols.is_empty() {
+            if search.in_collision > in_collision_before {
+                record(LineOutcome::InCollision, None, None);
+            } else {
+                record(LineOutcome::Unreachable, None, None);
+            }
             let k = unreachable_of.entry(dir_key).or_default();
             *k += 1;
             // A direction whose first rolls all fail is not tried at its other rolls.
@@ -1193,6 +1265,7 @@ fn plan_one(
             let (insert, frac, why) =
                 cartesian(arm, q_w, &rot, &p_w, &p_e, opts, &mut valid_insert);
             if frac < 1.0 {
+                record(LineOutcome::InsertionBlocked, Some(frac), Some(q_w));
                 search.insertion_blocked += 1;
                 let k = blocked_of.entry(dir_key).or_default();
                 *k += 1;
@@ -1216,6 +1289,7 @@ fn plan_one(
                     let (lp, lf, lwhy) =
                         cartesian(arm, &q_l, &rot, &p_e, &to, opts, &mut valid_lift);
                     if lf < 1.0 {
+                        record(LineOutcome::LiftBlocked, Some(lf), Some(q_w));
                         search.lift_blocked += 1;
                         if best_partial
                             .as_ref()
@@ -1232,6 +1306,7 @@ fn plan_one(
                     Some(lp)
                 }
             };
+            record(LineOutcome::Planned, None, Some(q_w));
             chosen = Some(RollPlan {
                 candidate: *c,
                 rot,
@@ -1668,8 +1743,10 @@ pub fn plan_goals(
                                         q_arm[j] = v;
                                     }
                                 }
+                                let mut lines = Vec::new();
                                 match plan_one(
                                     planner, s, hole, envs, &q_arm, clamped, opts, wider, cancel,
+                                    &mut lines,
                                 ) {
                                     Ok(p) => {
                                         let a = Attempt {
@@ -1685,6 +1762,7 @@ pub fn plan_goals(
                                                 p.duration_s,
                                                 p.hole.tilt_deg
                                             ),
+                                            lines,
                                         };
                                         out.push((a, Some(p)));
                                         break;
@@ -1697,6 +1775,7 @@ pub fn plan_goals(
                                                 arm: s.name.clone(),
                                                 code: Some(code),
                                                 message,
+                                                lines,
                                             },
                                             None,
                                         ));
@@ -2202,5 +2281,50 @@ mod tests {
         .unwrap();
         assert!(o.plan.lift_skipped.is_some());
         assert_eq!(o.plan.segments.len(), 2);
+    }
+
+    #[test]
+    fn recorded_lines_say_what_became_of_each_candidate() {
+        // Off by default: nothing recorded.
+        let o = demo_plan(&PlanOptions::default()).unwrap();
+        assert!(o.attempts.iter().all(|a| a.lines.is_empty()));
+        // With the target grown by 10 cm, no insertion gets through: every line tried is
+        // recorded with what stopped it, the blocked ones with their fraction and the arm.
+        let e = demo_plan(&PlanOptions {
+            insert_target_padding_m: 0.1,
+            record_lines: true,
+            ..Default::default()
+        })
+        .unwrap_err();
+        let lines: Vec<&TriedLine> = e.attempts.iter().flat_map(|a| &a.lines).collect();
+        assert!(!lines.is_empty(), "{}", e.message);
+        assert!(lines.iter().all(|l| l.outcome != LineOutcome::Planned));
+        let blocked: Vec<&&TriedLine> = lines
+            .iter()
+            .filter(|l| l.outcome == LineOutcome::InsertionBlocked)
+            .collect();
+        assert!(!blocked.is_empty(), "{}", e.message);
+        for l in blocked {
+            assert!(l.fraction.is_some_and(|f| (0.0..1.0).contains(&f)));
+            assert_eq!(l.arm_base.last(), Some(&l.pre_insertion_base));
+        }
+        // The planned demo records its chosen line, with the arm at its pre-insertion pose
+        // ending at the line's start.
+        let o = demo_plan(&PlanOptions {
+            record_lines: true,
+            ..Default::default()
+        })
+        .unwrap();
+        let planned: Vec<&TriedLine> = o
+            .attempts
+            .iter()
+            .filter(|a| a.arm == o.plan.arm)
+            .flat_map(|a| &a.lines)
+            .filter(|l| l.outcome == LineOutcome::Planned)
+            .collect();
+        assert_eq!(planned.len(), 1);
+        let l = planned[0];
+        assert_eq!(l.arm_base.last(), Some(&l.pre_insertion_base));
+        assert!((l.tilt_deg - o.plan.hole.tilt_deg).abs() < 1e-9);
     }
 }
