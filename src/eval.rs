@@ -369,7 +369,7 @@ pub fn evaluate_synthetic_varied(
 /// centre error, false holes, and which surface the support plane was.
 pub fn variations_markdown(reports: &[SynthReport]) -> String {
     let mut s = String::from(
-        "| variation | in-spec holes, half seen through | detected | centre err median / p90 (mm) | false holes on hole-free objects | support plane: standing surface / table under it / other | scenes failed |\n|---|---:|---:|---:|---:|---:|---:|\n",
+        "| variation | in-spec holes, half seen through | detected | of them at least 0.8 m deep (the sensor's range): detected | centre err median / p90 (mm) | false holes on hole-free objects | support plane: standing surface / table under it / other | scenes failed |\n|---|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in reports {
         let sel: Vec<&HoleOutcome> = r
@@ -378,16 +378,21 @@ pub fn variations_markdown(reports: &[SynthReport]) -> String {
             .filter(|h| h.in_spec && h.seen_through_fraction >= 0.5)
             .collect();
         let det = sel.iter().filter(|h| h.detected).count();
+        let deep: Vec<&&HoleOutcome> = sel.iter().filter(|h| h.depth_m >= 0.8).collect();
+        let deep_det = deep.iter().filter(|h| h.detected).count();
         let mut ce: Vec<Real> = sel
             .iter()
             .filter_map(|h| h.center_error_m.map(|e| e * 1e3))
             .collect();
         let count = |c: PlaneChoice| r.support_planes.iter().filter(|p| **p == c).count();
         s += &format!(
-            "| {} | {} | {:.1} % | {:.1} / {:.1} | {} of {} | {} / {} / {} | {} |\n",
+            "| {} | {} | {:.1} % | {} of {} ({:.1} %) | {:.1} / {:.1} | {} of {} | {} / {} / {} | {} |\n",
             r.variation.name(),
             sel.len(),
             100.0 * det as Real / sel.len().max(1) as Real,
+            deep_det,
+            deep.len(),
+            100.0 * deep_det as Real / deep.len().max(1) as Real,
             percentile(&mut ce.clone(), 0.5),
             percentile(&mut ce, 0.9),
             r.hole_free_objects_with_false_holes,

@@ -265,7 +265,8 @@ struct EvalArgs {
     /// Directory of the real scans.
     #[arg(long, default_value = "data/scans")]
     scans: PathBuf,
-    /// Write the per-hole outcomes as JSON.
+    /// Write the per-hole outcomes as JSON (with `--variations`, every variation's report also
+    /// goes to the same name with the extension `variations.json`).
     #[arg(long)]
     json: Option<PathBuf>,
     /// Also run the insertion benchmark over this many scenes (0: none).
@@ -1397,6 +1398,12 @@ fn run(cli: Cli) -> Result<()> {
                     "Per room variation (the same seeds):\n\n{}",
                     holeplan::eval::variations_markdown(&reports)
                 );
+                if let Some(p) = &a.json {
+                    std::fs::write(
+                        p.with_extension("variations.json"),
+                        serde_json::to_string_pretty(&reports)?,
+                    )?;
+                }
             }
             let rows: Vec<_> = holeplan::eval::SCANS
                 .iter()

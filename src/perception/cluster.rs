@@ -23,7 +23,8 @@ pub struct ClusterOptions {
     pub tolerance_m: Real,
     /// Smallest cluster kept, in points.
     pub min_points: usize,
-    /// Fraction of a cluster's sampled footprint that must lie inside the table extent.
+    /// Fraction of a cluster's sampled footprint that must lie inside the table extent (or
+    /// over a raised support found on it).
     pub min_inside_fraction: Real,
 }
 
@@ -252,7 +253,11 @@ pub fn clusters_labels_counts_excluding(
             for &i in g.iter().step_by(step) {
                 let q = plane_from_camera * crate::geometry::p3(cloud.points[i as usize]);
                 total += 1;
-                if plane.extent_contains([q.x, q.y]) {
+                // A raised support stands on the table and may hide the part of it under
+                // its objects: over a support counts as over the table.
+                if plane.extent_contains([q.x, q.y])
+                    || supports.iter().any(|s| s.covers([q.x, q.y]))
+                {
                     inside += 1;
                 }
             }

@@ -92,7 +92,13 @@ impl Support {
     pub fn excludes(&self, height_m: Real, xy: [Real; 2]) -> bool {
         height_m >= self.excluded_heights_m[0]
             && height_m <= self.excluded_heights_m[1]
-            && convex_contains_within(&self.hull_in_plane, xy, self.hull_margin_m)
+            && self.covers(xy)
+    }
+
+    /// True when `xy` (the table's plane frame) lies over the face: inside its hull grown by
+    /// `hull_margin_m`.
+    pub fn covers(&self, xy: [Real; 2]) -> bool {
+        convex_contains_within(&self.hull_in_plane, xy, self.hull_margin_m)
     }
 }
 

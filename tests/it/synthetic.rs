@@ -277,3 +277,36 @@ fn a_floor_a_wall_or_a_higher_table_is_never_taken_for_the_table() {
         assert!(det.planes.len() >= 2, "{v:?}: {:?}", det.planes);
     }
 }
+
+#[test]
+fn a_ring_on_a_platform_that_hides_the_table_under_it_is_still_an_object() {
+    // Seed 1132 on the 8 cm platform: the platform covers the table in front of the ring, so
+    // the ring's footprint lies outside the hull of the table's visible points; it counts as
+    // on the table because it lies over the platform, a raised support found on it.
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let scene = generate_varied(1132, Variation::Platform);
+    let camera = scene.camera();
+    let det = detect(
+        &scene.render(1132),
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(camera),
+    )
+    .unwrap();
+    assert_eq!(det.supports.len(), 1, "{:?}", det.supports);
+    let ring = scene
+        .objects
+        .iter()
+        .find(|o| !o.holes.is_empty())
+        .expect("a holed object");
+    let truth = Point::from(Vec3::from(ring.holes[0].center_base));
+    let found = det
+        .holes
+        .iter()
+        .filter_map(|h| h.base.as_ref())
+        .map(|b| (Point::from(Vec3::from(b.reaching_point_pole)) - truth).norm())
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        found < 0.01,
+        "nearest hole {found:.3} m from the ring's centre"
+    );
+}
