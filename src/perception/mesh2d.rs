@@ -477,30 +477,41 @@ mod tests {
 
     /// A flat square ring (annulus of pixels) at z = 1 m.
     fn ring(w: usize, hole: std::ops::Range<usize>) -> (PointCloud, Vec<u32>) {
+        depth_grid(w, |u, v| {
+            let in_hole = hole.contains(&u) && hole.contains(&v);
+            let border = u == 0 || v == 0 || u == w - 1 || v == w - 1;
+            (!in_hole && !border).then_some(1.0)
+        })
+    }
+
+    /// A w x w organized cloud seen by a 525-pixel pinhole: each pixel at the depth `depth`
+    /// gives it (metres), or missing where it gives `None`; and the indices of the measured ones.
+    fn depth_grid(w: usize, depth: impl Fn(usize, usize) -> Option<f64>) -> (PointCloud, Vec<u32>) {
         let pitch = 1.0 / 525.0;
         let mut pts = Vec::new();
         let mut idx = Vec::new();
         for v in 0..w {
             for u in 0..w {
-                let in_hole = hole.contains(&u) && hole.contains(&v);
-                let border = u == 0 || v == 0 || u == w - 1 || v == w - 1;
-                if in_hole || border {
-                    pts.push([f32::NAN; 3]);
-                } else {
-                    idx.push((v * w + u) as u32);
-                    pts.push([(u as f64 * pitch) as f32, (v as f64 * pitch) as f32, 1.0]);
+                match depth(u, v) {
+                    Some(z) => {
+                        idx.push((v * w + u) as u32);
+                        pts.push([
+                            (u as f64 * pitch * z) as f32,
+                            (v as f64 * pitch * z) as f32,
+                            z as f32,
+                        ]);
+                    }
+                    None => pts.push([f32::NAN; 3]),
                 }
             }
         }
-        (
-            PointCloud {
-                points: pts,
-                width: w,
-                height: w,
-                intrinsics: None,
-            },
-            idx,
-        )
+        let cloud = PointCloud {
+            points: pts,
+            width: w,
+            height: w,
+            intrinsics: None,
+        };
+        (cloud, idx)
     }
 
     #[test]
@@ -529,35 +540,17 @@ mod tests {
         // level with it at the bottom. The top arm's step (2-3 cm between two neighbouring
         // pixels) opens the mesh, so the hole joins the outside through a one-pixel neck.
         let (w, pitch) = (24usize, 1.0 / 525.0);
-        let mut pts = Vec::new();
-        let mut idx = Vec::new();
-        for v in 0..w {
-            for u in 0..w {
-                let in_hole = (8..16).contains(&u) && (8..16).contains(&v);
-                let border = u == 0 || v == 0 || u == w - 1 || v == w - 1;
-                if in_hole || border {
-                    pts.push([f32::NAN; 3]);
-                    continue;
-                }
-                let z = if u >= 12 {
-                    1.0 + 0.03 * (w - 1 - v) as f64 / (w - 2) as f64
-                } else {
-                    1.0
-                };
-                idx.push((v * w + u) as u32);
-                pts.push([
-                    (u as f64 * pitch * z) as f32,
-                    (v as f64 * pitch * z) as f32,
-                    z as f32,
-                ]);
+        let (c, idx) = depth_grid(w, |u, v| {
+            let in_hole = (8..16).contains(&u) && (8..16).contains(&v);
+            let border = u == 0 || v == 0 || u == w - 1 || v == w - 1;
+            if in_hole || border {
+                None
+            } else if u >= 12 {
+                Some(1.0 + 0.03 * (w - 1 - v) as f64 / (w - 2) as f64)
+            } else {
+                Some(1.0)
             }
-        }
-        let c = PointCloud {
-            points: pts,
-            width: w,
-            height: w,
-            intrinsics: None,
-        };
+        });
         let mesh =
             |opts: &MeshOptions| mesh_cluster(&Grid::new(&c), &idx, [1, 1, 22, 22], pitch, opts);
         let off = mesh(&MeshOptions {
@@ -599,27 +592,8 @@ mod tests {
     #[test]
     fn a_depth_jump_opens_the_mesh() {
         // Left half at 1 m, right half at 1.2 m: two components, no triangle across.
-        let w = 12;
         let pitch = 1.0 / 525.0;
-        let mut pts = Vec::new();
-        let mut idx = Vec::new();
-        for v in 0..w {
-            for u in 0..w {
-                let z = if u < 6 { 1.0 } else { 1.2 };
-                idx.push((v * w + u) as u32);
-                pts.push([
-                    (u as f64 * pitch * z) as f32,
-                    (v as f64 * pitch * z) as f32,
-                    z as f32,
-                ]);
-            }
-        }
-        let c = PointCloud {
-            points: pts,
-            width: w,
-            height: w,
-            intrinsics: None,
-        };
+        let (c, idx) = depth_grid(12, |u, _| Some(if u < 6 { 1.0 } else { 1.2 }));
         let m = mesh_cluster(
             &Grid::new(&c),
             &idx,

@@ -256,18 +256,23 @@ fn no_false_hole_inside_a_cup_whose_rim_is_nearer_than_the_range() {
     }
 }
 
+/// Detection on a scene rendered by the Kinect model (noise seed `seed`), from its camera.
+fn detect_rendered(scene: &Scene, seed: u64) -> holeplan::perception::detect::Detection {
+    detect(
+        &scene.render(seed),
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(scene.camera()),
+    )
+    .unwrap()
+}
+
 #[test]
 fn a_floor_a_wall_or_a_higher_table_is_never_taken_for_the_table() {
     use holeplan::synth::scene::{Variation, generate_varied};
     for v in [Variation::Floor, Variation::Wall, Variation::HigherBench] {
         let scene = generate_varied(1001, v);
         let camera = scene.camera();
-        let det = detect(
-            &scene.render(1001),
-            &DetectOptions::default(),
-            &Viewpoint::from_camera(camera),
-        )
-        .unwrap();
+        let det = detect_rendered(&scene, 1001);
         let z = holeplan::eval::plane_height_under_camera(&det.plane, &camera);
         assert!(
             (z - scene.table_z_m).abs() < 0.02,
@@ -285,13 +290,7 @@ fn a_ring_on_a_platform_that_hides_the_table_under_it_is_still_an_object() {
     // on the table because it lies over the platform, a raised support found on it.
     use holeplan::synth::scene::{Variation, generate_varied};
     let scene = generate_varied(1132, Variation::Platform);
-    let camera = scene.camera();
-    let det = detect(
-        &scene.render(1132),
-        &DetectOptions::default(),
-        &Viewpoint::from_camera(camera),
-    )
-    .unwrap();
+    let det = detect_rendered(&scene, 1132);
     assert_eq!(det.supports.len(), 1, "{:?}", det.supports);
     let ring = scene
         .objects
