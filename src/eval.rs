@@ -566,6 +566,10 @@ pub struct ScanOutcome {
     pub candidates: usize,
     pub verdict: String,
     pub total_ms: Real,
+    /// The plane chosen as the support, in words: its distance from the camera, its normal's
+    /// angle to the image's up axis (a table seen from above tilts toward the camera; a wall
+    /// faces it), its inliers and sampled resting points, and which of the extracted planes.
+    pub support_plane: String,
 }
 
 /// Checks one scan against its labels.
@@ -578,6 +582,7 @@ pub fn evaluate_scan(dir: &Path, case: &ScanCase, opts: &DetectOptions) -> ScanO
         candidates: 0,
         verdict: String::new(),
         total_ms: 0.0,
+        support_plane: String::new(),
     };
     let cloud = match crate::perception::io::read_cloud(&path, None, opts.max_points.0) {
         Ok(c) => c,
@@ -596,6 +601,17 @@ pub fn evaluate_scan(dir: &Path, case: &ScanCase, opts: &DetectOptions) -> ScanO
     out.accepted_holes = det.holes.len();
     out.candidates = det.candidates.len();
     out.total_ms = det.timings_ms.total_ms;
+    let n = Vec3::from(det.plane.normal);
+    let chosen = det.planes.iter().position(|p| p.chosen);
+    out.support_plane = format!(
+        "{:.2} m, normal {:.0} deg from image up, {} inliers, {} resting; plane {} of {}",
+        det.plane.offset_m,
+        angle_between(&n, &-Vec3::y()).to_degrees(),
+        det.plane.inliers,
+        chosen.map_or(0, |i| det.planes[i].resting_points),
+        chosen.map_or(0, |i| i + 1),
+        det.planes.len()
+    );
     let k = det
         .cloud
         .intrinsics
@@ -642,17 +658,18 @@ pub fn evaluate_scan(dir: &Path, case: &ScanCase, opts: &DetectOptions) -> ScanO
 /// Markdown table over the scans.
 pub fn scans_markdown(rows: &[ScanOutcome]) -> String {
     let mut s = String::from(
-        "| scan | result | accepted holes | candidates | total ms |\n|---|---|---:|---:|---:|\n",
+        "| scan | result | accepted holes | candidates | total ms | support plane (distance from the camera, normal, inliers, sampled points resting on it, rank among the extracted planes) |\n|---|---|---:|---:|---:|---|\n",
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} {} | {} | {} | {:.1} |\n",
+            "| {} | {} {} | {} | {} | {:.1} | {} |\n",
             r.file,
             if r.ok { "pass:" } else { "FAIL:" },
             r.verdict,
             r.accepted_holes,
             r.candidates,
-            r.total_ms
+            r.total_ms,
+            r.support_plane
         ));
     }
     s

@@ -1,4 +1,5 @@
-//! An SVG picture of a detection in image (pixel) coordinates: each cluster's outer loops,
+//! An SVG picture of a detection in image (pixel) coordinates: the support plane's extent
+//! (dashed blue, with its distance and inliers), each cluster's outer loops,
 //! accepted holes (green) and rejected candidates (orange, with their reason), reaching points
 //! (red dot: pole of inaccessibility, blue cross: cuboid centre) and normals (5 cm arrows).
 //! For people looking at what the robot saw; nothing reads it back.
@@ -48,6 +49,35 @@ pub fn render(det: &Detection) -> String {
         s,
         r##"<rect x="{x}" y="{y}" width="{w}" height="{h}" fill="#fafafa"/>"##
     );
+    // The support plane: its extent (the hull of its points, in its own frame) projected.
+    let hull: Vec<(f64, f64)> = det
+        .plane
+        .extent_hull_in_plane
+        .iter()
+        .filter_map(|q| {
+            let c = det.plane.camera_from_plane * crate::geometry::Point::new(q[0], q[1], 0.0);
+            project(&k, [c.x, c.y, c.z])
+        })
+        .collect();
+    if hull.len() >= 3 {
+        let mut d = String::new();
+        for (i, (u, v)) in hull.iter().enumerate() {
+            let _ = write!(d, "{}{u:.1} {v:.1} ", if i == 0 { 'M' } else { 'L' });
+        }
+        d.push('Z');
+        let _ = writeln!(
+            s,
+            r##"<path d="{d}" fill="#a8d0f0" fill-opacity="0.35" stroke="#3070b0" stroke-width="0.5" stroke-dasharray="2 1"/>"##
+        );
+        let _ = writeln!(
+            s,
+            r##"<text x="{}" y="{}" font-size="6" fill="#3070b0">support plane: {:.2} m from the camera, {} inliers</text>"##,
+            x + 2,
+            y + 8,
+            det.plane.offset_m,
+            det.plane.inliers
+        );
+    }
     for cl in &det.loops {
         for o in &cl.outer {
             {
