@@ -1238,11 +1238,15 @@ pub fn analyse_loop(
     let cuboid_center = contour_mean + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
     // The opening is measured in the body's own handle plane only.
     let in_body_plane = matches!(o.normal_method, NormalMethod::Auto | NormalMethod::BodyAxis);
-    let opening = match body_cylinder {
-        Some(c) if in_body_plane => body_bounded_opening(&pts, &on_plane, &c),
-        _ => on_plane.clone(),
+    let widened;
+    let opening: &[Point] = match body_cylinder {
+        Some(c) if in_body_plane => {
+            widened = body_bounded_opening(&pts, &on_plane, &c);
+            &widened
+        }
+        _ => &on_plane,
     };
-    let plane_centre = centroid(&opening);
+    let plane_centre = centroid(opening);
     let poly: Vec<[Real; 2]> = opening
         .iter()
         .map(|p| {

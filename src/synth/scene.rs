@@ -671,11 +671,10 @@ fn jittered_head_camera(rng: &mut Pcg64Mcg) -> Iso3 {
 fn push_support_box(
     mesh: &mut TriMesh,
     objects: &mut Vec<GtObject>,
-    m: &TriMesh,
     pose: &Iso3,
     size: [Real; 3],
 ) -> ([Real; 7], [Real; 3]) {
-    let (t, c, r) = place(m, pose);
+    let (t, c, r) = place(&mesh::cuboid(size[0], size[1], size[2]), pose);
     mesh.append(&t);
     objects.push(GtObject {
         kind: ObjectKind::Box,
@@ -820,7 +819,6 @@ pub fn generate_insertion(seed: u64) -> Scene {
     let mut support_box = None;
     if let Some(h) = raised {
         let (bx, by) = (rng.random_range(0.14..0.22), rng.random_range(0.14..0.22));
-        let m = mesh::cuboid(bx, by, h);
         let pose = Iso3::from_parts(
             nalgebra::Translation3::new(tx, ty, table_z),
             nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), rng.random_range(-0.4..0.4)),
@@ -828,7 +826,6 @@ pub fn generate_insertion(seed: u64) -> Scene {
         support_box = Some(push_support_box(
             &mut mesh,
             &mut objects,
-            &m,
             &pose,
             [bx, by, h],
         ));
@@ -960,11 +957,9 @@ pub fn standing_ring_scene(
     if let Some(h) = raised_on_box_m {
         let (bx, by) = (0.18, 0.18);
         let box_pose = Iso3::translation(x, y, table_z);
-        let m = mesh::cuboid(bx, by, h);
         support_box = Some(push_support_box(
             &mut mesh,
             &mut objects,
-            &m,
             &box_pose,
             [bx, by, h],
         ));
