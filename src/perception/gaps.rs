@@ -87,23 +87,23 @@ fn find(p: &mut [usize], mut x: usize) -> usize {
     x
 }
 
-/// Walks from pixel `i` along `d` over at most `max_gap` NaN pixels; returns the first
-/// labelled pixel reached and the number of NaN pixels crossed.
+/// Walks from pixel `i` = (`u`, `v`) along `d` over at most `max_gap` NaN pixels; returns the
+/// first labelled pixel reached and the number of NaN pixels crossed.
 fn walk(
     cloud: &Grid<'_>,
     label: &[u32],
-    i: usize,
+    (i, u, v): (usize, isize, isize),
     d: (isize, isize),
     max_gap: usize,
 ) -> Option<(usize, usize)> {
     let (w, h) = (cloud.width as isize, cloud.height as isize);
-    let (u, v) = ((i % cloud.width) as isize, (i / cloud.width) as isize);
+    let di = d.1 * w + d.0;
     for k in 1..=(max_gap as isize + 1) {
         let (uu, vv) = (u + d.0 * k, v + d.1 * k);
         if uu < 0 || vv < 0 || uu >= w || vv >= h {
             return None;
         }
-        let j = (vv * w + uu) as usize;
+        let j = (i as isize + di * k) as usize;
         if label[j] != u32::MAX {
             return Some((j, (k - 1) as usize));
         }
@@ -112,6 +112,21 @@ fn walk(
         }
     }
     None
+}
+
+/// Whether the first pixel from `at` along `d` is inside the image, unlabelled and missing.
+fn first_step_missing(
+    cloud: &Grid<'_>,
+    label: &[u32],
+    (i, u, v): (usize, isize, isize),
+    d: (isize, isize),
+) -> bool {
+    let (uu, vv) = (u + d.0, v + d.1);
+    if uu < 0 || vv < 0 || uu >= cloud.width as isize || vv >= cloud.height as isize {
+        return false;
+    }
+    let j = (i as isize + d.1 * cloud.width as isize + d.0) as usize;
+    label[j] == u32::MAX && !is_finite(&cloud.point(j))
 }
 
 /// Groups clusters and fills bridge pixels into `points` (a working copy of the grid).
@@ -126,11 +141,20 @@ pub fn group_and_bridge(
 ) -> Vec<ObjectGroup> {
     let mut parent: Vec<usize> = (0..clusters.len()).collect();
     let step = opts.max_depth_step_m as f32;
+    let width = cloud.width;
+    // The walks whose first step is a missing pixel: the only ones that bridges added below
+    // can change, so the only ones walked again (labels and points are only ever added).
+    let mut over_missing: Vec<(u32, u8)> = Vec::new();
     for c in clusters {
         for &i in &c.indices {
             let i = i as usize;
-            for d in FORWARD {
-                if let Some((j, _)) = walk(cloud, label, i, d, opts.max_gap_px) {
+            let at = (i, (i % width) as isize, (i / width) as isize);
+            for (n, d) in FORWARD.into_iter().enumerate() {
+                let r = walk(cloud, label, at, d, opts.max_gap_px);
+                if r.is_none_or(|(_, gap)| gap > 0) && first_step_missing(cloud, label, at, d) {
+                    over_missing.push((i as u32, n as u8));
+                }
+                if let Some((j, _)) = r {
                     let (a, b) = (label[i] as usize, label[j] as usize);
                     if a != b && (cloud.point(i)[2] - cloud.point(j)[2]).abs() < step {
                         let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
@@ -172,7 +196,6 @@ pub fn group_and_bridge(
         .reduce(bbox_union)
         .filter(|_| opts.keep_deep_shadows_open && fb_px_m > 0.0)
         .map(|win| (win, deep_shadows(cloud.cloud(), fb_px_m, win)));
-    let width = cloud.width;
     let is_deep = |q: usize| {
         deep.as_ref().is_some_and(|(win, mask)| {
             let (u, v) = (q % width, q / width);
@@ -184,43 +207,41 @@ pub fn group_and_bridge(
         })
     };
     let mut bridge: Vec<(usize, u32)> = Vec::new();
-    for c in clusters {
-        for &i in &c.indices {
-            let i = i as usize;
-            for d in FORWARD {
-                let Some((j, gap)) = walk(cloud, label, i, d, opts.max_gap_px) else {
-                    continue;
-                };
-                if gap == 0 {
-                    continue;
-                }
-                let g = gid(&mut parent, label[i]);
-                if g != gid(&mut parent, label[j]) {
-                    continue;
-                }
-                let q_of = |k: usize| (i as isize + (d.1 * w + d.0) * k as isize) as usize;
-                if gap >= DEEP_SHADOW_MIN_GAP_PX && (1..=gap).any(|k| is_deep(q_of(k))) {
-                    continue;
-                }
-                let (pi, pj) = (cloud.point(i), cloud.point(j));
-                for k in 1..=gap {
-                    let t = k as f32 / (gap + 1) as f32;
-                    let q = (i as isize + (d.1 * w + d.0) * k as isize) as usize;
-                    if is_finite(&cloud.point(q)) {
-                        continue;
-                    }
-                    cloud.add_bridge(
-                        q,
-                        [
-                            pi[0] + t * (pj[0] - pi[0]),
-                            pi[1] + t * (pj[1] - pi[1]),
-                            pi[2] + t * (pj[2] - pi[2]),
-                        ],
-                    );
-                    label[q] = label[i];
-                    bridge.push((q, g as u32));
-                }
+    for &(i, n) in &over_missing {
+        let i = i as usize;
+        let d = FORWARD[n as usize];
+        let at = (i, (i % width) as isize, (i / width) as isize);
+        let Some((j, gap)) = walk(cloud, label, at, d, opts.max_gap_px) else {
+            continue;
+        };
+        if gap == 0 {
+            continue;
+        }
+        let g = gid(&mut parent, label[i]);
+        if g != gid(&mut parent, label[j]) {
+            continue;
+        }
+        let q_of = |k: usize| (i as isize + (d.1 * w + d.0) * k as isize) as usize;
+        if gap >= DEEP_SHADOW_MIN_GAP_PX && (1..=gap).any(|k| is_deep(q_of(k))) {
+            continue;
+        }
+        let (pi, pj) = (cloud.point(i), cloud.point(j));
+        for k in 1..=gap {
+            let t = k as f32 / (gap + 1) as f32;
+            let q = (i as isize + (d.1 * w + d.0) * k as isize) as usize;
+            if is_finite(&cloud.point(q)) {
+                continue;
             }
+            cloud.add_bridge(
+                q,
+                [
+                    pi[0] + t * (pj[0] - pi[0]),
+                    pi[1] + t * (pj[1] - pi[1]),
+                    pi[2] + t * (pj[2] - pi[2]),
+                ],
+            );
+            label[q] = label[i];
+            bridge.push((q, g as u32));
         }
     }
     for (q, g) in bridge {

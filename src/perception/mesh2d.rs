@@ -122,21 +122,27 @@ impl ClusterMesh {
     }
 }
 
+/// Squared 3-D distance (compared with squared limits: no square root per edge).
 #[inline]
-fn d3(a: &[f32; 3], b: &[f32; 3]) -> Real {
+fn d3_squared(a: &[f32; 3], b: &[f32; 3]) -> Real {
     let d = [
         (a[0] - b[0]) as Real,
         (a[1] - b[1]) as Real,
         (a[2] - b[2]) as Real,
     ];
-    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
-fn dir_index(du: i32, dv: i32) -> usize {
-    DIRS.iter()
-        .position(|&d| d == (du, dv))
-        .expect("grid triangles only join 8-neighbours")
-}
+/// The four triangles a 2x2 cell can hold, by corner (0 = (0, 0), 1 = (1, 0), 2 = (0, 1),
+/// 3 = (1, 1) in (u, v)), counter-clockwise, each with the [`DIRS`] index of its edges (corner
+/// k to corner k + 1): (a, b, d) and (a, d, c) split along a-d, (a, b, c) and (b, d, c) along
+/// b-c.
+const CELL_TRIANGLES: [([usize; 3], [u8; 3]); 4] = [
+    ([0, 1, 3], [0, 2, 5]),
+    ([0, 3, 2], [1, 4, 6]),
+    ([0, 1, 2], [0, 3, 6]),
+    ([1, 3, 2], [2, 4, 7]),
+];
 
 /// Triangulates one cluster (global pixel indices) and extracts its boundary loops.
 pub fn mesh_cluster(
@@ -172,8 +178,37 @@ pub fn mesh_cluster(
         }
         let (pa, pb) = (pt(a), pt(b));
         let z = 0.5 * (pa[2] + pb[2]) as Real;
-        d3(pa, pb) <= max_edge_m(z, pitch, opts)
+        let limit_m = max_edge_m(z, pitch, opts);
+        d3_squared(pa, pb) <= limit_m * limit_m
     };
+    // Which of the four edges leaving each local pixel pass `ok`, each tested once: bit 0 to
+    // the right (l, l + 1), bit 1 down (l, l + lw), bit 2 down the diagonal (l, l + lw + 1),
+    // bit 3 the anti-diagonal of the cell whose top-left corner is l (l + 1, l + lw).
+    let mut edges = vec![0u8; lw * lh];
+    for v in 0..lh {
+        let row = v * lw;
+        let below = v + 1 < lh;
+        for u in 0..lw {
+            let l = row + u;
+            let right = u + 1 < lw;
+            let mut e = 0u8;
+            if inside[l] {
+                if right && ok(l, l + 1) {
+                    e |= 1;
+                }
+                if below && ok(l, l + lw) {
+                    e |= 2;
+                }
+                if right && below && ok(l, l + lw + 1) {
+                    e |= 4;
+                }
+            }
+            if right && below && ok(l + 1, l + lw) {
+                e |= 8;
+            }
+            edges[l] = e;
+        }
+    }
     let mut out_bits = vec![0u8; lw * lh];
     let mut parent: Vec<u32> = (0..(lw * lh) as u32).collect();
     fn find(p: &mut [u32], mut x: u32) -> u32 {
@@ -184,34 +219,39 @@ pub fn mesh_cluster(
         }
         x
     }
+    fn union(p: &mut [u32], a: usize, b: usize) {
+        let (ra, rb) = (find(p, a as u32), find(p, b as u32));
+        if ra != rb {
+            p[ra.max(rb) as usize] = ra.min(rb);
+        }
+    }
     let mut triangles = 0usize;
     let mut has_tri = vec![false; lw * lh];
-    let add_tri = |t: [usize; 3], out_bits: &mut [u8], parent: &mut [u32], has: &mut [bool]| {
+    // Adds triangle `which` of CELL_TRIANGLES in the cell whose top-left corner is `a`.
+    let corner = [0, 1, lw, lw + 1];
+    let mut add_tri = |a: usize, which: usize| {
+        let (c, dirs) = CELL_TRIANGLES[which];
+        let t = c.map(|k| a + corner[k]);
         for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            let du = (b % lw) as i32 - (a % lw) as i32;
-            let dv = (b / lw) as i32 - (a / lw) as i32;
-            out_bits[a] |= 1 << dir_index(du, dv);
-            has[a] = true;
-            let (ra, rb) = (find(parent, a as u32), find(parent, b as u32));
-            if ra != rb {
-                parent[ra.max(rb) as usize] = ra.min(rb);
-            }
+            out_bits[t[k]] |= 1 << dirs[k];
+            has_tri[t[k]] = true;
         }
+        union(&mut parent, t[0], t[1]);
+        union(&mut parent, t[0], t[2]);
+        triangles += 1;
     };
     for cv in 0..lh.saturating_sub(1) {
         for cu in 0..lw.saturating_sub(1) {
             let a = cv * lw + cu;
+            let ea = edges[a];
+            if ea == 0 {
+                continue;
+            }
             let b = a + 1;
             let c = a + lw;
             let d = c + 1;
-            let n_in = [a, b, c, d].iter().filter(|&&i| inside[i]).count();
-            if n_in < 3 {
-                continue;
-            }
-            let (ab, bd, dc, ca) = (ok(a, b), ok(b, d), ok(d, c), ok(c, a));
-            let ad = ok(a, d);
-            let bc = ok(b, c);
+            let (ab, ca, ad, bc) = (ea & 1 != 0, ea & 2 != 0, ea & 4 != 0, ea & 8 != 0);
+            let (bd, dc) = (edges[b] & 2 != 0, edges[c] & 1 != 0);
             // Option A: diagonal a-d: (a,b,d), (a,d,c). Option B: diagonal b-c: (a,b,c), (b,d,c).
             let a1 = ab && bd && ad;
             let a2 = ad && dc && ca;
@@ -224,50 +264,44 @@ pub fn mesh_cluster(
             } else if na == 0 {
                 continue;
             } else {
-                d3(pt(a), pt(d)) <= d3(pt(b), pt(c))
+                d3_squared(pt(a), pt(d)) <= d3_squared(pt(b), pt(c))
             };
             if use_a {
                 if a1 {
-                    add_tri([a, b, d], &mut out_bits, &mut parent, &mut has_tri);
-                    triangles += 1;
+                    add_tri(a, 0);
                 }
                 if a2 {
-                    add_tri([a, d, c], &mut out_bits, &mut parent, &mut has_tri);
-                    triangles += 1;
+                    add_tri(a, 1);
                 }
             } else {
                 if b1 {
-                    add_tri([a, b, c], &mut out_bits, &mut parent, &mut has_tri);
-                    triangles += 1;
+                    add_tri(a, 2);
                 }
                 if b2 {
-                    add_tri([b, d, c], &mut out_bits, &mut parent, &mut has_tri);
-                    triangles += 1;
+                    add_tri(a, 3);
                 }
             }
         }
     }
-    // Component labels, compacted.
+    // Component labels, compacted in the order of their first pixel.
     let mut component = vec![u32::MAX; lw * lh];
-    let mut remap: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
+    let mut remap = vec![u32::MAX; lw * lh];
     let mut component_sizes = Vec::new();
     for l in 0..lw * lh {
         if has_tri[l] {
-            let r = find(&mut parent, l as u32);
-            let next = remap.len() as u32;
-            let id = *remap.entry(r).or_insert(next);
-            if id as usize == component_sizes.len() {
+            let r = find(&mut parent, l as u32) as usize;
+            if remap[r] == u32::MAX {
+                remap[r] = component_sizes.len() as u32;
                 component_sizes.push(0);
             }
+            let id = remap[r];
             component_sizes[id as usize] += 1;
             component[l] = id;
         }
     }
     // Boundary half-edges: present, and their twin absent.
-    let step = |l: usize, k: usize| -> usize {
-        let (du, dv) = DIRS[k];
-        ((l / lw) as i32 + dv) as usize * lw + ((l % lw) as i32 + du) as usize
-    };
+    let offsets = DIRS.map(|(du, dv)| dv as isize * lw as isize + du as isize);
+    let step = |l: usize, k: usize| -> usize { (l as isize + offsets[k]) as usize };
     let mut bnd = vec![0u8; lw * lh];
     for l in 0..lw * lh {
         let bits = out_bits[l];
@@ -474,6 +508,21 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
 mod tests {
     use super::*;
     use crate::perception::cloud::PointCloud;
+
+    #[test]
+    fn cell_triangles_run_counter_clockwise_along_the_directions_they_name() {
+        let at = [(0, 0), (1, 0), (0, 1), (1, 1)];
+        for (corners, dirs) in CELL_TRIANGLES {
+            let p = corners.map(|k| at[k]);
+            for k in 0..3 {
+                let (a, b) = (p[k], p[(k + 1) % 3]);
+                assert_eq!(DIRS[dirs[k] as usize], (b.0 - a.0, b.1 - a.1));
+            }
+            let area2 =
+                (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
+            assert!(area2 > 0, "{corners:?} runs clockwise");
+        }
+    }
 
     /// A flat square ring (annulus of pixels) at z = 1 m.
     fn ring(w: usize, hole: std::ops::Range<usize>) -> (PointCloud, Vec<u32>) {
