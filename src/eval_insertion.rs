@@ -531,8 +531,8 @@ fn judged(planner: &Planner, scene: &Scene, p: &Plan) -> Option<Judged> {
     ))
 }
 
-/// The planning goal of a true hole: its centre, axis and width (a disc; rim depth not
-/// given, so the planner's default applies).
+/// The planning goal of a true hole: its centre, axis, width, length and the bar's true depth
+/// (the planner's default where the truth has none: the scanned meshes).
 fn true_goal(gt: &crate::synth::scene::GtHole) -> Goal {
     Goal {
         id: 0,
@@ -541,7 +541,7 @@ fn true_goal(gt: &crate::synth::scene::GtHole) -> Goal {
         long_axis: gt.long_axis_base,
         width_m: gt.width_m,
         length_m: gt.length_m,
-        depth_m: None,
+        depth_m: gt.rim_depth_m,
     }
 }
 

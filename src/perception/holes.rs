@@ -198,6 +198,10 @@ pub struct Hole {
     pub normal_method: NormalMethod,
     pub seen_through_fraction: Real,
     pub interior_pixels: usize,
+    /// Thickness of the bar around the hole, metres: twice the tube radius that the thin band's
+    /// width gives (a bar taken as round, so as deep along the axis as it is wide); `None`
+    /// where no thin band is seen (the planner then assumes its default rim depth).
+    pub rim_depth_m: Option<Real>,
     /// Everything in the camera optical frame.
     pub camera: HoleGeometry,
     /// The same in the robot base frame, when `base_from_camera` was given.
@@ -1351,6 +1355,7 @@ pub fn analyse_loop(
         normal_method: o.normal_method,
         seen_through_fraction: seen,
         interior_pixels: total,
+        rim_depth_m: tube_radius_m.map(|r| 2.0 * r),
         camera: cam,
         base,
         contour_px,

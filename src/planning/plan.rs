@@ -701,8 +701,9 @@ impl Goal {
             long_axis: g.long_axis,
             width_m: hole.width_m,
             length_m: hole.camera.cuboid.extents_m[0].max(hole.width_m),
-            // The contour's extent along the normal: what the camera saw of the rim's depth.
-            depth_m: Some(hole.camera.cuboid.extents_m[2].clamp(0.0, 0.06)),
+            // The bar's thickness that the thin band measures (the contour's own extent along
+            // the normal measures a mug body's silhouette, not the bar).
+            depth_m: hole.rim_depth_m.map(|d| d.clamp(0.0, 0.06)),
         })
     }
 }
@@ -793,13 +794,15 @@ struct RollPlan {
     lift: Option<Vec<Vec<Real>>>,
 }
 
-/// Depth of the hole's rim along its axis: the measured one where larger than `rim_depth_m`.
+/// Depth of the hole's rim along its axis: the measured one, else `rim_depth_m`.
 fn hole_depth_m(hole: &Goal, opts: &PlanOptions) -> Real {
-    // The camera sees only part of the rim's inner surface, so a measured extent is a lower
-    // bound of the depth: the larger of it and the default is used.
     hole.depth_m
-        .map_or(opts.rim_depth_m, |d| d.max(opts.rim_depth_m))
+        .map_or(opts.rim_depth_m, |d| d.max(MIN_MEASURED_RIM_DEPTH_M))
 }
+
+/// A measured rim depth is taken as at least this (metres): about three pixels of a Kinect at
+/// 1 m, below which the band's width is not resolved.
+const MIN_MEASURED_RIM_DEPTH_M: Real = 0.006;
 
 /// The cone's candidates, cheapest first. Directions: the axis, then tilts of
 /// `tilt_step_deg` up to `max_tilt_deg` at azimuths every `azimuth_step_deg`, on equation 1's

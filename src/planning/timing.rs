@@ -215,7 +215,7 @@ pub fn parameterize(
         let mut pieces = std::collections::VecDeque::from([w]);
         while let Some(piece) = pieces.pop_front() {
             let (samples, duration) = time_piece(&piece, &vmax, &amax, max_dt_s);
-            if let Some(k) = inconsistent_vertex(&samples) {
+            if let Some(k) = inconsistent_vertex(&samples, &amax) {
                 let (head, tail) = (piece[..=k].to_vec(), piece[k..].to_vec());
                 pieces.push_front(tail);
                 pieces.push_front(head);
@@ -249,14 +249,20 @@ struct Sample {
 /// order of the step times the turn; a kink (an IK branch change) shows much more.
 const SPLIT_MISMATCH_RAD: Real = 0.75 * crate::planning::check::tol::CONTINUITY_RAD;
 
-/// The interior waypoint next to the first interval whose motion its velocities do not explain.
-fn inconsistent_vertex(samples: &[Sample]) -> Option<usize> {
+/// The interior waypoint next to the first interval whose motion its velocities do not explain,
+/// or whose velocity changes by more than three quarters of what the checker allows for its
+/// duration (a vertex's averaged tangent against the edge's own a few milliseconds away, at a
+/// phase boundary of the profile).
+fn inconsistent_vertex(samples: &[Sample], amax: &[Real]) -> Option<usize> {
+    use crate::planning::check::tol;
     let last_vertex = samples.iter().filter_map(|s| s.vertex).max().unwrap_or(0);
     for w in samples.windows(2) {
         let dt = w[1].t - w[0].t;
         let bad = (0..w[0].q.len()).any(|j| {
             let dq = w[1].q[j] - w[0].q[j];
+            let dv = (w[1].v[j] - w[0].v[j]).abs();
             (dq - 0.5 * (w[0].v[j] + w[1].v[j]) * dt).abs() > SPLIT_MISMATCH_RAD
+                || dv > 0.75 * (tol::DV_REL * amax[j] * dt + tol::DV_ABS)
         });
         if bad {
             let interior = |v: Option<usize>| v.filter(|&k| k > 0 && k < last_vertex);
@@ -448,6 +454,41 @@ mod tests {
         assert!(mid.velocities.iter().any(|v| v.abs() > 1e-3));
         let times: Vec<Real> = pts.iter().map(|p| p.time_from_start_s).collect();
         assert!(times.windows(2).all(|w| w[1] > w[0]));
+    }
+
+    #[test]
+    fn every_interval_of_a_turning_dense_run_passes_the_checkers_continuity_tests() {
+        // Random dense polylines with turns of up to 50 degrees: between any two consecutive
+        // points (vertices and the profile's phase boundaries, which can fall milliseconds from
+        // a vertex) the motion follows the mean velocity and the velocity changes no more than
+        // the acceleration limit allows, as `check` demands.
+        use crate::planning::check::tol;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(7);
+        let l = limits();
+        for _ in 0..200 {
+            let mut q = vec![0.0, 0.0];
+            let mut heading: Real = rng.random_range(0.0..std::f64::consts::TAU);
+            let mut run = vec![q.clone()];
+            for _ in 0..rng.random_range(3..12) {
+                heading += rng.random_range(-50.0f64..50.0).to_radians();
+                let step = rng.random_range(0.005..0.2);
+                q = vec![q[0] + step * heading.cos(), q[1] + step * heading.sin()];
+                run.push(q.clone());
+            }
+            let (pts, _) = parameterize(&[run], &l, 0.1);
+            for w in pts.windows(2) {
+                let dt = w[1].time_from_start_s - w[0].time_from_start_s;
+                for j in 0..2 {
+                    let dq = w[1].positions[j] - w[0].positions[j];
+                    let mean = 0.5 * (w[0].velocities[j] + w[1].velocities[j]);
+                    assert!((dq - mean * dt).abs() <= tol::CONTINUITY_RAD);
+                    let dv = (w[1].velocities[j] - w[0].velocities[j]).abs();
+                    let allowed = tol::DV_REL * l.acceleration[j] * dt + tol::DV_ABS;
+                    assert!(dv <= allowed, "joint {j}: dv {dv:.4} in {dt:.4} s");
+                }
+            }
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ use parry3d_f64::shape::{Ball, ConvexPolyhedron, Cuboid, Cylinder, SharedShape};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
-use crate::geometry::{Iso3, Point, Real};
+use crate::geometry::{Iso3, Point, Real, Vec3};
 use crate::robot::model::{JointKind, RobotModel, Shape};
 
 /// nalgebra pose to parry pose.
@@ -544,6 +544,13 @@ const GRID_M: Real = 0.05;
 /// How far beyond a shape's bounding sphere distances to points are looked for, metres.
 pub const POINT_REACH_M: Real = 0.05;
 
+/// Base-frame x (metres) to which a level support plane is taken to continue towards the
+/// robot: Baxter stands at the table, and its head camera, looking past the arms, does not see
+/// the table's near edge, so a path that dips below the table's height there would otherwise
+/// pass through it. 0.15 m is in front of the pedestal and behind every arm pose that reaches
+/// the table.
+pub const NEAR_TABLE_FROM_X_M: Real = 0.15;
+
 impl Environment {
     /// Adds a box with its centre pose and full extents, grown by `padding_m` on every side.
     pub fn add_box(&mut self, base_from_box: Iso3, size_m: [Real; 3], padding_m: Real) {
@@ -685,6 +692,8 @@ impl Environment {
     /// The scene of a detection in the base frame: the table as a 2 cm slab under the plane over
     /// the plane's extent, every cluster but `target` as its base-frame bounding box, and the
     /// target cluster's points (at most about 2000 of them), each grown by its padding.
+    /// Also a box for the table between the robot and the part the camera sees (see
+    /// [`NEAR_TABLE_FROM_X_M`]).
     pub fn from_detection(
         det: &crate::perception::detect::Detection,
         cloud: &crate::perception::cloud::PointCloud,
@@ -718,6 +727,31 @@ impl Environment {
         slab_under(&plane.extent_hull_in_plane, 0.0);
         for s in &det.supports {
             slab_under(&s.hull_in_plane, s.height_m);
+        }
+        // The table's near part, which the head camera does not see (it looks past the arms):
+        // a level table is taken to continue towards the robot, to `NEAR_TABLE_FROM_X_M`.
+        let base_from_plane = base_from_camera * plane.camera_from_plane;
+        let up = base_from_plane.rotation * Vec3::z();
+        if !plane.extent_hull_in_plane.is_empty() && up.z.abs() > 15f64.to_radians().cos() {
+            let hull: Vec<Point> = plane
+                .extent_hull_in_plane
+                .iter()
+                .map(|p| base_from_plane * Point::new(p[0], p[1], 0.0))
+                .collect();
+            let near_x = hull.iter().map(|p| p.x).fold(Real::MAX, Real::min);
+            let (y0, y1) = hull
+                .iter()
+                .fold((Real::MAX, Real::MIN), |(a, b), p| (a.min(p.y), b.max(p.y)));
+            let z = hull.iter().map(|p| p.z).sum::<Real>() / hull.len() as Real;
+            if near_x > NEAR_TABLE_FROM_X_M {
+                // Overlapping the seen slab by 5 cm, 5 cm thick.
+                let len = near_x - NEAR_TABLE_FROM_X_M + 0.05;
+                env.add_box(
+                    Iso3::translation(NEAR_TABLE_FROM_X_M + 0.5 * len, 0.5 * (y0 + y1), z - 0.025),
+                    [len, y1 - y0, 0.05],
+                    pad.table_m,
+                );
+            }
         }
         let mut target_points = Vec::new();
         for c in &det.clusters {

@@ -424,6 +424,7 @@ pub fn hole(h: &Hole) -> proto::Hole {
             .and_then(|v| v.as_str().map(str::to_string))
             .unwrap_or_default(),
         seen_through_fraction: h.seen_through_fraction,
+        rim_depth_m: h.rim_depth_m,
         camera: Some(geometry(&h.camera)),
         base: h.base.as_ref().map(geometry),
     }

@@ -58,6 +58,9 @@ pub struct GtHole {
     /// shape is not known in closed form).
     pub length_m: Real,
     pub long_axis_base: [Real; 3],
+    /// Depth of the bar around the hole along the axis (a torus tube's diameter), metres;
+    /// `None` for the scanned meshes.
+    pub rim_depth_m: Option<Real>,
 }
 
 impl GtHole {
@@ -70,7 +73,14 @@ impl GtHole {
             width_m,
             length_m: width_m,
             long_axis_base: [long.x, long.y, long.z],
+            rim_depth_m: None,
         }
+    }
+
+    /// With the bar's depth along the axis.
+    fn with_rim_depth(mut self, depth_m: Real) -> GtHole {
+        self.rim_depth_m = Some(depth_m);
+        self
     }
 
     /// With a known long axis and length (base frame).
@@ -271,11 +281,10 @@ fn push_ring(
         base_from_object: pose7(pose),
         bound_center_base: [c.x, c.y, c.z],
         bound_radius_m: r,
-        holes: vec![GtHole::round(
-            Point::from(centre),
-            *axis,
-            2.0 * (big_r - small_r),
-        )],
+        holes: vec![
+            GtHole::round(Point::from(centre), *axis, 2.0 * (big_r - small_r))
+                .with_rim_depth(2.0 * small_r),
+        ],
         cavity: None,
     });
 }
@@ -612,7 +621,11 @@ pub fn generate(seed: u64) -> Scene {
                 base_from_object: pose7(&pose),
                 bound_center_base: [c.x, c.y, c.z],
                 bound_radius_m: r,
-                holes: vec![GtHole::round(cb, ab, width).with_length(up, length)],
+                holes: vec![
+                    GtHole::round(cb, ab, width)
+                        .with_length(up, length)
+                        .with_rim_depth(2.0 * rh_tube),
+                ],
                 cavity: Some((
                     [bottom.x, bottom.y, bottom.z],
                     [up.x, up.y, up.z],
@@ -885,7 +898,7 @@ pub fn generate_insertion(seed: u64) -> Scene {
             let pose = stand(&m, rot);
             let (centre, width, length) = mug_hole(rb, handle_c, big_r - tube);
             let up = pose.rotation * Vec3::z();
-            mug_long = Some((up, length));
+            mug_long = Some((up, length, 2.0 * tube));
             let bottom = pose * Point::origin();
             Some((
                 m,
@@ -908,11 +921,14 @@ pub fn generate_insertion(seed: u64) -> Scene {
     };
     if let Some((m, pose, gt, cavity)) = target {
         push_object(&mut mesh, &mut objects, kind, &m, &pose, gt, cavity);
-        if let (Some((long, length)), Some(h)) = (
+        if let (Some((long, length, rim_depth_m)), Some(h)) = (
             mug_long,
             objects.last_mut().and_then(|o| o.holes.first_mut()),
         ) {
-            *h = h.clone().with_length(long, length);
+            *h = h
+                .clone()
+                .with_length(long, length)
+                .with_rim_depth(rim_depth_m);
         }
     }
     // The target first; its box (when raised) after it, as an obstacle.
@@ -1099,11 +1115,14 @@ pub fn demo_scene() -> Scene {
         base_from_object: pose7(&pose),
         bound_center_base: [at.x, at.y, table_z + lift],
         bound_radius_m: big_r + small_r,
-        holes: vec![GtHole::round(
-            Point::new(at.x, at.y, table_z + lift),
-            axis,
-            2.0 * (big_r - small_r),
-        )],
+        holes: vec![
+            GtHole::round(
+                Point::new(at.x, at.y, table_z + lift),
+                axis,
+                2.0 * (big_r - small_r),
+            )
+            .with_rim_depth(2.0 * small_r),
+        ],
         cavity: None,
     });
     // Mug: body 4 cm radius, 10 cm tall, handle (R 3 cm, tube 5 mm) to the right, its hole facing the camera.
@@ -1123,7 +1142,11 @@ pub fn demo_scene() -> Scene {
         base_from_object: pose7(&pose),
         bound_center_base: [0.72, -0.10, table_z + 0.05],
         bound_radius_m: 0.09,
-        holes: vec![GtHole::round(cb, ab, width).with_length(pose.rotation * Vec3::z(), length)],
+        holes: vec![
+            GtHole::round(cb, ab, width)
+                .with_length(pose.rotation * Vec3::z(), length)
+                .with_rim_depth(2.0 * tube),
+        ],
         cavity: Some(([bottom.x, bottom.y, bottom.z], [0.0, 0.0, 1.0], rb, height)),
     });
     // A box behind, between them.

@@ -145,6 +145,34 @@ fn the_demo_ring_is_found_within_millimetres() {
 }
 
 #[test]
+fn the_bar_around_a_ring_and_a_mug_handle_is_measured_as_thick_as_it_is() {
+    // The demo scene's ring (tube radius from the generator) and mug handle (5 mm tube): the
+    // rim depth the planner's cone uses is twice the tube radius the thin band gives.
+    let scene = demo_scene();
+    let camera = scene.camera();
+    let cloud = scene.render(1);
+    let opts = DetectOptions::default();
+    let mut checked = 0;
+    for o in scene.objects.iter().filter(|o| !o.holes.is_empty()) {
+        let gt = &o.holes[0];
+        let truth_m = gt.rim_depth_m.expect("generated bars have a depth");
+        let c = Point::from(Vec3::from(gt.center_base));
+        let h = hole_near(&cloud, camera, &c, &opts)
+            .unwrap_or_else(|| panic!("{:?} hole found", o.kind));
+        let got_m = h.rim_depth_m.expect("a thin band is seen");
+        assert!(
+            (got_m - truth_m).abs() < 0.002,
+            "{:?}: rim depth {:.1} mm, truth {:.1} mm",
+            o.kind,
+            got_m * 1e3,
+            truth_m * 1e3
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 2, "the ring and the mug");
+}
+
+#[test]
 fn synthetic_scenes_and_detections_are_reproducible() {
     let a = generate(1003);
     let b = generate(1003);
