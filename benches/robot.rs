@@ -48,12 +48,16 @@ fn bench(c: &mut Criterion) {
         &Viewpoint::from_camera(camera),
     )
     .expect("detects");
-    let target = det.holes.first().map(|h| h.cluster_id);
+    let target = det
+        .holes
+        .first()
+        .map(|h| h.object_cluster_ids.clone())
+        .unwrap_or_default();
     let env = Environment::from_detection(
         &det,
         &cloud,
         &camera,
-        target,
+        &target,
         &EnvPaddings {
             table_m: 0.0,
             objects_m: 0.01,

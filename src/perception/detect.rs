@@ -263,7 +263,10 @@ pub fn detect(
                 .map(|(l, _)| *l as usize)
                 .unwrap_or(g.cluster_ids[0]);
             match analyse_loop(&ctx, &mesh, lp, owner) {
-                Ok(h) => holes.push(h),
+                Ok(mut h) => {
+                    h.object_cluster_ids.clone_from(&g.cluster_ids);
+                    holes.push(h)
+                }
                 Err(cand) => {
                     // Tiny loops are everywhere on noisy surfaces; list only those with a size.
                     if lp.vertices.len() >= opts.hole.min_loop_edges {

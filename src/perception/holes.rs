@@ -183,7 +183,11 @@ pub struct HoleGeometry {
 pub struct Hole {
     /// Rank among accepted holes (0 = best).
     pub id: usize,
+    /// The cluster that holds most of the contour.
     pub cluster_id: usize,
+    /// Every cluster meshed together with it (its object group: a handle and the mug body it
+    /// was bridged to), ascending; the planner takes them all as the target object.
+    pub object_cluster_ids: Vec<usize>,
     /// In [0, 1]: seen-through fraction x width factor x facing factor.
     pub score: Real,
     /// Largest inscribed circle diameter seen along the normal, metres.
@@ -1346,6 +1350,7 @@ pub fn analyse_loop(
     Ok(Hole {
         id: 0,
         cluster_id,
+        object_cluster_ids: vec![cluster_id],
         score,
         width_m,
         apparent_width_m,

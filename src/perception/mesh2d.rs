@@ -42,7 +42,8 @@ pub struct MeshOptions {
     /// the axial noise plus one disparity quantisation step).
     pub edge_noise_scale: Real,
     /// Necks of an outer loop closed into inner loops (see [`neck_loops`]): at most this many
-    /// pixels across in the image (default 2; 0 turns it off)...
+    /// pixels across in the image (default 6, 11 mm at 1 m: a handle's end cut from its body
+    /// by the shadow along the body's silhouette; 0 turns it off)...
     pub neck_max_px: usize,
     /// ... and this far apart in 3-D (default 5 cm: a handle's end hidden behind its body's
     /// silhouette lies 1-3 cm behind it) ...
@@ -56,7 +57,7 @@ impl Default for MeshOptions {
         MeshOptions {
             edge_spacing_factor: 6.0,
             edge_noise_scale: 1.0,
-            neck_max_px: 2,
+            neck_max_px: 6,
             neck_max_m: 0.05,
             neck_min_run: 16,
         }

@@ -1646,7 +1646,7 @@ pub fn plan(
                 det,
                 input.cloud,
                 &input.base_from_camera,
-                Some(hole.cluster_id),
+                &hole.object_cluster_ids,
                 &EnvPaddings {
                     table_m,
                     objects_m: opts.object_padding_m,

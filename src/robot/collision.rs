@@ -584,6 +584,17 @@ impl Environment {
         self.boxes.len() + self.points.len()
     }
 
+    /// How many (padded) boxes contain the point `p` (base frame).
+    pub fn boxes_containing(&self, p: &Point) -> usize {
+        self.boxes
+            .iter()
+            .filter(|(pose, cub, _)| {
+                let q = pose.inverse() * p;
+                (0..3).all(|k| q[k].abs() <= cub.half_extents[k])
+            })
+            .count()
+    }
+
     /// Distance from a posed shape (within `radius` of its origin) to the nearest box or padded
     /// point (0 when touching). Points farther than [`POINT_REACH_M`] beyond the radius are not
     /// looked at: the answer is then at most that.
@@ -690,15 +701,16 @@ pub struct EnvPaddings {
 
 impl Environment {
     /// The scene of a detection in the base frame: the table as a 2 cm slab under the plane over
-    /// the plane's extent, every cluster but `target` as its base-frame bounding box, and the
-    /// target cluster's points (at most about 2000 of them), each grown by its padding.
+    /// the plane's extent, every cluster not in `target` as its base-frame bounding box, and the
+    /// target clusters' points (at most about 2000 of them: the target object, whose clusters'
+    /// boxes would cover its own hole), each grown by its padding.
     /// Also a box for the table between the robot and the part the camera sees (see
     /// [`NEAR_TABLE_FROM_X_M`]).
     pub fn from_detection(
         det: &crate::perception::detect::Detection,
         cloud: &crate::perception::cloud::PointCloud,
         base_from_camera: &Iso3,
-        target: Option<usize>,
+        target: &[usize],
         pad: &EnvPaddings,
     ) -> Environment {
         let mut env = Environment::default();
@@ -754,14 +766,20 @@ impl Environment {
             }
         }
         let mut target_points = Vec::new();
+        let target_size: usize = det
+            .clusters
+            .iter()
+            .filter(|c| target.contains(&c.id))
+            .map(|c| c.indices.len())
+            .sum();
+        let stride = (target_size / 2000).max(1);
         for c in &det.clusters {
             let pts = c
                 .indices
                 .iter()
                 .map(|&i| base_from_camera * crate::geometry::p3(cloud.points[i as usize]));
-            if Some(c.id) == target {
+            if target.contains(&c.id) {
                 if pad.target_m.is_some() {
-                    let stride = (c.indices.len() / 2000).max(1);
                     target_points.extend(pts.step_by(stride));
                 }
                 continue;

@@ -51,3 +51,46 @@ fn every_scan_plans_or_fails_with_a_reason() {
     }
     assert_eq!(seen, 5);
 }
+
+#[test]
+fn a_handle_meshed_with_its_body_keeps_the_body_off_its_own_opening() {
+    // Insertion scene 40069: the mug's handle and body are separate clusters that the gap stage
+    // meshed together. The planner's environment takes every cluster of the hole's object as
+    // the target's points; the body as a padded bounding box (what other objects get) covered
+    // the handle's opening, and every insertion was blocked.
+    use holeplan::geometry::{Point, Vec3};
+    use holeplan::robot::collision::{EnvPaddings, Environment};
+    let seed = 40069;
+    let scene = holeplan::synth::scene::generate_insertion(seed);
+    let cloud = scene.render(seed);
+    let camera = scene.camera();
+    let det = detect(
+        &cloud,
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(camera),
+    )
+    .unwrap();
+    let truth = Point::from(Vec3::from(scene.objects[0].holes[0].center_base));
+    let hole = det
+        .holes
+        .iter()
+        .find(|h| {
+            (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - truth).norm()
+                < 0.02
+        })
+        .expect("the handle's hole is found");
+    assert!(
+        hole.object_cluster_ids.len() >= 2 && hole.object_cluster_ids.contains(&hole.cluster_id),
+        "{:?}",
+        hole.object_cluster_ids
+    );
+    let pads = EnvPaddings {
+        table_m: 0.004,
+        objects_m: 0.02,
+        target_m: Some(0.003),
+    };
+    let centre = Point::from(Vec3::from(hole.base.as_ref().unwrap().reaching_point_pole));
+    let env = |target: &[usize]| Environment::from_detection(&det, &cloud, &camera, target, &pads);
+    assert_eq!(env(&hole.object_cluster_ids).boxes_containing(&centre), 0);
+    assert!(env(&[hole.cluster_id]).boxes_containing(&centre) > 0);
+}
