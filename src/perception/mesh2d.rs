@@ -425,20 +425,24 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
             .iter()
             .map(|&g| (g as i64 % w, g as i64 / w))
             .collect();
-        // The loop's vertices by pixel, on a dense grid over its box: the head of each pixel's
-        // list, and each vertex's next one at the same pixel.
+        // The loop's vertices by cell of (reach + 1) pixels on a side, over the loop's box: the
+        // head of each cell's list, and each vertex's next one in the same cell. A vertex's
+        // partners within `reach` pixels lie in its cell or the eight around it.
         let (u_lo, v_lo) = px
             .iter()
             .fold((i64::MAX, i64::MAX), |(a, b), &(u, v)| (a.min(u), b.min(v)));
         let (u_hi, v_hi) = px
             .iter()
             .fold((i64::MIN, i64::MIN), |(a, b), &(u, v)| (a.max(u), b.max(v)));
-        let bw = (u_hi - u_lo + 1) as usize;
-        let bh = (v_hi - v_lo + 1) as usize;
-        let mut head = vec![u32::MAX; bw * bh];
+        let side = reach + 1;
+        let cw = ((u_hi - u_lo) / side + 1) as usize;
+        let ch = ((v_hi - v_lo) / side + 1) as usize;
+        let cell_of = |(u, v): (i64, i64)| ((u - u_lo) / side, (v - v_lo) / side);
+        let mut head = vec![u32::MAX; cw * ch];
         let mut next = vec![u32::MAX; n];
-        for (k, &(u, v)) in px.iter().enumerate() {
-            let cell = (v - v_lo) as usize * bw + (u - u_lo) as usize;
+        for (k, &p) in px.iter().enumerate() {
+            let (cu, cv) = cell_of(p);
+            let cell = cv as usize * cw + cu as usize;
             next[k] = head[cell];
             head[cell] = k as u32;
         }
@@ -446,17 +450,18 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
         let mut necks: Vec<(i64, Real, usize, usize)> = Vec::new();
         for (i, &(u, v)) in px.iter().enumerate() {
             let pi = cloud.point(lp.vertices[i] as usize);
-            for du in -reach..=reach {
-                for dv in -reach..=reach {
-                    let (uu, vv) = (u + du - u_lo, v + dv - v_lo);
-                    if uu < 0 || vv < 0 || uu >= bw as i64 || vv >= bh as i64 {
-                        continue;
-                    }
-                    let mut at = head[vv as usize * bw + uu as usize];
+            let (cu, cv) = cell_of((u, v));
+            for nv in (cv - 1).max(0)..=(cv + 1).min(ch as i64 - 1) {
+                for nu in (cu - 1).max(0)..=(cu + 1).min(cw as i64 - 1) {
+                    let mut at = head[nv as usize * cw + nu as usize];
                     while at != u32::MAX {
                         let j = at as usize;
                         at = next[j];
-                        let run = (j + n - i) % n;
+                        let (du, dv) = (px[j].0 - u, px[j].1 - v);
+                        if du.abs() > reach || dv.abs() > reach {
+                            continue;
+                        }
+                        let run = if j >= i { j - i } else { j + n - i };
                         if run < opts.neck_min_run || n - run < opts.neck_min_run {
                             continue;
                         }
@@ -472,7 +477,29 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
                 }
             }
         }
-        necks.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        // Narrowest first, then nearest in 3-D, then by position along the loop.
+        necks.sort_by(|a, b| {
+            a.0.cmp(&b.0)
+                .then(a.1.total_cmp(&b.1))
+                .then(a.2.cmp(&b.2))
+                .then(a.3.cmp(&b.3))
+        });
+        // Twice the signed area of the run from i forward to j closed by the chord, from prefix
+        // sums of the loop's shoelace terms (a run is not built unless it is kept).
+        let mut prefix = vec![0i64; n + 1];
+        for k in 0..n {
+            let (a, b) = (px[k], px[(k + 1) % n]);
+            prefix[k + 1] = prefix[k] + a.0 * b.1 - b.0 * a.1;
+        }
+        let run_area2 = |i: usize, j: usize| -> i64 {
+            let along = if i <= j {
+                prefix[j] - prefix[i]
+            } else {
+                prefix[n] - prefix[i] + prefix[j]
+            };
+            let (a, b) = (px[j], px[i]);
+            along + a.0 * b.1 - b.0 * a.1
+        };
         let mut kept: Vec<(usize, usize)> = Vec::new();
         for (_, _, i, j) in necks {
             let within = |k: usize, a: usize, b: usize| (k + n - a) % n <= (b + n - a) % n;
@@ -482,17 +509,13 @@ pub fn neck_loops(cloud: &Grid<'_>, loops: &[Loop], opts: &MeshOptions) -> Vec<L
             {
                 continue;
             }
-            let run: Vec<u32> = (0..=(j + n - i) % n)
-                .map(|k| lp.vertices[(i + k) % n])
-                .collect();
-            let mut area2 = 0.0;
-            for k in 0..run.len() {
-                let (a, b) = (run[k] as i64, run[(k + 1) % run.len()] as i64);
-                area2 += ((a % w) * (b / w) - (b % w) * (a / w)) as Real;
-            }
+            let area2 = run_area2(i, j) as Real;
             if area2 > -2.0 {
                 continue;
             }
+            let run: Vec<u32> = (0..=(j + n - i) % n)
+                .map(|k| lp.vertices[(i + k) % n])
+                .collect();
             kept.push((i, j));
             out.push(Loop {
                 vertices: run,
