@@ -535,11 +535,111 @@ pub struct Environment {
     boxes: Vec<(Iso3, Cuboid, Real)>,
     points: Vec<Point>,
     point_padding_m: Real,
-    /// Grid of the points (cell = 5 cm) for quick lookups.
-    grid: std::collections::HashMap<(i64, i64, i64), Vec<u32>>,
+    /// Grid of the points for quick lookups.
+    grid: PointGrid,
 }
 
+/// The points' cells, dense over their bounding box: cell `k`'s points are
+/// `order[starts[k]..starts[k + 1]]` (a lookup is an index, not a hash: a shape's query visits
+/// up to a few hundred cells, and hashing them was half the planner's time).
+#[derive(Default)]
+struct PointGrid {
+    /// Base-frame corner of cell (0, 0, 0), metres.
+    origin_m: [Real; 3],
+    /// Cell edge, metres.
+    cell_m: Real,
+    dims: [usize; 3],
+    starts: Vec<u32>,
+    order: Vec<u32>,
+}
+
+/// The grid's cell edge, metres (grown for clouds so wide that cells would number more than
+/// [`MAX_GRID_CELLS`]).
 const GRID_M: Real = 0.05;
+const MAX_GRID_CELLS: usize = 1 << 20;
+
+impl PointGrid {
+    fn new(points: &[Point]) -> Self {
+        if points.is_empty() {
+            return Self::default();
+        }
+        let mut lo = [Real::MAX; 3];
+        let mut hi = [Real::MIN; 3];
+        for p in points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let mut cell_m = GRID_M;
+        let dims = loop {
+            let d = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / cell_m).floor() as usize + 1);
+            if d[0].saturating_mul(d[1]).saturating_mul(d[2]) <= MAX_GRID_CELLS {
+                break d;
+            }
+            cell_m *= 2.0;
+        };
+        let cell_of = |p: &Point| {
+            let c = [0, 1, 2].map(|k| (((p[k] - lo[k]) / cell_m) as usize).min(dims[k] - 1));
+            (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+        };
+        let n = dims[0] * dims[1] * dims[2];
+        let mut starts = vec![0u32; n + 1];
+        for p in points {
+            starts[cell_of(p) + 1] += 1;
+        }
+        for k in 0..n {
+            starts[k + 1] += starts[k];
+        }
+        let mut fill = starts.clone();
+        let mut order = vec![0u32; points.len()];
+        for (i, p) in points.iter().enumerate() {
+            let c = cell_of(p);
+            order[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        Self {
+            origin_m: lo,
+            cell_m,
+            dims,
+            starts,
+            order,
+        }
+    }
+
+    /// Indices of the points in the cells that the axis-aligned cube of half-side `reach`
+    /// around `c` touches, cell by cell, until `f` returns true; returns whether it did.
+    fn any_near(
+        &self,
+        c: &nalgebra::Vector3<Real>,
+        reach: Real,
+        mut f: impl FnMut(u32) -> bool,
+    ) -> bool {
+        if self.order.is_empty() {
+            return false;
+        }
+        let mut range = [(0usize, 0usize); 3];
+        for k in 0..3 {
+            let a = ((c[k] - reach - self.origin_m[k]) / self.cell_m).floor();
+            let b = ((c[k] + reach - self.origin_m[k]) / self.cell_m).floor();
+            if b < 0.0 || a >= self.dims[k] as Real {
+                return false;
+            }
+            range[k] = (a.max(0.0) as usize, (b as usize).min(self.dims[k] - 1));
+        }
+        for iz in range[2].0..=range[2].1 {
+            for iy in range[1].0..=range[1].1 {
+                let row = (iz * self.dims[1] + iy) * self.dims[0];
+                let from = self.starts[row + range[0].0] as usize;
+                let to = self.starts[row + range[0].1 + 1] as usize;
+                if self.order[from..to].iter().any(|&i| f(i)) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
 
 /// How far beyond a shape's bounding sphere distances to points are looked for, metres.
 pub const POINT_REACH_M: Real = 0.05;
@@ -566,15 +666,7 @@ impl Environment {
 
     /// Sets the padded points (replacing earlier ones).
     pub fn set_points(&mut self, points: Vec<Point>, padding_m: Real) {
-        self.grid.clear();
-        for (i, p) in points.iter().enumerate() {
-            let key = (
-                (p.x / GRID_M).floor() as i64,
-                (p.y / GRID_M).floor() as i64,
-                (p.z / GRID_M).floor() as i64,
-            );
-            self.grid.entry(key).or_default().push(i as u32);
-        }
+        self.grid = PointGrid::new(&points);
         self.points = points;
         self.point_padding_m = padding_m;
     }
@@ -669,21 +761,8 @@ impl Environment {
         reach: Real,
         mut f: impl FnMut(&Point) -> bool,
     ) -> bool {
-        let lo = |v: Real| ((v - reach) / GRID_M).floor() as i64;
-        let hi = |v: Real| ((v + reach) / GRID_M).floor() as i64;
-        for ix in lo(c.x)..=hi(c.x) {
-            for iy in lo(c.y)..=hi(c.y) {
-                for iz in lo(c.z)..=hi(c.z) {
-                    let Some(list) = self.grid.get(&(ix, iy, iz)) else {
-                        continue;
-                    };
-                    if list.iter().any(|&i| f(&self.points[i as usize])) {
-                        return true;
-                    }
-                }
-            }
-        }
-        false
+        self.grid
+            .any_near(c, reach, |i| f(&self.points[i as usize]))
     }
 }
 
@@ -905,5 +984,47 @@ mod tests {
         q0[m.joint("left_s0").unwrap()] = 0.8;
         let err = cm.segment_free(&m, &q0, &q, 0.02, &left, &env).unwrap_err();
         assert!(err.0 > 0.0 && err.0 <= 1.0 && !err.1.is_empty(), "{err:?}");
+    }
+
+    #[test]
+    fn the_point_grid_visits_every_point_within_reach_of_a_query() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        // A spread cloud (cells beyond the cap double their edge) and a compact one.
+        for spread_m in [0.3, 400.0] {
+            let points: Vec<Point> = (0..2000)
+                .map(|_| {
+                    Point::new(
+                        rng.random_range(-spread_m..spread_m),
+                        rng.random_range(-0.2 * spread_m..0.2 * spread_m),
+                        rng.random_range(0.0..0.1),
+                    )
+                })
+                .collect();
+            let grid = PointGrid::new(&points);
+            assert_eq!(grid.cell_m > GRID_M, spread_m > 1.0);
+            for _ in 0..200 {
+                let c = nalgebra::Vector3::new(
+                    rng.random_range(-1.2 * spread_m..1.2 * spread_m),
+                    rng.random_range(-0.3 * spread_m..0.3 * spread_m),
+                    rng.random_range(-0.1..0.2),
+                );
+                let reach = rng.random_range(0.0..0.2 * spread_m.sqrt());
+                let mut seen = vec![false; points.len()];
+                assert!(!grid.any_near(&c, reach, |i| {
+                    seen[i as usize] = true;
+                    false
+                }));
+                for (i, p) in points.iter().enumerate() {
+                    if (p.coords - c).norm() <= reach {
+                        assert!(
+                            seen[i],
+                            "point {i} at {p} within {reach} m of {c} not visited"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(!PointGrid::new(&[]).any_near(&nalgebra::Vector3::zeros(), 1.0, |_| true));
     }
 }
