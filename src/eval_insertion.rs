@@ -36,6 +36,7 @@ use parry3d_f64::shape::{TriMesh as ParryMesh, TriMeshFlags};
 use serde::Serialize;
 
 use crate::geometry::{Iso3, Point, Real, Vec3};
+use crate::perception::cloud::PointCloud;
 use crate::perception::detect::{DetectOptions, Viewpoint, detect};
 use crate::planning::plan::{
     Envs, FailureCode, Goal, Plan, PlanOptions, Planner, plan, plan_goals,
@@ -43,7 +44,7 @@ use crate::planning::plan::{
 use crate::planning::state::RobotState;
 use crate::robot::collision::{Environment, to_pose};
 use crate::robot::gripper;
-use crate::synth::scene::{Scene, generate_insertion};
+use crate::synth::scene::{GtHole, Scene, generate_insertion};
 
 /// First seed of the insertion benchmark (fixed before any tuning on it).
 pub const INSERTION_FIRST_SEED: u64 = 40_000;
@@ -66,6 +67,13 @@ pub struct InsertionRow {
     pub view_from_axis_deg: Real,
     /// Why the hole is not in the population (decided from the truth), when it is not.
     pub ineligible: Option<String>,
+    /// Pixels of the rendered depth image whose ray crosses the true opening (the disc of half
+    /// the width around the centre) and that measure a surface behind the rim: what the depth
+    /// camera, its projector's shadow included, sees through the hole. Truth and sensor model
+    /// only. It counts the object's own far side seen through the opening too (a mug's body),
+    /// which the detector cannot use, so it over-counts: below the detector's least interior
+    /// (5 pixels) the opening is surely closed to the sensor, above it not surely open.
+    pub through_view_px: Option<usize>,
     pub planned: bool,
     pub failure: Option<FailureCode>,
     pub failure_message: Option<String>,
@@ -511,6 +519,38 @@ fn population_exclusion(scene: &Scene, planner: &Planner) -> Result<(), String> 
     Ok(())
 }
 
+/// How many points of `cloud` (camera frame) lie on rays that cross the disc of half `gt`'s
+/// width around its centre and end behind the rim: more than half the rim's depth (1 cm where
+/// it is not known) plus 5 mm past the hole's plane.
+fn through_view_px(cloud: &PointCloud, base_from_camera: &Iso3, gt: &GtHole) -> usize {
+    let c = base_from_camera.inverse_transform_point(&Point::from(gt.center_base));
+    let n = base_from_camera
+        .inverse_transform_vector(&Vec3::from(gt.axis_base))
+        .normalize();
+    let behind_m = 0.5 * gt.rim_depth_m.unwrap_or(0.02) + 0.005;
+    let r = 0.5 * gt.width_m;
+    cloud
+        .points
+        .iter()
+        .filter(|p| {
+            if !crate::perception::cloud::is_finite(p) {
+                return false;
+            }
+            let q = Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real);
+            let range = q.norm();
+            let ray = q / range;
+            let cos = n.dot(&ray);
+            if cos.abs() < 1e-9 {
+                return false;
+            }
+            // Distance along the ray to the plane, the crossing point, and how far behind the
+            // plane the measured point is (along the normal).
+            let t = n.dot(&c.coords) / cos;
+            t > 0.0 && (ray * t - c.coords).norm() <= r && (range - t) * cos.abs() > behind_m
+        })
+        .count()
+}
+
 /// A plan judged against the truth: (success, through the hole, crossing offset, penetration,
 /// lift into the handle).
 type Judged = (bool, bool, Option<Real>, Real, Option<bool>);
@@ -595,6 +635,7 @@ pub fn evaluate_explained(
                 a.min(180.0 - a)
             }),
             ineligible: population_exclusion(&scene, &planner).err(),
+            through_view_px: None,
             planned: false,
             failure: None,
             failure_message: None,
@@ -624,6 +665,7 @@ pub fn evaluate_explained(
         };
         let camera = scene.camera();
         let cloud = scene.render(seed);
+        row.through_view_px = Some(through_view_px(&cloud, &camera, gt));
         match plan_goals(
             &planner,
             &[(goal, true_envs(&scene, &ub_opts))],
@@ -923,6 +965,33 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
     out += &format!(
         "\nSeen within 15 degrees of edge-on (the axis more than 75 degrees from the camera's ray, where the detector's tilt limit refuses a loop): {oblique_pop} of the population's holes, {oblique} of its {} failures.\n",
         failed.len()
+    );
+    // What the sensor itself sees through the opening (truth and the Kinect model only).
+    let min_px = DetectOptions::default().hole.min_interior_pixels;
+    let blind = |r: &&&InsertionRow| r.through_view_px.is_some_and(|n| n < min_px);
+    let blind_pop = pop.iter().filter(blind).count();
+    let blind_failed: Vec<String> = failed
+        .iter()
+        .filter(|r| blind(r))
+        .map(|r| {
+            format!(
+                "{} ({}, {} px, {:.0} deg)",
+                r.seed,
+                r.failure.map_or("planned".into(), |c| format!("{c:?}")),
+                r.through_view_px.unwrap_or(0),
+                r.view_from_axis_deg
+            )
+        })
+        .collect();
+    out += &format!(
+        "\nThe depth camera measures a surface through the true opening at fewer than {min_px} pixels (the detector's least interior; the projector's shadow and the bar's own depth close a steeply seen opening; a count that includes the object's own far side, so these are surely closed to the sensor): {blind_pop} of the population's holes, {} of its {} failures{}.\n",
+        blind_failed.len(),
+        failed.len(),
+        if blind_failed.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", blind_failed.join(", "))
+        }
     );
     let tilted = pop
         .iter()

@@ -248,8 +248,8 @@ struct SynthArgs {
     /// PCD encoding: ascii, binary or binary-compressed.
     #[arg(long, default_value = "binary-compressed")]
     pcd_encoding: String,
-    /// The room of a perception scene: plain, floor, wall, higher-bench or platform (see
-    /// `eval --variations`).
+    /// The room of a perception scene: plain, floor, wall, higher-bench, platform or stacked
+    /// (see `eval --variations`).
     #[arg(long, default_value = "plain")]
     variation: String,
 }
@@ -286,7 +286,7 @@ struct EvalArgs {
     #[arg(long)]
     insertion_why: Option<PathBuf>,
     /// Also run the synthetic scenes in every room variation (floor, wall, higher table,
-    /// platform) and print one line per variation.
+    /// platform, the holed object stacked on a box) and print one line per variation.
     #[arg(long)]
     variations: bool,
 }
@@ -1039,8 +1039,9 @@ fn run(cli: Cli) -> Result<()> {
                 "wall" => Variation::Wall,
                 "higher-bench" => Variation::HigherBench,
                 "platform" => Variation::Platform,
+                "stacked" => Variation::Stacked,
                 other => anyhow::bail!(
-                    "--variation {other:?}: expected plain, floor, wall, higher-bench or platform"
+                    "--variation {other:?}: expected plain, floor, wall, higher-bench, platform or stacked"
                 ),
             };
             let seeds: Vec<u64> = if a.demo {

@@ -681,7 +681,7 @@ impl Environment {
         self.boxes
             .iter()
             .filter(|(pose, cub, _)| {
-                let q = pose.inverse() * p;
+                let q = pose.inverse_transform_point(p);
                 (0..3).all(|k| q[k].abs() <= cub.half_extents[k])
             })
             .count()

@@ -573,8 +573,21 @@ fn mug_pose(
 
 /// Generates scene `seed`.
 pub fn generate(seed: u64) -> Scene {
+    generate_stacked(seed, false)
+}
+
+/// Scene `seed` of [`generate`]; with `stacked`, the object with the hole stands on a box
+/// 6-12 cm tall whose top is its footprint grown by 1.5 cm a side (drawn from a generator of
+/// its own, so that the camera and the object are those of the plain scene; the clutter is
+/// placed around the box).
+fn generate_stacked(seed: u64, stacked: bool) -> Scene {
     let mut rng = Pcg64Mcg::seed_from_u64(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0xB0A7);
     let table_z = -0.15;
+    let stack_h = stacked.then(|| {
+        Pcg64Mcg::seed_from_u64(seed.wrapping_mul(0x5851_F42D_4C95_7F2D) ^ 0x57AC)
+            .random_range(0.06..0.12)
+    });
+    let target_z = table_z + stack_h.unwrap_or(0.0);
     // Camera: jitter around the default set-up.
     let camera = jittered_head_camera(&mut rng);
     let cam_p = Point::from(camera.translation.vector);
@@ -589,7 +602,7 @@ pub fn generate(seed: u64) -> Scene {
     };
     let tx = rng.random_range(0.6..0.85);
     let ty = rng.random_range(-0.25..0.25);
-    let target_center = Point::new(tx, ty, table_z);
+    let target_center = Point::new(tx, ty, target_z);
     match kind {
         ObjectKind::Ring => {
             let big_r = rng.random_range(0.022..0.045);
@@ -598,7 +611,7 @@ pub fn generate(seed: u64) -> Scene {
             let axis = cone_sample(&mut rng, &to_cam, 55f64.to_radians());
             let rot = rot_z_to(&axis);
             let lift = big_r * (1.0 - axis.z * axis.z).max(0.0).sqrt() + small_r + 0.001;
-            let pose = Iso3::from_parts(nalgebra::Translation3::new(tx, ty, table_z + lift), rot);
+            let pose = Iso3::from_parts(nalgebra::Translation3::new(tx, ty, target_z + lift), rot);
             push_ring(&mut mesh, &mut objects, &pose, &axis, big_r, small_r);
         }
         ObjectKind::Mug => {
@@ -608,7 +621,7 @@ pub fn generate(seed: u64) -> Scene {
             let big_r = rng.random_range(0.026..0.036f64);
             let hc = height * rng.random_range(0.45..0.6);
             let (m, handle_c) = procedural_mug(rb, height, rh_tube, big_r, hc);
-            let pose = mug_pose(&mut rng, &m, &Vec3::y(), [tx, ty, table_z], &cam_p);
+            let pose = mug_pose(&mut rng, &m, &Vec3::y(), [tx, ty, target_z], &cam_p);
             let (t, c, r) = place(&m, &pose);
             mesh.append(&t);
             let (centre, width, length) = mug_hole(rb, handle_c, big_r - rh_tube);
@@ -637,12 +650,38 @@ pub fn generate(seed: u64) -> Scene {
         ObjectKind::YcbMug | ObjectKind::YcbPitcher => {
             let (m, gt) = ycb_truth(kind).unwrap_or_default();
             let local_axis = gt.map(|g| g.1).unwrap_or_else(Vec3::y);
-            let pose = mug_pose(&mut rng, &m, &local_axis, [tx, ty, table_z], &cam_p);
+            let pose = mug_pose(&mut rng, &m, &local_axis, [tx, ty, target_z], &cam_p);
             push_object(&mut mesh, &mut objects, kind, &m, &pose, gt, None);
         }
         _ => {}
     }
-    add_clutter(&mut rng, &mut mesh, &mut objects, &cam_p, table_z);
+    let mut support_box = None;
+    if let Some(h) = stack_h {
+        // The box under the object's footprint (every vertex placed so far is the object's).
+        let (mut lo, mut hi) = ([Real::MAX; 2], [Real::MIN; 2]);
+        for v in &mesh.vertices {
+            for k in 0..2 {
+                lo[k] = lo[k].min(v[k]);
+                hi[k] = hi[k].max(v[k]);
+            }
+        }
+        if lo[0] <= hi[0] {
+            let margin = 0.015;
+            let pose = Iso3::translation(0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), table_z);
+            support_box = Some(push_support_box(
+                &mut mesh,
+                &mut objects,
+                &pose,
+                [
+                    hi[0] - lo[0] + 2.0 * margin,
+                    hi[1] - lo[1] + 2.0 * margin,
+                    h,
+                ],
+            ));
+        }
+    }
+    let placed = objects.len();
+    add_clutter(&mut rng, &mut mesh, &mut objects, &cam_p, table_z, placed);
     Scene {
         seed,
         base_from_camera: pose7(&camera),
@@ -650,7 +689,7 @@ pub fn generate(seed: u64) -> Scene {
         table_extent_m: [0.3, 1.6, -0.8, 0.8],
         objects,
         floor_z_m: None,
-        support_box: None,
+        support_box,
         mesh,
     }
 }
@@ -718,16 +757,20 @@ pub enum Variation {
     /// Every object raised 8 cm onto a 70 x 100 cm platform on the table: the objects stand on
     /// another object, which stands on the table.
     Platform,
+    /// The object with the hole stacked on a box of its own footprint (6-12 cm tall), the
+    /// clutter around it on the table.
+    Stacked,
 }
 
 impl Variation {
     /// Every variation, in the order `eval --variations` reports them.
-    pub const ALL: [Variation; 5] = [
+    pub const ALL: [Variation; 6] = [
         Variation::Plain,
         Variation::Floor,
         Variation::Wall,
         Variation::HigherBench,
         Variation::Platform,
+        Variation::Stacked,
     ];
 
     /// The name the report uses.
@@ -738,6 +781,7 @@ impl Variation {
             Variation::Wall => "wall behind the table",
             Variation::HigherBench => "higher table behind",
             Variation::Platform => "objects on an 8 cm platform",
+            Variation::Stacked => "the holed object on a box",
         }
     }
 
@@ -755,7 +799,7 @@ const PLATFORM_HEIGHT_M: Real = 0.08;
 /// Scene `seed` of [`generate`] in the room of `variation`. The ground truth moves with the
 /// objects (raised by the platform's height) and is otherwise that of [`generate`].
 pub fn generate_varied(seed: u64, variation: Variation) -> Scene {
-    let mut scene = generate(seed);
+    let mut scene = generate_stacked(seed, variation == Variation::Stacked);
     let tz = scene.table_z_m;
     let slab = |mesh: &mut TriMesh, size: [Real; 3], bottom_centre: [Real; 3]| {
         mesh.append(
@@ -767,7 +811,7 @@ pub fn generate_varied(seed: u64, variation: Variation) -> Scene {
         );
     };
     match variation {
-        Variation::Plain => {}
+        Variation::Plain | Variation::Stacked => {}
         Variation::Floor => {
             scene.table_extent_m = [0.3, 1.1, -0.6, 0.6];
             scene.floor_z_m = Some(tz - 0.75);
@@ -935,7 +979,8 @@ pub fn generate_insertion(seed: u64) -> Scene {
     if raised.is_some() {
         objects.rotate_left(1);
     }
-    add_clutter(&mut rng, &mut mesh, &mut objects, &cam_p, table_z);
+    // The support box counts among the clutter here (the benchmark's scenes as they were drawn).
+    add_clutter(&mut rng, &mut mesh, &mut objects, &cam_p, table_z, 1);
     Scene {
         seed,
         base_from_camera: pose7(&camera),
@@ -1000,18 +1045,19 @@ pub fn standing_ring_scene(
     }
 }
 
-/// Hole-free clutter (1 to 3 boxes, cans, spheres, cups) that neither overlaps the objects
-/// already placed nor hides them from the camera at `cam_p`.
+/// Hole-free clutter (1 to 3 boxes, cans, spheres, cups, counted from the `first`-th object)
+/// that neither overlaps the objects already placed nor hides them from the camera at `cam_p`.
 fn add_clutter(
     rng: &mut Pcg64Mcg,
     mesh: &mut TriMesh,
     objects: &mut Vec<GtObject>,
     cam_p: &Point,
     table_z: Real,
+    first: usize,
 ) {
     let n_clutter = rng.random_range(1..=3);
     let mut tries = 0;
-    while objects.len() < 1 + n_clutter && tries < 200 {
+    while objects.len() < first + n_clutter && tries < 200 {
         tries += 1;
         let ck = match rng.random_range(0..4) {
             0 => ObjectKind::Box,

@@ -337,3 +337,68 @@ fn a_ring_on_a_platform_that_hides_the_table_under_it_is_still_an_object() {
         "nearest hole {found:.3} m from the ring's centre"
     );
 }
+
+#[test]
+fn a_ring_stacked_on_a_box_stands_on_it_and_is_found_there() {
+    use holeplan::synth::scene::{Variation, generate, generate_varied};
+    let seed = 1000;
+    let plain = generate(seed);
+    let scene = generate_varied(seed, Variation::Stacked);
+    let ring = &scene.objects[0];
+    assert!(!ring.holes.is_empty(), "{:?}", ring.kind);
+    // Stacked: the object raised onto a hole-free box under it, which stands on the table.
+    let (pose, size) = scene.support_box.expect("the box under the ring");
+    let top_z = pose[2] + size[2];
+    assert!((pose[2] - scene.table_z_m).abs() < 1e-9);
+    assert!((0.06..0.12).contains(&size[2]), "{size:?}");
+    // Where the plain scene's ring stands, raised by the box (its axis, drawn towards the
+    // camera from the raised centre, tilts a little differently).
+    let (a, b) = (
+        ring.holes[0].center_base,
+        plain.objects[0].holes[0].center_base,
+    );
+    assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9);
+    let raise = a[2] - b[2];
+    assert!(
+        (raise - size[2]).abs() < 0.005,
+        "raised {raise} m on a {size:?} box"
+    );
+    let (lowest, _) = ring_extent_z(&scene, ring);
+    assert!(
+        (lowest - top_z).abs() < 0.002,
+        "the ring's lowest point {lowest:.4} against the box top {top_z:.4}"
+    );
+    assert!(
+        scene
+            .objects
+            .iter()
+            .any(|o| o.holes.is_empty() && (o.bound_center_base[0] - pose[0]).abs() < 1e-9)
+    );
+    let det = detect_rendered(&scene, seed);
+    let truth = Point::from(Vec3::from(ring.holes[0].center_base));
+    let found = det
+        .holes
+        .iter()
+        .filter_map(|h| h.base.as_ref())
+        .map(|b| (Point::from(Vec3::from(b.reaching_point_pole)) - truth).norm())
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        found < 0.01,
+        "nearest hole {found:.3} m from the ring's centre"
+    );
+}
+
+/// The lowest and highest z of the scene's vertices within `o`'s bounding sphere and above
+/// the top of the box under it (the object's own vertices: nothing else is that close).
+fn ring_extent_z(scene: &Scene, o: &GtObject) -> (f64, f64) {
+    let c = Point::from(Vec3::from(o.bound_center_base));
+    let (pose, size) = scene.support_box.expect("a box");
+    scene
+        .mesh
+        .vertices
+        .iter()
+        .filter(|v| (**v - c).norm() <= o.bound_radius_m + 1e-6 && v.z > pose[2] + size[2] + 1e-4)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v.z), hi.max(v.z))
+        })
+}
