@@ -267,6 +267,47 @@ impl Judge {
         })
     }
 
+    /// Winding number of the mesh about `w` along one ray: the mesh's faces are wound with their
+    /// normals out of the material, so each exit through a face counts +1 and each entry -1;
+    /// a point inside k overlapping closed parts (a handle sunk into a wall) counts k.
+    fn winding_along(&self, w: Vector, dir: Vector) -> i32 {
+        use parry3d_f64::query::{Ray, RayCast};
+        let mut winding = 0;
+        let mut from = w;
+        // A ray leaves the scene after a few dozen faces at most; the bound only guards the loop.
+        for _ in 0..256 {
+            let Some(hit) =
+                self.mesh
+                    .cast_local_ray_and_get_normal(&Ray::new(from, dir), Real::MAX, false)
+            else {
+                break;
+            };
+            let t = self.mesh.triangle(hit.subshape);
+            let face_normal = (t.b - t.a).cross(t.c - t.a);
+            winding += if face_normal.dot(dir) > 0.0 { 1 } else { -1 };
+            from += dir * (hit.time_of_impact + 1e-7);
+        }
+        winding
+    }
+
+    /// Whether `w` is inside the material, by the winding number along three fixed rays, two
+    /// of which must agree. It confirms the pseudo-normal test, which trusts the one face or
+    /// vertex nearest the point: a single face wound the wrong way (a handle's end cap, before
+    /// `mesh::torus` was fixed) made points 2 cm above a mug's mouth "45 mm deep" (seeds 42074,
+    /// 42173), and where two closed parts overlap (a handle sunk into a wall) the nearest face
+    /// can belong to the part that does not hold the point.
+    fn inside_by_rays(&self, w: Vector) -> bool {
+        const DIRS: [[Real; 3]; 3] = [
+            [0.267_261, 0.534_522, 0.801_784],
+            [-std::f64::consts::FRAC_1_SQRT_2, 0.408_248, -0.577_350],
+            [0.169_031, -0.845_154, -0.507_093],
+        ];
+        DIRS.iter()
+            .filter(|d| self.winding_along(w, Vector::new(d[0], d[1], d[2])) > 0)
+            .count()
+            >= 2
+    }
+
     /// Deepest penetration (metres) of the shape posed at `pose` into the scene: mesh vertices
     /// inside it, its surface samples inside the mesh, its samples below the table top.
     fn penetration(
@@ -277,10 +318,10 @@ impl Judge {
         radius: Real,
         check_mesh: bool,
     ) -> Real {
-        let samples = self
-            .samples
+        self.samples
             .entry(key)
             .or_insert_with(|| surface_samples(shape, 0.002));
+        let samples = &self.samples[&key];
         let pp = to_pose(pose);
         let mut worst: Real = 0.0;
         // Below the table.
@@ -332,7 +373,7 @@ impl Judge {
             for s in samples.iter() {
                 let w = pp * *s;
                 let proj = self.mesh.project_local_point(w, true);
-                if proj.is_inside {
+                if proj.is_inside && self.inside_by_rays(w) {
                     // A point inside a closed mesh: its depth is the distance to the surface.
                     worst = worst.max((proj.point - w).length());
                 }
@@ -1152,5 +1193,53 @@ mod tests {
             false,
         );
         assert!((d - 0.003).abs() < 0.0025, "{d}");
+    }
+
+    /// A mug like seed 42074's: a cup (radius 42 mm, 82.5 mm tall) whose handle arc (loop radius
+    /// 45.5 mm, centre 45 mm up, tube 5.6 mm) rises above the rim, its upper end cap in the air.
+    fn tall_handled_mug_scene() -> Scene {
+        let (rb, height, big_r, tube, hc): (Real, Real, Real, Real, Real) =
+            (0.042, 0.0825, 0.0455, 0.0056, 0.045);
+        let mut m = mesh::cup(rb, height, 0.005, 0.006, 96);
+        let half = std::f64::consts::FRAC_PI_2 + (0.003 / big_r).asin();
+        let to_mug = Iso3::from_parts(
+            nalgebra::Translation3::new(rb + 0.001, 0.0, hc),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vec3::x_axis(), std::f64::consts::FRAC_PI_2),
+        );
+        m.append(&mesh::torus(big_r, tube, Some((-half, half)), 64, 20).transformed(&to_mug));
+        Scene {
+            mesh: m.transformed(&Iso3::translation(0.8, 0.0, -0.15)),
+            ..cube_scene()
+        }
+    }
+
+    #[test]
+    fn air_over_a_mugs_mouth_is_not_inside_its_handle_and_the_handle_and_wall_are() {
+        let scene = tall_handled_mug_scene();
+        let mut j = Judge::new(&scene).unwrap();
+        let ball = parry3d_f64::shape::Ball::new(0.004);
+        let at = |x: Real, y: Real, z: Real| Iso3::translation(0.8 + x, y, -0.15 + z);
+        // Over the mouth and beside the handle's upper end (rim at 82.5 mm, end at 90.5 mm).
+        for (x, y, z) in [
+            (0.0, 0.0, 0.105),
+            (0.02, 0.0, 0.1),
+            (0.025, -0.015, 0.1),
+            (0.03, 0.0, 0.096),
+            (0.043, 0.0, 0.104),
+        ] {
+            let d = j.penetration((0, 0), &at(x, y, z), &ball, 0.004, true);
+            assert_eq!(d, 0.0, "at ({x}, {y}, {z})");
+        }
+        // A 2 mm ball on the handle's centre line near its upper end and at the loop's outer
+        // apex, and in the middle of the 5 mm wall: its samples there are 2.5 mm deep or more.
+        let small = parry3d_f64::shape::Ball::new(0.002);
+        for (x, y, z, what) in [
+            (0.043, 0.0, 0.0905, "handle's upper end"),
+            (0.0885, 0.0, 0.045, "handle's apex"),
+            (-0.0395, 0.0, 0.04, "wall"),
+        ] {
+            let d = j.penetration((1, 0), &at(x, y, z), &small, 0.002, true);
+            assert!(d > 0.0015, "{what}: {d}");
+        }
     }
 }

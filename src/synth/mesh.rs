@@ -87,7 +87,9 @@ pub fn torus(
         at(a0 + (a1 - a0) * s, std::f64::consts::TAU * t)
     });
     if !wrap {
-        for phi in [a0, a1] {
+        // The fan about the tube's centre runs with theta, so its normal is the arc's backward
+        // tangent: out of the material at the start, and reversed at the end.
+        for (phi, forward) in [(a0, false), (a1, true)] {
             let c = Point::new(big_r * phi.cos(), big_r * phi.sin(), 0.0);
             let ci = m.vertices.len() as u32;
             m.vertices.push(c);
@@ -97,7 +99,11 @@ pub fn torus(
                 let i = m.vertices.len() as u32;
                 m.vertices.push(at(phi, t0));
                 m.vertices.push(at(phi, t1));
-                m.triangles.push([ci, i, i + 1]);
+                m.triangles.push(if forward {
+                    [ci, i + 1, i]
+                } else {
+                    [ci, i, i + 1]
+                });
             }
         }
     }
@@ -230,4 +236,26 @@ pub fn from_ply(bytes: &[u8]) -> Result<TriMesh, String> {
             .collect(),
         triangles: d.triangles,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_arcs_end_caps_face_out_of_the_tube() {
+        let (nu, nv) = (16, 12);
+        let (a0, a1) = (-1.2, 1.6);
+        let m = torus(0.05, 0.01, Some((a0, a1)), nu, nv);
+        let caps = &m.triangles[2 * nu * nv..];
+        assert_eq!(caps.len(), 2 * nv);
+        let tangent = |phi: Real| Vec3::new(-phi.sin(), phi.cos(), 0.0);
+        for (k, t) in caps.iter().enumerate() {
+            let [a, b, c] = t.map(|i| m.vertices[i as usize]);
+            let n = (b - a).cross(&(c - a));
+            // Out of the material: backwards along the arc at its start, forwards at its end.
+            let out = if k < nv { -tangent(a0) } else { tangent(a1) };
+            assert!(n.dot(&out) > 0.0, "cap triangle {k}: normal {n:?}");
+        }
+    }
 }
