@@ -6,7 +6,9 @@
 pub enum CloudError {
     #[error("cannot read {path}: {message}")]
     Io { path: String, message: String },
-    #[error("unknown cloud file type for {0:?}: expected .pcd, .ply or .png")]
+    #[error(
+        "unknown cloud file type for {0:?}: expected .pcd, .ply, .png (16-bit depth), .pc2 (a ROS 1 serialized sensor_msgs/PointCloud2) or .rosimg (a ROS 1 serialized depth sensor_msgs/Image)"
+    )]
     UnknownFileType(String),
     #[error("PCD header: {0}")]
     PcdHeader(String),
@@ -57,6 +59,8 @@ pub enum CloudError {
     NothingInFront,
     #[error("bad intrinsics: {0}")]
     BadIntrinsics(String),
+    #[error("ROS message: {0}")]
+    Ros(#[from] crate::perception::io::ros::RosError),
 }
 
 /// A reason detection could not produce a scene at all (as opposed to finding no hole).

@@ -7,6 +7,7 @@ use crate::perception::cloud::{Intrinsics, PointCloud};
 use crate::perception::detect::{DetectOptions, Detection};
 use crate::perception::holes::{Candidate, Hole, HoleGeometry};
 use crate::perception::io::depth_png::depth_to_cloud;
+use crate::perception::io::ros;
 use crate::planning::plan::{ArmChoice, HoleChoice, Opening, Plan, PlanOptions, ReachingPoint};
 use crate::planning::state::RobotState;
 use crate::service::error::{ServiceError, from_cloud};
@@ -56,7 +57,7 @@ pub fn sensor(s: Option<&proto::SensorInput>, limits: Limits) -> Result<PointClo
     let Some(input) = s.and_then(|s| s.input.as_ref()) else {
         return Err(ServiceError::invalid(
             "sensor",
-            "missing: send a cloud or a depth image",
+            "missing: send a cloud, a depth image, a ROS PointCloud2 or a ROS depth Image",
         ));
     };
     let cloud = match input {
@@ -176,6 +177,59 @@ pub fn sensor(s: Option<&proto::SensorInput>, limits: Limits) -> Result<PointClo
             };
             depth_to_cloud(&depth_m, d.width as usize, d.height as usize, k)
                 .map_err(|e| from_cloud(f, &e))?
+        }
+        Input::RosCloud(c) => {
+            let f = "sensor.ros_cloud";
+            let k = c
+                .intrinsics
+                .as_ref()
+                .map(|k| intrinsics(&format!("{f}.intrinsics"), k))
+                .transpose()?;
+            let fields: Vec<ros::PointField> = c
+                .fields
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let datatype = u8::try_from(p.datatype).map_err(|_| {
+                        ServiceError::invalid(
+                            &format!("{f}.fields[{i}].datatype"),
+                            format!("{} is not a PointField datatype (1-8)", p.datatype),
+                        )
+                    })?;
+                    Ok(ros::PointField {
+                        name: p.name.clone(),
+                        offset: p.offset,
+                        datatype,
+                        count: p.count,
+                    })
+                })
+                .collect::<Result<_, ServiceError>>()?;
+            let msg = ros::PointCloud2View {
+                height: c.height,
+                width: c.width,
+                fields: &fields,
+                is_bigendian: c.is_bigendian,
+                point_step: c.point_step,
+                row_step: c.row_step,
+                data: &c.data,
+            };
+            msg.to_cloud(k, limits.max_points)
+                .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))?
+        }
+        Input::RosDepth(d) => {
+            let f = "sensor.ros_depth";
+            let k = ros::intrinsics_from_k(&d.camera_info_k, "camera_info_k")
+                .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))?;
+            let img = ros::ImageView {
+                height: d.height,
+                width: d.width,
+                encoding: &d.encoding,
+                is_bigendian: d.is_bigendian,
+                step: d.step,
+                data: &d.data,
+            };
+            img.to_cloud(k, limits.max_points)
+                .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))?
         }
     };
     cloud

@@ -6,6 +6,7 @@ mod hardening;
 mod kinematics;
 mod planning;
 mod properties;
+mod ros;
 mod scans;
 mod service;
 mod synthetic;

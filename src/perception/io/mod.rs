@@ -1,17 +1,19 @@
-//! Cloud file readers and writers: PCD, PLY and 16-bit depth PNG, chosen by file extension.
+//! Cloud file readers and writers: PCD, PLY, 16-bit depth PNG and ROS 1 serialized
+//! PointCloud2 / depth Image messages, chosen by file extension.
 
 pub mod depth_png;
 pub mod lzf;
 pub mod pcd;
 pub mod ply;
+pub mod ros;
 
 use std::path::Path;
 
 use crate::perception::cloud::{Intrinsics, PointCloud};
 use crate::perception::error::CloudError;
 
-/// Reads a cloud file by extension (`.pcd`, `.ply`, `.png`). A PNG needs `intrinsics`; for the
-/// others they are attached to the cloud when given.
+/// Reads a cloud file by extension (`.pcd`, `.ply`, `.png`, `.pc2`, `.rosimg`). A depth image
+/// (PNG or ROS Image) needs `intrinsics`; for the others they are attached when given.
 ///
 /// # Errors
 /// I/O failures and every format error of the readers, naming the file.
@@ -37,6 +39,15 @@ pub fn read_cloud(
                 CloudError::BadIntrinsics("a depth PNG needs --intrinsics fx,fy,cx,cy".into())
             })?;
             depth_png::parse_depth_png(&bytes, k, max_points)?
+        }
+        "pc2" => ros::PointCloud2::from_ros1(&bytes)?.to_cloud(intrinsics, max_points)?,
+        "rosimg" => {
+            let k = intrinsics.ok_or_else(|| {
+                CloudError::BadIntrinsics(
+                    "a depth image needs --intrinsics fx,fy,cx,cy (CameraInfo's K)".into(),
+                )
+            })?;
+            ros::Image::from_ros1(&bytes)?.to_cloud(k, max_points)?
         }
         _ => return Err(CloudError::UnknownFileType(path.display().to_string())),
     };
