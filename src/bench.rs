@@ -92,14 +92,18 @@ pub fn bench_cloud(
 ///
 /// # Errors
 /// Read or detection errors, as text.
-pub fn bench_file(path: &Path, reps: usize) -> Result<PerceptionBench, String> {
+pub fn bench_file(
+    path: &Path,
+    intrinsics: Option<crate::perception::cloud::Intrinsics>,
+    reps: usize,
+) -> Result<PerceptionBench, String> {
     let mut read = Vec::new();
     let mut cloud = None;
     for _ in 0..reps.max(1) {
         let t = Instant::now();
         let c = crate::perception::io::read_cloud(
             path,
-            None,
+            intrinsics,
             crate::perception::cloud::DEFAULT_MAX_POINTS,
         )
         .map_err(|e| e.to_string())?;

@@ -225,6 +225,10 @@ enum BenchCommand {
         /// Timed repetitions (after one warm-up).
         #[arg(long, default_value_t = 30)]
         reps: usize,
+        /// Pinhole intrinsics fx,fy,cx,cy attached to the cloud (an unorganized cloud is
+        /// organized through them instead of a fitted virtual camera).
+        #[arg(long)]
+        intrinsics: Option<String>,
     },
 }
 
@@ -1361,9 +1365,20 @@ fn run(cli: Cli) -> Result<()> {
                 let runs = bench(&p, &seeds, timeout_s);
                 out!("{}", serde_json::to_string_pretty(&runs)?);
             }
-            BenchCommand::Perception { cloud, seed, reps } => {
+            BenchCommand::Perception {
+                cloud,
+                seed,
+                reps,
+                intrinsics,
+            } => {
+                let k = intrinsics
+                    .as_deref()
+                    .map(holeplan::perception::cloud::Intrinsics::parse)
+                    .transpose()?;
                 let r = match cloud {
-                    Some(p) => holeplan::bench::bench_file(&p, reps).map_err(anyhow::Error::msg)?,
+                    Some(p) => {
+                        holeplan::bench::bench_file(&p, k, reps).map_err(anyhow::Error::msg)?
+                    }
                     None => {
                         let scene = holeplan::synth::scene::generate(seed);
                         let c = scene.render(seed);

@@ -236,6 +236,11 @@ impl PointCloud {
             c.intrinsics = self.effective_intrinsics();
             return Ok(c);
         }
+        if let Some(k) = self.intrinsics
+            && let Some(c) = self.organize_in_view(k, max_points)
+        {
+            return Ok(c);
+        }
         let front: Vec<[f32; 3]> = self
             .points
             .iter()
@@ -267,10 +272,13 @@ impl PointCloud {
                 }
             }
         };
-        let u0 = (umin * k.fx + k.cx).floor().min(0.0);
-        let v0 = (vmin * k.fy + k.cy).floor().min(0.0);
-        let u1 = (umax * k.fx + k.cx).ceil();
-        let v1 = (vmax * k.fy + k.cy).ceil();
+        // The grid starts at the first pixel a point rounds to (or at 0): a point on column 0
+        // computed a hair left of it does not add a column of nothing.
+        let u0 = (umin * k.fx + k.cx + 0.5).floor().min(0.0);
+        let v0 = (vmin * k.fy + k.cy + 0.5).floor().min(0.0);
+        // ... and ends at the last pixel a point rounds to.
+        let u1 = (umax * k.fx + k.cx + 0.5).floor();
+        let v1 = (vmax * k.fy + k.cy + 0.5).floor();
         let width = (u1 - u0 + 1.0).max(1.0);
         let height = (v1 - v0 + 1.0).max(2.0);
         if width * height > max_points as f64 {
@@ -284,8 +292,10 @@ impl PointCloud {
         let (width, height) = (width as usize, height as usize);
         let mut grid = vec![[f32::NAN; 3]; width * height];
         for p in &front {
-            let u = (p[0] as f64 / p[2] as f64 * k.fx + k.cx - u0).round();
-            let v = (p[1] as f64 / p[2] as f64 * k.fy + k.cy - v0).round();
+            // Rounded half up by truncation: a libm `round` call per coordinate cost as much as
+            // the rest of the pass.
+            let u = p[0] as f64 / p[2] as f64 * k.fx + k.cx - u0 + 0.5;
+            let v = p[1] as f64 / p[2] as f64 * k.fy + k.cy - v0 + 0.5;
             if u < 0.0 || v < 0.0 || u >= width as f64 || v >= height as f64 {
                 continue;
             }
@@ -304,6 +314,82 @@ impl PointCloud {
                 cx: k.cx - u0,
                 cy: k.cy - v0,
             }),
+        })
+    }
+}
+
+impl PointCloud {
+    /// [`PointCloud::to_organized`] in one pass for the usual case: an unorganized cloud from a
+    /// camera with these intrinsics, every point in front of it rounding to a pixel at or right
+    /// of column 0 and at or below row 0, inside the image the intrinsics describe (2 cx + 1
+    /// by 2 cy + 1 pixels). The grid is then the one the general path builds (its
+    /// width and height reach the farthest point's pixel), without the copy of the points in
+    /// front and the pass for the bounds. `None` when a point falls outside (the general path
+    /// then sizes the grid to the points) or the image would exceed `max_points`.
+    fn organize_in_view(&self, k: Intrinsics, max_points: usize) -> Option<PointCloud> {
+        let w0 = (2.0 * k.cx + 1.0).ceil() as usize;
+        let h0 = (2.0 * k.cy + 1.0).ceil() as usize;
+        if !(1..=1 << 15).contains(&w0) || !(1..=1 << 15).contains(&h0) || w0 * h0 > max_points {
+            return None;
+        }
+        // Pixel coordinates in f32 (about 1e-4 pixel at 640 columns: a point lands on another
+        // pixel than the general path's f64 puts it only within that of a pixel's edge), in
+        // blocks the compiler vectorizes, then written to the grid one by one.
+        const BLOCK: usize = 64;
+        let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+        let (u_lim, v_lim) = (w0 as f32, h0 as f32);
+        let mut grid = vec![[f32::NAN; 3]; w0 * h0];
+        let (mut u_max, mut v_max) = (f32::MIN, f32::MIN);
+        let mut any = false;
+        let (mut pu, mut pv) = ([0f32; BLOCK], [0f32; BLOCK]);
+        for block in self.points.chunks(BLOCK) {
+            for (j, p) in block.iter().enumerate() {
+                let inv_z = 1.0 / p[2];
+                pu[j] = p[0] * inv_z * fx + cx + 0.5;
+                pv[j] = p[1] * inv_z * fy + cy + 0.5;
+            }
+            for (j, p) in block.iter().enumerate() {
+                if !is_finite(p) || p[2] <= 1e-3 {
+                    continue;
+                }
+                let (u, v) = (pu[j], pv[j]);
+                if !(u >= 0.0 && v >= 0.0 && u < u_lim && v < v_lim) {
+                    return None;
+                }
+                any = true;
+                u_max = u_max.max(u);
+                v_max = v_max.max(v);
+                // Rounded half up by truncation (0.5 is added above).
+                let cell = &mut grid[v as usize * w0 + u as usize];
+                if !is_finite(cell) || cell[2] > p[2] {
+                    *cell = *p;
+                }
+            }
+        }
+        if !any {
+            return None;
+        }
+        // The general path's size: from column and row 0 to the farthest point's pixel.
+        let width = u_max as usize + 1;
+        let height = (v_max as usize + 1).max(2);
+        if width > w0 || height > h0 {
+            return None;
+        }
+        let points = if width == w0 {
+            grid.truncate(width * height);
+            grid
+        } else {
+            let mut out = Vec::with_capacity(width * height);
+            for row in grid.chunks_exact(w0).take(height) {
+                out.extend_from_slice(&row[..width]);
+            }
+            out
+        };
+        Some(PointCloud {
+            points,
+            width,
+            height,
+            intrinsics: Some(k),
         })
     }
 }
@@ -491,5 +577,47 @@ mod tests {
         let f = o2.intrinsics.unwrap().fx;
         assert!((f - 525.0).abs() < 5.0, "{f}");
         assert!(o2.finite_count() > 40 * 30 * 9 / 10);
+    }
+
+    /// A rendered 640x480 scene with its missing depth dropped, organized again through the
+    /// camera's intrinsics (the one-pass path), and with one point moved out of the image (the
+    /// general path): every point back at its pixel, the grid from pixel 0 to the last row
+    /// holding a point, and no spurious column where a point on column 0 computes a hair left.
+    #[test]
+    fn an_unorganized_scene_goes_back_to_its_pixels_by_either_path() {
+        let scene = crate::synth::scene::generate(1000);
+        let organized = scene.render(1000);
+        let k = Intrinsics::KINECT_V1;
+        let last_row = (0..organized.height)
+            .rev()
+            .find(|&v| (0..organized.width).any(|u| is_finite(&organized.points[v * 640 + u])))
+            .unwrap();
+        let mut unorganized =
+            PointCloud::unorganized(organized.points.iter().copied().filter(is_finite).collect());
+        unorganized.intrinsics = Some(k);
+        let fast = unorganized.to_organized(usize::MAX).unwrap();
+        assert_eq!((fast.width, fast.height), (640, last_row + 1));
+        let same = |a: &[f32; 3], b: &[f32; 3]| a == b || (!is_finite(a) && !is_finite(b));
+        let moved = (0..fast.points.len())
+            .filter(|&i| !same(&fast.points[i], &organized.points[i]))
+            .count();
+        assert_eq!(moved, 0);
+        // One point far left of the image: the general path, a grid that reaches it.
+        let mut wide = unorganized.clone();
+        wide.points.push([-2.0, 0.0, 1.0]);
+        let general = wide.to_organized(usize::MAX).unwrap();
+        // Its principal point moves right by the columns added on the left (the point at -730.5
+        // rounds half up to column -730).
+        let shift = (general.intrinsics.unwrap().cx - k.cx) as usize;
+        assert_eq!((shift, general.width), (730, 730 + 640));
+        for v in 0..=last_row {
+            for u in 0..640 {
+                let (a, b) = (
+                    &general.points[v * general.width + u + shift],
+                    &organized.points[v * 640 + u],
+                );
+                assert!(same(a, b), "pixel ({u}, {v}): {a:?} against {b:?}");
+            }
+        }
     }
 }
