@@ -326,16 +326,7 @@ fn a_ring_on_a_platform_that_hides_the_table_under_it_is_still_an_object() {
         .find(|o| !o.holes.is_empty())
         .expect("a holed object");
     let truth = Point::from(Vec3::from(ring.holes[0].center_base));
-    let found = det
-        .holes
-        .iter()
-        .filter_map(|h| h.base.as_ref())
-        .map(|b| (Point::from(Vec3::from(b.reaching_point_pole)) - truth).norm())
-        .fold(f64::INFINITY, f64::min);
-    assert!(
-        found < 0.01,
-        "nearest hole {found:.3} m from the ring's centre"
-    );
+    assert_a_hole_within_1cm(&det, truth);
 }
 
 #[test]
@@ -376,16 +367,7 @@ fn a_ring_stacked_on_a_box_stands_on_it_and_is_found_there() {
     );
     let det = detect_rendered(&scene, seed);
     let truth = Point::from(Vec3::from(ring.holes[0].center_base));
-    let found = det
-        .holes
-        .iter()
-        .filter_map(|h| h.base.as_ref())
-        .map(|b| (Point::from(Vec3::from(b.reaching_point_pole)) - truth).norm())
-        .fold(f64::INFINITY, f64::min);
-    assert!(
-        found < 0.01,
-        "nearest hole {found:.3} m from the ring's centre"
-    );
+    assert_a_hole_within_1cm(&det, truth);
 }
 
 /// The lowest and highest z of the scene's vertices within `o`'s bounding sphere and above
@@ -401,4 +383,18 @@ fn ring_extent_z(scene: &Scene, o: &GtObject) -> (f64, f64) {
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
             (lo.min(v.z), hi.max(v.z))
         })
+}
+
+/// Some hole's reaching point (base frame) lies within 1 cm of the true centre.
+fn assert_a_hole_within_1cm(det: &holeplan::perception::detect::Detection, truth: Point) {
+    let found = det
+        .holes
+        .iter()
+        .filter_map(|h| h.base.as_ref())
+        .map(|b| (Point::from(Vec3::from(b.reaching_point_pole)) - truth).norm())
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        found < 0.01,
+        "nearest hole {found:.3} m from the ring's centre"
+    );
 }
