@@ -312,12 +312,7 @@ impl PointCloud2View<'_> {
         let read = |b: &[u8], c: Coord| -> f32 {
             let o = c.offset;
             if c.datatype == datatype::FLOAT32 {
-                let a = [b[o], b[o + 1], b[o + 2], b[o + 3]];
-                if big {
-                    f32::from_be_bytes(a)
-                } else {
-                    f32::from_le_bytes(a)
-                }
+                f32_in(&b[o..o + 4], big)
             } else {
                 let mut a = [0u8; 8];
                 a.copy_from_slice(&b[o..o + 8]);
@@ -425,14 +420,7 @@ impl ImageView<'_> {
                     mm as f32 * 1e-3
                 }));
             } else {
-                depth_m.extend(line.chunks_exact(4).map(|b| {
-                    let a = [b[0], b[1], b[2], b[3]];
-                    if big {
-                        f32::from_be_bytes(a)
-                    } else {
-                        f32::from_le_bytes(a)
-                    }
-                }));
+                depth_m.extend(line.chunks_exact(4).map(|b| f32_in(b, big)));
             }
         }
         depth_to_cloud(&depth_m, w, h, k).map_err(|e| err("data", e.to_string()))
@@ -631,6 +619,16 @@ impl CameraInfo {
             *v = r.f64("K")?;
         }
         Ok(CameraInfo { height, width, k })
+    }
+}
+
+/// The f32 in the first 4 bytes of `b`, in the message's byte order.
+fn f32_in(b: &[u8], big_endian: bool) -> f32 {
+    let a = [b[0], b[1], b[2], b[3]];
+    if big_endian {
+        f32::from_be_bytes(a)
+    } else {
+        f32::from_le_bytes(a)
     }
 }
 
