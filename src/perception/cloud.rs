@@ -222,6 +222,23 @@ impl PointCloud {
         fit_intrinsics(self)
     }
 
+    /// [`PointCloud::validate_values`], then [`PointCloud::to_organized`]: the same errors in
+    /// the same order, with one pass over the points where the fast path applies (it checks
+    /// the values as it projects them).
+    pub fn validated_to_organized(&self, max_points: usize) -> Result<PointCloud, CloudError> {
+        if !self.is_organized()
+            && let Some(k) = self.intrinsics
+            && let Some((c, infinite)) = self.organize_in_view(k, max_points)
+        {
+            if infinite {
+                self.validate_values()?;
+            }
+            return Ok(c);
+        }
+        self.validate_values()?;
+        self.to_organized(max_points)
+    }
+
     /// Returns an organized version of the cloud. Organized clouds are returned as they are
     /// (with intrinsics filled in when they can be fitted). Unorganized clouds are projected
     /// through `intrinsics` (or a virtual camera whose pixel pitch matches the cloud's median
@@ -237,7 +254,7 @@ impl PointCloud {
             return Ok(c);
         }
         if let Some(k) = self.intrinsics
-            && let Some(c) = self.organize_in_view(k, max_points)
+            && let Some((c, _)) = self.organize_in_view(k, max_points)
         {
             return Ok(c);
         }
@@ -326,49 +343,62 @@ impl PointCloud {
     /// width and height reach the farthest point's pixel), without the copy of the points in
     /// front and the pass for the bounds. `None` when a point falls outside (the general path
     /// then sizes the grid to the points) or the image would exceed `max_points`.
-    fn organize_in_view(&self, k: Intrinsics, max_points: usize) -> Option<PointCloud> {
+    /// With the grid, whether any coordinate was infinite (the pass sees every value, so a
+    /// caller that validates need not make a pass of its own when none was).
+    fn organize_in_view(&self, k: Intrinsics, max_points: usize) -> Option<(PointCloud, bool)> {
         let w0 = (2.0 * k.cx + 1.0).ceil() as usize;
         let h0 = (2.0 * k.cy + 1.0).ceil() as usize;
         if !(1..=1 << 15).contains(&w0) || !(1..=1 << 15).contains(&h0) || w0 * h0 > max_points {
             return None;
         }
-        // Pixel coordinates in f32 (about 1e-4 pixel at 640 columns: a point lands on another
-        // pixel than the general path's f64 puts it only within that of a pixel's edge), in
-        // blocks the compiler vectorizes, then written to the grid one by one.
-        const BLOCK: usize = 64;
+        // Two passes, each on two threads for large clouds. First the cell of every point
+        // (or none), from pixel coordinates in f32 (about 1e-4 pixel at 640 columns: a point
+        // lands on another pixel than the general path's f64 puts it only within that of a
+        // pixel's edge), without branches, so that the compiler vectorizes it. Then the points
+        // written to their cells, the nearest kept; each thread writes one half of the grid.
         let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-        let (u_lim, v_lim) = (w0 as f32, h0 as f32);
-        let mut grid = vec![[f32::NAN; 3]; w0 * h0];
-        let (mut u_max, mut v_max) = (f32::MIN, f32::MIN);
-        let mut any = false;
-        let (mut pu, mut pv) = ([0f32; BLOCK], [0f32; BLOCK]);
-        for block in self.points.chunks(BLOCK) {
-            for (j, p) in block.iter().enumerate() {
-                let inv_z = 1.0 / p[2];
-                pu[j] = p[0] * inv_z * fx + cx + 0.5;
-                pv[j] = p[1] * inv_z * fy + cy + 0.5;
+        let view = ViewProjection {
+            f: [fx, fy],
+            c: [cx + 0.5, cy + 0.5],
+            limit: [w0 as f32, h0 as f32],
+            width: w0 as u32,
+        };
+        let n = self.points.len();
+        let mut cells = vec![NO_CELL; n];
+        let parallel = n >= 100_000;
+        let half = if parallel { n / 2 } else { n };
+        let (pts_a, pts_b) = self.points.split_at(half);
+        let stats = {
+            let (cells_a, cells_b) = cells.split_at_mut(half);
+            if parallel {
+                std::thread::scope(|sc| {
+                    let h = sc.spawn(|| view.cells(pts_b, cells_b));
+                    let a = view.cells(pts_a, cells_a);
+                    let b = h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+                    a.merge(b)
+                })
+            } else {
+                view.cells(pts_a, cells_a)
             }
-            for (j, p) in block.iter().enumerate() {
-                if !is_finite(p) || p[2] <= 1e-3 {
-                    continue;
-                }
-                let (u, v) = (pu[j], pv[j]);
-                if !(u >= 0.0 && v >= 0.0 && u < u_lim && v < v_lim) {
-                    return None;
-                }
-                any = true;
-                u_max = u_max.max(u);
-                v_max = v_max.max(v);
-                // Rounded half up by truncation (0.5 is added above).
-                let cell = &mut grid[v as usize * w0 + u as usize];
-                if !is_finite(cell) || cell[2] > p[2] {
-                    *cell = *p;
-                }
-            }
-        }
-        if !any {
+        };
+        if stats.outside || stats.in_front == 0 {
             return None;
         }
+        let mut grid = vec![[f32::NAN; 3]; w0 * h0];
+        let split = if parallel { (h0 / 2) * w0 } else { w0 * h0 };
+        {
+            let (grid_a, grid_b) = grid.split_at_mut(split);
+            let cells = &cells;
+            if parallel {
+                std::thread::scope(|sc| {
+                    sc.spawn(|| scatter_nearest(&self.points, cells, grid_b, split as u32));
+                    scatter_nearest(&self.points, cells, grid_a, 0);
+                });
+            } else {
+                scatter_nearest(&self.points, cells, grid_a, 0);
+            }
+        }
+        let (u_max, v_max, infinite) = (stats.u_max, stats.v_max, stats.infinite);
         // The general path's size: from column and row 0 to the farthest point's pixel.
         let width = u_max as usize + 1;
         let height = (v_max as usize + 1).max(2);
@@ -385,12 +415,109 @@ impl PointCloud {
             }
             out
         };
-        Some(PointCloud {
-            points,
-            width,
-            height,
-            intrinsics: Some(k),
-        })
+        Some((
+            PointCloud {
+                points,
+                width,
+                height,
+                intrinsics: Some(k),
+            },
+            infinite,
+        ))
+    }
+}
+
+/// No cell: the point is not in front of the camera.
+const NO_CELL: u32 = u32::MAX;
+
+/// The pinhole projection of [`PointCloud::organize_in_view`], in f32, with the image bounds.
+#[derive(Clone, Copy)]
+struct ViewProjection {
+    f: [f32; 2],
+    /// The principal point plus half a pixel (rounding half up by truncation).
+    c: [f32; 2],
+    limit: [f32; 2],
+    width: u32,
+}
+
+/// What the cell pass saw: the farthest column and row, the points in front, whether any was
+/// outside the image, whether any coordinate was infinite.
+#[derive(Clone, Copy)]
+struct ViewStats {
+    u_max: u32,
+    v_max: u32,
+    in_front: usize,
+    outside: bool,
+    infinite: bool,
+}
+
+impl ViewStats {
+    fn merge(self, o: ViewStats) -> ViewStats {
+        ViewStats {
+            u_max: self.u_max.max(o.u_max),
+            v_max: self.v_max.max(o.v_max),
+            in_front: self.in_front + o.in_front,
+            outside: self.outside | o.outside,
+            infinite: self.infinite | o.infinite,
+        }
+    }
+}
+
+impl ViewProjection {
+    /// The cell (row-major pixel index) of each point, [`NO_CELL`] for a point not in front.
+    fn cells(&self, points: &[[f32; 3]], cells: &mut [u32]) -> ViewStats {
+        const EXP: u32 = 0x7F80_0000;
+        let (mut u_max, mut v_max) = (0u32, 0u32);
+        let (mut in_front, mut outside, mut infinite) = (0usize, 0u32, 0u32);
+        for (cell, p) in cells.iter_mut().zip(points) {
+            let bits = p.map(|c| c.to_bits() & 0x7FFF_FFFF);
+            infinite |= u32::from((bits[0] == EXP) | (bits[1] == EXP) | (bits[2] == EXP));
+            // In front: finite, and z beyond a millimetre (a NaN z fails the comparison).
+            let front = (bits[0] < EXP) & (bits[1] < EXP) & (bits[2] < EXP) & (p[2] > 1e-3);
+            let inv_z = 1.0 / p[2];
+            let u = p[0] * inv_z * self.f[0] + self.c[0];
+            let v = p[1] * inv_z * self.f[1] + self.c[1];
+            let inside = (u >= 0.0) & (v >= 0.0) & (u < self.limit[0]) & (v < self.limit[1]);
+            outside |= u32::from(front & !inside);
+            let keep = front & inside;
+            let (u, v) = if keep { (u, v) } else { (0.0, 0.0) };
+            // SAFETY: `u` and `v` are 0 or a coordinate checked above to lie in [0, limit)
+            // with limit <= 2^15 (`inside`, which NaN fails), so both are finite and fit an
+            // i32. The unchecked conversion lets the pass vectorize: `as` saturates one lane
+            // at a time, and took a third of the pass.
+            let (ui, vi) = unsafe {
+                (
+                    u.to_int_unchecked::<i32>() as u32,
+                    v.to_int_unchecked::<i32>() as u32,
+                )
+            };
+            u_max = u_max.max(ui);
+            v_max = v_max.max(vi);
+            in_front += usize::from(keep);
+            *cell = if keep { vi * self.width + ui } else { NO_CELL };
+        }
+        ViewStats {
+            u_max,
+            v_max,
+            in_front,
+            outside: outside != 0,
+            infinite: infinite != 0,
+        }
+    }
+}
+
+/// Writes each point whose cell falls in `grid` (the cells from `first` on) there, the nearest
+/// (smallest z) of those sharing a cell kept.
+fn scatter_nearest(points: &[[f32; 3]], cells: &[u32], grid: &mut [[f32; 3]], first: u32) {
+    let end = first as usize + grid.len();
+    for (&c, p) in cells.iter().zip(points) {
+        if c >= first && (c as usize) < end {
+            let cell = &mut grid[(c - first) as usize];
+            // Empty cells hold NaN: their z is not less than or equal to anything.
+            if cell[2].is_nan() || cell[2] > p[2] {
+                *cell = *p;
+            }
+        }
     }
 }
 
@@ -561,6 +688,41 @@ mod tests {
             PointCloud::unorganized(vec![]).validate(10),
             Err(CloudError::Empty)
         );
+    }
+
+    /// The one-pass path (values checked while projecting) answers as validating first and
+    /// organizing after does, on a small cloud and on one large enough for two threads.
+    #[test]
+    fn organizing_in_one_pass_gives_the_errors_of_validating_first() {
+        let k = Intrinsics::KINECT_V1;
+        for (w, h) in [(40, 30), (640, 480)] {
+            let mut u = PointCloud::unorganized(grid(k, w, h, 1.0).points);
+            u.intrinsics = Some(k);
+            let both = |c: &PointCloud| {
+                let one = c.validated_to_organized(usize::MAX);
+                let two = c.validate_values().and_then(|_| c.to_organized(usize::MAX));
+                assert_eq!(one.as_ref().err(), two.as_ref().err());
+                if let (Ok(a), Ok(b)) = (&one, &two) {
+                    assert_eq!((a.width, a.height), (b.width, b.height));
+                    let same = |p: &[f32; 3], q: &[f32; 3]| {
+                        p == q || (p.iter().all(|v| v.is_nan()) && q.iter().all(|v| v.is_nan()))
+                    };
+                    assert!(a.points.iter().zip(&b.points).all(|(p, q)| same(p, q)));
+                }
+                one.err()
+            };
+            assert_eq!(both(&u), None);
+            // An infinite coordinate late in the cloud (in the second thread's half).
+            let last = u.points.len() - 3;
+            u.points[last][0] = f32::NEG_INFINITY;
+            assert_eq!(both(&u), Some(CloudError::InfiniteValue { index: last }));
+            // Every point missing.
+            u.points.iter_mut().for_each(|p| *p = [f32::NAN; 3]);
+            assert_eq!(both(&u), Some(CloudError::AllNan));
+            // Every point behind the camera.
+            u.points.iter_mut().for_each(|p| *p = [0.0, 0.0, -1.0]);
+            assert_eq!(both(&u), Some(CloudError::NothingInFront));
+        }
     }
 
     #[test]

@@ -151,7 +151,8 @@ pub fn detect(
     // checked on a coarse sample first and fully in the cluster pass below; anything
     // suspicious falls back to the full check for its precise error.
     cloud.validate_shape(opts.max_points.0)?;
-    if !cloud.is_organized() || !sample_looks_valid(cloud) {
+    // An unorganized cloud's values are checked where it is organized below.
+    if cloud.is_organized() && !sample_looks_valid(cloud) {
         cloud.validate_values()?;
     }
     let validate_ms = ms(t_all);
@@ -161,7 +162,7 @@ pub fn detect(
     let grid: &PointCloud = if cloud.is_organized() {
         cloud
     } else {
-        owned = cloud.to_organized(opts.max_points.0)?;
+        owned = cloud.validated_to_organized(opts.max_points.0)?;
         &owned
     };
     let intrinsics = grid.effective_intrinsics();
