@@ -11,7 +11,7 @@ use crate::perception::cluster::{
     Cluster, ClusterOptions, clusters_labels_counts, clusters_labels_counts_excluding,
 };
 use crate::perception::error::DetectError;
-use crate::perception::gaps::{GapOptions, fill_near_range, group_and_bridge};
+use crate::perception::gaps::{GapOptions, ObjectGroup, fill_near_range, group_and_bridge};
 use crate::perception::grid::Grid;
 use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
 use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
@@ -145,6 +145,16 @@ pub fn detect(
     opts: &DetectOptions,
     view: &Viewpoint,
 ) -> Result<Detection, DetectError> {
+    detect_on_threads(cloud, opts, view, 2)
+}
+
+/// [`detect`], with the object groups meshed on at most `mesh_threads` threads (1 or 2).
+fn detect_on_threads(
+    cloud: &PointCloud,
+    opts: &DetectOptions,
+    view: &Viewpoint,
+    mesh_threads: usize,
+) -> Result<Detection, DetectError> {
     validate_options(opts)?;
     let t_all = Instant::now();
     // Values are checked without a pass of their own where possible: an organized cloud is
@@ -224,63 +234,69 @@ pub fn detect(
         base_from_camera: view.base_from_camera,
         opts: &opts.hole,
     };
-    let mut holes_ms = 0.0;
+    // Each group is meshed and its loops analysed on its own, so the groups are shared
+    // between two threads (the larger first, each to the thread with less pixel area so far)
+    // and their results put back in group order: the output does not depend on the split.
+    let t = Instant::now();
+    let area = |g: &ObjectGroup| {
+        let b = g.pixel_bbox;
+        (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
+    };
+    let total_area: usize = groups.iter().map(area).sum();
+    let mut results: Vec<Option<GroupResult>> = (0..groups.len()).map(|_| None).collect();
+    if mesh_threads >= 2 && groups.len() >= 2 && total_area >= PARALLEL_MESH_MIN_PX {
+        let mut order: Vec<usize> = (0..groups.len()).collect();
+        order.sort_by_key(|&i| std::cmp::Reverse(area(&groups[i])));
+        let (mut mine, mut theirs) = (Vec::new(), Vec::new());
+        let (mut a_mine, mut a_theirs) = (0, 0);
+        for i in order {
+            if a_mine <= a_theirs {
+                a_mine += area(&groups[i]);
+                mine.push(i);
+            } else {
+                a_theirs += area(&groups[i]);
+                theirs.push(i);
+            }
+        }
+        let run = |ids: &[usize]| -> Vec<(usize, GroupResult)> {
+            ids.iter()
+                .map(|&i| (i, analyse_group(&ctx, &groups[i], &label, opts)))
+                .collect()
+        };
+        let (ra, rb) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| run(&theirs));
+            let ra = run(&mine);
+            (
+                ra,
+                h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)),
+            )
+        });
+        for (i, r) in ra.into_iter().chain(rb) {
+            results[i] = Some(r);
+        }
+    } else {
+        for (slot, g) in results.iter_mut().zip(&groups) {
+            *slot = Some(analyse_group(&ctx, g, &label, opts));
+        }
+    }
+    // The stage times are wall time, split between meshing and loops as the threads' own
+    // times were.
+    let wall_ms = ms(t);
+    let (mut mesh_busy, mut holes_busy) = (0.0, 0.0);
     let mut holes = Vec::new();
     let mut candidates = Vec::new();
     let mut loops = Vec::new();
-    for g in &groups {
-        let t = Instant::now();
-        let mesh = mesh_cluster(bridged, &g.indices, g.pixel_bbox, pitch, &opts.mesh);
-        mesh_ms += ms(t);
-        let t = Instant::now();
-        let to_px = |l: &crate::perception::mesh2d::Loop| -> Vec<[u32; 2]> {
-            l.vertices
-                .iter()
-                .map(|&g| [g % grid.width as u32, g / grid.width as u32])
-                .collect()
-        };
-        let mut cl = ClusterLoops {
-            cluster_id: g.cluster_ids[0],
-            outer: Vec::new(),
-        };
-        for lp in &mesh.loops {
-            if lp.signed_area_px > 0.0 {
-                if opts.keep_outlines && lp.vertices.len() >= opts.hole.min_loop_edges {
-                    cl.outer.push(to_px(lp));
-                }
-                continue;
-            }
-            // The hole belongs to the cluster that holds most of its contour.
-            let mut votes = std::collections::BTreeMap::new();
-            for &v in &lp.vertices {
-                let l = label[v as usize];
-                if l != u32::MAX {
-                    *votes.entry(l).or_insert(0usize) += 1;
-                }
-            }
-            let owner = votes
-                .iter()
-                .max_by_key(|(_, n)| **n)
-                .map(|(l, _)| *l as usize)
-                .unwrap_or(g.cluster_ids[0]);
-            match analyse_loop(&ctx, &mesh, lp, owner) {
-                Ok(mut h) => {
-                    h.object_cluster_ids.clone_from(&g.cluster_ids);
-                    holes.push(h)
-                }
-                Err(cand) => {
-                    // Tiny loops are everywhere on noisy surfaces; list only those with a size.
-                    if lp.vertices.len() >= opts.hole.min_loop_edges {
-                        candidates.push(*cand)
-                    }
-                }
-            }
-        }
-        if !cl.outer.is_empty() {
-            loops.push(cl);
-        }
-        holes_ms += ms(t);
+    for r in results.into_iter().flatten() {
+        mesh_busy += r.mesh_ms;
+        holes_busy += r.holes_ms;
+        holes.extend(r.holes);
+        candidates.extend(r.candidates);
+        loops.extend(r.loops);
     }
+    let busy = mesh_busy + holes_busy;
+    let mesh_share = if busy > 0.0 { mesh_busy / busy } else { 0.5 };
+    mesh_ms += wall_ms * mesh_share;
+    let holes_ms = wall_ms * (1.0 - mesh_share);
     holes.sort_by(|a, b| b.score.total_cmp(&a.score));
     for (i, h) in holes.iter_mut().enumerate() {
         h.id = i;
@@ -312,6 +328,85 @@ pub fn detect(
         },
         loops,
     })
+}
+
+/// Total pixel area of the groups' bounding boxes from which they are meshed on two threads
+/// (below it a thread costs more than it saves).
+const PARALLEL_MESH_MIN_PX: usize = 20_000;
+
+/// What one object group gave: its holes, the loops that were not, its outlines, and the time
+/// its mesh and its loops took.
+struct GroupResult {
+    holes: Vec<Hole>,
+    candidates: Vec<Candidate>,
+    loops: Option<ClusterLoops>,
+    mesh_ms: Real,
+    holes_ms: Real,
+}
+
+/// Meshes one group and analyses each of its inner loops.
+fn analyse_group(
+    ctx: &HoleContext<'_>,
+    g: &ObjectGroup,
+    label: &[u32],
+    opts: &DetectOptions,
+) -> GroupResult {
+    let grid = ctx.cloud;
+    let t = Instant::now();
+    let mesh = mesh_cluster(grid, &g.indices, g.pixel_bbox, ctx.pitch, &opts.mesh);
+    let mesh_ms = ms(t);
+    let t = Instant::now();
+    let to_px = |l: &crate::perception::mesh2d::Loop| -> Vec<[u32; 2]> {
+        l.vertices
+            .iter()
+            .map(|&g| [g % grid.width as u32, g / grid.width as u32])
+            .collect()
+    };
+    let mut cl = ClusterLoops {
+        cluster_id: g.cluster_ids[0],
+        outer: Vec::new(),
+    };
+    let (mut holes, mut candidates) = (Vec::new(), Vec::new());
+    for lp in &mesh.loops {
+        if lp.signed_area_px > 0.0 {
+            if opts.keep_outlines && lp.vertices.len() >= opts.hole.min_loop_edges {
+                cl.outer.push(to_px(lp));
+            }
+            continue;
+        }
+        // The hole belongs to the cluster that holds most of its contour.
+        let mut votes = std::collections::BTreeMap::new();
+        for &v in &lp.vertices {
+            let l = label[v as usize];
+            if l != u32::MAX {
+                *votes.entry(l).or_insert(0usize) += 1;
+            }
+        }
+        let owner = votes
+            .iter()
+            .max_by_key(|(_, n)| **n)
+            .map(|(l, _)| *l as usize)
+            .unwrap_or(g.cluster_ids[0]);
+        match analyse_loop(ctx, &mesh, lp, owner) {
+            Ok(mut h) => {
+                h.object_cluster_ids.clone_from(&g.cluster_ids);
+                holes.push(h)
+            }
+            Err(cand) => {
+                // Tiny loops are everywhere on noisy surfaces; list only those with a size.
+                if lp.vertices.len() >= opts.hole.min_loop_edges {
+                    candidates.push(*cand)
+                }
+            }
+        }
+    }
+    GroupResult {
+        holes,
+        candidates,
+        loops: (!cl.outer.is_empty()).then_some(cl),
+        mesh_ms,
+        holes_ms: ms(t),
+    }
 }
 
 /// True when the points on a coarse grid (every 8th row and column) hold at least one finite
@@ -393,4 +488,50 @@ pub fn validate_options(o: &DetectOptions) -> Result<(), DetectError> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::scene::{Variation, generate_varied};
+
+    /// The groups shared between two threads give what one thread gives, hole for hole and
+    /// loop for loop: on a real scan with a dozen objects and on scenes with a wall behind
+    /// the table (both large enough to be shared).
+    #[test]
+    fn two_mesh_threads_find_what_one_finds() {
+        let scan = concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_test64.pcd");
+        let mut clouds = vec![(
+            crate::perception::io::read_cloud(std::path::Path::new(scan), None, 1 << 23).unwrap(),
+            Viewpoint::default(),
+        )];
+        for seed in [1000, 1001] {
+            let scene = generate_varied(seed, Variation::Wall);
+            clouds.push((scene.render(seed), Viewpoint::from_camera(scene.camera())));
+        }
+        let opts = DetectOptions {
+            keep_outlines: true,
+            ..DetectOptions::default()
+        };
+        for (k, (cloud, view)) in clouds.iter().enumerate() {
+            let one = detect_on_threads(cloud, &opts, view, 1).unwrap();
+            let two = detect_on_threads(cloud, &opts, view, 2).unwrap();
+            let text = |d: &Detection| format!("{:?} {:?} {:?}", d.holes, d.candidates, d.loops);
+            assert_eq!(text(&one), text(&two), "cloud {k}");
+            let area: usize = one
+                .clusters
+                .iter()
+                .map(|c| {
+                    let b = c.pixel_bbox;
+                    (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
+                })
+                .sum();
+            assert!(
+                one.clusters.len() >= 2 && area >= PARALLEL_MESH_MIN_PX,
+                "cloud {k} is not shared: {} clusters, {area} px",
+                one.clusters.len()
+            );
+            assert!(!one.loops.is_empty() && !one.holes.is_empty(), "cloud {k}");
+        }
+    }
 }
