@@ -5,7 +5,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 
-use holeplan::robot::collision::{CollisionModel, EnvPaddings, Environment, joint_values};
+use holeplan::robot::collision::{CollisionModel, EnvPaddings, joint_values};
 use holeplan::robot::fk::Kinematics;
 use holeplan::robot::ik::{IkOptions, solve};
 use holeplan::robot::urdf::baxter;
@@ -53,7 +53,7 @@ fn bench(c: &mut Criterion) {
         .first()
         .map(|h| h.object_cluster_ids.clone())
         .unwrap_or_default();
-    let env = Environment::from_detection(
+    let env = holeplan::pipeline::environment(
         &det,
         &cloud,
         &camera,

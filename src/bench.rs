@@ -141,7 +141,7 @@ pub struct PlanBench {
 /// # Errors
 /// A message when the scene cannot be planned at all.
 pub fn bench_plan(reps: usize) -> Result<PlanBench, String> {
-    use crate::planning::plan::{PlanInput, PlanOptions, Planner, plan};
+    use crate::planning::plan::{PlanOptions, Planner};
     use crate::planning::state::RobotState;
     let scene = crate::synth::scene::demo_scene();
     let camera = scene.camera();
@@ -152,19 +152,19 @@ pub fn bench_plan(reps: usize) -> Result<PlanBench, String> {
     let planner_setup_ms = t.elapsed().as_secs_f64() * 1e3;
     let state = RobotState::baxter_untucked();
     let opts = PlanOptions::default();
-    let view = Viewpoint::from_camera(camera);
     let mut per: std::collections::BTreeMap<String, Vec<Real>> = Default::default();
     let mut planned = 0;
     for rep in 0..=reps {
         let t0 = Instant::now();
-        let det = detect(&cloud, &DetectOptions::default(), &view).map_err(|e| e.to_string())?;
-        let input = PlanInput {
-            detection: &det,
-            cloud: &cloud,
-            base_from_camera: camera,
-            state: &state,
-        };
-        let r = plan(&planner, &input, &opts, None);
+        let (det, r) = crate::pipeline::detect_and_plan(
+            &planner,
+            &cloud,
+            camera,
+            &state,
+            &DetectOptions::default(),
+            &opts,
+        )
+        .map_err(|e| e.to_string())?;
         let total = t0.elapsed().as_secs_f64() * 1e3;
         if rep == 0 {
             r.map_err(|e| format!("the demo scene does not plan: {e}"))?;

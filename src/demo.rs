@@ -6,7 +6,8 @@ use serde::Serialize;
 
 use crate::geometry::{Point, Real, Vec3, angle_between};
 use crate::perception::detect::{DetectOptions, Detection, Viewpoint, detect};
-use crate::planning::plan::{PlanInput, PlanOptions, Planner, plan};
+use crate::pipeline::{PlanInput, plan};
+use crate::planning::plan::{PlanOptions, Planner};
 use crate::planning::state::RobotState;
 use crate::synth::scene::demo_scene;
 

@@ -38,9 +38,8 @@ use serde::Serialize;
 use crate::geometry::{Iso3, Point, Real, Vec3};
 use crate::perception::cloud::PointCloud;
 use crate::perception::detect::{DetectOptions, Viewpoint, detect};
-use crate::planning::plan::{
-    Envs, FailureCode, Goal, Plan, PlanOptions, Planner, plan, plan_goals,
-};
+use crate::pipeline::plan;
+use crate::planning::plan::{Envs, FailureCode, Goal, Plan, PlanOptions, Planner, plan_goals};
 use crate::planning::state::RobotState;
 use crate::robot::collision::{Environment, to_pose};
 use crate::robot::gripper;
@@ -763,7 +762,7 @@ pub fn evaluate_explained(
             }
         };
         let t = Instant::now();
-        let input = crate::planning::plan::PlanInput {
+        let input = crate::pipeline::PlanInput {
             detection: &det,
             cloud: &cloud,
             base_from_camera: camera,
@@ -1142,7 +1141,7 @@ mod tests {
 
         let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
         let state = RobotState::baxter_untucked();
-        let input = crate::planning::plan::PlanInput {
+        let input = crate::pipeline::PlanInput {
             detection: &det,
             cloud: &cloud,
             base_from_camera: camera,

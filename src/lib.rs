@@ -9,6 +9,7 @@
 //!   pipeline and its SVG picture.
 //! - [`robot`]: the URDF robot model (Baxter embedded), kinematics, inverse kinematics.
 //! - [`planning`]: approach, insertion and lift of one finger through a hole; checked trajectories.
+//! - [`pipeline`]: detection turned into planning goals and obstacles; detect-then-plan.
 //! - [`synth`]: synthetic scenes with ground truth (a ray-cast Kinect v1 model).
 //! - [`eval`]: the accuracy benchmark over synthetic scenes and the real scans.
 //! - [`eval_insertion`]: the insertion benchmark in simulation, judged on the ground truth.
@@ -23,6 +24,7 @@ pub mod eval_insertion;
 pub mod fuzzing;
 pub mod geometry;
 pub mod perception;
+pub mod pipeline;
 pub mod planning;
 pub mod robot;
 pub mod service;

@@ -939,7 +939,7 @@ fn run(cli: Cli) -> Result<()> {
             rt.block_on(run_client(c.what, c.tls.load()?))?;
         }
         Command::Plan(a) => {
-            use holeplan::planning::plan::{HoleChoice, PlanInput, PlanOptions, Planner, plan};
+            use holeplan::planning::plan::{HoleChoice, PlanOptions, Planner};
             use holeplan::planning::state::RobotState;
             let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
             let base_from_camera = parse_pose(&a.base_from_camera).context("--base-from-camera")?;
@@ -953,10 +953,6 @@ fn run(cli: Cli) -> Result<()> {
             };
             let cloud = read_cloud(&a.cloud, k, dopts.max_points.0)
                 .with_context(|| format!("reading {}", a.cloud.display()))?;
-            let det = detect(&cloud, &dopts, &Viewpoint::from_camera(base_from_camera))?;
-            if let Some(p) = &a.svg {
-                std::fs::write(p, holeplan::perception::svg::render(&det))?;
-            }
             let planner = Planner::new(std::sync::Arc::new(holeplan::robot::urdf::baxter()?));
             let opts = PlanOptions {
                 arm: a.arm,
@@ -969,17 +965,21 @@ fn run(cli: Cli) -> Result<()> {
                 lift_height_m: a.lift_height_m,
                 ..Default::default()
             };
-            let input = PlanInput {
-                detection: &det,
-                cloud: &cloud,
+            let (det, result) = holeplan::pipeline::detect_and_plan(
+                &planner,
+                &cloud,
                 base_from_camera,
-                state: &state,
-            };
-            let result = plan(&planner, &input, &opts, None);
+                &state,
+                &dopts,
+                &opts,
+            )?;
+            if let Some(p) = &a.svg {
+                std::fs::write(p, holeplan::perception::svg::render(&det))?;
+            }
             if let (Some(p), Ok(o)) = (&a.ply, &result) {
                 std::fs::write(
                     p,
-                    holeplan::planning::plan::scene_ply(
+                    holeplan::pipeline::scene_ply(
                         &planner,
                         &cloud,
                         &base_from_camera,

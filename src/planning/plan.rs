@@ -12,17 +12,14 @@ use std::time::Instant;
 use nalgebra::{Rotation3, UnitQuaternion};
 use serde::Serialize;
 
-use crate::geometry::{Iso3, Point, PoseJson, Real, Vec3};
-use crate::perception::cloud::PointCloud;
-use crate::perception::detect::Detection;
-use crate::perception::holes::Hole;
+use crate::geometry::{Iso3, PoseJson, Real, Vec3};
 use crate::planning::check::{CheckArm, CheckReport, CheckSegment, check};
 use crate::planning::cone;
 use crate::planning::rrt::{self, RrtFailure, RrtOptions};
 use crate::planning::state::{Clamped, RobotState, StateError, full_joint_vector};
 use crate::planning::timing::{self, Header, JointTrajectory, Limits};
 use crate::robot::collision::{
-    AllowReason, BAXTER_SRDF, CollisionModel, EnvPaddings, Environment, srdf_disabled_pairs,
+    AllowReason, BAXTER_SRDF, CollisionModel, Environment, srdf_disabled_pairs,
 };
 use crate::robot::fk::Kinematics;
 use crate::robot::gripper::{self, CrossSection, Inserted};
@@ -685,27 +682,6 @@ pub struct Goal {
     pub length_m: Real,
     /// Depth of the rim's material along the axis, metres, when measured.
     pub depth_m: Option<Real>,
-}
-
-impl Goal {
-    /// The goal of a detected hole (`None` without base-frame geometry).
-    pub fn from_hole(hole: &Hole, rule: ReachingPoint) -> Option<Goal> {
-        let g = hole.base.as_ref()?;
-        Some(Goal {
-            id: hole.id,
-            reaching_point: match rule {
-                ReachingPoint::Pole => g.reaching_point_pole,
-                ReachingPoint::Cuboid => g.reaching_point_cuboid,
-            },
-            normal: g.normal,
-            long_axis: g.long_axis,
-            width_m: hole.width_m,
-            length_m: hole.camera.cuboid.extents_m[0].max(hole.width_m),
-            // The bar's thickness that the thin band measures (the contour's own extent along
-            // the normal measures a mug body's silhouette, not the bar).
-            depth_m: hole.rim_depth_m.map(|d| d.clamp(0.0, 0.06)),
-        })
-    }
 }
 
 /// Whether the passable cross-section (w x l) grown by `margin_m` on every side fits the hole,
@@ -1573,100 +1549,6 @@ fn plan_one(
     })
 }
 
-/// The inputs of a plan besides the options.
-pub struct PlanInput<'a> {
-    pub detection: &'a Detection,
-    pub cloud: &'a PointCloud,
-    pub base_from_camera: Iso3,
-    pub state: &'a RobotState,
-}
-
-/// Plans the insertion: holes in the order the options say (at most `max_holes`), each with the
-/// chosen arm or both; the first hole that gives a plan wins.
-///
-/// # Errors
-/// [`PlanFailure`] with the code of the last failure and every attempt.
-pub fn plan(
-    planner: &Planner,
-    input: &PlanInput,
-    opts: &PlanOptions,
-    cancel: Option<&AtomicBool>,
-) -> Result<PlanOutcome, PlanFailure> {
-    let fail = |code, message: String| PlanFailure {
-        code,
-        message,
-        attempts: vec![],
-    };
-    validate_options(opts).map_err(|m| fail(FailureCode::InvalidOptions, m))?;
-    let det = input.detection;
-    if det.holes.is_empty() {
-        return Err(fail(
-            FailureCode::NoHole,
-            format!(
-                "no accepted hole ({} candidates rejected)",
-                det.candidates.len()
-            ),
-        ));
-    }
-    // Hole order.
-    let mut order: Vec<&Hole> = det.holes.iter().collect();
-    match opts.hole {
-        HoleChoice::Best => {}
-        HoleChoice::Index(i) => {
-            order.retain(|h| h.id == i);
-            if order.is_empty() {
-                return Err(fail(
-                    FailureCode::NoHole,
-                    format!("no hole with id {i} ({} accepted)", det.holes.len()),
-                ));
-            }
-        }
-        HoleChoice::Nearest(p) => {
-            let p = Point::new(p[0], p[1], p[2]);
-            let d = |h: &Hole| {
-                h.base
-                    .as_ref()
-                    .map(|g| (Point::from(v3(g.reaching_point_pole)) - p).norm())
-                    .unwrap_or(Real::MAX)
-            };
-            order.sort_by(|a, b| d(a).total_cmp(&d(b)));
-        }
-    }
-    order.truncate(opts.max_holes);
-    let mut targets = Vec::new();
-    for hole in order {
-        let Some(goal) = Goal::from_hole(hole, opts.reaching_point) else {
-            return Err(fail(
-                FailureCode::InvalidOptions,
-                "holes have no base-frame geometry (base_from_camera missing)".into(),
-            ));
-        };
-        let env = |table_m, target_m| {
-            Environment::from_detection(
-                det,
-                input.cloud,
-                &input.base_from_camera,
-                &hole.object_cluster_ids,
-                &EnvPaddings {
-                    table_m,
-                    objects_m: opts.object_padding_m,
-                    target_m,
-                },
-            )
-        };
-        let envs = Envs {
-            approach: env(opts.table_padding_m, Some(opts.approach_target_padding_m)),
-            insert: env(
-                opts.insert_table_padding_m,
-                Some(opts.insert_target_padding_m),
-            ),
-            lift: env(opts.insert_table_padding_m, None),
-        };
-        targets.push((goal, envs));
-    }
-    plan_goals(planner, &targets, input.state, opts, cancel)
-}
-
 /// Plans towards goals in order, each with its obstacles, with the chosen arm or both; the
 /// first goal that gives a plan wins. (The evaluation calls this with true holes too.)
 ///
@@ -1846,68 +1728,12 @@ pub fn plan_goals(
     Err(fail(last.0, last.1, attempts))
 }
 
-/// One coloured ASCII PLY in the base frame: the cloud (grey), the planned hole's contour (red)
-/// and the tool path of the plan (green, sampled densely along each interval).
-pub fn scene_ply(
-    planner: &Planner,
-    cloud: &PointCloud,
-    base_from_camera: &Iso3,
-    det: &Detection,
-    plan: &Plan,
-) -> String {
-    let mut pts: Vec<(Point, [u8; 3])> = Vec::new();
-    for p in &cloud.points {
-        if crate::perception::cloud::is_finite(p) {
-            pts.push((base_from_camera * crate::geometry::p3(*p), [170, 170, 170]));
-        }
-    }
-    if let Some(h) = det.holes.iter().find(|h| h.id == plan.hole.id)
-        && let Some(g) = &h.base
-    {
-        for c in &g.contour {
-            pts.push((Point::new(c[0], c[1], c[2]), [230, 30, 30]));
-        }
-    }
-    if let (Ok(kin), Ok(tool)) = (
-        Kinematics::new(&planner.model, "base", &format!("{}_gripper", plan.arm)),
-        gripper::tool_in_tip(
-            &planner.model,
-            &plan.arm,
-            plan.gripper.opening_m,
-            gripper::DEFAULT_TOOL_DISTANCE_M,
-        ),
-    ) {
-        for w in plan.trajectory.points.windows(2) {
-            for k in 0..10 {
-                let t = k as Real / 10.0;
-                let q: Vec<Real> = w[0]
-                    .positions
-                    .iter()
-                    .zip(&w[1].positions)
-                    .map(|(a, b)| a + t * (b - a))
-                    .collect();
-                let p = (kin.tip_pose_unchecked(&q) * tool).translation.vector;
-                pts.push((Point::from(p), [30, 200, 30]));
-            }
-        }
-    }
-    let mut out = format!(
-        "ply\nformat ascii 1.0\ncomment holeplan plan, base frame, metres\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
-        pts.len()
-    );
-    for (p, c) in pts {
-        out.push_str(&format!(
-            "{:.5} {:.5} {:.5} {} {} {}\n",
-            p.x, p.y, p.z, c[0], c[1], c[2]
-        ));
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::perception::detect::{DetectOptions, Viewpoint, detect};
+    use crate::perception::cloud::PointCloud;
+    use crate::perception::detect::{DetectOptions, Detection, Viewpoint, detect};
+    use crate::pipeline::{PlanInput, plan};
     use crate::planning::check::CheckReport;
     use std::sync::OnceLock;
 

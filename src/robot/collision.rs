@@ -13,7 +13,7 @@ use parry3d_f64::shape::{Ball, ConvexPolyhedron, Cuboid, Cylinder, SharedShape};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
-use crate::geometry::{Iso3, Point, Real, Vec3};
+use crate::geometry::{Iso3, Point, Real};
 use crate::robot::model::{JointKind, RobotModel, Shape};
 
 /// nalgebra pose to parry pose.
@@ -776,114 +776,6 @@ pub struct EnvPaddings {
     /// Radius of the target object's points; `None` leaves the target out (the lift, which
     /// carries it).
     pub target_m: Option<Real>,
-}
-
-impl Environment {
-    /// The scene of a detection in the base frame: the table as a 2 cm slab under the plane over
-    /// the plane's extent, every cluster not in `target` as its base-frame bounding box, and the
-    /// target clusters' points (at most about 2000 of them: the target object, whose clusters'
-    /// boxes would cover its own hole), each grown by its padding.
-    /// Also a box for the table between the robot and the part the camera sees (see
-    /// [`NEAR_TABLE_FROM_X_M`]).
-    pub fn from_detection(
-        det: &crate::perception::detect::Detection,
-        cloud: &crate::perception::cloud::PointCloud,
-        base_from_camera: &Iso3,
-        target: &[usize],
-        pad: &EnvPaddings,
-    ) -> Environment {
-        let mut env = Environment::default();
-        let plane = &det.plane;
-        // A slab 2 cm thick under a face of the plane frame at `height_m`, over the extent of
-        // its hull (x, y): the table, and each raised support (a box top the target stands on,
-        // which left the clusters).
-        let mut slab_under = |hull: &[[Real; 2]], height_m: Real| {
-            if hull.is_empty() {
-                return;
-            }
-            let (mut x0, mut x1, mut y0, mut y1) = (Real::MAX, Real::MIN, Real::MAX, Real::MIN);
-            for p in hull {
-                x0 = x0.min(p[0]);
-                x1 = x1.max(p[0]);
-                y0 = y0.min(p[1]);
-                y1 = y1.max(p[1]);
-            }
-            let centre = Iso3::translation(0.5 * (x0 + x1), 0.5 * (y0 + y1), height_m - 0.01);
-            env.add_box(
-                base_from_camera * plane.camera_from_plane * centre,
-                [x1 - x0, y1 - y0, 0.02],
-                pad.table_m,
-            );
-        };
-        slab_under(&plane.extent_hull_in_plane, 0.0);
-        for s in &det.supports {
-            slab_under(&s.hull_in_plane, s.height_m);
-        }
-        // The table's near part, which the head camera does not see (it looks past the arms):
-        // a level table is taken to continue towards the robot, to `NEAR_TABLE_FROM_X_M`.
-        let base_from_plane = base_from_camera * plane.camera_from_plane;
-        let up = base_from_plane.rotation * Vec3::z();
-        if !plane.extent_hull_in_plane.is_empty() && up.z.abs() > 15f64.to_radians().cos() {
-            let hull: Vec<Point> = plane
-                .extent_hull_in_plane
-                .iter()
-                .map(|p| base_from_plane * Point::new(p[0], p[1], 0.0))
-                .collect();
-            let near_x = hull.iter().map(|p| p.x).fold(Real::MAX, Real::min);
-            let (y0, y1) = hull
-                .iter()
-                .fold((Real::MAX, Real::MIN), |(a, b), p| (a.min(p.y), b.max(p.y)));
-            let z = hull.iter().map(|p| p.z).sum::<Real>() / hull.len() as Real;
-            if near_x > NEAR_TABLE_FROM_X_M {
-                // Overlapping the seen slab by 5 cm, 5 cm thick.
-                let len = near_x - NEAR_TABLE_FROM_X_M + 0.05;
-                env.add_box(
-                    Iso3::translation(NEAR_TABLE_FROM_X_M + 0.5 * len, 0.5 * (y0 + y1), z - 0.025),
-                    [len, y1 - y0, 0.05],
-                    pad.table_m,
-                );
-            }
-        }
-        let mut target_points = Vec::new();
-        let target_size: usize = det
-            .clusters
-            .iter()
-            .filter(|c| target.contains(&c.id))
-            .map(|c| c.indices.len())
-            .sum();
-        let stride = (target_size / 2000).max(1);
-        for c in &det.clusters {
-            let pts = c
-                .indices
-                .iter()
-                .map(|&i| base_from_camera * crate::geometry::p3(cloud.points[i as usize]));
-            if target.contains(&c.id) {
-                if pad.target_m.is_some() {
-                    target_points.extend(pts.step_by(stride));
-                }
-                continue;
-            }
-            let (mut lo, mut hi) = ([Real::MAX; 3], [Real::MIN; 3]);
-            for p in pts {
-                for k in 0..3 {
-                    lo[k] = lo[k].min(p[k]);
-                    hi[k] = hi[k].max(p[k]);
-                }
-            }
-            let centre = Iso3::translation(
-                0.5 * (lo[0] + hi[0]),
-                0.5 * (lo[1] + hi[1]),
-                0.5 * (lo[2] + hi[2]),
-            );
-            env.add_box(
-                centre,
-                [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
-                pad.objects_m,
-            );
-        }
-        env.set_points(target_points, pad.target_m.unwrap_or(0.0));
-        env
-    }
 }
 
 /// A full joint vector for the model with the given named values (others zero).

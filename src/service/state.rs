@@ -12,7 +12,8 @@ use tonic::Code;
 
 use crate::geometry::Real;
 use crate::perception::detect::{Viewpoint, detect};
-use crate::planning::plan::{PlanInput, Planner, plan};
+use crate::pipeline::{PlanInput, plan};
+use crate::planning::plan::Planner;
 use crate::robot::cache::ModelCache;
 use crate::robot::model::RobotModel;
 use crate::robot::urdf::{BAXTER_URDF, MeshSource, urdf_id};

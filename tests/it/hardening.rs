@@ -151,13 +151,13 @@ fn a_cancelled_plan_stops_inside_its_stages() {
     ));
     let cancel = std::sync::atomic::AtomicBool::new(true);
     let state = holeplan::planning::state::RobotState::baxter_untucked();
-    let input = holeplan::planning::plan::PlanInput {
+    let input = holeplan::pipeline::PlanInput {
         detection: &det,
         cloud: &cloud,
         base_from_camera: s.camera(),
         state: &state,
     };
-    let e = holeplan::planning::plan::plan(
+    let e = holeplan::pipeline::plan(
         &planner,
         &input,
         &holeplan::planning::plan::PlanOptions::default(),

@@ -7,7 +7,8 @@ use std::sync::Arc;
 
 use holeplan::geometry::default_base_from_camera;
 use holeplan::perception::io::read_cloud;
-use holeplan::planning::plan::{PlanInput, PlanOptions, Planner, plan};
+use holeplan::pipeline::{PlanInput, plan};
+use holeplan::planning::plan::{PlanOptions, Planner};
 use holeplan::planning::state::RobotState;
 use holeplan::{DetectOptions, Viewpoint, detect};
 
@@ -59,7 +60,7 @@ fn a_handle_meshed_with_its_body_keeps_the_body_off_its_own_opening() {
     // the target's points; the body as a padded bounding box (what other objects get) covered
     // the handle's opening, and every insertion was blocked.
     use holeplan::geometry::{Point, Vec3};
-    use holeplan::robot::collision::{EnvPaddings, Environment};
+    use holeplan::robot::collision::EnvPaddings;
     let seed = 40069;
     let scene = holeplan::synth::scene::generate_insertion(seed);
     let cloud = scene.render(seed);
@@ -90,7 +91,8 @@ fn a_handle_meshed_with_its_body_keeps_the_body_off_its_own_opening() {
         target_m: Some(0.003),
     };
     let centre = Point::from(Vec3::from(hole.base.as_ref().unwrap().reaching_point_pole));
-    let env = |target: &[usize]| Environment::from_detection(&det, &cloud, &camera, target, &pads);
+    let env =
+        |target: &[usize]| holeplan::pipeline::environment(&det, &cloud, &camera, target, &pads);
     assert_eq!(env(&hole.object_cluster_ids).boxes_containing(&centre), 0);
     assert!(env(&[hole.cluster_id]).boxes_containing(&centre) > 0);
 }
