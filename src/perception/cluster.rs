@@ -10,6 +10,7 @@ use serde::Serialize;
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
 use crate::perception::plane::Plane;
+use crate::perception::raster::UnionFind;
 use crate::perception::support::Support;
 
 /// Options of the object and cluster stages (metres).
@@ -57,28 +58,6 @@ pub struct Cluster {
     /// Grid indices of the points (row-major pixel index).
     #[serde(skip)]
     pub indices: Vec<u32>,
-}
-
-struct UnionFind {
-    parent: Vec<u32>,
-}
-
-impl UnionFind {
-    fn find(&mut self, mut x: u32) -> u32 {
-        while self.parent[x as usize] != x {
-            let p = self.parent[x as usize];
-            self.parent[x as usize] = self.parent[p as usize];
-            x = p;
-        }
-        x
-    }
-    fn union(&mut self, a: u32, b: u32) {
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra != rb {
-            let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
-            self.parent[hi as usize] = lo;
-        }
-    }
 }
 
 #[inline]
@@ -213,9 +192,7 @@ pub fn clusters_labels_counts_excluding(
     pixels.extend_from_slice(&pb);
     let (finite, infinite) = (fa + fb, ia || ib);
     let tol2 = (opts.tolerance_m * opts.tolerance_m) as f32;
-    let mut uf = UnionFind {
-        parent: (0..pixels.len() as u32).collect(),
-    };
+    let mut uf = UnionFind::new(pixels.len());
     // Forward neighbours: right, down, down-right, down-left, and two-pixel steps that bridge a
     // single missing pixel.
     let offsets: [(isize, isize); 6] = [(1, 0), (0, 1), (1, 1), (-1, 1), (2, 0), (0, 2)];

@@ -20,6 +20,7 @@ use crate::geometry::Real;
 use crate::perception::cloud::is_finite;
 use crate::perception::cluster::Cluster;
 use crate::perception::grid::Grid;
+use crate::perception::raster::UnionFind;
 
 /// Options of gap joining.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -79,14 +80,6 @@ const DEEP_SHADOW_MIN_GAP_PX: usize = 2;
 
 const FORWARD: [(isize, isize); 4] = [(1, 0), (0, 1), (1, 1), (-1, 1)];
 
-fn find(p: &mut [usize], mut x: usize) -> usize {
-    while p[x] != x {
-        p[x] = p[p[x]];
-        x = p[x];
-    }
-    x
-}
-
 /// Walks from pixel `i` = (`u`, `v`) along `d` over at most `max_gap` NaN pixels; returns the
 /// first labelled pixel reached and the number of NaN pixels crossed.
 fn walk(
@@ -139,7 +132,7 @@ pub fn group_and_bridge(
     k: &crate::perception::cloud::Intrinsics,
     opts: &GapOptions,
 ) -> Vec<ObjectGroup> {
-    let mut parent: Vec<usize> = (0..clusters.len()).collect();
+    let mut sets = UnionFind::new(clusters.len());
     let step = opts.max_depth_step_m as f32;
     let width = cloud.width;
     // The walks whose first step is a missing pixel: the only ones that bridges added below
@@ -157,10 +150,7 @@ pub fn group_and_bridge(
                 if let Some((j, _)) = r {
                     let (a, b) = (label[i] as usize, label[j] as usize);
                     if a != b && (cloud.point(i)[2] - cloud.point(j)[2]).abs() < step {
-                        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-                        if ra != rb {
-                            parent[ra.max(rb)] = ra.min(rb);
-                        }
+                        sets.union(a as u32, b as u32);
                     }
                 }
             }
@@ -169,7 +159,7 @@ pub fn group_and_bridge(
     let mut groups: Vec<ObjectGroup> = Vec::new();
     let mut group_of = vec![usize::MAX; clusters.len()];
     for c in clusters {
-        let r = find(&mut parent, c.id);
+        let r = sets.find(c.id as u32) as usize;
         if group_of[r] == usize::MAX {
             group_of[r] = groups.len();
             groups.push(ObjectGroup {
@@ -186,7 +176,7 @@ pub fn group_and_bridge(
         g.indices.extend_from_slice(&c.indices);
         g.pixel_bbox = bbox_union(g.pixel_bbox, c.pixel_bbox);
     }
-    let gid = |parent: &mut [usize], l: u32| group_of[find(parent, l as usize)];
+    let gid = |sets: &mut UnionFind, l: u32| group_of[sets.find(l) as usize];
     let w = cloud.width as isize;
     // The deep-shadow mask over the groups' window: every bridge lies inside it.
     let fb_px_m = k.fx * opts.projector_baseline_m;
@@ -217,8 +207,8 @@ pub fn group_and_bridge(
         if gap == 0 {
             continue;
         }
-        let g = gid(&mut parent, label[i]);
-        if g != gid(&mut parent, label[j]) {
+        let g = gid(&mut sets, label[i]);
+        if g != gid(&mut sets, label[j]) {
             continue;
         }
         let q_of = |k: usize| (i as isize + (d.1 * w + d.0) * k as isize) as usize;
@@ -380,7 +370,7 @@ pub fn fill_near_range(
             group_of_cluster.insert(c as u32, gi);
         }
     }
-    let mut parent: Vec<usize> = (0..groups.len()).collect();
+    let mut sets = UnionFind::new(groups.len());
     let mut in_region = vec![false; ww * wh];
     let mut regions: Vec<(Vec<usize>, usize)> = Vec::new();
     for s in 0..ww * wh {
@@ -406,10 +396,7 @@ pub fn fill_near_range(
                     }
                 } else if let Some(&g) = group_of_cluster.get(&label[global(m)]) {
                     if let Some(t) = touched {
-                        let (ra, rb) = (find(&mut parent, t), find(&mut parent, g));
-                        if ra != rb {
-                            parent[ra.max(rb)] = ra.min(rb);
-                        }
+                        sets.union(t as u32, g as u32);
                     } else {
                         touched = Some(g);
                     }
@@ -425,7 +412,9 @@ pub fn fill_near_range(
     }
     // Merge the groups that a region joins; measured points first, bridges after (the layout
     // `ObjectGroup` documents).
-    let roots: Vec<usize> = (0..groups.len()).map(|g| find(&mut parent, g)).collect();
+    let roots: Vec<usize> = (0..groups.len())
+        .map(|g| sets.find(g as u32) as usize)
+        .collect();
     let mut slot = vec![usize::MAX; groups.len()];
     let mut parts: Vec<(ObjectGroup, Vec<u32>)> = Vec::new();
     for (gi, g) in groups.into_iter().enumerate() {

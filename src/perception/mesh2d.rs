@@ -20,6 +20,7 @@
 
 use crate::geometry::Real;
 use crate::perception::grid::Grid;
+use crate::perception::raster::UnionFind;
 
 /// Neighbour directions (du, dv), counter-clockwise in (u, v) taken as (x, y).
 pub const DIRS: [(i32, i32); 8] = [
@@ -211,21 +212,7 @@ pub fn mesh_cluster(
         }
     }
     let mut out_bits = vec![0u8; lw * lh];
-    let mut parent: Vec<u32> = (0..(lw * lh) as u32).collect();
-    fn find(p: &mut [u32], mut x: u32) -> u32 {
-        while p[x as usize] != x {
-            let q = p[x as usize];
-            p[x as usize] = p[q as usize];
-            x = q;
-        }
-        x
-    }
-    fn union(p: &mut [u32], a: usize, b: usize) {
-        let (ra, rb) = (find(p, a as u32), find(p, b as u32));
-        if ra != rb {
-            p[ra.max(rb) as usize] = ra.min(rb);
-        }
-    }
+    let mut sets = UnionFind::new(lw * lh);
     let mut triangles = 0usize;
     let mut has_tri = vec![false; lw * lh];
     // Adds triangle `which` of CELL_TRIANGLES in the cell whose top-left corner is `a`.
@@ -237,8 +224,8 @@ pub fn mesh_cluster(
             out_bits[t[k]] |= 1 << dirs[k];
             has_tri[t[k]] = true;
         }
-        union(&mut parent, t[0], t[1]);
-        union(&mut parent, t[0], t[2]);
+        sets.union(t[0] as u32, t[1] as u32);
+        sets.union(t[0] as u32, t[2] as u32);
         triangles += 1;
     };
     for cv in 0..lh.saturating_sub(1) {
@@ -290,7 +277,7 @@ pub fn mesh_cluster(
     let mut component_sizes = Vec::new();
     for l in 0..lw * lh {
         if has_tri[l] {
-            let r = find(&mut parent, l as u32) as usize;
+            let r = sets.find(l as u32) as usize;
             if remap[r] == u32::MAX {
                 remap[r] = component_sizes.len() as u32;
                 component_sizes.push(0);
