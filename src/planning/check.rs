@@ -6,7 +6,7 @@
 use serde::Serialize;
 
 use crate::geometry::{Iso3, Real};
-use crate::planning::timing::TrajectoryPoint;
+use crate::planning::trajectory::TrajectoryPoint;
 use crate::robot::collision::{CollisionModel, Environment};
 use crate::robot::fk::Kinematics;
 use crate::robot::model::RobotModel;

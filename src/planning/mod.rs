@@ -5,7 +5,8 @@
 //! - `rrt`: RRT-Connect and shortcut smoothing in a joint box.
 //! - `arm_problem`: the 7-D benchmark problem shared with OMPL's RRTConnect.
 //! - `state`: the robot state as Baxter publishes it, to joint vectors.
-//! - `timing`: time parameterisation and the ROS `JointTrajectory` shape.
+//! - `trajectory`: the ROS `JointTrajectory` a plan hands over.
+//! - `timing`: time parameterisation of joint paths into that trajectory.
 //! - `check`: the checker every plan passes.
 //! - `cone`: the admissible insertion directions through a hole's rim.
 //! - `plan`: goal frames, roll, approach, insertion, lift: the whole plan.
@@ -17,3 +18,4 @@ pub mod plan;
 pub mod rrt;
 pub mod state;
 pub mod timing;
+pub mod trajectory;

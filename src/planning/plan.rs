@@ -17,7 +17,8 @@ use crate::planning::check::{CheckArm, CheckReport, CheckSegment, check};
 use crate::planning::cone;
 use crate::planning::rrt::{self, RrtFailure, RrtOptions};
 use crate::planning::state::{Clamped, RobotState, StateError, full_joint_vector};
-use crate::planning::timing::{self, Header, JointTrajectory, Limits};
+use crate::planning::timing::{self, Limits};
+use crate::planning::trajectory::{Header, JointTrajectory};
 use crate::robot::collision::{
     AllowReason, BAXTER_SRDF, CollisionModel, Environment, srdf_disabled_pairs,
 };
@@ -1861,7 +1862,7 @@ mod tests {
     /// Re-checks a plan's trajectory after `mutate`.
     fn recheck(
         p: &Plan,
-        mutate: impl Fn(&mut Vec<crate::planning::timing::TrajectoryPoint>),
+        mutate: impl Fn(&mut Vec<crate::planning::trajectory::TrajectoryPoint>),
         env_box: Option<(Iso3, [Real; 3])>,
         shift_goal_m: Real,
     ) -> CheckReport {
