@@ -891,20 +891,23 @@ fn first_ik_options(arm: &ArmSetup, seed: u64) -> IkOptions {
 /// branches and other elbow positions of the seven-joint arm's self-motion), up to
 /// `ik_solutions` free ones from `ik_seeds` seeds. Ranked by limit margin and closeness to the
 /// current state. Empty when the pose has no solution at all.
-#[allow(clippy::too_many_arguments)]
 fn free_ik(
-    arm: &ArmSetup,
-    cm: &CollisionModel,
-    model: &RobotModel,
+    ctx: &Search<'_>,
     full: &dyn Fn(&[Real]) -> Vec<Real>,
     env: &Environment,
     target: &Iso3,
     q0: &[Real],
-    opts: &PlanOptions,
-    wider: bool,
     stats: &mut SearchStats,
     collision_example: &mut String,
 ) -> Vec<Vec<Real>> {
+    let Search {
+        planner,
+        arm,
+        opts,
+        wider,
+        ..
+    } = *ctx;
+    let (cm, model) = (&*planner.collision, &*planner.model);
     use rand::{Rng, SeedableRng};
     let first_opts = first_ik_options(arm, opts.seed);
     stats.ik_solves += 1;
@@ -1035,20 +1038,33 @@ pub struct Envs {
     pub lift: Environment,
 }
 
+/// One arm's search for one pass: the planner, the arm, the options, whether this is the
+/// wider pass (more IK seeds and solutions per candidate), and the cancel flag.
+#[derive(Clone, Copy)]
+struct Search<'a> {
+    planner: &'a Planner,
+    arm: &'a ArmSetup,
+    opts: &'a PlanOptions,
+    wider: bool,
+    cancel: Option<&'a AtomicBool>,
+}
+
 /// Plans one hole with one arm.
-#[allow(clippy::too_many_arguments)]
 fn plan_one(
-    planner: &Planner,
-    arm: &ArmSetup,
+    ctx: &Search<'_>,
     hole: &Goal,
     envs: &Envs,
     q_full: &[Real],
     clamped: &[Clamped],
-    opts: &PlanOptions,
-    wider: bool,
-    cancel: Option<&AtomicBool>,
     lines: &mut Vec<TriedLine>,
 ) -> Result<Plan, (FailureCode, String)> {
+    let Search {
+        planner,
+        arm,
+        opts,
+        wider,
+        cancel,
+    } = *ctx;
     let t_start = Instant::now();
     let model = &*planner.model;
     let cm = &*planner.collision;
@@ -1210,15 +1226,11 @@ fn plan_one(
             });
         };
         let sols = free_ik(
-            arm,
-            cm,
-            model,
+            ctx,
             &full,
             &envs.approach,
             &target_w,
             &q0,
-            opts,
-            wider,
             &mut search,
             &mut collision_example,
         );
@@ -1630,10 +1642,14 @@ pub fn plan_goals(
                                     }
                                 }
                                 let mut lines = Vec::new();
-                                match plan_one(
-                                    planner, s, hole, envs, &q_arm, clamped, opts, wider, cancel,
-                                    &mut lines,
-                                ) {
+                                let ctx = Search {
+                                    planner,
+                                    arm: s,
+                                    opts,
+                                    wider,
+                                    cancel,
+                                };
+                                match plan_one(&ctx, hole, envs, &q_arm, clamped, &mut lines) {
                                     Ok(p) => {
                                         let a = Attempt {
                                             hole_id: hole.id,
@@ -1788,6 +1804,10 @@ mod tests {
             q
         };
         let env = Environment::default();
+        let wide_opts = PlanOptions {
+            ik_seeds: 64,
+            ..opts.clone()
+        };
         let mut found = 0;
         'poses: for x in [0.45, 0.55, 0.65] {
             for y in [0.0, 0.1, 0.2] {
@@ -1804,22 +1824,15 @@ mod tests {
                         }
                         let mut stats = SearchStats::default();
                         let mut example = String::new();
-                        let free = free_ik(
-                            &arm,
-                            cm,
-                            model,
-                            &full,
-                            &env,
-                            &target,
-                            &q0,
-                            &PlanOptions {
-                                ik_seeds: 64,
-                                ..opts.clone()
-                            },
-                            false,
-                            &mut stats,
-                            &mut example,
-                        );
+                        let ctx = Search {
+                            planner: &f.planner,
+                            arm: &arm,
+                            opts: &wide_opts,
+                            wider: false,
+                            cancel: None,
+                        };
+                        let free =
+                            free_ik(&ctx, &full, &env, &target, &q0, &mut stats, &mut example);
                         if let Some(q) = free.first() {
                             assert!(cm.self_collisions(model, &full(q)).is_empty());
                             let tip = arm.kin.tip_pose_unchecked(q) * arm.tool;

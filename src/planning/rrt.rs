@@ -246,7 +246,6 @@ enum Extend {
 ///
 /// # Errors
 /// [`RrtFailure`]: invalid start or goal, time budget spent, cancelled, or bad input.
-#[allow(clippy::too_many_arguments)]
 pub fn plan(
     start: &[Real],
     goal: &[Real],
