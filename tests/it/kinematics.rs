@@ -78,5 +78,8 @@ fn ik_round_trip_through_fk() {
     )
     .unwrap();
     let got = k.tip_pose(&s.q).unwrap();
+    // Every component of the error twist is within the 1e-5 tolerance: position and rotation.
     assert!((got.translation.vector - target.translation.vector).norm() < 2e-5);
+    let angle_rad = got.rotation.angle_to(&target.rotation);
+    assert!(angle_rad < 2e-5, "rotation off by {angle_rad} rad");
 }

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use holeplan::geometry::default_base_from_camera;
 use holeplan::perception::io::read_cloud;
 use holeplan::pipeline::{PlanInput, plan};
-use holeplan::planning::plan::{PlanOptions, Planner};
+use holeplan::planning::plan::{FailureCode, PlanOptions, Planner};
 use holeplan::planning::state::RobotState;
 use holeplan::{DetectOptions, Viewpoint, detect};
 
@@ -38,15 +38,35 @@ fn every_scan_plans_or_fails_with_a_reason() {
             base_from_camera: camera,
             state: &state,
         };
+        let name = path.display();
         match plan(&planner, &input, &PlanOptions::default(), None) {
-            Ok(o) => assert!(o.plan.check.passed, "{}", path.display()),
+            Ok(o) => {
+                assert!(o.plan.check.passed, "{name}");
+                assert!(det.holes.iter().any(|h| h.id == o.plan.hole.id), "{name}");
+            }
+            Err(e) if det.holes.is_empty() => {
+                // Nothing to plan for: said so, with the count of rejected candidates.
+                assert_eq!(e.code, FailureCode::NoHole, "{name}: {e:?}");
+                assert!(e.attempts.is_empty(), "{name}");
+                let rejected = format!("{} candidates rejected", det.candidates.len());
+                assert!(e.message.contains(&rejected), "{name}: {}", e.message);
+            }
             Err(e) => {
-                assert!(!e.message.is_empty(), "{}", path.display());
-                // A hole that was found is listed among the attempts with its reason.
-                if !det.holes.is_empty() {
-                    assert!(!e.attempts.is_empty(), "{}", path.display());
-                    assert!(e.attempts.iter().all(|a| a.code.is_some()));
-                }
+                // Every hole tried is listed with its reason, and the failure carries the
+                // code of the last attempt.
+                assert!(!e.attempts.is_empty(), "{name}");
+                assert!(e.attempts.iter().all(|a| a.code.is_some()), "{name}");
+                assert_eq!(
+                    Some(e.code),
+                    e.attempts.last().and_then(|a| a.code),
+                    "{name}"
+                );
+                assert!(
+                    e.attempts
+                        .iter()
+                        .all(|a| det.holes.iter().any(|h| h.id == a.hole_id)),
+                    "{name}"
+                );
             }
         }
     }

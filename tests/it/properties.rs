@@ -4,6 +4,7 @@
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 
+use holeplan::perception::error::{CloudError, DetectError};
 use holeplan::{DetectOptions, PointCloud, Viewpoint, detect};
 
 fn config() -> Config {
@@ -45,12 +46,27 @@ proptest! {
             _ => if i == 0 { [0.0, 0.0, 1.0] } else { [f32::NAN; 3] }, // a single point
         }).collect();
         let cloud = organized(w, h, pts);
-        match detect(&cloud, &DetectOptions::default(), &Viewpoint::default()) {
-            Ok(d) => prop_assert!(d.holes.iter().all(|h| h.width_m.is_finite() && h.score.is_finite())),
-            Err(e) => prop_assert!(!e.to_string().is_empty()),
-        }
         let flat = PointCloud::unorganized(cloud.points.clone());
-        let _ = detect(&flat, &DetectOptions::default(), &Viewpoint::default());
+        for c in [&cloud, &flat] {
+            match detect(c, &DetectOptions::default(), &Viewpoint::default()) {
+                Ok(d) => {
+                    prop_assert!(d.holes.iter().all(|h| h.width_m.is_finite() && h.score.is_finite()));
+                    // A line, a flat patch, one repeated point or one point: nothing to see
+                    // through.
+                    prop_assert!(kind == 0 || kind == 4 || d.holes.is_empty(), "{:?}", d.holes);
+                }
+                // What these clouds can be refused for: no plane in them, or (unorganized) a
+                // virtual grid too large for the point spacing.
+                Err(e) => prop_assert!(
+                    matches!(
+                        e,
+                        DetectError::NoPlane(_)
+                            | DetectError::Cloud(CloudError::GridTooLarge { .. })
+                    ),
+                    "{e:?}"
+                ),
+            }
+        }
     }
 }
 
