@@ -746,6 +746,7 @@ mod tests {
     /// general path): every point back at its pixel, the grid from pixel 0 to the last row
     /// holding a point, and no spurious column where a point on column 0 computes a hair left.
     #[test]
+    #[cfg(feature = "harness")]
     fn an_unorganized_scene_goes_back_to_its_pixels_by_either_path() {
         let scene = crate::synth::scene::generate(1000);
         let organized = scene.render(1000);

@@ -490,7 +490,7 @@ pub fn validate_options(o: &DetectOptions) -> Result<(), DetectError> {
     Ok(())
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "harness"))]
 mod tests {
     use super::*;
     use crate::synth::scene::{Variation, generate_varied};

@@ -1745,7 +1745,8 @@ pub fn plan_goals(
     Err(fail(last.0, last.1, attempts))
 }
 
-#[cfg(test)]
+// The tests plan on the synthetic demo scene (the harness feature).
+#[cfg(all(test, feature = "harness"))]
 mod tests {
     use super::*;
     use crate::perception::cloud::PointCloud;

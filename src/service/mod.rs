@@ -20,6 +20,7 @@ pub mod convert;
 pub mod error;
 pub mod grpc;
 pub mod http;
+#[cfg(feature = "harness")]
 pub mod load;
 pub mod metrics;
 pub mod pool;
