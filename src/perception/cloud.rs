@@ -8,6 +8,7 @@
 use serde::Serialize;
 
 use super::error::CloudError;
+use crate::perception::raster::on_two_threads;
 
 /// Pinhole intrinsics in pixels: `u = fx * x / z + cx`, `v = fy * y / z + cy`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -371,12 +372,9 @@ impl PointCloud {
         let stats = {
             let (cells_a, cells_b) = cells.split_at_mut(half);
             if parallel {
-                std::thread::scope(|sc| {
-                    let h = sc.spawn(|| view.cells(pts_b, cells_b));
-                    let a = view.cells(pts_a, cells_a);
-                    let b = h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
-                    a.merge(b)
-                })
+                let (a, b) =
+                    on_two_threads(|| view.cells(pts_a, cells_a), || view.cells(pts_b, cells_b));
+                a.merge(b)
             } else {
                 view.cells(pts_a, cells_a)
             }
@@ -390,10 +388,10 @@ impl PointCloud {
             let (grid_a, grid_b) = grid.split_at_mut(split);
             let cells = &cells;
             if parallel {
-                std::thread::scope(|sc| {
-                    sc.spawn(|| scatter_nearest(&self.points, cells, grid_b, split as u32));
-                    scatter_nearest(&self.points, cells, grid_a, 0);
-                });
+                on_two_threads(
+                    || scatter_nearest(&self.points, cells, grid_a, 0),
+                    || scatter_nearest(&self.points, cells, grid_b, split as u32),
+                );
             } else {
                 scatter_nearest(&self.points, cells, grid_a, 0);
             }

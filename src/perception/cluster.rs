@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
 use crate::perception::plane::Plane;
-use crate::perception::raster::UnionFind;
+use crate::perception::raster::{UnionFind, on_two_threads};
 use crate::perception::support::Support;
 
 /// Options of the object and cluster stages (metres).
@@ -178,12 +178,7 @@ pub fn clusters_labels_counts_excluding(
     let ((mut pixels, fa, ia), (pb, fb, ib)) = if pts_b.is_empty() {
         (scan(pts_a, ids_a, 0), (Vec::new(), 0, false))
     } else {
-        std::thread::scope(|sc| {
-            let h = sc.spawn(|| scan(pts_b, ids_b, half));
-            let ra = scan(pts_a, ids_a, 0);
-            let rb = h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
-            (ra, rb)
-        })
+        on_two_threads(|| scan(pts_a, ids_a, 0), || scan(pts_b, ids_b, half))
     };
     let base = pixels.len() as u32;
     for &q in &pb {

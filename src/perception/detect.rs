@@ -16,6 +16,7 @@ use crate::perception::grid::Grid;
 use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
 use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
 use crate::perception::plane::{Plane, PlaneOptions, find_table};
+use crate::perception::raster::on_two_threads;
 use crate::perception::support::{Support, SupportOptions, find_raised_supports};
 
 /// Every option of detection. `Default` gives the documented defaults.
@@ -263,14 +264,7 @@ fn detect_on_threads(
                 .map(|&i| (i, analyse_group(&ctx, &groups[i], &label, opts)))
                 .collect()
         };
-        let (ra, rb) = std::thread::scope(|sc| {
-            let h = sc.spawn(|| run(&theirs));
-            let ra = run(&mine);
-            (
-                ra,
-                h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)),
-            )
-        });
+        let (ra, rb) = on_two_threads(|| run(&mine), || run(&theirs));
         for (i, r) in ra.into_iter().chain(rb) {
             results[i] = Some(r);
         }

@@ -9,7 +9,7 @@
 //! - `gaps`: joining loose ends: grouping clusters and bridging gaps of missing depth.
 //! - `mesh2d`: the perspective-projected planar mesh of a cluster and its boundary loops.
 //! - `grid`: a read-only view of the cloud with the bridge pixels over it.
-//! - `raster`: the union-find the grid stages share.
+//! - `raster`: the union-find the grid stages share, and their two-thread split.
 //! - `holes`: hole candidates, the seen-through test, reaching points, normal and size.
 //! - `detect`: the pipeline over all of the above.
 //! - `svg`: a picture of what was found.

@@ -1,6 +1,19 @@
 //! Helpers for work on the image grid: one union-find over pixel or cluster indices, shared by
 //! clustering (pixels), the gap stage (clusters into groups) and the planar mesh (triangle
-//! components).
+//! components); and the two-thread split the passes over large clouds use.
+
+/// Runs `here` on this thread and `there` on a second one, and returns both results; a panic
+/// on the second thread is resumed on this one.
+pub fn on_two_threads<A, B: Send>(
+    here: impl FnOnce() -> A,
+    there: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    std::thread::scope(|sc| {
+        let h = sc.spawn(there);
+        let a = here();
+        (a, h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+    })
+}
 
 /// Disjoint sets over `0..n`, with path halving; a union keeps the smaller root, so every set's
 /// root is its smallest member and the sets' labels do not depend on the order of the unions.
