@@ -235,6 +235,17 @@ pub fn clusters_labels_counts_excluding(
             }
             inside as Real >= opts.min_inside_fraction * total as Real
         })
+        // A cluster wholly in a support's band just beyond its hull is a strip of the face
+        // seen past the objects on it (the far edge of a box top through a handle).
+        .filter(|g| {
+            !supports.iter().any(|s| {
+                s.holds_strip(g.iter().map(|&i| {
+                    let p = cloud.points[i as usize];
+                    let q = plane_from_camera * crate::geometry::p3(p);
+                    (plane.height(&p), [q.x, q.y])
+                }))
+            })
+        })
         .map(|indices| {
             let mut bmin = [Real::MAX; 3];
             let mut bmax = [Real::MIN; 3];

@@ -763,15 +763,33 @@ fn thin_band(
     }
     let (w, h) = (bu1 - bu0 + 1, bv1 - bv0 + 1);
     let cw = ctx.cloud.width as u32;
-    let outer = mesh
-        .loops
-        .iter()
-        .filter(|l| l.signed_area_px > 0.0 && l.component == lp.component)
-        .flat_map(|l| l.vertices.iter())
-        .map(|&g| ((g % cw) as usize, (g / cw) as usize))
-        .filter(|&(u, v)| u >= bu0 && v >= bv0 && u <= bu1 && v <= bv1)
-        .map(|(u, v)| (u - bu0, v - bv0));
-    let d_outer = distance_transform(w, h, outer);
+    let outer_vertices = || {
+        mesh.loops
+            .iter()
+            .filter(|l| l.signed_area_px > 0.0 && l.component == lp.component)
+            .flat_map(|l| l.vertices.iter().copied())
+            .map(|g| ((g % cw) as usize, (g / cw) as usize))
+            .filter(|&(u, v)| u >= bu0 && v >= bv0 && u <= bu1 && v <= bv1)
+            .map(|(u, v)| (u - bu0, v - bv0))
+    };
+    let d_outer = distance_transform(w, h, outer_vertices());
+    // A loop closed across a neck is itself a run of the outer boundary, so every vertex of it
+    // is 0 from "the outside": the bar's width is the distance to the rest of that boundary.
+    // It gives the bar's thickness only; the band keeps the distance to the whole boundary
+    // (a band found from the rest of it let a grazing box side's dropout pass as a hole, seed
+    // 1009 of the benchmark).
+    let d_bar = lp.neck.map(|_| {
+        let mut own: Vec<(usize, usize)> = contour_px
+            .iter()
+            .map(|p| (p[0] as usize - bu0, p[1] as usize - bv0))
+            .collect();
+        own.sort_unstable();
+        distance_transform(
+            w,
+            h,
+            outer_vertices().filter(|q| own.binary_search(q).is_err()),
+        )
+    });
     // Material width at each contour vertex; the thin part of the contour (a handle or ring
     // tube, not a mug body) is the part near the lower widths.
     let widths_px: Vec<f32> = contour_px
@@ -864,11 +882,15 @@ fn thin_band(
             }
         }
     }
+    let bar_px = |k: usize| match &d_bar {
+        Some(d) => d[(contour_px[k][1] as usize - bv0) * w + contour_px[k][0] as usize - bu0],
+        None => widths_px[k],
+    };
     let mut widths: Vec<Real> = thin
         .iter()
         .map(|&k| {
             let z = ctx.cloud.point(lp.vertices[k] as usize)[2] as Real;
-            (widths_px[k] as Real + 1.0) * z * ctx.pitch
+            (bar_px(k) as Real + 1.0) * z * ctx.pitch
         })
         .collect();
     widths.sort_by(Real::total_cmp);

@@ -45,6 +45,12 @@ pub struct SupportOptions {
     /// a face's edge seen only through an object standing on it, such as the strip of a box
     /// top behind a ring, lies just outside the hull of the rest of the face).
     pub hull_margin_m: Real,
+    /// How far beyond the face's hull a cluster lying wholly in its band is still a piece of
+    /// the face (default 4 cm): the far edge of a box top seen only through a mug's handle
+    /// lies 2-2.5 cm beyond the hull of the rest of the top, the mug's body hiding what lies
+    /// between. A cluster with any point above or below the band (an object beside the box)
+    /// is never taken.
+    pub strip_margin_m: Real,
 }
 
 impl Default for SupportOptions {
@@ -59,6 +65,7 @@ impl Default for SupportOptions {
             resting_above_m: 0.02,
             min_height_m: 0.03,
             hull_margin_m: 0.015,
+            strip_margin_m: 0.04,
         }
     }
 }
@@ -84,6 +91,9 @@ pub struct Support {
     pub excluded_heights_m: [Real; 2],
     /// Margin beyond the hull within which points in that band still belong to the face.
     pub hull_margin_m: Real,
+    /// Margin beyond the hull within which a cluster wholly in that band is a piece of the
+    /// face (see [`Support::holds_strip`]).
+    pub strip_margin_m: Real,
 }
 
 impl Support {
@@ -99,6 +109,24 @@ impl Support {
     /// `hull_margin_m`.
     pub fn covers(&self, xy: [Real; 2]) -> bool {
         convex_contains_within(&self.hull_in_plane, xy, self.hull_margin_m)
+    }
+
+    /// True when a cluster, given as its points' heights above the table and positions in
+    /// the table's plane frame, is a strip of this face seen past the objects standing on
+    /// it: every point in the face's band and within `strip_margin_m` of its hull.
+    pub fn holds_strip(&self, points: impl IntoIterator<Item = (Real, [Real; 2])>) -> bool {
+        let [lo, hi] = self.excluded_heights_m;
+        let mut any = false;
+        for (height_m, xy) in points {
+            if height_m < lo
+                || height_m > hi
+                || !convex_contains_within(&self.hull_in_plane, xy, self.strip_margin_m)
+            {
+                return false;
+            }
+            any = true;
+        }
+        any
     }
 }
 
@@ -228,7 +256,53 @@ pub fn find_raised_supports(
                 face_h + object_min_height_m.max(opts.band_m),
             ],
             hull_margin_m: opts.hull_margin_m,
+            strip_margin_m: opts.strip_margin_m,
         });
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn box_top() -> Support {
+        Support {
+            cluster_id: 0,
+            height_m: 0.10,
+            points: 1000,
+            hull_in_plane: vec![[0.0, 0.0], [0.1, 0.0], [0.1, 0.1], [0.0, 0.1]],
+            area_m2: 0.01,
+            fill: 0.9,
+            resting_points: 500,
+            excluded_heights_m: [0.092, 0.105],
+            hull_margin_m: 0.015,
+            strip_margin_m: 0.04,
+        }
+    }
+
+    #[test]
+    fn a_strip_in_the_band_just_beyond_the_hull_is_part_of_the_face() {
+        let s = box_top();
+        // 2-3 cm beyond the far edge, at the top's height: the strip seen through a handle.
+        let strip: Vec<(Real, [Real; 2])> = (0..10)
+            .map(|i| {
+                (
+                    0.099 + 0.0005 * (i % 3) as Real,
+                    [0.01 * i as Real, 0.12 + 0.001 * i as Real],
+                )
+            })
+            .collect();
+        assert!(s.holds_strip(strip.iter().copied()));
+        // Not covered by the 1.5 cm margin that takes single points out.
+        assert!(!s.covers(strip[5].1));
+        // One point above the band (an object beside the box reaching up): not a strip.
+        let mut tall = strip.clone();
+        tall.push((0.13, [0.05, 0.12]));
+        assert!(!s.holds_strip(tall));
+        // Beyond the strip margin.
+        assert!(!s.holds_strip([(0.10, [0.05, 0.15])]));
+        // Nothing is not a strip.
+        assert!(!s.holds_strip(std::iter::empty()));
+    }
 }

@@ -398,3 +398,43 @@ fn assert_a_hole_within_1cm(det: &holeplan::perception::detect::Detection, truth
         "nearest hole {found:.3} m from the ring's centre"
     );
 }
+
+#[test]
+fn a_box_top_seen_through_a_handle_stays_out_of_the_handles_loop() {
+    // Insertion scene 42010: a mug on a box, its handle facing the robot, seen 36 degrees off
+    // the handle's axis. Through the handle the camera sees the far edge of the box top, 2-2.5
+    // cm beyond the hull of the rest of the top (the mug's body hides what lies between).
+    // That strip, a cluster wholly in the top's height band, is part of the support; kept as
+    // an object, it closed the handle's loop along the box edge and tilted its normal 36
+    // degrees off the axis. The handle's opening reaches the outside through a neck,
+    // and its bar, 11.8 mm thick, is measured from the rest of the outer boundary, not from
+    // the loop's own vertices (which gave 1.7 mm).
+    use holeplan::synth::scene::generate_insertion;
+    let scene = generate_insertion(42010);
+    let mug = &scene.objects[0];
+    let truth = &mug.holes[0];
+    let det = detect_rendered(&scene, 42010);
+    assert_eq!(det.supports.len(), 1, "{:?}", det.supports);
+    let centre = Point::from(Vec3::from(truth.center_base));
+    let hole = det
+        .holes
+        .iter()
+        .find(|h| {
+            (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - centre).norm()
+                < 0.01
+        })
+        .expect("the handle's hole within 1 cm of the truth");
+    let normal = Vec3::from(hole.base.as_ref().unwrap().normal);
+    let axis = Vec3::from(truth.axis_base);
+    let err_deg = angle_between(&normal, &axis)
+        .min(angle_between(&(-normal), &axis))
+        .to_degrees();
+    // 11.4 degrees (the benchmark's p90 bar is 12); 36 with the strip in the loop.
+    assert!(err_deg < 15.0, "normal {err_deg:.1} degrees off the axis");
+    let rim_m = hole.rim_depth_m.expect("a measured bar");
+    let true_rim_m = truth.rim_depth_m.expect("a procedural mug's bar");
+    assert!(
+        (rim_m - true_rim_m).abs() < 0.004,
+        "bar {rim_m:.4} m for {true_rim_m:.4} m"
+    );
+}
