@@ -1,0 +1,166 @@
+//! `detect` and `plan`: the chain on a cloud file, printed as JSON.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+
+use holeplan::geometry::parse_pose;
+use holeplan::perception::io::read_cloud;
+use holeplan::{DetectOptions, Intrinsics, Viewpoint, detect};
+
+use super::write_out;
+
+#[derive(clap::Args)]
+pub(crate) struct DetectArgs {
+    cloud: PathBuf,
+    /// Pinhole intrinsics fx,fy,cx,cy in pixels.
+    #[arg(long)]
+    intrinsics: Option<String>,
+    /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw.
+    #[arg(long, allow_hyphen_values = true)]
+    base_from_camera: Option<String>,
+    /// Write an SVG picture of the detection.
+    #[arg(long)]
+    svg: Option<PathBuf>,
+    /// Print JSON (the default; kept for scripts that pass it).
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+pub(crate) struct PlanArgs {
+    cloud: PathBuf,
+    /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw.
+    #[arg(long, allow_hyphen_values = true)]
+    base_from_camera: String,
+    /// Pinhole intrinsics fx,fy,cx,cy in pixels (depth PNG, or to organize a cloud).
+    #[arg(long)]
+    intrinsics: Option<String>,
+    /// Joint positions NAME=VALUE,... over Baxter's untucked pose (extra joints are ignored).
+    #[arg(long, allow_hyphen_values = true)]
+    joints: Option<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    arm: holeplan::planning::plan::ArmChoice,
+    #[arg(long, value_enum, default_value = "auto")]
+    opening: holeplan::planning::plan::Opening,
+    #[arg(long, value_enum, default_value = "pole")]
+    reaching_point: holeplan::planning::plan::ReachingPoint,
+    /// Plan only this hole id.
+    #[arg(long)]
+    hole: Option<usize>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 0.5)]
+    velocity_scaling: f64,
+    #[arg(long, default_value_t = 0.5)]
+    acceleration_scaling: f64,
+    #[arg(long, default_value_t = 0.10)]
+    lift_height_m: f64,
+    /// Write the detection picture.
+    #[arg(long)]
+    svg: Option<PathBuf>,
+    /// Write the cloud (grey), the hole contour (red) and the tool path (green), base frame, as
+    /// one coloured PLY.
+    #[arg(long)]
+    ply: Option<PathBuf>,
+}
+
+pub(crate) fn detect_command(a: DetectArgs) -> Result<()> {
+    let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
+    let b = a.base_from_camera.as_deref().map(parse_pose).transpose()?;
+    let opts = DetectOptions {
+        keep_outlines: a.svg.is_some(),
+        ..Default::default()
+    };
+    let cloud = read_cloud(&a.cloud, k, opts.max_points.0)
+        .with_context(|| format!("reading {}", a.cloud.display()))?;
+    let det = detect(
+        &cloud,
+        &opts,
+        &Viewpoint {
+            base_from_camera: b,
+            hand_camera: None,
+        },
+    )?;
+    if let Some(p) = a.svg {
+        std::fs::write(&p, holeplan::perception::svg::render(&det))?;
+    }
+    let _ = a.json;
+    out!("{}", serde_json::to_string_pretty(&det)?);
+    Ok(())
+}
+
+pub(crate) fn plan(a: PlanArgs) -> Result<()> {
+    use holeplan::planning::plan::{HoleChoice, PlanOptions, Planner};
+    use holeplan::planning::state::RobotState;
+    let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
+    let base_from_camera = parse_pose(&a.base_from_camera).context("--base-from-camera")?;
+    let state = match &a.joints {
+        Some(t) => RobotState::parse(t)?.over(&RobotState::baxter_untucked()),
+        None => RobotState::baxter_untucked(),
+    };
+    let dopts = DetectOptions {
+        keep_outlines: a.svg.is_some(),
+        ..Default::default()
+    };
+    let cloud = read_cloud(&a.cloud, k, dopts.max_points.0)
+        .with_context(|| format!("reading {}", a.cloud.display()))?;
+    let planner = Planner::new(std::sync::Arc::new(holeplan::robot::urdf::baxter()?));
+    let opts = PlanOptions {
+        arm: a.arm,
+        opening: a.opening,
+        reaching_point: a.reaching_point,
+        hole: a.hole.map_or(HoleChoice::Best, HoleChoice::Index),
+        seed: a.seed,
+        velocity_scaling: a.velocity_scaling,
+        acceleration_scaling: a.acceleration_scaling,
+        lift_height_m: a.lift_height_m,
+        ..Default::default()
+    };
+    let (det, result) = holeplan::pipeline::detect_and_plan(
+        &planner,
+        &cloud,
+        base_from_camera,
+        &state,
+        &dopts,
+        &opts,
+    )?;
+    if let Some(p) = &a.svg {
+        std::fs::write(p, holeplan::perception::svg::render(&det))?;
+    }
+    if let (Some(p), Ok(o)) = (&a.ply, &result) {
+        std::fs::write(
+            p,
+            holeplan::pipeline::scene_ply(&planner, &cloud, &base_from_camera, &det, &o.plan),
+        )?;
+    }
+    let holes_json = serde_json::to_value(&det.holes)?;
+    match result {
+        Ok(o) => out!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "ok": true,
+                "holes": holes_json,
+                "candidates": det.candidates.len(),
+                "perception_ms": det.timings_ms,
+                "plan": o.plan,
+                "alternatives": o.alternatives.len(),
+                "attempts": o.attempts,
+                "arm_reason": o.arm_reason,
+            }))?
+        ),
+        Err(e) => {
+            out!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({
+                    "ok": false,
+                    "holes": holes_json,
+                    "perception_ms": det.timings_ms,
+                    "failure": e,
+                }))?
+            );
+            anyhow::bail!("no plan: {e}");
+        }
+    }
+    Ok(())
+}
