@@ -898,85 +898,36 @@ fn thin_band(
     (pts, radius, thin)
 }
 
-/// Analyses one inner loop of a cluster mesh.
-///
-/// # Errors
-/// The candidate with its reject reason when the loop is not an accepted hole.
-pub fn analyse_loop(
+/// What the camera sees inside a loop: every pixel inside it that is not the loop's own
+/// material (`total`), and on a regular subsample of them, how many lie behind the loop or in
+/// front of it (the others have no depth).
+#[derive(Debug, Clone, Copy)]
+struct InteriorView {
+    total: usize,
+    behind: usize,
+    front: usize,
+}
+
+/// Classifies the pixels inside a loop against the depth of the contour near each of them
+/// (see [`InteriorView`]): `contour_uvz`, a sample of the contour's pixels and depths.
+fn view_inside(
     ctx: &HoleContext<'_>,
     mesh: &ClusterMesh,
     lp: &Loop,
-    cluster_id: usize,
-) -> Result<Hole, Box<Candidate>> {
+    contour_px: &[[u32; 2]],
+    contour_uvz: &[(Real, Real, Real)],
+) -> InteriorView {
     let o = ctx.opts;
     let w = ctx.cloud.width;
-    let contour_px: Vec<[u32; 2]> = lp
-        .vertices
-        .iter()
-        .map(|&g| [g % w as u32, g / w as u32])
-        .collect();
-    let reject = |reason, detail: String, width: Option<Real>, centre: Option<[Real; 3]>| {
-        Box::new(Candidate {
-            cluster_id,
-            reason,
-            detail,
-            edge_count: lp.vertices.len(),
-            width_m: width,
-            center_camera: centre,
-            contour_px: contour_px.clone(),
-        })
-    };
-    if lp.vertices.len() < o.min_loop_edges {
-        return Err(reject(
-            RejectReason::TooFewEdges,
-            format!("{} edges, need {}", lp.vertices.len(), o.min_loop_edges),
-            None,
-            None,
-        ));
-    }
-    let pts: Vec<Point> = lp
-        .vertices
-        .iter()
-        .map(|&g| p3(ctx.cloud.point(g as usize)))
-        .collect();
-    // Guessed contour points (material nearer than the sensor's range) have no measured depth:
-    // the normal, the plane and the cuboid are estimated from the measured ones.
-    let guessed: Vec<bool> = lp
-        .vertices
-        .iter()
-        .map(|&g| ctx.cloud.is_guessed(g as usize))
-        .collect();
-    let measured_pts: Vec<Point> = pts
-        .iter()
-        .zip(&guessed)
-        .filter(|(_, g)| !**g)
-        .map(|(p, _)| *p)
-        .collect();
-    // Too few measured points to place the loop by: it is rejected below as
-    // `contour_unmeasured`; until then its guessed points stand in.
-    let few_measured = measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS;
-    let geo_pts: &[Point] = if few_measured { &pts } else { &measured_pts };
-    let contour_mean = centroid(geo_pts);
-    let contour_centre = Some([contour_mean.x, contour_mean.y, contour_mean.z]);
-    let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
     // Seen through means behind the nearby contour: each interior pixel is compared with the
     // mean depth of its three nearest measured contour vertices (in the image), so a tilted
     // hole or a ring standing on the table is judged locally, and a cup's bottom (level with
     // its own contour) is not taken for the table behind a hole. Guessed vertices only say
     // "nearer than the range", so anything measured is behind them (a cup's inner wall next to
     // its rim, too near to be measured): they count only when too few are measured.
-    let keep = (geo_pts.len() / 64).max(1);
-    let contour_uvz: Vec<(Real, Real, Real)> = contour_px
-        .iter()
-        .zip(&pts)
-        .zip(&guessed)
-        .filter(|(_, g)| few_measured || !**g)
-        .step_by(keep)
-        .map(|((px, p), _)| (px[0] as Real, px[1] as Real, p.z))
-        .collect();
     let local_depth = |u: usize, v: usize| -> Real {
         let mut best = [(Real::MAX, 0.0); 3];
-        for &(cu, cv, cz) in &contour_uvz {
+        for &(cu, cv, cz) in contour_uvz {
             let d = (cu - u as Real).powi(2) + (cv - v as Real).powi(2);
             // Keep the three nearest, in order, by insertion.
             if d < best[2].0 {
@@ -1006,12 +957,12 @@ pub fn analyse_loop(
         .iter()
         .map(|p| [p[0] as i64, p[1] as i64])
         .collect();
-    let (mut total, mut nan, mut behind, mut front) = (0usize, 0usize, 0usize, 0usize);
+    let (mut total, mut behind, mut front) = (0usize, 0usize, 0usize);
     // Large holes are classified on a regular subsample of their pixels (every `stride`-th
     // row and column), enough for the fractions; `total` counts every pixel.
     let span = {
         let (mut lo, mut hi) = ([u32::MAX; 2], [0u32; 2]);
-        for p in &contour_px {
+        for p in contour_px {
             lo = [lo[0].min(p[0]), lo[1].min(p[1])];
             hi = [hi[0].max(p[0]), hi[1].max(p[1])];
         }
@@ -1030,9 +981,7 @@ pub fn analyse_loop(
             return;
         }
         let p = &ctx.cloud.point(v * w + u);
-        if !is_finite(p) {
-            nan += 1;
-        } else {
+        if is_finite(p) {
             let z = p[2] as Real;
             let is_behind = if z > z_far + o.behind_margin_m + hair {
                 true
@@ -1048,6 +997,25 @@ pub fn analyse_loop(
             }
         }
     });
+    InteriorView {
+        total,
+        behind,
+        front,
+    }
+}
+
+/// The seen-through test on what is seen inside a loop: the fraction of its measured interior
+/// pixels that lie behind it (`Ok`), or why the loop is not a hole.
+fn seen_through_verdict(
+    view: &InteriorView,
+    o: &HoleOptions,
+) -> Result<Real, (RejectReason, String)> {
+    let InteriorView {
+        total,
+        behind,
+        front,
+        ..
+    } = *view;
     let measured = behind + front;
     let lower = wilson_lower_bound(behind, measured);
     let seen = if measured > 0 {
@@ -1056,14 +1024,12 @@ pub fn analyse_loop(
         0.0
     };
     if total < o.min_interior_pixels {
-        return Err(reject(
+        return Err((
             RejectReason::TooSmall,
             format!(
                 "{total} pixels inside the loop, need {} (a fold of one surface, not a hole)",
                 o.min_interior_pixels
             ),
-            None,
-            contour_centre,
         ));
     }
     let seen_through =
@@ -1080,39 +1046,51 @@ pub fn analyse_loop(
                     o.min_interior_pixels
                 )
             };
-            return Err(reject(
-                RejectReason::InteriorUnmeasured,
-                detail,
-                None,
-                contour_centre,
-            ));
+            return Err((RejectReason::InteriorUnmeasured, detail));
         }
     } else if !seen_through {
-        return Err(reject(
+        return Err((
             RejectReason::NotSeenThrough,
             format!(
                 "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2}, lower bound {:.2} < {:.2})",
                 o.min_seen_through_fraction, lower, o.min_seen_through_lower_bound
             ),
-            None,
-            contour_centre,
         ));
     }
-    // A loop of material that is all (or all but a few pixels) nearer than the sensor's range
-    // has no measured point to place it by: its plane, depth and direction would be guesses.
-    if few_measured {
-        return Err(reject(
-            RejectReason::ContourUnmeasured,
-            format!(
-                "only {} of {} contour points have depth, need {MIN_MEASURED_CONTOUR_POINTS} (the rest is material nearer than the sensor's range)",
-                measured_pts.len(),
-                pts.len()
-            ),
-            None,
-            contour_centre,
-        ));
-    }
-    // Geometry.
+    Ok(seen)
+}
+
+/// The loop's candidate normals, each oriented away from the hand camera (see
+/// [`NormalMethod`]), with the thin band they came from.
+struct NormalEstimates {
+    corner: Vec3,
+    newell: Vec3,
+    fit: Vec3,
+    robust: Vec3,
+    band: Vec3,
+    body_axis: Vec3,
+    auto: Vec3,
+    /// Centroid of the thin band, where there is one (at least 30 points).
+    band_centroid: Option<Point>,
+    /// The bar's radius from the band's width.
+    tube_radius_m: Option<Real>,
+    /// The thin part of the contour.
+    thin_pts: Vec<Point>,
+    /// The body the band is a handle of.
+    body_cylinder: Option<BodyCylinder>,
+}
+
+/// Estimates the loop's normals from its contour, its thin band and the body beside it.
+fn estimate_normals(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    lp: &Loop,
+    contour_px: &[[u32; 2]],
+    pts: &[Point],
+    geo_pts: &[Point],
+    contour_mean: Point,
+) -> NormalEstimates {
+    let w = ctx.cloud.width;
     let (corner, newell, fit) = contour_normals(geo_pts);
     let p_h = ctx.hand_camera;
     let orient = |n: Vec3| -> Vec3 {
@@ -1131,7 +1109,7 @@ pub fn analyse_loop(
         + crate::perception::mesh2d::kinect_step_m(contour_mean.z);
     // Material up to 3 cm wide counts as thin (a ring's tube, a mug's or a pitcher's handle).
     let thin_px = (0.03 / (contour_mean.z.max(0.1) * ctx.pitch)).clamp(6.0, 40.0) as f32;
-    let (band, tube_radius_m, thin) = thin_band(ctx, mesh, lp, &contour_px, 6.0, thin_px);
+    let (band, tube_radius_m, thin) = thin_band(ctx, mesh, lp, contour_px, 6.0, thin_px);
     let thin_pts: Vec<Point> = thin.iter().map(|&k| pts[k]).collect();
     let robust = if thin_pts.len() >= 5 {
         pca_normal(&thin_pts).unwrap_or(fit)
@@ -1193,21 +1171,59 @@ pub fn analyse_loop(
     // meet does not tilt it), and the thin part of the contour where there is no band.
     let auto_n = body_axis_n;
     let (corner, newell, fit) = (orient(corner), orient(newell), orient(fit));
-    let n_hat = match o.normal_method {
-        NormalMethod::CornerSum => corner,
-        NormalMethod::Newell => newell,
-        NormalMethod::PlaneFit => fit,
-        NormalMethod::RobustFit => robust,
-        NormalMethod::BandFit => band_n,
-        NormalMethod::BodyAxis => body_axis_n,
-        NormalMethod::Auto => auto_n,
-    };
+    NormalEstimates {
+        corner,
+        newell,
+        fit,
+        robust,
+        band: band_n,
+        body_axis: body_axis_n,
+        auto: auto_n,
+        band_centroid,
+        tube_radius_m,
+        thin_pts,
+        body_cylinder,
+    }
+}
+
+/// A loop's contour points: all of them, which are guessed (nearer than the sensor's range),
+/// those that place it (the measured ones, or all when too few are), their mean, and the
+/// farthest depth.
+struct ContourPoints<'a> {
+    pts: &'a [Point],
+    guessed: &'a [bool],
+    geo: &'a [Point],
+    mean: Point,
+    z_ref_m: Real,
+}
+
+/// The hole's frame and its opening measured on its plane.
+struct Opening {
+    long: Vec3,
+    short: Vec3,
+    /// The contour in 3-D: measured points as they are, guessed ones on the plane.
+    contour_3d: Vec<Point>,
+    cuboid_center: Point,
+    cuboid_extents_m: [Real; 3],
+    area_m2: Real,
+    pole: Point,
+    width_m: Real,
+}
+
+/// Measures the opening of a loop on the plane of normal `n_hat` (see [`Opening`]).
+fn measure_opening(
+    ctx: &HoleContext<'_>,
+    n_hat: Vec3,
+    est: &NormalEstimates,
+    c: &ContourPoints<'_>,
+) -> Opening {
+    let o = ctx.opts;
     // Long axis: PCA of the contour in the plane perpendicular to n_hat.
     let e0 = any_perpendicular(&n_hat);
     let e1 = n_hat.cross(&e0);
     let mut m2 = Matrix2::zeros();
-    for p in geo_pts {
-        let d = p - contour_mean;
+    for p in c.geo {
+        let d = p - c.mean;
         let q = nalgebra::Vector2::new(d.dot(&e0), d.dot(&e1));
         m2 += q * q.transpose();
     }
@@ -1224,17 +1240,18 @@ pub fn analyse_loop(
     // The hole's plane: through the thin band moved back by the tube's visible depth (the
     // visible surface of a tube of radius r lies on average pi/4 r in front of its centre
     // line), else through the thin part of the contour, else through the whole contour.
-    let plane_point = match (band_centroid, tube_radius_m) {
+    let plane_point = match (est.band_centroid, est.tube_radius_m) {
         (Some(bc), Some(r)) => {
             bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
         }
-        _ if !thin_pts.is_empty() => centroid(&thin_pts),
-        _ => contour_mean,
+        _ if !est.thin_pts.is_empty() => centroid(&est.thin_pts),
+        _ => c.mean,
     };
     // The contour as the camera sees it on that plane: each contour pixel's ray meets the plane.
     // Where the hole is bounded by a body seen edge-on (a mug handle viewed obliquely), this is
     // the opening the camera looks through, not the body's silhouette far in front of it.
-    let on_plane: Vec<Point> = pts
+    let on_plane: Vec<Point> = c
+        .pts
         .iter()
         .map(|p| {
             let dir = (p - Point::origin()).normalize();
@@ -1248,16 +1265,17 @@ pub fn analyse_loop(
         .collect();
     // The 3-D contour: measured points as they are, guessed ones where their ray meets the
     // hole's plane.
-    let contour_3d: Vec<Point> = pts
+    let contour_3d: Vec<Point> = c
+        .pts
         .iter()
         .zip(&on_plane)
-        .zip(&guessed)
+        .zip(c.guessed)
         .map(|((p, q), g)| if *g { *q } else { *p })
         .collect();
     let mut lo = [Real::MAX; 3];
     let mut hi = [Real::MIN; 3];
     for p in &contour_3d {
-        let d = p - contour_mean;
+        let d = p - c.mean;
         for j in 0..3 {
             let c = d.dot(&axes[j]);
             lo[j] = lo[j].min(c);
@@ -1265,13 +1283,13 @@ pub fn analyse_loop(
         }
     }
     let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
-    let cuboid_center = contour_mean + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
+    let cuboid_center = c.mean + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
     // The opening is measured in the body's own handle plane only.
     let in_body_plane = matches!(o.normal_method, NormalMethod::Auto | NormalMethod::BodyAxis);
     let widened;
-    let opening: &[Point] = match body_cylinder {
-        Some(c) if in_body_plane => {
-            widened = body_bounded_opening(&pts, &on_plane, &c);
+    let opening: &[Point] = match est.body_cylinder {
+        Some(body) if in_body_plane => {
+            widened = body_bounded_opening(c.pts, &on_plane, &body);
             &widened
         }
         _ => &on_plane,
@@ -1285,12 +1303,196 @@ pub fn analyse_loop(
         })
         .collect();
     let area_m2 = polygon_area(&poly).abs();
-    let pixel_m = z_ref * ctx.pitch;
+    let pixel_m = c.z_ref_m * ctx.pitch;
     let (pole, width_m) = match central_pole(&decimate(&poly, 96), o.pole_plateau_px * pixel_m) {
         // Contour pixels lie on the material; the true edge is half a pixel farther out.
         Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + pixel_m),
         None => (plane_centre, 0.0),
     };
+    Opening {
+        long,
+        short,
+        contour_3d,
+        cuboid_center,
+        cuboid_extents_m: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
+        area_m2,
+        pole,
+        width_m,
+    }
+}
+
+/// The size and view tests of a loop that is seen through, and its score (`Ok`): `seen` is its
+/// seen-through fraction, `None` where nothing inside it was measured.
+fn size_verdict(
+    o: &HoleOptions,
+    tilt: Real,
+    width_m: Real,
+    apparent_width_m: Real,
+    seen: Option<Real>,
+) -> Result<Real, (RejectReason, String)> {
+    if tilt > o.max_tilt_rad {
+        return Err((
+            RejectReason::TooSmall,
+            format!(
+                "seen edge-on: tilt {:.0} degrees > {:.0}",
+                tilt.to_degrees(),
+                o.max_tilt_rad.to_degrees()
+            ),
+        ));
+    }
+    if apparent_width_m < o.min_apparent_width_m {
+        return Err((
+            RejectReason::TooSmall,
+            format!(
+                "seen width {:.1} mm < {:.1} mm",
+                apparent_width_m * 1e3,
+                o.min_apparent_width_m * 1e3
+            ),
+        ));
+    }
+    if width_m < o.min_width_m {
+        return Err((
+            RejectReason::TooSmall,
+            format!(
+                "width {:.1} mm < {:.1} mm",
+                width_m * 1e3,
+                o.min_width_m * 1e3
+            ),
+        ));
+    }
+    let seen_score = seen.unwrap_or(0.5);
+    let score = seen_score * (width_m / 0.02).min(1.0) * (0.5 + 0.5 * tilt.cos());
+    if score < o.min_score {
+        return Err((
+            RejectReason::LowScore,
+            format!("score {score:.2} < {:.2}", o.min_score),
+        ));
+    }
+    Ok(score)
+}
+
+/// Analyses one inner loop of a cluster mesh.
+///
+/// # Errors
+/// The candidate with its reject reason when the loop is not an accepted hole.
+pub fn analyse_loop(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    lp: &Loop,
+    cluster_id: usize,
+) -> Result<Hole, Box<Candidate>> {
+    let o = ctx.opts;
+    let w = ctx.cloud.width;
+    let contour_px: Vec<[u32; 2]> = lp
+        .vertices
+        .iter()
+        .map(|&g| [g % w as u32, g / w as u32])
+        .collect();
+    let reject = |reason, detail: String, width: Option<Real>, centre: Option<[Real; 3]>| {
+        Box::new(Candidate {
+            cluster_id,
+            reason,
+            detail,
+            edge_count: lp.vertices.len(),
+            width_m: width,
+            center_camera: centre,
+            contour_px: contour_px.clone(),
+        })
+    };
+    if lp.vertices.len() < o.min_loop_edges {
+        return Err(reject(
+            RejectReason::TooFewEdges,
+            format!("{} edges, need {}", lp.vertices.len(), o.min_loop_edges),
+            None,
+            None,
+        ));
+    }
+    let pts: Vec<Point> = lp
+        .vertices
+        .iter()
+        .map(|&g| p3(ctx.cloud.point(g as usize)))
+        .collect();
+    // Guessed contour points (material nearer than the sensor's range) have no measured depth:
+    // the normal, the plane and the cuboid are estimated from the measured ones.
+    let guessed: Vec<bool> = lp
+        .vertices
+        .iter()
+        .map(|&g| ctx.cloud.is_guessed(g as usize))
+        .collect();
+    let measured_pts: Vec<Point> = pts
+        .iter()
+        .zip(&guessed)
+        .filter(|(_, g)| !**g)
+        .map(|(p, _)| *p)
+        .collect();
+    // Too few measured points to place the loop by: it is rejected below as
+    // `contour_unmeasured`; until then its guessed points stand in.
+    let few_measured = measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS;
+    let geo_pts: &[Point] = if few_measured { &pts } else { &measured_pts };
+    let contour_mean = centroid(geo_pts);
+    let contour_centre = Some([contour_mean.x, contour_mean.y, contour_mean.z]);
+    let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
+    let keep = (geo_pts.len() / 64).max(1);
+    let contour_uvz: Vec<(Real, Real, Real)> = contour_px
+        .iter()
+        .zip(&pts)
+        .zip(&guessed)
+        .filter(|(_, g)| few_measured || !**g)
+        .step_by(keep)
+        .map(|((px, p), _)| (px[0] as Real, px[1] as Real, p.z))
+        .collect();
+    let view = view_inside(ctx, mesh, lp, &contour_px, &contour_uvz);
+    let InteriorView {
+        total,
+        behind,
+        front,
+        ..
+    } = view;
+    let measured = behind + front;
+    let seen = seen_through_verdict(&view, o)
+        .map_err(|(reason, detail)| reject(reason, detail, None, contour_centre))?;
+    // A loop of material that is all (or all but a few pixels) nearer than the sensor's range
+    // has no measured point to place it by: its plane, depth and direction would be guesses.
+    if few_measured {
+        return Err(reject(
+            RejectReason::ContourUnmeasured,
+            format!(
+                "only {} of {} contour points have depth, need {MIN_MEASURED_CONTOUR_POINTS} (the rest is material nearer than the sensor's range)",
+                measured_pts.len(),
+                pts.len()
+            ),
+            None,
+            contour_centre,
+        ));
+    }
+    let est = estimate_normals(ctx, mesh, lp, &contour_px, &pts, geo_pts, contour_mean);
+    let n_hat = match o.normal_method {
+        NormalMethod::CornerSum => est.corner,
+        NormalMethod::Newell => est.newell,
+        NormalMethod::PlaneFit => est.fit,
+        NormalMethod::RobustFit => est.robust,
+        NormalMethod::BandFit => est.band,
+        NormalMethod::BodyAxis => est.body_axis,
+        NormalMethod::Auto => est.auto,
+    };
+    let contour = ContourPoints {
+        pts: &pts,
+        guessed: &guessed,
+        geo: geo_pts,
+        mean: contour_mean,
+        z_ref_m: z_ref,
+    };
+    let Opening {
+        long,
+        short,
+        contour_3d,
+        cuboid_center,
+        cuboid_extents_m,
+        area_m2,
+        pole,
+        width_m,
+    } = measure_opening(ctx, n_hat, &est, &contour);
+    let pixel_m = z_ref * ctx.pitch;
     let ray = pole - Point::origin();
     let tilt = angle_between(&n_hat, &ray);
     let centre_arr = [pole.x, pole.y, pole.z];
@@ -1301,70 +1503,32 @@ pub fn analyse_loop(
     let apparent_width_m = pole_of_inaccessibility(&decimate(&poly_img, 96))
         .map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
         .unwrap_or(0.0);
-    if tilt > o.max_tilt_rad {
-        return Err(reject(
-            RejectReason::TooSmall,
-            format!(
-                "seen edge-on: tilt {:.0} degrees > {:.0}",
-                tilt.to_degrees(),
-                o.max_tilt_rad.to_degrees()
-            ),
-            Some(width_m),
-            Some(centre_arr),
-        ));
-    }
-    if apparent_width_m < o.min_apparent_width_m {
-        return Err(reject(
-            RejectReason::TooSmall,
-            format!(
-                "seen width {:.1} mm < {:.1} mm",
-                apparent_width_m * 1e3,
-                o.min_apparent_width_m * 1e3
-            ),
-            Some(width_m),
-            Some(centre_arr),
-        ));
-    }
-    if width_m < o.min_width_m {
-        return Err(reject(
-            RejectReason::TooSmall,
-            format!(
-                "width {:.1} mm < {:.1} mm",
-                width_m * 1e3,
-                o.min_width_m * 1e3
-            ),
-            Some(width_m),
-            Some(centre_arr),
-        ));
-    }
-    let seen_score = if measured == 0 { 0.5 } else { seen };
-    let score = seen_score * (width_m / 0.02).min(1.0) * (0.5 + 0.5 * tilt.cos());
-    if score < o.min_score {
-        return Err(reject(
-            RejectReason::LowScore,
-            format!("score {score:.2} < {:.2}", o.min_score),
-            Some(width_m),
-            Some(centre_arr),
-        ));
-    }
+    let score = size_verdict(
+        o,
+        tilt,
+        width_m,
+        apparent_width_m,
+        (measured > 0).then_some(seen),
+    )
+    .map_err(|(reason, detail)| reject(reason, detail, Some(width_m), Some(centre_arr)))?;
     let cam = HoleGeometry {
         reaching_point_pole: centre_arr,
         reaching_point_cuboid: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
         normal: arr(&n_hat),
         normals: Normals {
-            corner_sum: arr(&corner),
-            newell: arr(&newell),
-            plane_fit: arr(&fit),
-            robust_fit: arr(&robust),
-            band_fit: arr(&band_n),
-            body_axis: arr(&body_axis_n),
-            auto: arr(&auto_n),
+            corner_sum: arr(&est.corner),
+            newell: arr(&est.newell),
+            plane_fit: arr(&est.fit),
+            robust_fit: arr(&est.robust),
+            band_fit: arr(&est.band),
+            body_axis: arr(&est.body_axis),
+            auto: arr(&est.auto),
         },
         long_axis: arr(&long),
         cuboid: Cuboid {
             center: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
             axes: [arr(&long), arr(&short), arr(&n_hat)],
-            extents_m: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
+            extents_m: cuboid_extents_m,
         },
         contour: contour_3d.iter().map(|p| [p.x, p.y, p.z]).collect(),
     };
@@ -1382,7 +1546,7 @@ pub fn analyse_loop(
         normal_method: o.normal_method,
         seen_through_fraction: seen,
         interior_pixels: total,
-        rim_depth_m: tube_radius_m.map(|r| 2.0 * r),
+        rim_depth_m: est.tube_radius_m.map(|r| 2.0 * r),
         camera: cam,
         base,
         contour_px,

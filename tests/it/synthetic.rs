@@ -19,6 +19,16 @@ fn detect_benchmark_scene(seed: u64) -> (Scene, Iso3, holeplan::perception::dete
     (scene, camera, det)
 }
 
+/// The accepted hole of `det` whose reaching point (base frame) lies within 1 cm of `c`.
+fn accepted_hole_near<'a>(
+    det: &'a holeplan::perception::detect::Detection,
+    c: &Point,
+) -> Option<&'a holeplan::perception::holes::Hole> {
+    det.holes.iter().find(|h| {
+        (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm() < 0.01
+    })
+}
+
 /// The accepted hole whose reaching point (base frame) lies within 1 cm of `c`.
 fn hole_near(
     cloud: &holeplan::PointCloud,
@@ -26,14 +36,8 @@ fn hole_near(
     c: &Point,
     opts: &DetectOptions,
 ) -> Option<holeplan::perception::holes::Hole> {
-    detect(cloud, opts, &Viewpoint::from_camera(camera))
-        .unwrap()
-        .holes
-        .into_iter()
-        .find(|h| {
-            (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
-                < 0.01
-        })
+    let det = detect(cloud, opts, &Viewpoint::from_camera(camera)).unwrap();
+    accepted_hole_near(&det, c).cloned()
 }
 
 fn scene_of(objects: Vec<(mesh::TriMesh, Iso3)>) -> Scene {
@@ -118,14 +122,7 @@ fn the_demo_ring_is_found_within_millimetres() {
     let gt = &scene.objects[0].holes[0];
     let c = Point::from(Vec3::from(gt.center_base));
     let a = Vec3::from(gt.axis_base);
-    let h = det
-        .holes
-        .iter()
-        .find(|h| {
-            (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - c).norm()
-                < 0.01
-        })
-        .expect("ring hole found");
+    let h = accepted_hole_near(&det, &c).expect("ring hole found");
     let n = Vec3::from(h.base.as_ref().unwrap().normal);
     assert!(
         angle_between(&n, &a)
@@ -416,14 +413,8 @@ fn a_box_top_seen_through_a_handle_stays_out_of_the_handles_loop() {
     let det = detect_rendered(&scene, 42010);
     assert_eq!(det.supports.len(), 1, "{:?}", det.supports);
     let centre = Point::from(Vec3::from(truth.center_base));
-    let hole = det
-        .holes
-        .iter()
-        .find(|h| {
-            (Point::from(Vec3::from(h.base.as_ref().unwrap().reaching_point_pole)) - centre).norm()
-                < 0.01
-        })
-        .expect("the handle's hole within 1 cm of the truth");
+    let hole =
+        accepted_hole_near(&det, &centre).expect("the handle's hole within 1 cm of the truth");
     let normal = Vec3::from(hole.base.as_ref().unwrap().normal);
     let axis = Vec3::from(truth.axis_base);
     let err_deg = angle_between(&normal, &axis)
