@@ -46,11 +46,11 @@ pub struct SupportOptions {
     /// top behind a ring, lies just outside the hull of the rest of the face).
     pub hull_margin_m: Real,
     /// How far beyond the face's hull a cluster lying wholly in its band is still a piece of
-    /// the face (default 7 cm): the far edge of a box top seen only through a handle or ring
-    /// standing on it lies up to 6 cm beyond the hull of the rest of the top (insertion seeds
-    /// 42010: 1.8-2.5 cm, 42065: 1.5-5.8, 42156: 3.0-6.1), the object's body hiding what lies
-    /// between. A cluster with any point above or below the band (an object beside the box)
-    /// is never taken.
+    /// the face (default 10 cm): the far edge of a box top seen only through a handle or ring
+    /// standing on it lies up to 8 cm beyond the hull of the rest of the top (insertion seeds
+    /// 42010: 1.8-2.5 cm, 42065: 1.5-5.8, 42156: 3.0-6.1, 43195: 2.9-7.9), the object's body
+    /// hiding what lies between. A cluster with any point above or below the band (an object
+    /// beside the box) is never taken.
     pub strip_margin_m: Real,
 }
 
@@ -66,7 +66,7 @@ impl Default for SupportOptions {
             resting_above_m: 0.02,
             min_height_m: 0.03,
             hull_margin_m: 0.015,
-            strip_margin_m: 0.07,
+            strip_margin_m: 0.10,
         }
     }
 }
