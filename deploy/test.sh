@@ -94,8 +94,10 @@ SPREAD=$!
 sleep 2
 podman stop -t 30 "$NAME-a" > /dev/null
 CODE=$(podman inspect "$NAME-a" --format '{{.State.ExitCode}}')
-wait "$SPREAD"
+SPREAD_RC=0
+wait "$SPREAD" || SPREAD_RC=$?
 cat "$WORK/spread.json"
+[ "$SPREAD_RC" = "0" ] || { echo "client spread exited $SPREAD_RC"; exit 1; }
 [ "$CODE" = "0" ] || { echo "the stopped replica exited $CODE"; podman logs "$NAME-a" | tail -20; exit 1; }
 echo "stopped replica exited 0"
 echo "container tests passed"

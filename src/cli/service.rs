@@ -400,7 +400,10 @@ async fn client_spread(
                     break;
                 }
                 let mut outcome = "lost".to_string();
-                for attempt in 0..(2 * clients.len()).max(3) {
+                // Retries with a growing back-off (50 ms, 100 ms, ... up to 400 ms): a
+                // replica that drains refuses at once, and the survivor may be at capacity
+                // for a moment while every client moves to it.
+                for attempt in 0..(4 * clients.len()).max(6) {
                     let k = (i + attempt) % clients.len();
                     let mut c = clients[k].clone();
                     let req = proto::DetectRequest {
@@ -427,7 +430,8 @@ async fn client_spread(
                             ) =>
                         {
                             *tally.entry(format!("refused {:?}", s.code())).or_default() += 1;
-                            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                            let backoff_ms = 50 * (attempt as u64 + 1).min(8);
+                            tokio::time::sleep(std::time::Duration::from_millis(backoff_ms)).await;
                             continue;
                         }
                         Err(s) => {
