@@ -73,6 +73,13 @@ pub struct InsertionRow {
     /// which the detector cannot use, so it over-counts: below the detector's least interior
     /// (5 pixels) the opening is surely closed to the sensor, above it not surely open.
     pub through_view_px: Option<usize>,
+    /// Of the rays from the camera through the true opening (the disc samples of the
+    /// population's visibility test), the fraction that meet no surface of the target itself,
+    /// in front of the opening or behind it (the table or box it stands on and other objects do
+    /// not count). Truth only. Below a half, what the opening shows is mostly the object's own
+    /// body (a mug's wall seen through its handle from the side): no depth step says "hole"
+    /// there, and the detector, which needs a surface seen through the loop, cannot find it.
+    pub clear_past_object: Option<Real>,
     pub planned: bool,
     pub failure: Option<FailureCode>,
     pub failure_message: Option<String>,
@@ -83,6 +90,8 @@ pub struct InsertionRow {
     pub crossing_offset_mm: Option<Real>,
     pub through_hole: bool,
     pub max_penetration_mm: Option<Real>,
+    /// Where the deepest penetration happened: the link, into what, and the segment.
+    pub max_penetration_at: Option<String>,
     pub lift_into_handle: Option<bool>,
     pub success: bool,
     /// The same planner on the exact hole and obstacles with a long budget, judged alike.
@@ -316,7 +325,7 @@ impl Judge {
         shape: &dyn parry3d_f64::shape::Shape,
         radius: Real,
         check_mesh: bool,
-    ) -> Real {
+    ) -> (Real, &'static str) {
         self.samples
             .entry(key)
             .or_insert_with(|| surface_samples(shape, 0.002));
@@ -335,8 +344,9 @@ impl Judge {
             }
         }
         if !check_mesh {
-            return worst;
+            return (worst, "the table");
         }
+        let table = worst;
         // Mesh vertices inside the shape.
         let c = Point::from(pose.translation.vector);
         let reach = radius + 1e-3;
@@ -378,7 +388,8 @@ impl Judge {
                 }
             }
         }
-        worst
+        let into = if worst > table { "the mesh" } else { "the table" };
+        (worst, into)
     }
 }
 
@@ -386,6 +397,7 @@ impl Judge {
 struct Verdict {
     crossing_offset_m: Option<Real>,
     max_penetration_m: Real,
+    max_penetration_at: Option<String>,
     lift_into_handle: Option<bool>,
 }
 
@@ -462,6 +474,7 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
     let target = &scene.objects[0];
     let tc = Vec3::from(target.bound_center_base);
     let mut worst: Real = 0.0;
+    let mut worst_at: Option<String> = None;
     let last = seg("insert").map_or(pts.len() - 1, |s| s.last_point);
     for i in 0..last {
         let (a, b) = (&pts[i].positions, &pts[i + 1].positions);
@@ -487,7 +500,20 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
                 if !check_mesh && !low {
                     continue;
                 }
-                worst = worst.max(judge.penetration((*l, *k2), &pose, sh.as_ref(), *r, check_mesh));
+                let (depth, into) =
+                    judge.penetration((*l, *k2), &pose, sh.as_ref(), *r, check_mesh);
+                if depth > worst {
+                    worst = depth;
+                    let segment = p
+                        .segments
+                        .iter()
+                        .find(|s| (s.first_point..s.last_point.max(s.first_point + 1)).contains(&i))
+                        .map_or("?", |s| s.name);
+                    worst_at = Some(format!(
+                        "{} into {into} during {segment} (point {i} + {t:.2})",
+                        model.links[*l].name
+                    ));
+                }
             }
         }
     }
@@ -503,6 +529,7 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
     Verdict {
         crossing_offset_m: crossing,
         max_penetration_m: worst,
+        max_penetration_at: worst_at,
         lift_into_handle,
     }
 }
@@ -591,24 +618,63 @@ fn through_view_px(cloud: &PointCloud, base_from_camera: &Iso3, gt: &GtHole) -> 
         .count()
 }
 
-/// A plan judged against the truth: (success, through the hole, crossing offset, penetration,
-/// lift into the handle).
-type Judged = (bool, bool, Option<Real>, Real, Option<bool>);
+/// See [`InsertionRow::clear_past_object`]: the target is the part of the scene's mesh inside
+/// its bounding sphere and above its lowest point (the surface it stands on is not the target).
+fn clear_past_object(scene: &Scene, gt: &GtHole) -> Real {
+    use crate::synth::kinect::RayTarget;
+    let object = &scene.objects[0];
+    let centre = Point::from(Vec3::from(object.bound_center_base));
+    let radius_m = object.bound_radius_m;
+    let bottom_z_m = object.base_from_object[2];
+    let target = scene.target();
+    let cam = Point::from(scene.camera().translation.vector);
+    let of_target = |o: &Point, d: &Vec3, t_max: Real| {
+        let mut t_min = 1e-6;
+        // Every surface along the ray up to `t_max`, nearest first.
+        while let Some((t, _)) = target.cast(o, d, t_min, t_max) {
+            let q = o + d * t;
+            if (q - centre).norm() <= radius_m && q.z > bottom_z_m + 0.003 {
+                return true;
+            }
+            t_min = t + 1e-6;
+        }
+        false
+    };
+    crate::eval::disc_visibility(
+        of_target,
+        &cam,
+        &Point::from(Vec3::from(gt.center_base)),
+        &Vec3::from(gt.axis_base).normalize(),
+        0.5 * gt.width_m,
+        2.0 * radius_m,
+    )
+}
+
+/// A plan judged against the truth.
+struct Judged {
+    /// Through the true opening, not penetrating, and the lift (when there is one) into the
+    /// handle.
+    ok: bool,
+    /// The finger's line crosses the true opening.
+    through: bool,
+    verdict: Verdict,
+}
 
 fn judged(planner: &Planner, scene: &Scene, p: &Plan) -> Option<Judged> {
     let gt = &scene.objects[0].holes[0];
     let mut j = Judge::new(scene)?;
-    let v = judge(planner, scene, &mut j, p);
-    let through = v.crossing_offset_m.is_some_and(|x| x <= 0.5 * gt.width_m);
-    let ok =
-        through && v.max_penetration_m <= MAX_PENETRATION_M && v.lift_into_handle != Some(false);
-    Some((
+    let verdict = judge(planner, scene, &mut j, p);
+    let through = verdict
+        .crossing_offset_m
+        .is_some_and(|x| x <= 0.5 * gt.width_m);
+    let ok = through
+        && verdict.max_penetration_m <= MAX_PENETRATION_M
+        && verdict.lift_into_handle != Some(false);
+    Some(Judged {
         ok,
         through,
-        v.crossing_offset_m,
-        v.max_penetration_m,
-        v.lift_into_handle,
-    ))
+        verdict,
+    })
 }
 
 /// The planning goal of a true hole: its centre, axis, width, length and the bar's true depth
@@ -622,6 +688,7 @@ fn true_goal(gt: &crate::synth::scene::GtHole) -> Goal {
         width_m: gt.width_m,
         length_m: gt.length_m,
         depth_m: gt.rim_depth_m,
+        outline_m: gt.outline_base.clone(),
     }
 }
 
@@ -676,6 +743,7 @@ pub fn evaluate_explained(
             }),
             ineligible: population_exclusion(&scene, &planner).err(),
             through_view_px: None,
+            clear_past_object: None,
             planned: false,
             failure: None,
             failure_message: None,
@@ -685,6 +753,7 @@ pub fn evaluate_explained(
             crossing_offset_mm: None,
             through_hole: false,
             max_penetration_mm: None,
+            max_penetration_at: None,
             lift_into_handle: None,
             success: false,
             upper_bound_success: None,
@@ -706,6 +775,7 @@ pub fn evaluate_explained(
         let camera = scene.camera();
         let cloud = scene.render(seed);
         row.through_view_px = Some(through_view_px(&cloud, &camera, gt));
+        row.clear_past_object = Some(clear_past_object(&scene, gt));
         match plan_goals(
             &planner,
             &[(goal, true_envs(&scene, &ub_opts))],
@@ -715,8 +785,19 @@ pub fn evaluate_explained(
         ) {
             Ok(o) => {
                 let v = judged(&planner, &scene, &o.plan);
-                row.upper_bound_success = Some(v.is_some_and(|v| v.0));
-                if let Some((false, through, cross, pen, lift)) = v {
+                row.upper_bound_success = Some(v.as_ref().is_some_and(|v| v.ok));
+                if let Some(Judged {
+                    ok: false,
+                    through,
+                    verdict:
+                        Verdict {
+                            crossing_offset_m: cross,
+                            max_penetration_m: pen,
+                            lift_into_handle: lift,
+                            ..
+                        },
+                }) = v
+                {
                     row.upper_bound_failure = Some(format!(
                         "planned, but judged: {} (crossing {} mm from the centre, half width {:.1} mm), penetration {:.1} mm, lift into the handle {lift:?}",
                         if through {
@@ -786,17 +867,17 @@ pub fn evaluate_explained(
                 row.arm = Some(o.plan.arm.clone());
                 row.opening = Some(format!("{:?}", o.plan.gripper.inserted).to_lowercase());
                 row.tilt_deg = Some(o.plan.hole.tilt_deg);
-                let Some((ok, through, cross, pen, lift)) = judged(&planner, &scene, &o.plan)
-                else {
+                let Some(j) = judged(&planner, &scene, &o.plan) else {
                     row.failure_message = Some("scene mesh could not be judged".into());
                     rows.push(row);
                     continue;
                 };
-                row.crossing_offset_mm = cross.map(|x| x * 1e3);
-                row.through_hole = through;
-                row.max_penetration_mm = Some(pen * 1e3);
-                row.lift_into_handle = lift;
-                row.success = ok;
+                row.crossing_offset_mm = j.verdict.crossing_offset_m.map(|x| x * 1e3);
+                row.through_hole = j.through;
+                row.max_penetration_mm = Some(j.verdict.max_penetration_m * 1e3);
+                row.max_penetration_at = j.verdict.max_penetration_at;
+                row.lift_into_handle = j.verdict.lift_into_handle;
+                row.success = j.ok;
             }
         }
         rows.push(row);
@@ -934,6 +1015,12 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
     out += &line("raised on a box", &|r| r.raised);
     out += &line("no floor seen", &|r| !r.floor);
     out += &line("floor seen beyond the table", &|r| r.floor);
+    out += &line("opening seen clear past the object (truth)", &|r| {
+        r.clear_past_object.is_some_and(|f| f >= 0.5)
+    });
+    out += &line("the object's own body behind the opening", &|r| {
+        r.clear_past_object.is_some_and(|f| f < 0.5)
+    });
     let mut codes: std::collections::BTreeMap<String, usize> = Default::default();
     for r in &pop {
         if r.success {
@@ -1092,11 +1179,110 @@ mod tests {
         .unwrap();
         assert!(o.plan.check.passed);
         assert!(o.plan.hole.tilt_deg > 0.0, "{:?}", o.plan.hole);
-        let (ok, through, cross, pen, lift) = judged(&planner, &scene, &o.plan).unwrap();
-        assert!(through, "crossing {cross:?}, width {}", gt.width_m);
-        assert!(pen <= MAX_PENETRATION_M, "penetration {pen}");
-        assert_ne!(lift, Some(false));
-        assert!(ok);
+        let j = judged(&planner, &scene, &o.plan).unwrap();
+        let v = &j.verdict;
+        assert!(
+            j.through,
+            "crossing {:?}, width {}",
+            v.crossing_offset_m, gt.width_m
+        );
+        assert!(
+            v.max_penetration_m <= MAX_PENETRATION_M,
+            "penetration {} ({:?})",
+            v.max_penetration_m,
+            v.max_penetration_at
+        );
+        assert_ne!(v.lift_into_handle, Some(false));
+        assert!(j.ok);
+    }
+
+    /// Plans the perceived scene with the default options and judges the plan.
+    fn perceived_and_judged(scene: &Scene, seed: u64) -> (Plan, Judged) {
+        let camera = scene.camera();
+        let cloud = scene.render(seed);
+        let det = detect(
+            &cloud,
+            &DetectOptions::default(),
+            &Viewpoint::from_camera(camera),
+        )
+        .unwrap();
+        let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
+        let state = RobotState::baxter_untucked();
+        let input = crate::pipeline::PlanInput {
+            detection: &det,
+            cloud: &cloud,
+            base_from_camera: camera,
+            state: &state,
+        };
+        // A debug build searches slower than the benchmark's release build: a long budget.
+        let opts = PlanOptions {
+            search_time_s: 5.0,
+            ..PlanOptions::default()
+        };
+        let o = plan(&planner, &input, &opts, None).unwrap();
+        let j = judged(&planner, scene, &o.plan).unwrap();
+        (o.plan, j)
+    }
+
+    #[test]
+    fn an_approach_keeps_clear_of_a_rim_the_camera_is_too_near_to_measure() {
+        // Benchmark seed 44090: a 92 mm ring leaning on the table, whose upper part is nearer
+        // than the depth camera's 0.8 m least range and so missing from the cloud. The
+        // approach once swept the fingertip 4.8 mm into that part; the rim carried around the
+        // whole contour keeps it out.
+        let scene = generate_insertion(44090);
+        let (plan, j) = perceived_and_judged(&scene, 44090);
+        assert!(plan.check.passed);
+        let v = &j.verdict;
+        assert!(
+            v.max_penetration_m <= MAX_PENETRATION_M,
+            "penetration {} ({:?})",
+            v.max_penetration_m,
+            v.max_penetration_at
+        );
+        assert!(j.ok, "crossing {:?}", v.crossing_offset_m);
+    }
+
+    #[test]
+    fn a_flat_finger_enters_a_mug_handle_through_its_true_outline() {
+        // Benchmark seed 43157: a 42 mm mug handle low on the table, its axis across the robot.
+        // The left arm's one paddle finger (24.5 x 52 mm with its margins) does not fit the
+        // opening's ellipse (42 x 59 mm) but fits its D-shaped outline along the wall; from the
+        // exact hole the left arm plans through it, judged on the true mesh.
+        let scene = generate_insertion(43157);
+        let gt = &scene.objects[0].holes[0];
+        assert_eq!(gt.outline_base.len(), 48);
+        let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
+        let opts = PlanOptions {
+            search_time_s: 5.0,
+            ..PlanOptions::default()
+        };
+        let mut goal = true_goal(gt);
+        let envs = || vec![(goal.clone(), true_envs(&scene, &opts))];
+        let o = plan_goals(&planner, &envs(), &RobotState::baxter_untucked(), &opts, None)
+            .unwrap();
+        assert!(o.plan.check.passed);
+        let j = judged(&planner, &scene, &o.plan).unwrap();
+        assert!(
+            j.ok,
+            "{} arm, penetration {} ({:?}), crossing {:?}",
+            o.plan.arm,
+            j.verdict.max_penetration_m,
+            j.verdict.max_penetration_at,
+            j.verdict.crossing_offset_m
+        );
+        // Without the outline no arm plans it, and not for want of time.
+        goal.outline_m.clear();
+        let err = plan_goals(
+            &planner,
+            &[(goal, true_envs(&scene, &opts))],
+            &RobotState::baxter_untucked(),
+            &opts,
+            None,
+        )
+        .err()
+        .expect("no plan without the outline");
+        assert!(!err.to_string().contains("spent"), "{err}");
     }
 
     #[test]
@@ -1149,11 +1335,21 @@ mod tests {
         };
         let o = plan(&planner, &input, &PlanOptions::default(), None).unwrap();
         assert!(o.plan.check.passed);
-        let (ok, through, cross, pen, lift) = judged(&planner, &scene, &o.plan).unwrap();
-        assert!(through, "crossing {cross:?}, width {}", gt.width_m);
-        assert!(pen <= MAX_PENETRATION_M, "penetration {pen}");
-        assert_ne!(lift, Some(false));
-        assert!(ok);
+        let j = judged(&planner, &scene, &o.plan).unwrap();
+        let v = &j.verdict;
+        assert!(
+            j.through,
+            "crossing {:?}, width {}",
+            v.crossing_offset_m, gt.width_m
+        );
+        assert!(
+            v.max_penetration_m <= MAX_PENETRATION_M,
+            "penetration {} ({:?})",
+            v.max_penetration_m,
+            v.max_penetration_at
+        );
+        assert_ne!(v.lift_into_handle, Some(false));
+        assert!(j.ok);
     }
 
     #[test]
@@ -1163,10 +1359,10 @@ mod tests {
         assert!(j.oriented);
         let ball = parry3d_f64::shape::Ball::new(0.01);
         // Far above: nothing.
-        let d = j.penetration((0, 0), &Iso3::translation(0.8, 0.0, 0.2), &ball, 0.01, true);
+        let (d, _) = j.penetration((0, 0), &Iso3::translation(0.8, 0.0, 0.2), &ball, 0.01, true);
         assert_eq!(d, 0.0);
         // 4 mm into the cube's top face (at z = -0.05): the ball's lowest 4 mm is inside.
-        let d = j.penetration(
+        let (d, into) = j.penetration(
             (0, 0),
             &Iso3::translation(0.8, 0.0, -0.044),
             &ball,
@@ -1174,8 +1370,9 @@ mod tests {
             true,
         );
         assert!((d - 0.004).abs() < 0.0025, "{d}");
+        assert_eq!(into, "the mesh");
         // Into a face away from any vertex (the face's middle) is still seen.
-        let d = j.penetration(
+        let (d, _) = j.penetration(
             (0, 0),
             &Iso3::translation(0.8, 0.0, -0.058),
             &ball,
@@ -1184,7 +1381,7 @@ mod tests {
         );
         assert!(d > 0.015, "{d}");
         // 3 mm below the table top, away from the cube.
-        let d = j.penetration(
+        let (d, into) = j.penetration(
             (0, 0),
             &Iso3::translation(0.5, 0.3, -0.143),
             &ball,
@@ -1192,6 +1389,7 @@ mod tests {
             false,
         );
         assert!((d - 0.003).abs() < 0.0025, "{d}");
+        assert_eq!(into, "the table");
     }
 
     /// A mug like seed 42074's: a cup (radius 42 mm, 82.5 mm tall) whose handle arc (loop radius
@@ -1226,7 +1424,7 @@ mod tests {
             (0.03, 0.0, 0.096),
             (0.043, 0.0, 0.104),
         ] {
-            let d = j.penetration((0, 0), &at(x, y, z), &ball, 0.004, true);
+            let (d, _) = j.penetration((0, 0), &at(x, y, z), &ball, 0.004, true);
             assert_eq!(d, 0.0, "at ({x}, {y}, {z})");
         }
         // A 2 mm ball on the handle's centre line near its upper end and at the loop's outer
@@ -1237,7 +1435,7 @@ mod tests {
             (0.0885, 0.0, 0.045, "handle's apex"),
             (-0.0395, 0.0, 0.04, "wall"),
         ] {
-            let d = j.penetration((1, 0), &at(x, y, z), &small, 0.002, true);
+            let (d, _) = j.penetration((1, 0), &at(x, y, z), &small, 0.002, true);
             assert!(d > 0.0015, "{what}: {d}");
         }
     }

@@ -11,7 +11,7 @@ use crate::geometry::{Iso3, Point, Real, Vec3};
 use crate::perception::cloud::PointCloud;
 use crate::perception::detect::{DetectOptions, Detection, Viewpoint, detect};
 use crate::perception::error::DetectError;
-use crate::perception::holes::Hole;
+use crate::perception::holes::{Hole, HoleGeometry};
 use crate::planning::plan::{
     Envs, FailureCode, Goal, HoleChoice, Plan, PlanFailure, PlanOptions, PlanOutcome, Planner,
     ReachingPoint, plan_goals, validate_options,
@@ -37,6 +37,7 @@ pub fn goal(hole: &Hole, rule: ReachingPoint) -> Option<Goal> {
         // The bar's thickness that the thin band measures (the contour's own extent along
         // the normal measures a mug body's silhouette, not the bar).
         depth_m: hole.rim_depth_m.map(|d| d.clamp(0.0, 0.06)),
+        outline_m: g.contour.clone(),
     })
 }
 
@@ -146,6 +147,47 @@ pub fn environment(
     env
 }
 
+/// Points along the bar around a hole, base frame: the contour carried out of the opening (away
+/// from its centroid, in the hole's plane) by half the rim's depth, the bar taken as round
+/// (as thick across as it is deep). A sample every 4 mm along the contour; where the bar is
+/// thicker than `padding_m` can cover from its centre line, four more around it, so that the
+/// points grown by the padding hold the whole bar.
+pub fn rim_tube_points(g: &HoleGeometry, rim_depth_m: Real, padding_m: Real) -> Vec<Point> {
+    let n = Vec3::from(g.normal);
+    if g.contour.len() < 3 || n.norm() < 1e-9 {
+        return Vec::new();
+    }
+    let n = n.normalize();
+    let contour: Vec<Point> = g.contour.iter().map(|p| Point::from(Vec3::from(*p))).collect();
+    let centroid = Point::from(
+        contour.iter().map(|p| p.coords).sum::<Vec3>() / contour.len() as Real,
+    );
+    let r = 0.5 * rim_depth_m.max(0.0);
+    let around = r > 0.5 * padding_m;
+    let mut out = Vec::new();
+    for (k, a) in contour.iter().enumerate() {
+        let b = contour[(k + 1) % contour.len()];
+        let steps = (((b - a).norm() / 0.004).ceil() as usize).max(1);
+        for s in 0..steps {
+            let q = a + (b - a) * (s as Real / steps as Real);
+            let in_plane = q - n * (q - centroid).dot(&n);
+            let out_dir = in_plane - centroid;
+            if out_dir.norm() < 1e-6 {
+                continue;
+            }
+            let out_dir = out_dir.normalize();
+            let centre = in_plane + out_dir * r;
+            out.push(centre);
+            if around {
+                for d in [n, -n, out_dir, -out_dir] {
+                    out.push(centre + d * (0.6 * r));
+                }
+            }
+        }
+    }
+    out
+}
+
 /// The inputs of a plan besides the options.
 pub struct PlanInput<'a> {
     pub detection: &'a Detection,
@@ -227,8 +269,19 @@ pub fn plan(
                 },
             )
         };
+        // The approach also keeps clear of the rim all around the contour: parts of it the
+        // camera does not measure (nearer than the sensor's least range, or behind the seen
+        // face) are not in the cloud.
+        let mut approach = env(opts.table_padding_m, Some(opts.approach_target_padding_m));
+        if let Some(g) = &hole.base {
+            approach.extend_points(rim_tube_points(
+                g,
+                goal.depth_m.unwrap_or(opts.rim_depth_m),
+                opts.approach_target_padding_m,
+            ));
+        }
         let envs = Envs {
-            approach: env(opts.table_padding_m, Some(opts.approach_target_padding_m)),
+            approach,
             insert: env(
                 opts.insert_table_padding_m,
                 Some(opts.insert_target_padding_m),
@@ -324,4 +377,55 @@ pub fn detect_and_plan(
     };
     let outcome = plan(planner, &input, plan_opts, None);
     Ok((det, outcome))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::holes::{Cuboid, Normals};
+
+    fn ring_geometry(radius_m: Real, n: usize) -> HoleGeometry {
+        let contour = (0..n)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as Real / n as Real;
+                [0.7, radius_m * a.cos(), 0.1 + radius_m * a.sin()]
+            })
+            .collect();
+        HoleGeometry {
+            reaching_point_pole: [0.7, 0.0, 0.1],
+            reaching_point_cuboid: [0.7, 0.0, 0.1],
+            normal: [1.0, 0.0, 0.0],
+            normals: Normals::default(),
+            long_axis: [0.0, 0.0, 1.0],
+            cuboid: Cuboid::default(),
+            contour,
+        }
+    }
+
+    #[test]
+    fn the_rim_tube_follows_the_contour_outside_the_opening() {
+        // A 60 mm opening with a 16 mm bar: the tube's centre line is 8 mm outside the
+        // contour, and four more points sit 4.8 mm around it (the bar is thicker than a 1 cm
+        // padding covers from its centre line alone).
+        let g = ring_geometry(0.03, 90);
+        let pts = rim_tube_points(&g, 0.016, 0.01);
+        // 90 edges of 2.1 mm: one sample each, five points per sample.
+        assert_eq!(pts.len(), 90 * 5);
+        for p in &pts {
+            let radial = (p.y * p.y + (p.z - 0.1).powi(2)).sqrt();
+            let axial = p.x - 0.7;
+            let from_centre_line = (radial - 0.038).hypot(axial);
+            assert!(from_centre_line <= 0.0048 + 1e-9, "{p}: {from_centre_line}");
+            assert!(radial >= 0.0332 - 1e-9, "inside the opening: {p}");
+        }
+        // A thin bar: the centre line only.
+        assert_eq!(rim_tube_points(&g, 0.008, 0.01).len(), 90);
+        // No contour, or no normal: nothing.
+        let mut g2 = g.clone();
+        g2.contour.truncate(2);
+        assert!(rim_tube_points(&g2, 0.016, 0.01).is_empty());
+        let mut g3 = g;
+        g3.normal = [0.0; 3];
+        assert!(rim_tube_points(&g3, 0.016, 0.01).is_empty());
+    }
 }

@@ -140,7 +140,7 @@ impl RejectReason {
 }
 
 /// The circumscribed cuboid of a hole contour, aligned with the hole frame.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct Cuboid {
     pub center: [Real; 3],
     /// Columns: long axis, short axis, normal (unit vectors).
@@ -150,7 +150,7 @@ pub struct Cuboid {
 }
 
 /// The hole's normal by every estimator, sign-corrected by equation 1.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct Normals {
     pub corner_sum: [Real; 3],
     pub newell: [Real; 3],

@@ -11,11 +11,17 @@
 //! passes when every corner, shifted by +-(d/2) tan(theta) along phi, is inside the ellipse
 //! (the ellipse and the rectangle are convex, so the corners decide). The clearance of a
 //! direction is the largest extra margin per side with which it still passes.
+//!
+//! Where the opening's outline is known (the detected contour, or the true outline in
+//! evaluation), the section also passes when it lies inside that polygon at both faces: the
+//! ellipse of a mug's D-shaped opening (centred on its largest circle) leaves out the corners
+//! along the wall that a flat finger passes through. Inside a polygon means every corner inside
+//! and no vertex of the polygon inside the section (the section is convex).
 
 use crate::geometry::{Real, Vec3};
 
 /// A hole as the cone sees it: its frame and size.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Opening {
     /// Unit axis, pointing from the robot's side through the hole.
     pub axis: Vec3,
@@ -26,7 +32,13 @@ pub struct Opening {
     pub width_m: Real,
     /// Depth of the rim's material along the axis, metres.
     pub depth_m: Real,
+    /// The outline in the opening's plane (long, across), metres from the line's point; empty
+    /// where only the ellipse is known. See [`Opening::set_outline`].
+    pub outline: Vec<[Real; 2]>,
 }
+
+/// Most vertices of an outline the cone tests (a contour is thinned to about this many).
+const MAX_OUTLINE_VERTICES: usize = 64;
 
 /// The finger's cross-section: a rectangle in the tool's x-y plane.
 #[derive(Debug, Clone, Copy)]
@@ -71,17 +83,40 @@ impl Opening {
         (self.axis * tilt_rad.cos() + side * tilt_rad.sin()).normalize()
     }
 
-    /// Whether the section grown by `margin_m` per side passes along `u` (through the centre).
-    pub fn passes(&self, u: &Vec3, section: &Section, margin_m: Real) -> bool {
-        let cos_t = u.dot(&self.axis);
-        if cos_t <= 1e-3 {
-            return false;
+    /// Sets the outline from points around the opening (base-frame offsets from the line's
+    /// point, in order along it), projected along the axis into the plane and thinned to at
+    /// most [`MAX_OUTLINE_VERTICES`]. Fewer than three points leave the ellipse alone.
+    pub fn set_outline(&mut self, offsets: &[Vec3]) {
+        self.outline.clear();
+        if offsets.len() < 3 {
+            return;
         }
         let (e1, e2) = self.frame();
-        let (a, b) = (0.5 * self.length_m.max(self.width_m), 0.5 * self.width_m);
-        if b <= 0.0 {
-            return false;
+        let stride = offsets.len().div_ceil(MAX_OUTLINE_VERTICES);
+        self.outline = offsets
+            .iter()
+            .step_by(stride)
+            .map(|p| [p.dot(&e1), p.dot(&e2)])
+            .collect();
+        if self.outline.len() < 3 {
+            self.outline.clear();
         }
+    }
+
+    /// The section's corners grown by `margin_m`, projected along `u` onto the two faces of
+    /// the rim, in the plane's (long, across) coordinates, in order around the section;
+    /// `None` when `u` runs along the plane.
+    fn corners_at_faces(
+        &self,
+        u: &Vec3,
+        section: &Section,
+        margin_m: Real,
+    ) -> Option<[[[Real; 2]; 4]; 2]> {
+        let cos_t = u.dot(&self.axis);
+        if cos_t <= 1e-3 {
+            return None;
+        }
+        let (e1, e2) = self.frame();
         // The shift of the line between mid-depth and each face, in the plane.
         let lateral = u - self.axis * cos_t;
         let shift = lateral * (0.5 * self.depth_m / cos_t);
@@ -92,19 +127,46 @@ impl Opening {
             r[2] - margin_m,
             r[3] + margin_m,
         );
-        for (cx, cy) in [(x0, y0), (x0, y1), (x1, y0), (x1, y1)] {
+        let mut out = [[[0.0; 2]; 4]; 2];
+        for (k, (cx, cy)) in [(x0, y0), (x0, y1), (x1, y1), (x1, y0)].into_iter().enumerate() {
             let p = section.x * cx + section.y * cy;
             // Projected along u onto the mid-plane.
             let p = p - u * (p.dot(&self.axis) / cos_t);
-            for face in [1.0, -1.0] {
+            for (f, face) in [1.0, -1.0].into_iter().enumerate() {
                 let q = p + shift * face;
-                let (x, y) = (q.dot(&e1), q.dot(&e2));
-                if (x / a).powi(2) + (y / b).powi(2) > 1.0 {
-                    return false;
-                }
+                out[f][k] = [q.dot(&e1), q.dot(&e2)];
             }
         }
-        true
+        Some(out)
+    }
+
+    /// Whether the section grown by `margin_m` per side passes along `u` (through the centre).
+    pub fn passes(&self, u: &Vec3, section: &Section, margin_m: Real) -> bool {
+        let Some(faces) = self.corners_at_faces(u, section, margin_m) else {
+            return false;
+        };
+        let (a, b) = (0.5 * self.length_m.max(self.width_m), 0.5 * self.width_m);
+        let in_ellipse = b > 0.0
+            && faces
+                .iter()
+                .flatten()
+                .all(|[x, y]| (x / a).powi(2) + (y / b).powi(2) <= 1.0);
+        in_ellipse || (self.outline.len() >= 3 && faces.iter().all(|q| self.holds_quad(q)))
+    }
+
+    /// Whether the outline holds the convex quadrilateral `q`: its corners inside, and no
+    /// vertex of the outline inside it.
+    fn holds_quad(&self, q: &[[Real; 2]; 4]) -> bool {
+        if !q.iter().all(|c| inside_polygon(&self.outline, c)) {
+            return false;
+        }
+        let cross = |a: &[Real; 2], b: &[Real; 2], p: &[Real; 2]| {
+            (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+        };
+        !self.outline.iter().any(|v| {
+            let s: Vec<Real> = (0..4).map(|k| cross(&q[k], &q[(k + 1) % 4], v)).collect();
+            s.iter().all(|&x| x > 0.0) || s.iter().all(|&x| x < 0.0)
+        })
     }
 
     /// The largest extra margin per side (metres, up to `cap_m`) with which the section passes
@@ -127,6 +189,23 @@ impl Opening {
         }
         Some(lo)
     }
+}
+
+/// Whether `p` is inside the closed polygon `poly` (even-odd rule).
+fn inside_polygon(poly: &[[Real; 2]], p: &[Real; 2]) -> bool {
+    let mut inside = false;
+    let mut j = poly.len() - 1;
+    for i in 0..poly.len() {
+        let (a, b) = (poly[i], poly[j]);
+        if (a[1] > p[1]) != (b[1] > p[1]) {
+            let x = a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
+            if p[0] < x {
+                inside = !inside;
+            }
+        }
+        j = i;
+    }
+    inside
 }
 
 /// The tool's x and y axes for insertion direction `u`, with the tool axis `long_in_tool` (y
@@ -157,6 +236,7 @@ mod tests {
             length_m: d_m,
             width_m: d_m,
             depth_m,
+            outline: Vec::new(),
         }
     }
 
@@ -219,6 +299,7 @@ mod tests {
             length_m: 0.06,
             width_m: 0.03,
             depth_m: 0.0,
+            outline: Vec::new(),
         };
         let sec = |u: &Vec3, long_is_y: bool| {
             let (x, y) = tool_axes(u, &Vec3::z(), long_is_y, 0.0);
@@ -241,5 +322,90 @@ mod tests {
         o.depth_m = 0.02;
         let deep = tilt_at(&o);
         assert!(shallow > deep && deep > 0, "{shallow} vs {deep}");
+    }
+
+    /// A mug's D-shaped opening: a disc of radius 42 mm cut by the wall 1 mm behind its centre.
+    /// Its ellipse (as the generator computes it: 43 mm across, 60 mm tall, centred on the
+    /// largest circle, 21.5 mm from the wall) refuses a 24.5 x 52 mm flat finger whose corners
+    /// reach 1.07 of its radius; the outline, which runs 84 mm along the wall, admits it
+    /// (corners at 32.75 and 26 mm from the disc's centre: 41.8 mm < 42).
+    #[test]
+    fn a_flat_finger_passes_a_d_shaped_outline_that_its_ellipse_refuses() {
+        let (big_r, d): (Real, Real) = (0.042, 0.001);
+        // Plane coordinates: long = z (along the wall), across = y (away from the wall); the
+        // line's point is the largest circle's centre, 21.5 mm from the wall.
+        let centre_across = 0.5 * (big_r + d) - d;
+        let a_max = (-d / big_r).acos();
+        let outline: Vec<Vec3> = (0..48)
+            .map(|k| {
+                let a = -a_max + 2.0 * a_max * k as Real / 47.0;
+                Vec3::new(0.0, big_r * a.cos() - centre_across, big_r * a.sin())
+            })
+            .collect();
+        let mut o = Opening {
+            axis: Vec3::x(),
+            long_axis: Vec3::z(),
+            length_m: 0.060,
+            width_m: big_r + d,
+            depth_m: 0.0,
+            outline: Vec::new(),
+        };
+        let u = Vec3::x();
+        let sec = |long_m: Real| {
+            let (x, y) = tool_axes(&u, &Vec3::z(), false, 0.0);
+            Section::centred(x, y, long_m, 0.0245)
+        };
+        assert!(!o.passes(&u, &sec(0.052), 0.0), "the ellipse refuses");
+        o.set_outline(&outline);
+        assert_eq!(o.outline.len(), 48);
+        assert!(o.passes(&u, &sec(0.052), 0.0), "the outline admits");
+        // Its clearance: the corner (12.25 + m, 26 + m) from the line's point reaches the circle.
+        let c = o.clearance(&u, &sec(0.052), 0.01).unwrap();
+        let f = |m: Real| (centre_across + 0.01225 + m).hypot(0.026 + m) - big_r;
+        assert!(f(c) <= 1e-4 && f(c + 0.001) > 0.0, "clearance {c}");
+        // Longer than the chord along the wall: refused by both.
+        assert!(!o.passes(&u, &sec(0.086), 0.0));
+        // A deep rim, the line tilted along the wall: the faces' corners shift out, refused.
+        o.depth_m = 0.04;
+        let t = o.direction(30f64.to_radians(), 0.0);
+        let (x, y) = tool_axes(&t, &Vec3::z(), false, 0.0);
+        assert!(!o.passes(&t, &Section::centred(x, y, 0.052, 0.0245), 0.0));
+    }
+
+    #[test]
+    fn an_outline_vertex_inside_the_section_refuses_it() {
+        // A square of side 60 mm with a spike reaching in to the centre: every corner of a
+        // 20 x 20 mm section is inside, but the spike's tip is inside the section.
+        let square = [
+            [-0.03, -0.03],
+            [0.03, -0.03],
+            [0.03, 0.03],
+            [0.001, 0.03],
+            [0.0, 0.0],
+            [-0.001, 0.03],
+            [-0.03, 0.03],
+        ];
+        let mut o = Opening {
+            axis: Vec3::x(),
+            long_axis: Vec3::y(),
+            length_m: 0.0,
+            width_m: 0.0,
+            depth_m: 0.0,
+            outline: Vec::new(),
+        };
+        let pts: Vec<Vec3> = square.iter().map(|p| Vec3::new(0.0, p[0], p[1])).collect();
+        o.set_outline(&pts);
+        let u = Vec3::x();
+        let (x, y) = tool_axes(&u, &Vec3::y(), false, 0.0);
+        assert!(!o.passes(&u, &Section::centred(x, y, 0.02, 0.02), 0.0));
+        // Off the spike (a section left of it) passes.
+        let off = Section {
+            x,
+            y,
+            bounds_m: [-0.025, -0.005, -0.01, 0.01],
+        };
+        assert!(o.passes(&u, &off, 0.0));
+        assert!(inside_polygon(&o.outline, &[-0.02, 0.0]));
+        assert!(!inside_polygon(&o.outline, &[0.0, 0.02]));
     }
 }

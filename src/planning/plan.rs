@@ -683,6 +683,10 @@ pub struct Goal {
     pub length_m: Real,
     /// Depth of the rim's material along the axis, metres, when measured.
     pub depth_m: Option<Real>,
+    /// Points around the opening, in order (the detected contour, or the true outline),
+    /// metres; empty where only the ellipse of `width_m` x `length_m` is known.
+    #[serde(skip)]
+    pub outline_m: Vec<[Real; 3]>,
 }
 
 /// Whether the passable cross-section (w x l) grown by `margin_m` on every side fits the hole,
@@ -816,13 +820,17 @@ fn insertion_candidates(
     };
     for &flipped in sides {
         let axis = if flipped { -n_eq1 } else { *n_eq1 };
-        let opening = cone::Opening {
+        let mut opening = cone::Opening {
             axis,
             long_axis: long,
             length_m: hole.length_m.max(hole.width_m),
             width_m: hole.width_m,
             depth_m: hole_depth_m(hole, opts),
+            outline: Vec::new(),
         };
+        let p_l = v3(hole.reaching_point);
+        let outline: Vec<Vec3> = hole.outline_m.iter().map(|p| v3(*p) - p_l).collect();
+        opening.set_outline(&outline);
         let n_tilts = (opts.max_tilt_deg / opts.tilt_step_deg).floor() as usize;
         for it in 0..=n_tilts {
             let tilt_deg = it as Real * opts.tilt_step_deg;

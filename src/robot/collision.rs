@@ -671,6 +671,12 @@ impl Environment {
         self.point_padding_m = padding_m;
     }
 
+    /// Adds padded points to those there are (with the same padding).
+    pub fn extend_points(&mut self, more: impl IntoIterator<Item = Point>) {
+        self.points.extend(more);
+        self.grid = PointGrid::new(&self.points);
+    }
+
     /// Number of shapes (boxes, and points as one shape each).
     pub fn shape_count(&self) -> usize {
         self.boxes.len() + self.points.len()

@@ -61,6 +61,10 @@ pub struct GtHole {
     /// Depth of the bar around the hole along the axis (a torus tube's diameter), metres;
     /// `None` for the scanned meshes.
     pub rim_depth_m: Option<Real>,
+    /// The opening's outline in its mid-plane, in order, base frame, where it is known in
+    /// closed form (the procedural mug's D); empty otherwise.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub outline_base: Vec<[Real; 3]>,
 }
 
 impl GtHole {
@@ -74,7 +78,14 @@ impl GtHole {
             length_m: width_m,
             long_axis_base: [long.x, long.y, long.z],
             rim_depth_m: None,
+            outline_base: Vec::new(),
         }
+    }
+
+    /// With the opening's outline (base frame).
+    fn with_outline(mut self, outline: &[Point]) -> GtHole {
+        self.outline_base = outline.iter().map(|p| [p.x, p.y, p.z]).collect();
+        self
     }
 
     /// With the bar's depth along the axis.
@@ -534,6 +545,24 @@ fn mug_hole(rb: Real, handle_c: Point, inner_r: Real) -> (Point, Real, Real) {
     )
 }
 
+/// The outline of [`mug_hole`]'s region in the mug frame: 48 points along the handle's inner
+/// circle (centre `handle_c` in the x-z plane, radius `inner_r`) where it is outside the wall
+/// (x >= rb), from the lower meeting with the wall to the upper one; the wall closes it.
+fn mug_outline(rb: Real, handle_c: Point, inner_r: Real) -> Vec<Point> {
+    let d = (handle_c.x - rb).clamp(-inner_r, inner_r);
+    let a_max = (-d / inner_r).acos();
+    (0..48)
+        .map(|k| {
+            let a = -a_max + 2.0 * a_max * k as Real / 47.0;
+            Point::new(
+                handle_c.x + inner_r * a.cos(),
+                0.0,
+                handle_c.z + inner_r * a.sin(),
+            )
+        })
+        .collect()
+}
+
 /// A pose for a mug-like object: half of the time upright with a random yaw, otherwise tipped
 /// so that its handle axis (`local_axis`) points within 55 degrees of the camera, with a random
 /// roll about that axis. Either way its lowest point rests on the table at (x, y).
@@ -942,7 +971,11 @@ pub fn generate_insertion(seed: u64) -> Scene {
             let pose = stand(&m, rot);
             let (centre, width, length) = mug_hole(rb, handle_c, big_r - tube);
             let up = pose.rotation * Vec3::z();
-            mug_long = Some((up, length, 2.0 * tube));
+            let outline: Vec<Point> = mug_outline(rb, handle_c, big_r - tube)
+                .iter()
+                .map(|p| pose * p)
+                .collect();
+            mug_long = Some((up, length, 2.0 * tube, outline));
             let bottom = pose * Point::origin();
             Some((
                 m,
@@ -965,14 +998,15 @@ pub fn generate_insertion(seed: u64) -> Scene {
     };
     if let Some((m, pose, gt, cavity)) = target {
         push_object(&mut mesh, &mut objects, kind, &m, &pose, gt, cavity);
-        if let (Some((long, length, rim_depth_m)), Some(h)) = (
+        if let (Some((long, length, rim_depth_m, outline)), Some(h)) = (
             mug_long,
             objects.last_mut().and_then(|o| o.holes.first_mut()),
         ) {
             *h = h
                 .clone()
                 .with_length(long, length)
-                .with_rim_depth(rim_depth_m);
+                .with_rim_depth(rim_depth_m)
+                .with_outline(&outline);
         }
     }
     // The target first; its box (when raised) after it, as an obstacle.
@@ -1244,6 +1278,33 @@ mod tests {
         assert!(axis.y.abs() > 0.999, "{axis}");
         // The half-disc of radius a has an inscribed circle of diameter a.
         assert!((w_an - (big_r - tube)).abs() < 0.002, "{w_an}");
+    }
+
+    #[test]
+    fn the_mug_outline_bounds_the_mesh_opening() {
+        // Rays along the handle's axis (y) through the outline pulled 1 mm towards the
+        // opening's centre pass the mesh; through the arc pushed 2 mm out they hit the handle.
+        let (rb, height, tube, big_r, hc) = (0.04, 0.1, 0.005, 0.045, 0.055);
+        let (m, handle_c) = procedural_mug(rb, height, tube, big_r, hc);
+        let outline = mug_outline(rb, handle_c, big_r - tube);
+        let (centre, ..) = mug_hole(rb, handle_c, big_r - tube);
+        let bvh = Bvh::new(&m);
+        let cast = |p: Point| {
+            bvh.cast(&(p - Vec3::y() * 0.05), &Vec3::y(), 0.0, 0.1)
+                .is_some()
+        };
+        assert_eq!(outline.len(), 48);
+        for p in [outline[0], outline[47]] {
+            assert!((p.x - rb).abs() < 1e-9, "an end on the wall: {p}");
+        }
+        for p in &outline {
+            let inward = (centre - p).normalize();
+            assert!(!cast(p + inward * 0.001), "blocked inside at {p}");
+        }
+        for p in &outline[4..44] {
+            let out = (p - handle_c).normalize();
+            assert!(cast(p + out * 0.002), "open outside at {p}");
+        }
     }
 
     #[test]
