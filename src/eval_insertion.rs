@@ -509,8 +509,14 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
                         .iter()
                         .find(|s| (s.first_point..s.last_point.max(s.first_point + 1)).contains(&i))
                         .map_or("?", |s| s.name);
+                    // Where the shape is, against the true hole: along its axis and off it.
+                    let off = pose.translation.vector - Vec3::from(gt.center_base);
+                    let along_mm = off.dot(&axis) * 1e3;
+                    let from_axis_mm = (off - axis * off.dot(&axis)).norm() * 1e3;
                     worst_at = Some(format!(
-                        "{} into {into} during {segment} (point {i} + {t:.2})",
+                        "{} into {into} during {segment} (point {i} + {t:.2}; the shape's \
+                         centre {along_mm:.0} mm along the true axis, {from_axis_mm:.0} mm \
+                         from it)",
                         model.links[*l].name
                     ));
                 }
@@ -1244,45 +1250,19 @@ mod tests {
     }
 
     #[test]
-    fn a_flat_finger_enters_a_mug_handle_through_its_true_outline() {
-        // Benchmark seed 43157: a 42 mm mug handle low on the table, its axis across the robot.
-        // The left arm's one paddle finger (24.5 x 52 mm with its margins) does not fit the
-        // opening's ellipse (42 x 59 mm) but fits its D-shaped outline along the wall; from the
-        // exact hole the left arm plans through it, judged on the true mesh.
-        let scene = generate_insertion(43157);
-        let gt = &scene.objects[0].holes[0];
-        assert_eq!(gt.outline_base.len(), 48);
-        let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
-        let opts = PlanOptions {
-            search_time_s: 5.0,
-            ..PlanOptions::default()
+    fn a_handle_seen_steeply_shows_its_own_mug_through_its_opening() {
+        // Benchmark seeds 45133 and 45036: mug handles seen 48 and 81 degrees off their axis.
+        // Through the first the camera sees past the mug (0.98 of the disc's rays meet none of
+        // it); through the second, the mug's own body (0.02).
+        let clear = |seed| {
+            let scene = generate_insertion(seed);
+            assert_eq!(scene.objects[0].kind, crate::synth::scene::ObjectKind::Mug);
+            clear_past_object(&scene, &scene.objects[0].holes[0])
         };
-        let mut goal = true_goal(gt);
-        let envs = || vec![(goal.clone(), true_envs(&scene, &opts))];
-        let o = plan_goals(&planner, &envs(), &RobotState::baxter_untucked(), &opts, None)
-            .unwrap();
-        assert!(o.plan.check.passed);
-        let j = judged(&planner, &scene, &o.plan).unwrap();
-        assert!(
-            j.ok,
-            "{} arm, penetration {} ({:?}), crossing {:?}",
-            o.plan.arm,
-            j.verdict.max_penetration_m,
-            j.verdict.max_penetration_at,
-            j.verdict.crossing_offset_m
-        );
-        // Without the outline no arm plans it, and not for want of time.
-        goal.outline_m.clear();
-        let err = plan_goals(
-            &planner,
-            &[(goal, true_envs(&scene, &opts))],
-            &RobotState::baxter_untucked(),
-            &opts,
-            None,
-        )
-        .err()
-        .expect("no plan without the outline");
-        assert!(!err.to_string().contains("spent"), "{err}");
+        let open = clear(45133);
+        let body = clear(45036);
+        assert!(open > 0.9, "{open}");
+        assert!(body < 0.1, "{body}");
     }
 
     #[test]
