@@ -388,7 +388,11 @@ impl Judge {
                 }
             }
         }
-        let into = if worst > table { "the mesh" } else { "the table" };
+        let into = if worst > table {
+            "the mesh"
+        } else {
+            "the table"
+        };
         (worst, into)
     }
 }

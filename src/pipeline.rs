@@ -158,10 +158,13 @@ pub fn rim_tube_points(g: &HoleGeometry, rim_depth_m: Real, padding_m: Real) -> 
         return Vec::new();
     }
     let n = n.normalize();
-    let contour: Vec<Point> = g.contour.iter().map(|p| Point::from(Vec3::from(*p))).collect();
-    let centroid = Point::from(
-        contour.iter().map(|p| p.coords).sum::<Vec3>() / contour.len() as Real,
-    );
+    let contour: Vec<Point> = g
+        .contour
+        .iter()
+        .map(|p| Point::from(Vec3::from(*p)))
+        .collect();
+    let centroid =
+        Point::from(contour.iter().map(|p| p.coords).sum::<Vec3>() / contour.len() as Real);
     let r = 0.5 * rim_depth_m.max(0.0);
     let around = r > 0.5 * padding_m;
     let mut out = Vec::new();

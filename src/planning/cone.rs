@@ -128,7 +128,10 @@ impl Opening {
             r[3] + margin_m,
         );
         let mut out = [[[0.0; 2]; 4]; 2];
-        for (k, (cx, cy)) in [(x0, y0), (x0, y1), (x1, y1), (x1, y0)].into_iter().enumerate() {
+        for (k, (cx, cy)) in [(x0, y0), (x0, y1), (x1, y1), (x1, y0)]
+            .into_iter()
+            .enumerate()
+        {
             let p = section.x * cx + section.y * cy;
             // Projected along u onto the mid-plane.
             let p = p - u * (p.dot(&self.axis) / cos_t);
