@@ -28,8 +28,10 @@ pub struct SupportOptions {
     pub band_m: Real,
     /// Fewest points on a face (default 300).
     pub min_points: usize,
-    /// Smallest face, convex-hull area (default 80 cm2: twice the largest curved patch of a
-    /// mug or can that passed the other tests in the benchmarks).
+    /// Smallest face, convex-hull area (default 60 cm2: the largest curved patch of a mug that
+    /// passes the other tests, seen with the bound at 25 cm2, is 41 cm2 (seed 1180; 30 cm2 on
+    /// 1148), and the visible top of a box only as large as a standing ring's footprint is
+    /// 73-78 cm2 (stacked seeds 1079, 1045); 80 cm2 left those rings one cluster with their box).
     pub min_area_m2: Real,
     /// Smallest fraction of the hull its points cover (default 0.5; a filled face is near 1,
     /// a horizontal slice through a wall far below).
@@ -60,7 +62,7 @@ impl Default for SupportOptions {
             enabled: true,
             band_m: 0.004,
             min_points: 300,
-            min_area_m2: 0.008,
+            min_area_m2: 0.006,
             min_fill: 0.5,
             min_resting_points: 40,
             resting_above_m: 0.02,

@@ -367,6 +367,24 @@ fn a_ring_stacked_on_a_box_stands_on_it_and_is_found_there() {
     assert_a_hole_within_1cm(&det, truth);
 }
 
+#[test]
+fn a_ring_on_a_box_of_its_own_footprint_is_found_on_the_small_box_top() {
+    // Stacked seed 1045: a 49 mm ring on a box only as large as its footprint (plus 1.5 cm a
+    // side); what the camera sees of the top is about 78 cm2. Under the support rule's old
+    // 80 cm2 bound the top stayed in the ring's cluster, filled its opening (0 pixels inside
+    // the loop) and no hole was found.
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let seed = 1045;
+    let scene = generate_varied(seed, Variation::Stacked);
+    let ring = &scene.objects[0];
+    assert_eq!(ring.kind, holeplan::synth::scene::ObjectKind::Ring);
+    let det = detect_rendered(&scene, seed);
+    let top = det.supports.iter().map(|s| s.area_m2).fold(0.0, f64::max);
+    assert!((0.006..0.008).contains(&top), "box top {top} m2");
+    let truth = Point::from(Vec3::from(ring.holes[0].center_base));
+    assert_a_hole_within_1cm(&det, truth);
+}
+
 /// The lowest and highest z of the scene's vertices within `o`'s bounding sphere and above
 /// the top of the box under it (the object's own vertices: nothing else is that close).
 fn ring_extent_z(scene: &Scene, o: &GtObject) -> (f64, f64) {
