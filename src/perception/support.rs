@@ -9,7 +9,11 @@
 //! horizontal slice through a wall), large enough (`min_area_m2`) and with object points
 //! standing on it inside its hull. Its points, and those within `min_height_m` above it,
 //! leave the clusters; the objects on it become clusters of their own and their openings
-//! empty, exactly as on the table. A box with nothing on it is left alone.
+//! empty, exactly as on the table. A box with nothing on it is left alone. A face is judged
+//! with the strips at its height that lie within `strip_margin_m` of it (clusters wholly in a
+//! thin band: the far part of a box top, seen past a ring standing on it, is cut off from the
+//! near part by the ring and clusters apart); without them a top half hidden by its object
+//! covers less than half of its own hull.
 
 use serde::Serialize;
 
@@ -161,6 +165,42 @@ pub fn find_raised_supports(
     const BIN_M: Real = 0.002;
     let plane_from_camera = table.camera_from_plane.inverse();
     let n = table.normal_vec();
+    // A point's place in the table's plane frame and its pixel's footprint on a horizontal
+    // face.
+    let on_face = |i: u32| {
+        let p = crate::geometry::p3(cloud.points[i as usize]);
+        let q = plane_from_camera * p;
+        let range_m = p.coords.norm();
+        let cos = (n.dot(&p.coords) / range_m.max(1e-6)).abs().max(0.2);
+        let side = range_m * pitch;
+        ([q.x, q.y], side * side / cos)
+    };
+    // Clusters lying wholly in one thin height band above the table: pieces of a face seen
+    // past what stands on it (the far strip of a box top behind a ring), which a face may take
+    // in before its fill is judged. (cluster id, mid height, points in the plane frame,
+    // footprint)
+    let strips: Vec<(usize, Real, Vec<[Real; 2]>, Real)> = clusters
+        .iter()
+        .filter(|c| {
+            c.height_range_m[0] >= opts.min_height_m
+                && c.height_range_m[1] - c.height_range_m[0] <= 2.0 * opts.band_m + BIN_M
+        })
+        .map(|c| {
+            let mut xy = Vec::with_capacity(c.indices.len());
+            let mut footprint_m2 = 0.0;
+            for &i in &c.indices {
+                let (q, f) = on_face(i);
+                xy.push(q);
+                footprint_m2 += f;
+            }
+            (
+                c.id,
+                0.5 * (c.height_range_m[0] + c.height_range_m[1]),
+                xy,
+                footprint_m2,
+            )
+        })
+        .collect();
     let mut out = Vec::new();
     for c in clusters {
         if c.indices.len() < opts.min_points || c.height_range_m[1] < opts.min_height_m {
@@ -209,25 +249,44 @@ pub fn find_raised_supports(
             if (h - face_h).abs() > opts.band_m {
                 continue;
             }
-            let p = crate::geometry::p3(cloud.points[i as usize]);
-            let q = plane_from_camera * p;
-            xy.push([q.x, q.y]);
-            // The pixel's footprint on a horizontal face.
-            let range_m = p.coords.norm();
-            let cos = (n.dot(&p.coords) / range_m.max(1e-6)).abs().max(0.2);
-            let side = range_m * pitch;
-            footprint_m2 += side * side / cos;
+            let (q, f) = on_face(i);
+            xy.push(q);
+            footprint_m2 += f;
         }
         if xy.len() < opts.min_points {
             continue;
         }
-        let points = xy.len();
         let keep = (xy.len() / 800).max(1);
         let mut sample: Vec<[Real; 2]> = xy.iter().copied().step_by(keep).collect();
-        let hull = convex_hull(&mut sample);
+        let mut hull = convex_hull(&mut sample);
         if hull.len() < 3 {
             continue;
         }
+        // The strips at the face's height within `strip_margin_m` of its hull are the same
+        // face, seen past the objects on it: without them a box top half hidden by a ring
+        // covers less than half of its own hull.
+        let own_hull = hull.clone();
+        let mut merged = false;
+        for (id, h, pts, f) in &strips {
+            if *id == c.id
+                || (h - face_h).abs() > opts.band_m
+                || !pts
+                    .iter()
+                    .step_by((pts.len() / 50).max(1))
+                    .all(|q| convex_contains_within(&own_hull, *q, opts.strip_margin_m))
+            {
+                continue;
+            }
+            let keep = (pts.len() / 200).max(1);
+            sample.extend(pts.iter().copied().step_by(keep));
+            xy.extend_from_slice(pts);
+            footprint_m2 += f;
+            merged = true;
+        }
+        if merged {
+            hull = convex_hull(&mut sample);
+        }
+        let points = xy.len();
         let area_m2 = polygon_area(&hull);
         let fill = footprint_m2 / area_m2.max(1e-12);
         if area_m2 < opts.min_area_m2 || fill < opts.min_fill {

@@ -385,6 +385,28 @@ fn a_ring_on_a_box_of_its_own_footprint_is_found_on_the_small_box_top() {
     assert_a_hole_within_1cm(&det, truth);
 }
 
+#[test]
+fn a_box_top_half_hidden_by_its_ring_takes_in_the_strip_seen_past_it() {
+    // Stacked seed 5000: a 72 mm ring on a 11 x 13 cm box. The ring hides the middle of the
+    // top, so the near part's points cover 0.49 of their hull and the far strip, seen past the
+    // ring, is a cluster of its own: judged alone, the top is no support, it stays in the
+    // ring's cluster and fills its opening. Taken together they are one face.
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let seed = 5000;
+    let scene = generate_varied(seed, Variation::Stacked);
+    let ring = &scene.objects[0];
+    assert_eq!(ring.kind, holeplan::synth::scene::ObjectKind::Ring);
+    let det = detect_rendered(&scene, seed);
+    assert_eq!(det.supports.len(), 1);
+    let top = &det.supports[0];
+    let (pose, size) = scene.support_box.expect("the box");
+    let true_height_m = pose[2] + size[2] - scene.table_z_m;
+    assert!((top.height_m - true_height_m).abs() < 0.004, "{top:?}");
+    assert!(top.fill > 0.6, "{top:?}");
+    let truth = Point::from(Vec3::from(ring.holes[0].center_base));
+    assert_a_hole_within_1cm(&det, truth);
+}
+
 /// The lowest and highest z of the scene's vertices within `o`'s bounding sphere and above
 /// the top of the box under it (the object's own vertices: nothing else is that close).
 fn ring_extent_z(scene: &Scene, o: &GtObject) -> (f64, f64) {
