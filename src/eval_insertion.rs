@@ -1189,12 +1189,16 @@ mod tests {
         .unwrap();
         assert!(o.plan.check.passed);
         assert!(o.plan.hole.tilt_deg > 0.0, "{:?}", o.plan.hole);
-        let j = judged(&planner, &scene, &o.plan).unwrap();
+        assert_judged_ok(&judged(&planner, &scene, &o.plan).unwrap(), gt.width_m);
+    }
+
+    /// Through the true opening (of `width_m`), not penetrating, and the lift into the handle.
+    fn assert_judged_ok(j: &Judged, width_m: Real) {
         let v = &j.verdict;
         assert!(
             j.through,
-            "crossing {:?}, width {}",
-            v.crossing_offset_m, gt.width_m
+            "crossing {:?}, width {width_m}",
+            v.crossing_offset_m
         );
         assert!(
             v.max_penetration_m <= MAX_PENETRATION_M,
@@ -1319,21 +1323,7 @@ mod tests {
         };
         let o = plan(&planner, &input, &PlanOptions::default(), None).unwrap();
         assert!(o.plan.check.passed);
-        let j = judged(&planner, &scene, &o.plan).unwrap();
-        let v = &j.verdict;
-        assert!(
-            j.through,
-            "crossing {:?}, width {}",
-            v.crossing_offset_m, gt.width_m
-        );
-        assert!(
-            v.max_penetration_m <= MAX_PENETRATION_M,
-            "penetration {} ({:?})",
-            v.max_penetration_m,
-            v.max_penetration_at
-        );
-        assert_ne!(v.lift_into_handle, Some(false));
-        assert!(j.ok);
+        assert_judged_ok(&judged(&planner, &scene, &o.plan).unwrap(), gt.width_m);
     }
 
     #[test]

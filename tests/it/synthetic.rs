@@ -373,16 +373,10 @@ fn a_ring_on_a_box_of_its_own_footprint_is_found_on_the_small_box_top() {
     // side); what the camera sees of the top is about 78 cm2. Under the support rule's old
     // 80 cm2 bound the top stayed in the ring's cluster, filled its opening (0 pixels inside
     // the loop) and no hole was found.
-    use holeplan::synth::scene::{Variation, generate_varied};
-    let seed = 1045;
-    let scene = generate_varied(seed, Variation::Stacked);
-    let ring = &scene.objects[0];
-    assert_eq!(ring.kind, holeplan::synth::scene::ObjectKind::Ring);
-    let det = detect_rendered(&scene, seed);
+    let (scene, det) = stacked_ring_detected(1045);
     let top = det.supports.iter().map(|s| s.area_m2).fold(0.0, f64::max);
     assert!((0.006..0.008).contains(&top), "box top {top} m2");
-    let truth = Point::from(Vec3::from(ring.holes[0].center_base));
-    assert_a_hole_within_1cm(&det, truth);
+    assert_ring_found(&scene, &det);
 }
 
 #[test]
@@ -391,20 +385,29 @@ fn a_box_top_half_hidden_by_its_ring_takes_in_the_strip_seen_past_it() {
     // top, so the near part's points cover 0.49 of their hull and the far strip, seen past the
     // ring, is a cluster of its own: judged alone, the top is no support, it stays in the
     // ring's cluster and fills its opening. Taken together they are one face.
-    use holeplan::synth::scene::{Variation, generate_varied};
-    let seed = 5000;
-    let scene = generate_varied(seed, Variation::Stacked);
-    let ring = &scene.objects[0];
-    assert_eq!(ring.kind, holeplan::synth::scene::ObjectKind::Ring);
-    let det = detect_rendered(&scene, seed);
+    let (scene, det) = stacked_ring_detected(5000);
     assert_eq!(det.supports.len(), 1);
     let top = &det.supports[0];
     let (pose, size) = scene.support_box.expect("the box");
     let true_height_m = pose[2] + size[2] - scene.table_z_m;
     assert!((top.height_m - true_height_m).abs() < 0.004, "{top:?}");
     assert!(top.fill > 0.6, "{top:?}");
-    let truth = Point::from(Vec3::from(ring.holes[0].center_base));
-    assert_a_hole_within_1cm(&det, truth);
+    assert_ring_found(&scene, &det);
+}
+
+/// Stacked scene `seed` (a ring on its box) and its detection.
+fn stacked_ring_detected(seed: u64) -> (Scene, holeplan::perception::detect::Detection) {
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let scene = generate_varied(seed, Variation::Stacked);
+    assert_eq!(scene.objects[0].kind, ObjectKind::Ring);
+    let det = detect_rendered(&scene, seed);
+    (scene, det)
+}
+
+/// The detection has a hole within 1 cm of the scene's first object's first hole.
+fn assert_ring_found(scene: &Scene, det: &holeplan::perception::detect::Detection) {
+    let truth = Point::from(Vec3::from(scene.objects[0].holes[0].center_base));
+    assert_a_hole_within_1cm(det, truth);
 }
 
 /// The lowest and highest z of the scene's vertices within `o`'s bounding sphere and above
