@@ -1220,15 +1220,24 @@ mod tests {
             &Viewpoint::from_camera(camera),
         )
         .unwrap();
+        planned_and_judged(scene, &cloud, &det)
+    }
+
+    /// Plans a detection of the scene's cloud with the default options (a long budget: a
+    /// debug build searches slower than the benchmark's release build) and judges the plan.
+    fn planned_and_judged(
+        scene: &Scene,
+        cloud: &PointCloud,
+        det: &crate::perception::detect::Detection,
+    ) -> (Plan, Judged) {
         let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
         let state = RobotState::baxter_untucked();
         let input = crate::pipeline::PlanInput {
-            detection: &det,
-            cloud: &cloud,
-            base_from_camera: camera,
+            detection: det,
+            cloud,
+            base_from_camera: scene.camera(),
             state: &state,
         };
-        // A debug build searches slower than the benchmark's release build: a long budget.
         let opts = PlanOptions {
             search_time_s: 5.0,
             ..PlanOptions::default()
@@ -1313,17 +1322,9 @@ mod tests {
         let det_without = detect(&cloud, &without, &view).unwrap();
         assert!(!det_without.holes.iter().any(near_truth));
 
-        let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
-        let state = RobotState::baxter_untucked();
-        let input = crate::pipeline::PlanInput {
-            detection: &det,
-            cloud: &cloud,
-            base_from_camera: camera,
-            state: &state,
-        };
-        let o = plan(&planner, &input, &PlanOptions::default(), None).unwrap();
-        assert!(o.plan.check.passed);
-        assert_judged_ok(&judged(&planner, &scene, &o.plan).unwrap(), gt.width_m);
+        let (plan, j) = planned_and_judged(&scene, &cloud, &det);
+        assert!(plan.check.passed);
+        assert_judged_ok(&j, gt.width_m);
     }
 
     #[test]
