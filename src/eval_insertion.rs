@@ -1266,6 +1266,83 @@ mod tests {
         assert!(j.ok, "crossing {:?}", v.crossing_offset_m);
     }
 
+    /// The detection of the benchmark scene `seed` and its target's true hole.
+    fn detected(seed: u64) -> (Scene, PointCloud, crate::perception::detect::Detection) {
+        let scene = generate_insertion(seed);
+        let cloud = scene.render(seed);
+        let det = detect(
+            &cloud,
+            &DetectOptions::default(),
+            &Viewpoint::from_camera(scene.camera()),
+        )
+        .unwrap();
+        (scene, cloud, det)
+    }
+
+    /// The detected hole nearest the target's true hole, with its centre's distance from the
+    /// true centre.
+    fn nearest_hole(
+        scene: &Scene,
+        det: &crate::perception::detect::Detection,
+    ) -> Option<(crate::perception::holes::Hole, Real)> {
+        let gt = &scene.objects[0].holes[0];
+        det.holes
+            .iter()
+            .map(|h| {
+                let c = Vec3::from(h.base.as_ref().unwrap().reaching_point_pole);
+                (h.clone(), (c - Vec3::from(gt.center_base)).norm())
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    #[test]
+    fn a_handle_seen_through_in_part_is_measured_to_its_whole_opening() {
+        // Benchmark seed 41093: a raised mug's 41 mm handle seen 59 degrees off its axis. The
+        // camera sees through the lower part of its opening only (the projector's shadow of
+        // the bar on the body, bridged, closes the rest): that loop alone was a 21 mm hole
+        // 3 cm too low, refused as too narrow. The handle's bar and the body enclose the whole
+        // opening on the handle's plane.
+        let (scene, cloud, det) = detected(41093);
+        let gt = &scene.objects[0].holes[0];
+        let (hole, off_m) = nearest_hole(&scene, &det).expect("a hole");
+        assert!(off_m < 0.008, "centre {off_m} m off");
+        assert!(
+            (hole.width_m - gt.width_m).abs() < 0.004,
+            "{} against {}",
+            hole.width_m,
+            gt.width_m
+        );
+        // Each part of the opening seen through gave the same whole: one hole is kept.
+        assert_eq!(det.holes.len(), 1);
+        assert!(
+            det.candidates
+                .iter()
+                .any(|c| c.reason == crate::perception::holes::RejectReason::SameOpening)
+        );
+        let (plan, j) = planned_and_judged(&scene, &cloud, &det);
+        assert!(plan.check.passed);
+        assert_judged_ok(&j, gt.width_m);
+    }
+
+    #[test]
+    fn a_handle_seen_steeply_with_nothing_inside_its_loop_is_found_by_its_whole_opening() {
+        // Benchmark seed 46155: a 44 mm mug handle seen 72 degrees off its axis with the mug's
+        // own body behind it. Every loop round it is a fold with no pixel inside; the handle's
+        // bar and the body enclose its opening, through which the camera sees the body.
+        let (scene, cloud, det) = detected(46155);
+        let gt = &scene.objects[0].holes[0];
+        let (hole, off_m) = nearest_hole(&scene, &det).expect("a hole");
+        assert!(off_m < 0.01, "centre {off_m} m off");
+        assert!(
+            (hole.width_m - gt.width_m).abs() < 0.005,
+            "{}",
+            hole.width_m
+        );
+        let (plan, j) = planned_and_judged(&scene, &cloud, &det);
+        assert!(plan.check.passed);
+        assert_judged_ok(&j, gt.width_m);
+    }
+
     #[test]
     fn a_handle_seen_steeply_shows_its_own_mug_through_its_opening() {
         // Benchmark seeds 45133 and 45036: mug handles seen 48 and 81 degrees off their axis.

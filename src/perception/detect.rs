@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::geometry::{Iso3, Point, Real};
+use crate::geometry::{Iso3, Point, Real, Vec3};
 use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
 use crate::perception::cluster::{
     Cluster, ClusterOptions, clusters_labels_counts, clusters_labels_counts_excluding,
@@ -13,7 +13,9 @@ use crate::perception::cluster::{
 use crate::perception::error::DetectError;
 use crate::perception::gaps::{GapOptions, ObjectGroup, fill_near_range, group_and_bridge};
 use crate::perception::grid::Grid;
-use crate::perception::holes::{Candidate, Hole, HoleContext, HoleOptions, analyse_loop};
+use crate::perception::holes::{
+    Candidate, Hole, HoleContext, HoleOptions, RejectReason, analyse_loop,
+};
 use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
 use crate::perception::plane::{Plane, PlaneOptions, find_table};
 use crate::perception::raster::on_two_threads;
@@ -394,6 +396,39 @@ fn analyse_group(
             }
         }
     }
+    // Two loops can give one opening (parts of a handle's opening seen through on either side
+    // of something in front of it, each reconstructed to the whole): of holes whose poles lie
+    // within a quarter of the narrower one's width and whose normals agree within 20 degrees,
+    // the best scored is kept and the others listed as candidates.
+    holes.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut kept: Vec<Hole> = Vec::with_capacity(holes.len());
+    for h in holes {
+        let pole = Vec3::from(h.camera.reaching_point_pole);
+        let n = Vec3::from(h.camera.normal);
+        let same = kept.iter().find(|k| {
+            (Vec3::from(k.camera.reaching_point_pole) - pole).norm()
+                < 0.25 * k.width_m.min(h.width_m)
+                && Vec3::from(k.camera.normal).dot(&n) > (20.0 as Real).to_radians().cos()
+        });
+        match same {
+            Some(k) => candidates.push(Candidate {
+                cluster_id: h.cluster_id,
+                reason: RejectReason::SameOpening,
+                detail: format!(
+                    "the opening of a better-scored loop ({:.2} against {:.2}), {:.1} mm wide",
+                    k.score,
+                    h.score,
+                    k.width_m * 1e3
+                ),
+                edge_count: h.edge_count,
+                width_m: Some(h.width_m),
+                center_camera: Some(h.camera.reaching_point_pole),
+                contour_px: h.contour_px,
+            }),
+            None => kept.push(h),
+        }
+    }
+    let holes = kept;
     GroupResult {
         holes,
         candidates,

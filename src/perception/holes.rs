@@ -123,6 +123,9 @@ pub enum RejectReason {
     InteriorUnmeasured,
     ContourUnmeasured,
     LowScore,
+    /// Another loop of the same object gave the same opening with a higher score (two parts
+    /// of one handle's opening seen through, each reconstructed to the whole).
+    SameOpening,
 }
 
 impl RejectReason {
@@ -135,6 +138,7 @@ impl RejectReason {
             Self::InteriorUnmeasured => "interior_unmeasured",
             Self::ContourUnmeasured => "contour_unmeasured",
             Self::LowScore => "low_score",
+            Self::SameOpening => "same_opening",
         }
     }
 }
@@ -692,6 +696,310 @@ fn body_bounded_opening(pts: &[Point], on_plane: &[Point], body: &BodyCylinder) 
         .collect()
 }
 
+/// A convex polygon (counter-clockwise) with every edge moved out by `d`.
+fn offset_convex(poly: &[[Real; 2]], d: Real) -> Vec<[Real; 2]> {
+    let m = poly.len();
+    if m < 3 {
+        return poly.to_vec();
+    }
+    let normal = |k: usize| {
+        let (a, b) = (poly[k], poly[(k + 1) % m]);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let len = dx.hypot(dy).max(1e-12);
+        [dy / len, -dx / len]
+    };
+    (0..m)
+        .map(|k| {
+            let (n0, n1) = (normal((k + m - 1) % m), normal(k));
+            let s = d / (1.0 + n0[0] * n1[0] + n0[1] * n1[1]).max(0.1);
+            [
+                poly[k][0] + (n0[0] + n1[0]) * s,
+                poly[k][1] + (n0[1] + n1[1]) * s,
+            ]
+        })
+        .collect()
+}
+
+/// Cell size of the raster [`handle_opening`] draws a handle on (metres).
+const HANDLE_CELL_M: Real = 0.002;
+
+/// The whole opening of a handle on a body of revolution, on the handle's plane: a handle seen
+/// steeply shows the camera only part of its opening past its own bar (the rest has the body
+/// behind it, or the bar in front), so the loop the camera sees through can be a fraction of
+/// the hole. The handle itself is seen all the same: the mesh component's measured points
+/// farther from the body's axis than its surface (by `off_body_m`) and within 2.5 cm of the
+/// plane through `plane_point`, drawn on a 2 mm raster of (height along the axis, distance
+/// from it) together with the body (every cell at or inside its radius). The opening is the
+/// empty part of that raster the drawing encloses (closed over gaps of up to 8 mm between
+/// samples, then grown back), taken where it holds `seed` (the seen-through loop's centre);
+/// returned as the convex hull of its cells on the plane. `None` when the handle does not
+/// enclose the seed (its bar leaves the picture, or part of it is hidden).
+fn handle_opening(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    component: u32,
+    body: &BodyCylinder,
+    plane_point: &Point,
+    seed: &Point,
+    off_body_m: Real,
+) -> Option<WholeOpening> {
+    const SLAB_M: Real = 0.025;
+    const CLOSE_CELLS: usize = 2;
+    let n = body.hole_normal;
+    let (axis, out) = (body.axis, body.toward_band);
+    let w = ctx.cloud.width;
+    let coords = |p: &Point| {
+        let d = p - body.centre;
+        (d.dot(&axis), d.dot(&out))
+    };
+    let mut handle: Vec<(Real, Real)> = Vec::new();
+    for y in mesh.v0..mesh.v0 + mesh.lh {
+        for x in mesh.u0..mesh.u0 + mesh.lw {
+            let g = y * w + x;
+            if mesh.component_of(x, y) != Some(component) || ctx.cloud.is_bridge(g) {
+                continue;
+            }
+            let p = p3(ctx.cloud.point(g));
+            let d = p - body.centre;
+            let along = d.dot(&axis);
+            let radial = (d - axis * along).norm();
+            if radial > body.radius_m + off_body_m
+                && (p - plane_point).dot(&n).abs() <= SLAB_M
+                && d.dot(&out) > 0.0
+            {
+                handle.push(coords(&p));
+            }
+        }
+    }
+    if handle.len() < 30 {
+        return None;
+    }
+    let cell = HANDLE_CELL_M;
+    let pad = (CLOSE_CELLS + 2) as Real * cell;
+    let (h0, h1) = handle
+        .iter()
+        .fold((Real::MAX, Real::MIN), |(a, b), q| (a.min(q.0), b.max(q.0)));
+    let o1 = handle.iter().fold(Real::MIN, |b, q| b.max(q.1));
+    let (h0, o0) = (h0 - pad, body.radius_m - pad);
+    let gw = ((h1 + pad - h0) / cell).ceil() as usize + 1;
+    let gh = ((o1 + pad - o0) / cell).ceil() as usize + 1;
+    if gw * gh > 200_000 {
+        return None;
+    }
+    let at = |hq: Real, oq: Real| -> Option<usize> {
+        let (i, j) = ((hq - h0) / cell, (oq - o0) / cell);
+        (i >= 0.0 && j >= 0.0 && (i as usize) < gw && (j as usize) < gh)
+            .then(|| j as usize * gw + i as usize)
+    };
+    // Material: the handle's cells and the body (every cell whose centre is at or inside its
+    // radius).
+    let mut solid = vec![false; gw * gh];
+    for &(hq, oq) in &handle {
+        if let Some(k) = at(hq, oq) {
+            solid[k] = true;
+        }
+    }
+    for j in 0..gh {
+        if o0 + (j as Real + 0.5) * cell <= body.radius_m {
+            solid[j * gw..(j + 1) * gw].fill(true);
+        }
+    }
+    let grow = |cells: &[bool], by: usize| -> Vec<bool> {
+        let mut out = cells.to_vec();
+        for j in 0..gh {
+            for i in 0..gw {
+                if !cells[j * gw + i] {
+                    continue;
+                }
+                for jj in j.saturating_sub(by)..=(j + by).min(gh - 1) {
+                    for ii in i.saturating_sub(by)..=(i + by).min(gw - 1) {
+                        out[jj * gw + ii] = true;
+                    }
+                }
+            }
+        }
+        out
+    };
+    let closed = grow(&solid, CLOSE_CELLS);
+    // The empty cells the closed drawing encloses: not reached from the raster's border.
+    let mut reached = vec![false; gw * gh];
+    let mut stack: Vec<usize> = (0..gw * gh)
+        .filter(|&k| {
+            let (i, j) = (k % gw, k / gw);
+            (i == 0 || j == 0 || i == gw - 1 || j == gh - 1) && !closed[k]
+        })
+        .collect();
+    for &k in &stack {
+        reached[k] = true;
+    }
+    let neighbours = |k: usize| {
+        let (i, j) = (k % gw, k / gw);
+        [
+            (i > 0).then(|| k - 1),
+            (i + 1 < gw).then(|| k + 1),
+            (j > 0).then(|| k - gw),
+            (j + 1 < gh).then(|| k + gw),
+        ]
+    };
+    while let Some(k) = stack.pop() {
+        for q in neighbours(k).into_iter().flatten() {
+            if !closed[q] && !reached[q] {
+                reached[q] = true;
+                stack.push(q);
+            }
+        }
+    }
+    // The enclosed component that holds the seed (or the nearest enclosed cell within 6: the
+    // seed of a loop with nothing inside lies on the bar).
+    let (sh, so) = coords(seed);
+    let start = {
+        let k0 = at(sh, so)?;
+        let (i0, j0) = ((k0 % gw) as i64, (k0 / gw) as i64);
+        let mut best: Option<(i64, usize)> = None;
+        for dj in -6i64..=6 {
+            for di in -6i64..=6 {
+                let (i, j) = (i0 + di, j0 + dj);
+                if i < 0 || j < 0 || i >= gw as i64 || j >= gh as i64 {
+                    continue;
+                }
+                let k = j as usize * gw + i as usize;
+                let d2 = di * di + dj * dj;
+                if !closed[k] && !reached[k] && best.is_none_or(|b| d2 < b.0) {
+                    best = Some((d2, k));
+                }
+            }
+        }
+        best?.1
+    };
+    let mut region = vec![false; gw * gh];
+    region[start] = true;
+    let mut stack = vec![start];
+    while let Some(k) = stack.pop() {
+        for q in neighbours(k).into_iter().flatten() {
+            if !closed[q] && !reached[q] && !region[q] {
+                region[q] = true;
+                stack.push(q);
+            }
+        }
+    }
+    let mut flat: Vec<[Real; 2]> = (0..gw * gh)
+        .filter(|&k| region[k])
+        .map(|k| {
+            [
+                h0 + ((k % gw) as Real + 0.5) * cell,
+                o0 + ((k / gw) as Real + 0.5) * cell,
+            ]
+        })
+        .collect();
+    if flat.len() < 3 {
+        return None;
+    }
+    // The enclosed cells keep at least the closing's reach (plus one cell) from every
+    // material cell: their hull is moved out by the closing's reach, which stays inside the
+    // opening by about one cell.
+    let hull = offset_convex(
+        &crate::perception::plane::convex_hull(&mut flat),
+        CLOSE_CELLS as Real * cell,
+    );
+    if hull.len() < 3 {
+        return None;
+    }
+    // A hull that takes in material is not this handle's opening (a leak past a gap, or a
+    // bar the raster drew bent back into the opening); nor is one taller than 15 cm or
+    // reaching out more than 8 cm.
+    let (lo, hi) = hull
+        .iter()
+        .fold(([Real::MAX; 2], [Real::MIN; 2]), |(lo, hi), q| {
+            (
+                [lo[0].min(q[0]), lo[1].min(q[1])],
+                [hi[0].max(q[0]), hi[1].max(q[1])],
+            )
+        });
+    if hi[0] - lo[0] > 0.15 || hi[1] - body.radius_m > 0.08 {
+        return None;
+    }
+    let material_inside = (0..gw * gh)
+        .filter(|&k| solid[k])
+        .filter(|&k| {
+            inside_hull_at(
+                &hull,
+                (
+                    h0 + ((k % gw) as Real + 0.5) * cell,
+                    o0 + ((k / gw) as Real + 0.5) * cell,
+                ),
+            )
+        })
+        .count();
+    if material_inside > 2 {
+        return None;
+    }
+    // What the camera sees through the opening: each measured pixel of the object's box
+    // whose ray crosses the plane inside the outline, other than the handle's own material,
+    // is behind the plane or in front of it.
+    let offset_m = n.dot(&(plane_point - Point::origin()));
+    let (mut behind, mut front) = (0usize, 0usize);
+    for y in mesh.v0..mesh.v0 + mesh.lh {
+        for x in mesh.u0..mesh.u0 + mesh.lw {
+            let g = y * w + x;
+            if ctx.cloud.is_bridge(g) || !is_finite(&ctx.cloud.point(g)) {
+                continue;
+            }
+            let p = p3(ctx.cloud.point(g));
+            let ray = p.coords.normalize();
+            let den = n.dot(&ray);
+            if den.abs() < 1e-6 {
+                continue;
+            }
+            let t = offset_m / den;
+            if t <= 0.0 || !inside_hull_at(&hull, coords(&Point::from(ray * t))) {
+                continue;
+            }
+            let d = p - body.centre;
+            let radial = (d - axis * d.dot(&axis)).norm();
+            if radial > body.radius_m + off_body_m
+                && (p - plane_point).dot(&n).abs() <= SLAB_M
+                && mesh.component_of(x, y) == Some(component)
+            {
+                continue;
+            }
+            // Along the ray: past the plane (the body or the background seen through), or
+            // before it (something in front of the opening).
+            let beyond_m = p.coords.norm() - t;
+            if beyond_m > ctx.opts.behind_margin_m {
+                behind += 1;
+            } else if beyond_m < -ctx.opts.behind_margin_m {
+                front += 1;
+            }
+        }
+    }
+    let lift = n * n.dot(&(plane_point - body.centre));
+    Some(WholeOpening {
+        outline: hull
+            .iter()
+            .map(|q| body.centre + axis * q[0] + out * q[1] + lift)
+            .collect(),
+        behind,
+        front,
+    })
+}
+
+/// Whether `q` lies strictly inside the counter-clockwise convex polygon `hull`.
+fn inside_hull_at(hull: &[[Real; 2]], q: (Real, Real)) -> bool {
+    (0..hull.len()).all(|k| {
+        let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
+        (b[0] - a[0]) * (q.1 - a[1]) - (b[1] - a[1]) * (q.0 - a[0]) > 1e-12
+    })
+}
+
+/// A handle's whole opening ([`handle_opening`]): its outline on the handle's plane, and how
+/// many measured pixels seen through it lie behind the plane and in front of it (past the
+/// handle's own material).
+struct WholeOpening {
+    outline: Vec<Point>,
+    behind: usize,
+    front: usize,
+}
+
 /// The axis direction of a body of revolution from its surface normals: every normal of a
 /// cylinder is perpendicular to the axis (of a gently tapered body, nearly so), so the axis is
 /// the direction of least spread of the normals. The normals are taken on the loop's mesh
@@ -1208,11 +1516,15 @@ struct Opening {
     area_m2: Real,
     pole: Point,
     width_m: Real,
+    /// Where the opening is a handle's whole opening ([`handle_opening`]): the fraction of
+    /// the measured pixels seen through it that lie behind its plane.
+    whole_seen: Option<Real>,
 }
 
 /// Measures the opening of a loop on the plane of normal `n_hat` (see [`Opening`]).
 fn measure_opening(
     ctx: &HoleContext<'_>,
+    (handle_mesh, component): (&ClusterMesh, u32),
     n_hat: Vec3,
     est: &NormalEstimates,
     c: &ContourPoints<'_>,
@@ -1286,38 +1598,100 @@ fn measure_opening(
     let cuboid_center = c.mean + axes[0] * mid[0] + axes[1] * mid[1] + axes[2] * mid[2];
     // The opening is measured in the body's own handle plane only.
     let in_body_plane = matches!(o.normal_method, NormalMethod::Auto | NormalMethod::BodyAxis);
-    let widened;
-    let opening: &[Point] = match est.body_cylinder {
-        Some(body) if in_body_plane => {
-            widened = body_bounded_opening(c.pts, &on_plane, &body);
-            &widened
-        }
-        _ => &on_plane,
-    };
-    let plane_centre = centroid(opening);
-    let poly: Vec<[Real; 2]> = opening
-        .iter()
-        .map(|p| {
-            let d = p - plane_centre;
-            [d.dot(&long), d.dot(&short)]
-        })
-        .collect();
-    let area_m2 = polygon_area(&poly).abs();
     let pixel_m = c.z_ref_m * ctx.pitch;
-    let (pole, width_m) = match central_pole(&decimate(&poly, 96), o.pole_plateau_px * pixel_m) {
-        // Contour pixels lie on the material; the true edge is half a pixel farther out.
-        Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + pixel_m),
-        None => (plane_centre, 0.0),
+    // Area, pole and width of an opening's outline on the plane, in the frame (long, short);
+    // `edge_m` is how far the true edge lies beyond the outline.
+    let measure = |opening: &[Point], long: Vec3, short: Vec3, edge_m: Real| {
+        let plane_centre = centroid(opening);
+        let poly: Vec<[Real; 2]> = opening
+            .iter()
+            .map(|p| {
+                let d = p - plane_centre;
+                [d.dot(&long), d.dot(&short)]
+            })
+            .collect();
+        let area_m2 = polygon_area(&poly).abs();
+        let (pole, width_m) = match central_pole(&decimate(&poly, 96), o.pole_plateau_px * pixel_m)
+        {
+            Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + edge_m),
+            None => (plane_centre, 0.0),
+        };
+        (area_m2, pole, width_m)
     };
+    let seen = |opening: &[Point]| {
+        // Contour pixels lie on the material; the true edge is half a pixel farther out.
+        let (area_m2, pole, width_m) = measure(opening, long, short, pixel_m);
+        Opening {
+            long,
+            short,
+            contour_3d: contour_3d.clone(),
+            cuboid_center,
+            cuboid_extents_m: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
+            area_m2,
+            pole,
+            width_m,
+            whole_seen: None,
+        }
+    };
+    let Some(body) = est.body_cylinder.filter(|_| in_body_plane) else {
+        return seen(&on_plane);
+    };
+    let widened = seen(&body_bounded_opening(c.pts, &on_plane, &body));
+    // A handle whose whole opening its own bar and the body enclose: that opening, where it is
+    // wider than the part seen through, in its own frame (its outline is the contour).
+    let off_body_m = (2.0 * crate::perception::mesh2d::kinect_sigma_m(c.mean.z)
+        + crate::perception::mesh2d::kinect_step_m(c.mean.z))
+    .max(0.004);
+    let Some(whole) = handle_opening(
+        ctx,
+        handle_mesh,
+        component,
+        &body,
+        &plane_point,
+        &widened.pole,
+        off_body_m,
+    ) else {
+        return widened;
+    };
+    // Used only where it is seen through as a loop is (see `seen_through_verdict`).
+    let measured = whole.behind + whole.front;
+    let whole_seen = whole.behind as Real / measured.max(1) as Real;
+    if whole.behind < o.min_interior_pixels || whole_seen < o.min_seen_through_fraction {
+        return widened;
+    }
+    let outline = whole.outline;
+    let (_, _, axes) = match principal_axes(&outline) {
+        Some(a) => a,
+        None => return widened,
+    };
+    let long = (axes[2] - n_hat * axes[2].dot(&n_hat)).normalize();
+    let short = n_hat.cross(&long);
+    let (area_m2, pole, width_m) = measure(&outline, long, short, 0.0);
+    if width_m <= widened.width_m {
+        return widened;
+    }
+    let mean = centroid(&outline);
+    let frame = [long, short, n_hat];
+    let (mut lo, mut hi) = ([Real::MAX; 3], [Real::MIN; 3]);
+    for p in outline.iter().chain(&contour_3d) {
+        for j in 0..3 {
+            let v = (p - mean).dot(&frame[j]);
+            lo[j] = lo[j].min(v);
+            hi[j] = hi[j].max(v);
+        }
+    }
+    // Across the plane, the cuboid keeps the seen contour's depth.
+    let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
     Opening {
         long,
         short,
-        contour_3d,
-        cuboid_center,
+        contour_3d: outline,
+        cuboid_center: mean + long * mid[0] + short * mid[1] + n_hat * mid[2],
         cuboid_extents_m: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]],
         area_m2,
         pole,
         width_m,
+        whole_seen: Some(whole_seen),
     }
 }
 
@@ -1449,8 +1823,17 @@ pub fn analyse_loop(
         ..
     } = view;
     let measured = behind + front;
-    let seen = seen_through_verdict(&view, o)
-        .map_err(|(reason, detail)| reject(reason, detail, None, contour_centre))?;
+    // A loop with too little inside it can still run round part of a handle's opening seen
+    // steeply, the rest hidden behind the bar or showing the body behind it: it is kept while
+    // the handle's whole opening is looked for (see `handle_opening`), and stands rejected
+    // unless that opening is found and seen through.
+    let verdict = seen_through_verdict(&view, o);
+    let in_body_plane = matches!(o.normal_method, NormalMethod::Auto | NormalMethod::BodyAxis);
+    if let Err((reason, detail)) = &verdict
+        && !(*reason == RejectReason::TooSmall && in_body_plane && !few_measured)
+    {
+        return Err(reject(*reason, detail.clone(), None, contour_centre));
+    }
     // A loop of material that is all (or all but a few pixels) nearer than the sensor's range
     // has no measured point to place it by: its plane, depth and direction would be guesses.
     if few_measured {
@@ -1491,7 +1874,15 @@ pub fn analyse_loop(
         area_m2,
         pole,
         width_m,
-    } = measure_opening(ctx, n_hat, &est, &contour);
+        whole_seen,
+    } = measure_opening(ctx, (mesh, lp.component), n_hat, &est, &contour);
+    let seen = match (verdict, whole_seen) {
+        (Ok(seen), _) => seen,
+        (Err(_), Some(seen)) => seen,
+        (Err((reason, detail)), None) => {
+            return Err(reject(reason, detail, None, contour_centre));
+        }
+    };
     let pixel_m = z_ref * ctx.pitch;
     let ray = pole - Point::origin();
     let tilt = angle_between(&n_hat, &ray);
@@ -1500,15 +1891,23 @@ pub fn analyse_loop(
         .iter()
         .map(|p| [p[0] as Real, p[1] as Real])
         .collect();
-    let apparent_width_m = pole_of_inaccessibility(&decimate(&poly_img, 96))
-        .map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
-        .unwrap_or(0.0);
+    // A handle's whole opening is seen as its outline projects into the image.
+    let apparent_width_m = if whole_seen.is_some() {
+        let projected: Vec<[Real; 2]> = contour_3d
+            .iter()
+            .map(|p| [p.x / (p.z * ctx.pitch), p.y / (p.z * ctx.pitch)])
+            .collect();
+        pole_of_inaccessibility(&projected).map(|(_, r)| 2.0 * r * pixel_m)
+    } else {
+        pole_of_inaccessibility(&decimate(&poly_img, 96)).map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
+    }
+    .unwrap_or(0.0);
     let score = size_verdict(
         o,
         tilt,
         width_m,
         apparent_width_m,
-        (measured > 0).then_some(seen),
+        (measured > 0 || whole_seen.is_some()).then_some(seen),
     )
     .map_err(|(reason, detail)| reject(reason, detail, Some(width_m), Some(centre_arr)))?;
     let cam = HoleGeometry {
@@ -1636,7 +2035,9 @@ mod tests {
             RejectReason::TooSmall,
             RejectReason::NotSeenThrough,
             RejectReason::InteriorUnmeasured,
+            RejectReason::ContourUnmeasured,
             RejectReason::LowScore,
+            RejectReason::SameOpening,
         ] {
             assert_eq!(serde_json::to_value(r).unwrap(), r.as_str());
         }
