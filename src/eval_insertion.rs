@@ -577,6 +577,33 @@ fn population_exclusion(scene: &Scene, planner: &Planner) -> Result<(), String> 
     if depth < kinect.min_range_m + 0.02 || depth > kinect.max_range_m {
         return Err("outside the depth camera's range".into());
     }
+    // Seen whole: the opening's rim (its true outline, else the disc of its width) projects
+    // inside the picture; a hole cut by the picture's edge is not seen through.
+    let camera_from_base = scene.camera().inverse();
+    let rim: Vec<Point> = match &gt.outline_base {
+        o if o.len() >= 3 => o.iter().map(|p| Point::from(*p)).collect(),
+        _ => {
+            let e1 = crate::geometry::any_perpendicular(&axis);
+            let e2 = axis.cross(&e1);
+            (0..32)
+                .map(|k| {
+                    let a = k as Real / 32.0 * std::f64::consts::TAU;
+                    c + (e1 * a.cos() + e2 * a.sin()) * (0.5 * gt.width_m)
+                })
+                .collect()
+        }
+    };
+    let k = &kinect.intrinsics;
+    let in_picture = |p: &Point| {
+        let q = camera_from_base * p;
+        let (u, v) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
+        q.z > 0.0
+            && (0.0..kinect.width as Real).contains(&u)
+            && (0.0..kinect.height as Real).contains(&v)
+    };
+    if !rim.iter().all(in_picture) {
+        return Err("opening cut by the picture's edge".into());
+    }
     let target = scene.target();
     let cam = Point::from(scene.camera().translation.vector);
     let seen = crate::eval::disc_visibility(
@@ -1293,6 +1320,32 @@ mod tests {
                 (h.clone(), (c - Vec3::from(gt.center_base)).norm())
             })
             .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    #[test]
+    fn a_finger_left_outside_keeps_clear_of_the_rim_of_the_opening_split_off() {
+        // Benchmark seed 45167: a 103 mm ring raised on a box, its top nearer than the depth
+        // camera's least range. The near-range fill draws a false divider across its opening,
+        // which is found as two holes; planning the lower one, the finger left outside met
+        // the top of the ring (6.6 mm deep), which lies on the upper hole's contour only.
+        let scene = generate_insertion(45167);
+        let (plan, j) = perceived_and_judged(&scene, 45167);
+        assert!(plan.check.passed);
+        assert_judged_ok(&j, scene.objects[0].holes[0].width_m);
+    }
+
+    #[test]
+    fn a_hole_cut_by_the_pictures_edge_is_not_in_the_population() {
+        // Benchmark seed 41160: a 119 mm ring raised on a box, whose opening's top runs 13
+        // pixels above the picture's top edge (the detector never sees its loop close). Seed
+        // 41093's raised mug handle lies wholly in the picture.
+        let planner = Planner::new(Arc::new(crate::robot::urdf::baxter().unwrap()));
+        let cut = population_exclusion(&generate_insertion(41160), &planner);
+        assert_eq!(cut, Err("opening cut by the picture's edge".to_string()));
+        assert_eq!(
+            population_exclusion(&generate_insertion(41093), &planner),
+            Ok(())
+        );
     }
 
     #[test]

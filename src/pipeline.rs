@@ -272,23 +272,45 @@ pub fn plan(
                 },
             )
         };
-        // The approach also keeps clear of the rim all around the contour: parts of it the
-        // camera does not measure (nearer than the sensor's least range, or behind the seen
-        // face) are not in the cloud.
+        // The approach also keeps clear of the rim all around the contour, and around every
+        // other hole of the same object: parts of a rim the camera does not measure (nearer
+        // than the sensor's least range, or behind the seen face) are not in the cloud, and
+        // one opening split in two by a false divider has its far rim on the other part's
+        // contour only (insertion seed 45167: the outer finger met a ring's unmeasured top).
+        // The insertion keeps clear of the other holes' rims (the finger left outside one
+        // passes it during the insertion); its own opening is the cone's to judge (see
+        // `planning::cone`), which a tube grown by the padding would narrow.
+        let rims = |padding_m: Real, own: bool| -> Vec<Point> {
+            det.holes
+                .iter()
+                .filter(|h| {
+                    (own && h.id == hole.id)
+                        || (h.id != hole.id
+                            && h.object_cluster_ids
+                                .iter()
+                                .any(|c| hole.object_cluster_ids.contains(c)))
+                })
+                .filter_map(|h| {
+                    let depth_m = h.rim_depth_m.map(|d| d.clamp(0.0, 0.06));
+                    Some(rim_tube_points(
+                        h.base.as_ref()?,
+                        depth_m.unwrap_or(opts.rim_depth_m),
+                        padding_m,
+                    ))
+                })
+                .flatten()
+                .collect()
+        };
         let mut approach = env(opts.table_padding_m, Some(opts.approach_target_padding_m));
-        if let Some(g) = &hole.base {
-            approach.extend_points(rim_tube_points(
-                g,
-                goal.depth_m.unwrap_or(opts.rim_depth_m),
-                opts.approach_target_padding_m,
-            ));
-        }
+        approach.extend_points(rims(opts.approach_target_padding_m, true));
+        let mut insert = env(
+            opts.insert_table_padding_m,
+            Some(opts.insert_target_padding_m),
+        );
+        insert.extend_points(rims(opts.insert_target_padding_m, false));
         let envs = Envs {
             approach,
-            insert: env(
-                opts.insert_table_padding_m,
-                Some(opts.insert_target_padding_m),
-            ),
+            insert,
             lift: env(opts.insert_table_padding_m, None),
         };
         targets.push((goal, envs));
