@@ -723,17 +723,23 @@ fn offset_convex(poly: &[[Real; 2]], d: Real) -> Vec<[Real; 2]> {
 /// Cell size of the raster [`handle_opening`] draws a handle on (metres).
 const HANDLE_CELL_M: Real = 0.002;
 
+/// How far from the handle's plane its material is looked for (metres).
+const HANDLE_SLAB_M: Real = 0.025;
+/// Gaps between a handle's samples on its raster up to twice this many cells are closed.
+const HANDLE_CLOSE_CELLS: usize = 2;
+
 /// The whole opening of a handle on a body of revolution, on the handle's plane: a handle seen
 /// steeply shows the camera only part of its opening past its own bar (the rest has the body
 /// behind it, or the bar in front), so the loop the camera sees through can be a fraction of
-/// the hole. The handle itself is seen all the same: the mesh component's measured points
-/// farther from the body's axis than its surface (by `off_body_m`) and within 2.5 cm of the
-/// plane through `plane_point`, drawn on a 2 mm raster of (height along the axis, distance
-/// from it) together with the body (every cell at or inside its radius). The opening is the
-/// empty part of that raster the drawing encloses (closed over gaps of up to 8 mm between
-/// samples, then grown back), taken where it holds `seed` (the seen-through loop's centre);
-/// returned as the convex hull of its cells on the plane. `None` when the handle does not
-/// enclose the seed (its bar leaves the picture, or part of it is hidden).
+/// the hole. The handle itself is seen all the same ([`handle_points`]), drawn on a 2 mm
+/// raster of (height along the axis, distance from it) together with the body (every cell at
+/// or inside its radius). The opening is the empty part of that raster the drawing encloses
+/// (closed over gaps of up to 8 mm between samples), taken where it holds `seed` (the
+/// seen-through loop's centre, or within 6 cells of it); returned as the convex hull of its
+/// cells moved out by the closing's reach, on the plane, with what is seen through it
+/// ([`seen_through_outline`]). `None` when the handle does not enclose the seed (its bar
+/// leaves the picture, or part of it is hidden), or the hull takes in material or is more than
+/// 15 cm tall or 8 cm deep.
 fn handle_opening(
     ctx: &HoleContext<'_>,
     mesh: &ClusterMesh,
@@ -743,152 +749,18 @@ fn handle_opening(
     seed: &Point,
     off_body_m: Real,
 ) -> Option<WholeOpening> {
-    const SLAB_M: Real = 0.025;
-    const CLOSE_CELLS: usize = 2;
-    let n = body.hole_normal;
-    let (axis, out) = (body.axis, body.toward_band);
-    let w = ctx.cloud.width;
-    let coords = |p: &Point| {
-        let d = p - body.centre;
-        (d.dot(&axis), d.dot(&out))
-    };
-    let mut handle: Vec<(Real, Real)> = Vec::new();
-    for y in mesh.v0..mesh.v0 + mesh.lh {
-        for x in mesh.u0..mesh.u0 + mesh.lw {
-            let g = y * w + x;
-            if mesh.component_of(x, y) != Some(component) || ctx.cloud.is_bridge(g) {
-                continue;
-            }
-            let p = p3(ctx.cloud.point(g));
-            let d = p - body.centre;
-            let along = d.dot(&axis);
-            let radial = (d - axis * along).norm();
-            if radial > body.radius_m + off_body_m
-                && (p - plane_point).dot(&n).abs() <= SLAB_M
-                && d.dot(&out) > 0.0
-            {
-                handle.push(coords(&p));
-            }
-        }
-    }
+    let handle = handle_points(ctx, mesh, component, body, plane_point, off_body_m);
     if handle.len() < 30 {
         return None;
     }
-    let cell = HANDLE_CELL_M;
-    let pad = (CLOSE_CELLS + 2) as Real * cell;
-    let (h0, h1) = handle
-        .iter()
-        .fold((Real::MAX, Real::MIN), |(a, b), q| (a.min(q.0), b.max(q.0)));
-    let o1 = handle.iter().fold(Real::MIN, |b, q| b.max(q.1));
-    let (h0, o0) = (h0 - pad, body.radius_m - pad);
-    let gw = ((h1 + pad - h0) / cell).ceil() as usize + 1;
-    let gh = ((o1 + pad - o0) / cell).ceil() as usize + 1;
-    if gw * gh > 200_000 {
-        return None;
-    }
-    let at = |hq: Real, oq: Real| -> Option<usize> {
-        let (i, j) = ((hq - h0) / cell, (oq - o0) / cell);
-        (i >= 0.0 && j >= 0.0 && (i as usize) < gw && (j as usize) < gh)
-            .then(|| j as usize * gw + i as usize)
-    };
-    // Material: the handle's cells and the body (every cell whose centre is at or inside its
-    // radius).
-    let mut solid = vec![false; gw * gh];
-    for &(hq, oq) in &handle {
-        if let Some(k) = at(hq, oq) {
-            solid[k] = true;
-        }
-    }
-    for j in 0..gh {
-        if o0 + (j as Real + 0.5) * cell <= body.radius_m {
-            solid[j * gw..(j + 1) * gw].fill(true);
-        }
-    }
-    let grow = |cells: &[bool], by: usize| -> Vec<bool> {
-        let mut out = cells.to_vec();
-        for j in 0..gh {
-            for i in 0..gw {
-                if !cells[j * gw + i] {
-                    continue;
-                }
-                for jj in j.saturating_sub(by)..=(j + by).min(gh - 1) {
-                    for ii in i.saturating_sub(by)..=(i + by).min(gw - 1) {
-                        out[jj * gw + ii] = true;
-                    }
-                }
-            }
-        }
-        out
-    };
-    let closed = grow(&solid, CLOSE_CELLS);
-    // The empty cells the closed drawing encloses: not reached from the raster's border.
-    let mut reached = vec![false; gw * gh];
-    let mut stack: Vec<usize> = (0..gw * gh)
-        .filter(|&k| {
-            let (i, j) = (k % gw, k / gw);
-            (i == 0 || j == 0 || i == gw - 1 || j == gh - 1) && !closed[k]
-        })
-        .collect();
-    for &k in &stack {
-        reached[k] = true;
-    }
-    let neighbours = |k: usize| {
-        let (i, j) = (k % gw, k / gw);
-        [
-            (i > 0).then(|| k - 1),
-            (i + 1 < gw).then(|| k + 1),
-            (j > 0).then(|| k - gw),
-            (j + 1 < gh).then(|| k + gw),
-        ]
-    };
-    while let Some(k) = stack.pop() {
-        for q in neighbours(k).into_iter().flatten() {
-            if !closed[q] && !reached[q] {
-                reached[q] = true;
-                stack.push(q);
-            }
-        }
-    }
-    // The enclosed component that holds the seed (or the nearest enclosed cell within 6: the
-    // seed of a loop with nothing inside lies on the bar).
-    let (sh, so) = coords(seed);
-    let start = {
-        let k0 = at(sh, so)?;
-        let (i0, j0) = ((k0 % gw) as i64, (k0 / gw) as i64);
-        let mut best: Option<(i64, usize)> = None;
-        for dj in -6i64..=6 {
-            for di in -6i64..=6 {
-                let (i, j) = (i0 + di, j0 + dj);
-                if i < 0 || j < 0 || i >= gw as i64 || j >= gh as i64 {
-                    continue;
-                }
-                let k = j as usize * gw + i as usize;
-                let d2 = di * di + dj * dj;
-                if !closed[k] && !reached[k] && best.is_none_or(|b| d2 < b.0) {
-                    best = Some((d2, k));
-                }
-            }
-        }
-        best?.1
-    };
-    let mut region = vec![false; gw * gh];
-    region[start] = true;
-    let mut stack = vec![start];
-    while let Some(k) = stack.pop() {
-        for q in neighbours(k).into_iter().flatten() {
-            if !closed[q] && !reached[q] && !region[q] {
-                region[q] = true;
-                stack.push(q);
-            }
-        }
-    }
-    let mut flat: Vec<[Real; 2]> = (0..gw * gh)
+    let raster = HandleRaster::draw(&handle, body.radius_m)?;
+    let closed = raster.grown(HANDLE_CLOSE_CELLS);
+    let region = raster.enclosed_at(&closed, body.coords(seed))?;
+    let mut flat: Vec<[Real; 2]> = (0..region.len())
         .filter(|&k| region[k])
         .map(|k| {
-            [
-                h0 + ((k % gw) as Real + 0.5) * cell,
-                o0 + ((k / gw) as Real + 0.5) * cell,
-            ]
+            let (h, o) = raster.centre(k);
+            [h, o]
         })
         .collect();
     if flat.len() < 3 {
@@ -899,7 +771,7 @@ fn handle_opening(
     // opening by about one cell.
     let hull = offset_convex(
         &crate::perception::plane::convex_hull(&mut flat),
-        CLOSE_CELLS as Real * cell,
+        HANDLE_CLOSE_CELLS as Real * HANDLE_CELL_M,
     );
     if hull.len() < 3 {
         return None;
@@ -918,24 +790,73 @@ fn handle_opening(
     if hi[0] - lo[0] > 0.15 || hi[1] - body.radius_m > 0.08 {
         return None;
     }
-    let material_inside = (0..gw * gh)
-        .filter(|&k| solid[k])
-        .filter(|&k| {
-            inside_hull_at(
-                &hull,
-                (
-                    h0 + ((k % gw) as Real + 0.5) * cell,
-                    o0 + ((k / gw) as Real + 0.5) * cell,
-                ),
-            )
-        })
+    let material_inside = (0..raster.solid.len())
+        .filter(|&k| raster.solid[k] && inside_hull_at(&hull, raster.centre(k)))
         .count();
     if material_inside > 2 {
         return None;
     }
-    // What the camera sees through the opening: each measured pixel of the object's box
-    // whose ray crosses the plane inside the outline, other than the handle's own material,
-    // is behind the plane or in front of it.
+    let (behind, front) =
+        seen_through_outline(ctx, mesh, component, body, plane_point, &hull, off_body_m);
+    let lift = body.hole_normal * body.hole_normal.dot(&(plane_point - body.centre));
+    Some(WholeOpening {
+        outline: hull
+            .iter()
+            .map(|q| body.centre + body.axis * q[0] + body.toward_band * q[1] + lift)
+            .collect(),
+        behind,
+        front,
+    })
+}
+
+/// A handle's material in (height along the body's axis, distance from it along the handle's
+/// side): the mesh component's measured points (bridges left out) farther from the axis than
+/// the body's surface by `off_body_m`, on the handle's side and within [`HANDLE_SLAB_M`] of
+/// the plane through `plane_point`.
+fn handle_points(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    component: u32,
+    body: &BodyCylinder,
+    plane_point: &Point,
+    off_body_m: Real,
+) -> Vec<(Real, Real)> {
+    let w = ctx.cloud.width;
+    let mut handle = Vec::new();
+    for y in mesh.v0..mesh.v0 + mesh.lh {
+        for x in mesh.u0..mesh.u0 + mesh.lw {
+            let g = y * w + x;
+            if mesh.component_of(x, y) != Some(component) || ctx.cloud.is_bridge(g) {
+                continue;
+            }
+            let p = p3(ctx.cloud.point(g));
+            if body.off_surface(&p) > off_body_m
+                && (p - plane_point).dot(&body.hole_normal).abs() <= HANDLE_SLAB_M
+                && (p - body.centre).dot(&body.toward_band) > 0.0
+            {
+                handle.push(body.coords(&p));
+            }
+        }
+    }
+    handle
+}
+
+/// What the camera sees through a handle's opening (`hull`, in the body's coordinates, on the
+/// plane through `plane_point`): of the measured pixels of the object's box whose rays cross
+/// the plane inside it, other than the handle's own material, how many end more than the
+/// behind margin past the crossing (the body or the background seen through) and how many
+/// before it (something in front of the opening).
+fn seen_through_outline(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    component: u32,
+    body: &BodyCylinder,
+    plane_point: &Point,
+    hull: &[[Real; 2]],
+    off_body_m: Real,
+) -> (usize, usize) {
+    let w = ctx.cloud.width;
+    let n = body.hole_normal;
     let offset_m = n.dot(&(plane_point - Point::origin()));
     let (mut behind, mut front) = (0usize, 0usize);
     for y in mesh.v0..mesh.v0 + mesh.lh {
@@ -951,19 +872,15 @@ fn handle_opening(
                 continue;
             }
             let t = offset_m / den;
-            if t <= 0.0 || !inside_hull_at(&hull, coords(&Point::from(ray * t))) {
+            if t <= 0.0 || !inside_hull_at(hull, body.coords(&Point::from(ray * t))) {
                 continue;
             }
-            let d = p - body.centre;
-            let radial = (d - axis * d.dot(&axis)).norm();
-            if radial > body.radius_m + off_body_m
-                && (p - plane_point).dot(&n).abs() <= SLAB_M
+            if body.off_surface(&p) > off_body_m
+                && (p - plane_point).dot(&n).abs() <= HANDLE_SLAB_M
                 && mesh.component_of(x, y) == Some(component)
             {
                 continue;
             }
-            // Along the ray: past the plane (the body or the background seen through), or
-            // before it (something in front of the opening).
             let beyond_m = p.coords.norm() - t;
             if beyond_m > ctx.opts.behind_margin_m {
                 behind += 1;
@@ -972,15 +889,160 @@ fn handle_opening(
             }
         }
     }
-    let lift = n * n.dot(&(plane_point - body.centre));
-    Some(WholeOpening {
-        outline: hull
+    (behind, front)
+}
+
+impl BodyCylinder {
+    /// A point's (height along the axis, distance from it along the handle's side).
+    fn coords(&self, p: &Point) -> (Real, Real) {
+        let d = p - self.centre;
+        (d.dot(&self.axis), d.dot(&self.toward_band))
+    }
+
+    /// How far a point lies outside the body's surface (radially; negative inside).
+    fn off_surface(&self, p: &Point) -> Real {
+        let d = p - self.centre;
+        (d - self.axis * d.dot(&self.axis)).norm() - self.radius_m
+    }
+}
+
+/// A handle drawn on a raster of [`HANDLE_CELL_M`] cells over (height along the body's axis,
+/// distance from it): `solid` holds the handle's cells and the body's (every cell whose
+/// centre is at or inside its radius).
+struct HandleRaster {
+    h0: Real,
+    o0: Real,
+    gw: usize,
+    gh: usize,
+    solid: Vec<bool>,
+}
+
+impl HandleRaster {
+    /// The raster of `handle` (see [`handle_points`]) beside a body of `radius_m`, padded by
+    /// the closing's reach and two cells; `None` past 200,000 cells.
+    fn draw(handle: &[(Real, Real)], radius_m: Real) -> Option<Self> {
+        let cell = HANDLE_CELL_M;
+        let pad = (HANDLE_CLOSE_CELLS + 2) as Real * cell;
+        let (h_lo, h_hi) = handle
             .iter()
-            .map(|q| body.centre + axis * q[0] + out * q[1] + lift)
-            .collect(),
-        behind,
-        front,
-    })
+            .fold((Real::MAX, Real::MIN), |(a, b), q| (a.min(q.0), b.max(q.0)));
+        let o_hi = handle.iter().fold(Real::MIN, |b, q| b.max(q.1));
+        let (h0, o0) = (h_lo - pad, radius_m - pad);
+        let gw = ((h_hi + pad - h0) / cell).ceil() as usize + 1;
+        let gh = ((o_hi + pad - o0) / cell).ceil() as usize + 1;
+        if gw * gh > 200_000 {
+            return None;
+        }
+        let mut raster = HandleRaster {
+            h0,
+            o0,
+            gw,
+            gh,
+            solid: vec![false; gw * gh],
+        };
+        for &(h, o) in handle {
+            if let Some(k) = raster.cell_of(h, o) {
+                raster.solid[k] = true;
+            }
+        }
+        for j in 0..gh {
+            if o0 + (j as Real + 0.5) * cell <= radius_m {
+                raster.solid[j * gw..(j + 1) * gw].fill(true);
+            }
+        }
+        Some(raster)
+    }
+
+    fn cell_of(&self, h: Real, o: Real) -> Option<usize> {
+        let (i, j) = ((h - self.h0) / HANDLE_CELL_M, (o - self.o0) / HANDLE_CELL_M);
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.gw && (j as usize) < self.gh)
+            .then(|| j as usize * self.gw + i as usize)
+    }
+
+    /// The centre of cell `k`, (height, distance).
+    fn centre(&self, k: usize) -> (Real, Real) {
+        (
+            self.h0 + ((k % self.gw) as Real + 0.5) * HANDLE_CELL_M,
+            self.o0 + ((k / self.gw) as Real + 0.5) * HANDLE_CELL_M,
+        )
+    }
+
+    fn neighbours(&self, k: usize) -> [Option<usize>; 4] {
+        let (i, j, gw) = (k % self.gw, k / self.gw, self.gw);
+        [
+            (i > 0).then(|| k - 1),
+            (i + 1 < gw).then(|| k + 1),
+            (j > 0).then(|| k - gw),
+            (j + 1 < self.gh).then(|| k + gw),
+        ]
+    }
+
+    /// The solid cells grown by `by` cells (a square of side 2 by + 1 about each).
+    fn grown(&self, by: usize) -> Vec<bool> {
+        let (gw, gh) = (self.gw, self.gh);
+        let mut out = self.solid.clone();
+        for k in (0..gw * gh).filter(|&k| self.solid[k]) {
+            let (i, j) = (k % gw, k / gw);
+            for jj in j.saturating_sub(by)..=(j + by).min(gh - 1) {
+                out[jj * gw + i.saturating_sub(by)..=jj * gw + (i + by).min(gw - 1)].fill(true);
+            }
+        }
+        out
+    }
+
+    /// Cells reached from `from` through cells that are not `closed` and not yet `seen`
+    /// (marked in `seen` as they are reached).
+    fn flood(&self, closed: &[bool], seen: &mut [bool], from: Vec<usize>) {
+        let mut stack = from;
+        for &k in &stack {
+            seen[k] = true;
+        }
+        while let Some(k) = stack.pop() {
+            for q in self.neighbours(k).into_iter().flatten() {
+                if !closed[q] && !seen[q] {
+                    seen[q] = true;
+                    stack.push(q);
+                }
+            }
+        }
+    }
+
+    /// The empty cells `closed` encloses (not reached from the raster's border) that are
+    /// connected to the cell of `seed`, or to the nearest enclosed cell within 6 of it (the
+    /// seed of a loop with nothing inside lies on the bar).
+    fn enclosed_at(&self, closed: &[bool], seed: (Real, Real)) -> Option<Vec<bool>> {
+        let (gw, gh) = (self.gw, self.gh);
+        let mut outside = vec![false; gw * gh];
+        let border: Vec<usize> = (0..gw * gh)
+            .filter(|&k| {
+                let (i, j) = (k % gw, k / gw);
+                (i == 0 || j == 0 || i == gw - 1 || j == gh - 1) && !closed[k]
+            })
+            .collect();
+        self.flood(closed, &mut outside, border);
+        let k0 = self.cell_of(seed.0, seed.1)?;
+        let (i0, j0) = ((k0 % gw) as i64, (k0 / gw) as i64);
+        let mut best: Option<(i64, usize)> = None;
+        for dj in -6i64..=6 {
+            for di in -6i64..=6 {
+                let (i, j) = (i0 + di, j0 + dj);
+                if i < 0 || j < 0 || i >= gw as i64 || j >= gh as i64 {
+                    continue;
+                }
+                let k = j as usize * gw + i as usize;
+                let d2 = di * di + dj * dj;
+                if !closed[k] && !outside[k] && best.is_none_or(|b| d2 < b.0) {
+                    best = Some((d2, k));
+                }
+            }
+        }
+        let start = best?.1;
+        // The region grows through enclosed cells only: the outside counts as closed.
+        let walls: Vec<bool> = closed.iter().zip(&outside).map(|(c, o)| *c || *o).collect();
+        let mut region = vec![false; gw * gh];
+        self.flood(&walls, &mut region, vec![start]);
+        Some(region)
+    }
 }
 
 /// Whether `q` lies strictly inside the counter-clockwise convex polygon `hull`.
@@ -1599,24 +1661,9 @@ fn measure_opening(
     // The opening is measured in the body's own handle plane only.
     let in_body_plane = matches!(o.normal_method, NormalMethod::Auto | NormalMethod::BodyAxis);
     let pixel_m = c.z_ref_m * ctx.pitch;
-    // Area, pole and width of an opening's outline on the plane, in the frame (long, short);
-    // `edge_m` is how far the true edge lies beyond the outline.
+    let plateau_m = o.pole_plateau_px * pixel_m;
     let measure = |opening: &[Point], long: Vec3, short: Vec3, edge_m: Real| {
-        let plane_centre = centroid(opening);
-        let poly: Vec<[Real; 2]> = opening
-            .iter()
-            .map(|p| {
-                let d = p - plane_centre;
-                [d.dot(&long), d.dot(&short)]
-            })
-            .collect();
-        let area_m2 = polygon_area(&poly).abs();
-        let (pole, width_m) = match central_pole(&decimate(&poly, 96), o.pole_plateau_px * pixel_m)
-        {
-            Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + edge_m),
-            None => (plane_centre, 0.0),
-        };
-        (area_m2, pole, width_m)
+        measure_outline(opening, long, short, edge_m, plateau_m)
     };
     let seen = |opening: &[Point]| {
         // Contour pixels lie on the material; the true edge is half a pixel farther out.
@@ -1637,52 +1684,85 @@ fn measure_opening(
         return seen(&on_plane);
     };
     let widened = seen(&body_bounded_opening(c.pts, &on_plane, &body));
-    // A handle whose whole opening its own bar and the body enclose: that opening, where it is
-    // wider than the part seen through, in its own frame (its outline is the contour).
-    let off_body_m = (2.0 * crate::perception::mesh2d::kinect_sigma_m(c.mean.z)
-        + crate::perception::mesh2d::kinect_step_m(c.mean.z))
-    .max(0.004);
-    let Some(whole) = handle_opening(
+    let whole = handle_opening(
         ctx,
         handle_mesh,
         component,
         &body,
         &plane_point,
         &widened.pole,
-        off_body_m,
-    ) else {
-        return widened;
+        (2.0 * crate::perception::mesh2d::kinect_sigma_m(c.mean.z)
+            + crate::perception::mesh2d::kinect_step_m(c.mean.z))
+        .max(0.004),
+    );
+    whole
+        .and_then(|w| whole_opening(w, n_hat, &widened, &contour_3d, o, plateau_m))
+        .unwrap_or(widened)
+}
+
+/// Area, pole and width of an opening's outline on its plane, in the frame (long, short);
+/// `edge_m` is how far the true edge lies beyond the outline, `plateau_m` the pole's plateau
+/// (see [`central_pole`]).
+fn measure_outline(
+    opening: &[Point],
+    long: Vec3,
+    short: Vec3,
+    edge_m: Real,
+    plateau_m: Real,
+) -> (Real, Point, Real) {
+    let plane_centre = centroid(opening);
+    let poly: Vec<[Real; 2]> = opening
+        .iter()
+        .map(|p| {
+            let d = p - plane_centre;
+            [d.dot(&long), d.dot(&short)]
+        })
+        .collect();
+    let area_m2 = polygon_area(&poly).abs();
+    let (pole, width_m) = match central_pole(&decimate(&poly, 96), plateau_m) {
+        Some((q, r)) => (plane_centre + long * q[0] + short * q[1], 2.0 * r + edge_m),
+        None => (plane_centre, 0.0),
     };
-    // Used only where it is seen through as a loop is (see `seen_through_verdict`).
+    (area_m2, pole, width_m)
+}
+
+/// A handle's whole opening ([`handle_opening`]) as the hole's opening, in its own frame (its
+/// outline is the contour; across the plane the cuboid keeps the seen contour's depth): where
+/// it is seen through as a loop must be (see `seen_through_verdict`) and is wider than the
+/// opening the loop gives (`seen`).
+fn whole_opening(
+    whole: WholeOpening,
+    n_hat: Vec3,
+    seen: &Opening,
+    contour_3d: &[Point],
+    o: &HoleOptions,
+    plateau_m: Real,
+) -> Option<Opening> {
     let measured = whole.behind + whole.front;
     let whole_seen = whole.behind as Real / measured.max(1) as Real;
     if whole.behind < o.min_interior_pixels || whole_seen < o.min_seen_through_fraction {
-        return widened;
+        return None;
     }
     let outline = whole.outline;
-    let (_, _, axes) = match principal_axes(&outline) {
-        Some(a) => a,
-        None => return widened,
-    };
+    let (_, _, axes) = principal_axes(&outline)?;
     let long = (axes[2] - n_hat * axes[2].dot(&n_hat)).normalize();
     let short = n_hat.cross(&long);
-    let (area_m2, pole, width_m) = measure(&outline, long, short, 0.0);
-    if width_m <= widened.width_m {
-        return widened;
+    let (area_m2, pole, width_m) = measure_outline(&outline, long, short, 0.0, plateau_m);
+    if width_m <= seen.width_m {
+        return None;
     }
     let mean = centroid(&outline);
     let frame = [long, short, n_hat];
     let (mut lo, mut hi) = ([Real::MAX; 3], [Real::MIN; 3]);
-    for p in outline.iter().chain(&contour_3d) {
+    for p in outline.iter().chain(contour_3d) {
         for j in 0..3 {
             let v = (p - mean).dot(&frame[j]);
             lo[j] = lo[j].min(v);
             hi[j] = hi[j].max(v);
         }
     }
-    // Across the plane, the cuboid keeps the seen contour's depth.
     let mid: Vec<Real> = (0..3).map(|j| 0.5 * (lo[j] + hi[j])).collect();
-    Opening {
+    Some(Opening {
         long,
         short,
         contour_3d: outline,
@@ -1692,7 +1772,7 @@ fn measure_opening(
         pole,
         width_m,
         whole_seen: Some(whole_seen),
-    }
+    })
 }
 
 /// The size and view tests of a loop that is seen through, and its score (`Ok`): `seen` is its
