@@ -844,8 +844,11 @@ fn handle_points(
 /// What the camera sees through a handle's opening (`hull`, in the body's coordinates, on the
 /// plane through `plane_point`): of the measured pixels of the object's box whose rays cross
 /// the plane inside it, other than the handle's own material, how many end more than the
-/// behind margin past the crossing (the body or the background seen through) and how many
-/// before it (something in front of the opening).
+/// behind margin past the crossing on the body's outside (its outer wall or the background
+/// seen through), and how many do not: before the crossing (something in front of the
+/// opening), or past it inside the body's radius (the inside of a cup seen over its rim:
+/// real scan `mosd_test62.pcd`, where a fold on a mug's rim next to its handle once gave a
+/// 44 mm "opening" into the mug).
 fn seen_through_outline(
     ctx: &HoleContext<'_>,
     mesh: &ClusterMesh,
@@ -858,7 +861,7 @@ fn seen_through_outline(
     let w = ctx.cloud.width;
     let n = body.hole_normal;
     let offset_m = n.dot(&(plane_point - Point::origin()));
-    let (mut behind, mut front) = (0usize, 0usize);
+    let (mut behind, mut front, mut inside) = (0usize, 0usize, 0usize);
     for y in mesh.v0..mesh.v0 + mesh.lh {
         for x in mesh.u0..mesh.u0 + mesh.lw {
             let g = y * w + x;
@@ -882,14 +885,17 @@ fn seen_through_outline(
                 continue;
             }
             let beyond_m = p.coords.norm() - t;
-            if beyond_m > ctx.opts.behind_margin_m {
+            if beyond_m > ctx.opts.behind_margin_m && body.off_surface(&p) < -off_body_m {
+                // Inside the body: the opening looks into a cup, not through a handle.
+                inside += 1;
+            } else if beyond_m > ctx.opts.behind_margin_m {
                 behind += 1;
             } else if beyond_m < -ctx.opts.behind_margin_m {
                 front += 1;
             }
         }
     }
-    (behind, front)
+    (behind, front + inside)
 }
 
 impl BodyCylinder {
