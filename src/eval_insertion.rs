@@ -1293,8 +1293,15 @@ mod tests {
         assert!(j.ok, "crossing {:?}", v.crossing_offset_m);
     }
 
-    /// The detection of the benchmark scene `seed` and its target's true hole.
-    fn detected(seed: u64) -> (Scene, PointCloud, crate::perception::detect::Detection) {
+    /// Detects the benchmark scene `seed` and asserts that the detected hole nearest the
+    /// target's true hole lies within `max_off_m` of its centre and `width_tol_m` of its width,
+    /// and that the plan from the detection passes the checker and the judge. Returns the
+    /// detection.
+    fn assert_found_and_planned(
+        seed: u64,
+        max_off_m: Real,
+        width_tol_m: Real,
+    ) -> crate::perception::detect::Detection {
         let scene = generate_insertion(seed);
         let cloud = scene.render(seed);
         let det = detect(
@@ -1303,23 +1310,26 @@ mod tests {
             &Viewpoint::from_camera(scene.camera()),
         )
         .unwrap();
-        (scene, cloud, det)
-    }
-
-    /// The detected hole nearest the target's true hole, with its centre's distance from the
-    /// true centre.
-    fn nearest_hole(
-        scene: &Scene,
-        det: &crate::perception::detect::Detection,
-    ) -> Option<(crate::perception::holes::Hole, Real)> {
         let gt = &scene.objects[0].holes[0];
-        det.holes
+        let (width_m, off_m) = det
+            .holes
             .iter()
             .map(|h| {
                 let c = Vec3::from(h.base.as_ref().unwrap().reaching_point_pole);
-                (h.clone(), (c - Vec3::from(gt.center_base)).norm())
+                (h.width_m, (c - Vec3::from(gt.center_base)).norm())
             })
             .min_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("a hole");
+        assert!(off_m < max_off_m, "centre {off_m} m off");
+        assert!(
+            (width_m - gt.width_m).abs() < width_tol_m,
+            "{width_m} against {}",
+            gt.width_m
+        );
+        let (plan, j) = planned_and_judged(&scene, &cloud, &det);
+        assert!(plan.check.passed);
+        assert_judged_ok(&j, gt.width_m);
+        det
     }
 
     #[test]
@@ -1355,16 +1365,7 @@ mod tests {
         // the bar on the body, bridged, closes the rest): that loop alone was a 21 mm hole
         // 3 cm too low, refused as too narrow. The handle's bar and the body enclose the whole
         // opening on the handle's plane.
-        let (scene, cloud, det) = detected(41093);
-        let gt = &scene.objects[0].holes[0];
-        let (hole, off_m) = nearest_hole(&scene, &det).expect("a hole");
-        assert!(off_m < 0.008, "centre {off_m} m off");
-        assert!(
-            (hole.width_m - gt.width_m).abs() < 0.004,
-            "{} against {}",
-            hole.width_m,
-            gt.width_m
-        );
+        let det = assert_found_and_planned(41093, 0.008, 0.004);
         // Each part of the opening seen through gave the same whole: one hole is kept.
         assert_eq!(det.holes.len(), 1);
         assert!(
@@ -1372,9 +1373,6 @@ mod tests {
                 .iter()
                 .any(|c| c.reason == crate::perception::holes::RejectReason::SameOpening)
         );
-        let (plan, j) = planned_and_judged(&scene, &cloud, &det);
-        assert!(plan.check.passed);
-        assert_judged_ok(&j, gt.width_m);
     }
 
     #[test]
@@ -1382,18 +1380,7 @@ mod tests {
         // Benchmark seed 46155: a 44 mm mug handle seen 72 degrees off its axis with the mug's
         // own body behind it. Every loop round it is a fold with no pixel inside; the handle's
         // bar and the body enclose its opening, through which the camera sees the body.
-        let (scene, cloud, det) = detected(46155);
-        let gt = &scene.objects[0].holes[0];
-        let (hole, off_m) = nearest_hole(&scene, &det).expect("a hole");
-        assert!(off_m < 0.01, "centre {off_m} m off");
-        assert!(
-            (hole.width_m - gt.width_m).abs() < 0.005,
-            "{}",
-            hole.width_m
-        );
-        let (plan, j) = planned_and_judged(&scene, &cloud, &det);
-        assert!(plan.check.passed);
-        assert_judged_ok(&j, gt.width_m);
+        assert_found_and_planned(46155, 0.01, 0.005);
     }
 
     #[test]

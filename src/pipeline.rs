@@ -34,11 +34,16 @@ pub fn goal(hole: &Hole, rule: ReachingPoint) -> Option<Goal> {
         long_axis: g.long_axis,
         width_m: hole.width_m,
         length_m: hole.camera.cuboid.extents_m[0].max(hole.width_m),
-        // The bar's thickness that the thin band measures (the contour's own extent along
-        // the normal measures a mug body's silhouette, not the bar).
-        depth_m: hole.rim_depth_m.map(|d| d.clamp(0.0, 0.06)),
+        depth_m: bar_depth_m(hole),
         outline_m: g.contour.clone(),
     })
+}
+
+/// The depth of a hole's bar along its axis: the thickness the thin band measures (the
+/// contour's own extent along the normal measures a mug body's silhouette, not the bar), at
+/// most 6 cm.
+fn bar_depth_m(hole: &Hole) -> Option<Real> {
+    hole.rim_depth_m.map(|d| d.clamp(0.0, 0.06))
 }
 
 /// The planning scene of a detection in the base frame: the table as a 2 cm slab under the plane over
@@ -284,17 +289,18 @@ pub fn plan(
             det.holes
                 .iter()
                 .filter(|h| {
-                    (own && h.id == hole.id)
-                        || (h.id != hole.id
-                            && h.object_cluster_ids
-                                .iter()
-                                .any(|c| hole.object_cluster_ids.contains(c)))
+                    if h.id == hole.id {
+                        own
+                    } else {
+                        h.object_cluster_ids
+                            .iter()
+                            .any(|c| hole.object_cluster_ids.contains(c))
+                    }
                 })
                 .filter_map(|h| {
-                    let depth_m = h.rim_depth_m.map(|d| d.clamp(0.0, 0.06));
                     Some(rim_tube_points(
                         h.base.as_ref()?,
-                        depth_m.unwrap_or(opts.rim_depth_m),
+                        bar_depth_m(h).unwrap_or(opts.rim_depth_m),
                         padding_m,
                     ))
                 })

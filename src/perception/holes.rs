@@ -27,6 +27,7 @@ use crate::geometry::{
 use crate::perception::cloud::is_finite;
 use crate::perception::grid::Grid;
 use crate::perception::mesh2d::{ClusterMesh, Loop};
+use crate::perception::plane::convex_contains;
 
 /// How the insertion direction is computed from the contour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -791,7 +792,7 @@ fn handle_opening(
         return None;
     }
     let material_inside = (0..raster.solid.len())
-        .filter(|&k| raster.solid[k] && inside_hull_at(&hull, raster.centre(k)))
+        .filter(|&k| raster.solid[k] && convex_contains(&hull, raster.centre(k).into()))
         .count();
     if material_inside > 2 {
         return None;
@@ -830,8 +831,7 @@ fn handle_points(
                 continue;
             }
             let p = p3(ctx.cloud.point(g));
-            if body.off_surface(&p) > off_body_m
-                && (p - plane_point).dot(&body.hole_normal).abs() <= HANDLE_SLAB_M
+            if body.holds_as_handle(&p, plane_point, off_body_m)
                 && (p - body.centre).dot(&body.toward_band) > 0.0
             {
                 handle.push(body.coords(&p));
@@ -875,12 +875,11 @@ fn seen_through_outline(
                 continue;
             }
             let t = offset_m / den;
-            if t <= 0.0 || !inside_hull_at(hull, body.coords(&Point::from(ray * t))) {
+            if t <= 0.0 || !convex_contains(hull, body.coords(&Point::from(ray * t)).into()) {
                 continue;
             }
-            if body.off_surface(&p) > off_body_m
-                && (p - plane_point).dot(&n).abs() <= HANDLE_SLAB_M
-                && mesh.component_of(x, y) == Some(component)
+            if mesh.component_of(x, y) == Some(component)
+                && body.holds_as_handle(&p, plane_point, off_body_m)
             {
                 continue;
             }
@@ -909,6 +908,13 @@ impl BodyCylinder {
     fn off_surface(&self, p: &Point) -> Real {
         let d = p - self.centre;
         (d - self.axis * d.dot(&self.axis)).norm() - self.radius_m
+    }
+
+    /// Whether a point can be the handle's material: farther out than the body's surface by
+    /// `off_body_m` and within [`HANDLE_SLAB_M`] of the handle's plane through `plane_point`.
+    fn holds_as_handle(&self, p: &Point, plane_point: &Point, off_body_m: Real) -> bool {
+        self.off_surface(p) > off_body_m
+            && (p - plane_point).dot(&self.hole_normal).abs() <= HANDLE_SLAB_M
     }
 }
 
@@ -1049,14 +1055,6 @@ impl HandleRaster {
         self.flood(&walls, &mut region, vec![start]);
         Some(region)
     }
-}
-
-/// Whether `q` lies strictly inside the counter-clockwise convex polygon `hull`.
-fn inside_hull_at(hull: &[[Real; 2]], q: (Real, Real)) -> bool {
-    (0..hull.len()).all(|k| {
-        let (a, b) = (hull[k], hull[(k + 1) % hull.len()]);
-        (b[0] - a[0]) * (q.1 - a[1]) - (b[1] - a[1]) * (q.0 - a[0]) > 1e-12
-    })
 }
 
 /// A handle's whole opening ([`handle_opening`]): its outline on the handle's plane, and how

@@ -673,8 +673,11 @@ impl Environment {
 
     /// Adds padded points to those there are (with the same padding).
     pub fn extend_points(&mut self, more: impl IntoIterator<Item = Point>) {
+        let before = self.points.len();
         self.points.extend(more);
-        self.grid = PointGrid::new(&self.points);
+        if self.points.len() > before {
+            self.grid = PointGrid::new(&self.points);
+        }
     }
 
     /// Number of shapes (boxes, and points as one shape each).
