@@ -1,4 +1,4 @@
-//! `detect` and `plan`: the chain on a cloud file, printed as JSON.
+//! `detect` and `plan`: the chain on a cloud file or a recorded bag, printed as JSON.
 
 use std::path::PathBuf;
 
@@ -8,11 +8,18 @@ use holeplan::geometry::parse_pose;
 use holeplan::perception::io::read_cloud;
 use holeplan::{DetectOptions, Intrinsics, Viewpoint, detect};
 
+use super::bag::{BagArgs, is_bag};
 use super::write_out;
 
 #[derive(clap::Args)]
 pub(crate) struct DetectArgs {
+    /// A cloud file (PCD, PLY, depth PNG, .pc2, .rosimg) or a bag (.bag, .mcap) with --topic.
     cloud: PathBuf,
+    #[command(flatten)]
+    bag: BagArgs,
+    /// Frames of a bag detected side by side.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
     /// Pinhole intrinsics fx,fy,cx,cy in pixels.
     #[arg(long)]
     intrinsics: Option<String>,
@@ -29,10 +36,16 @@ pub(crate) struct DetectArgs {
 
 #[derive(clap::Args)]
 pub(crate) struct PlanArgs {
+    /// A cloud file, or a bag (.bag, .mcap) with --topic and --frame.
     cloud: PathBuf,
-    /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw.
+    #[command(flatten)]
+    bag: BagArgs,
+    /// The bag's frame to plan on (its place among the topic's messages).
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw (a bag's /tf when not given).
     #[arg(long, allow_hyphen_values = true)]
-    base_from_camera: String,
+    base_from_camera: Option<String>,
     /// Pinhole intrinsics fx,fy,cx,cy in pixels (depth PNG, or to organize a cloud).
     #[arg(long)]
     intrinsics: Option<String>,
@@ -68,6 +81,12 @@ pub(crate) struct PlanArgs {
 pub(crate) fn detect_command(a: DetectArgs) -> Result<()> {
     let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
     let b = a.base_from_camera.as_deref().map(parse_pose).transpose()?;
+    if is_bag(&a.cloud) {
+        if a.svg.is_some() {
+            anyhow::bail!("--svg draws one detection; for a bag, plan or detect one frame's PCD");
+        }
+        return super::bag::detect_bag(&a.cloud, &a.bag, k, b, a.threads);
+    }
     let opts = DetectOptions {
         keep_outlines: a.svg.is_some(),
         ..Default::default()
@@ -94,17 +113,51 @@ pub(crate) fn plan(a: PlanArgs) -> Result<()> {
     use holeplan::planning::plan::{HoleChoice, PlanOptions, Planner};
     use holeplan::planning::state::RobotState;
     let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
-    let base_from_camera = parse_pose(&a.base_from_camera).context("--base-from-camera")?;
-    let state = match &a.joints {
-        Some(t) => RobotState::parse(t)?.over(&RobotState::baxter_untucked()),
-        None => RobotState::baxter_untucked(),
-    };
+    let given_pose = a
+        .base_from_camera
+        .as_deref()
+        .map(parse_pose)
+        .transpose()
+        .context("--base-from-camera")?;
     let dopts = DetectOptions {
         keep_outlines: a.svg.is_some(),
         ..Default::default()
     };
-    let cloud = read_cloud(&a.cloud, k, dopts.max_points.0)
-        .with_context(|| format!("reading {}", a.cloud.display()))?;
+    let mut state = RobotState::baxter_untucked();
+    let mut frame_json = None;
+    let (cloud, base_from_camera) = if is_bag(&a.cloud) {
+        let f = super::bag::one_frame(&a.cloud, &a.bag, k, dopts.max_points.0, a.frame)?;
+        let Some(pose) = given_pose.or(f.base_from_camera) else {
+            anyhow::bail!(
+                "frame {}: /tf does not connect {:?} to the camera's frame {:?}; give \
+                 --base-from-camera or --base-frame",
+                a.frame,
+                a.bag.base_frame(),
+                f.header.frame_id
+            );
+        };
+        if let Some(js) = &f.joint_state {
+            let pairs: Vec<(&str, f64)> = js
+                .name
+                .iter()
+                .map(String::as_str)
+                .zip(js.position.iter().copied())
+                .collect();
+            state = RobotState::from_pairs(&pairs).over(&state);
+        }
+        frame_json = Some(super::bag::frame_json(&f, a.bag.topic(), &pose));
+        (f.cloud, pose)
+    } else {
+        let Some(pose) = given_pose else {
+            anyhow::bail!("plan needs --base-from-camera x,y,z,qx,qy,qz,qw");
+        };
+        let cloud = read_cloud(&a.cloud, k, dopts.max_points.0)
+            .with_context(|| format!("reading {}", a.cloud.display()))?;
+        (cloud, pose)
+    };
+    if let Some(t) = &a.joints {
+        state = RobotState::parse(t)?.over(&state);
+    }
     let planner = Planner::new(std::sync::Arc::new(holeplan::robot::urdf::baxter()?));
     let opts = PlanOptions {
         arm: a.arm,
@@ -140,6 +193,7 @@ pub(crate) fn plan(a: PlanArgs) -> Result<()> {
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "ok": true,
+                "frame": frame_json,
                 "holes": holes_json,
                 "candidates": det.candidates.len(),
                 "perception_ms": det.timings_ms,
@@ -154,6 +208,7 @@ pub(crate) fn plan(a: PlanArgs) -> Result<()> {
                 "{}",
                 serde_json::to_string_pretty(&serde_json::json!({
                     "ok": false,
+                    "frame": frame_json,
                     "holes": holes_json,
                     "perception_ms": det.timings_ms,
                     "failure": e,

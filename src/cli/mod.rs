@@ -22,9 +22,11 @@ macro_rules! out {
     };
 }
 
+mod bag;
 mod bench;
 mod chain;
 mod harness;
+mod progress;
 mod robot;
 mod service;
 

@@ -1,5 +1,6 @@
 //! Integration tests, built as one binary: one file per scenario.
 
+mod bags;
 mod cli;
 mod fuzz_corpus;
 mod hardening;

@@ -1,11 +1,13 @@
 //! Cloud file readers and writers: PCD, PLY, 16-bit depth PNG and ROS 1 serialized
 //! PointCloud2 / depth Image messages, chosen by file extension.
 
+pub mod bag;
 pub mod depth_png;
 pub mod lzf;
 pub mod pcd;
 pub mod ply;
 pub mod ros;
+pub mod wire;
 
 use std::path::Path;
 

@@ -3,10 +3,14 @@
 //! any `point_step`, either byte order, organized or not) and a depth `sensor_msgs/Image`
 //! (`16UC1`/`mono16` millimetres, `32FC1` metres) with `sensor_msgs/CameraInfo`'s K. Also the
 //! ROS 1 wire format of those three messages (what `rosbag` records), so that a file of one
-//! serialized message reads like a PCD. Every layout error names the field that is wrong.
+//! serialized message reads like a PCD, and their ROS 2 CDR form (what MCAP files hold), with
+//! `sensor_msgs/JointState` and `tf2_msgs/TFMessage` for the bag reader. Every layout error
+//! names the field that is wrong.
 
 use crate::perception::cloud::{Intrinsics, PointCloud};
 use crate::perception::io::depth_png::depth_to_cloud;
+use crate::perception::io::wire::WireReader;
+pub use crate::perception::io::wire::{Encoding, Header};
 
 /// `sensor_msgs/PointField` datatypes.
 pub mod datatype {
@@ -427,91 +431,17 @@ impl ImageView<'_> {
     }
 }
 
-/// A reader of the ROS 1 wire format (little-endian, `uint32` lengths before strings and
-/// variable arrays) that names what it was reading when the bytes run out.
-pub struct Ros1Reader<'a> {
-    bytes: &'a [u8],
-    at: usize,
-    message: &'static str,
-}
-
-impl<'a> Ros1Reader<'a> {
-    pub fn new(bytes: &'a [u8], message: &'static str) -> Self {
-        Ros1Reader {
-            bytes,
-            at: 0,
-            message,
-        }
-    }
-
-    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], RosError> {
-        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len());
-        let Some(end) = end else {
-            return Err(err(
-                what,
-                format!(
-                    "{}: needs {n} bytes at byte {}, the message has {}",
-                    self.message,
-                    self.at,
-                    self.bytes.len()
-                ),
-            ));
-        };
-        let s = &self.bytes[self.at..end];
-        self.at = end;
-        Ok(s)
-    }
-
-    pub fn u8(&mut self, what: &str) -> Result<u8, RosError> {
-        Ok(self.take(1, what)?[0])
-    }
-
-    pub fn u32(&mut self, what: &str) -> Result<u32, RosError> {
-        let b = self.take(4, what)?;
-        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-    }
-
-    pub fn f64(&mut self, what: &str) -> Result<f64, RosError> {
-        let b = self.take(8, what)?;
-        let mut a = [0u8; 8];
-        a.copy_from_slice(b);
-        Ok(f64::from_le_bytes(a))
-    }
-
-    pub fn bytes(&mut self, what: &str) -> Result<&'a [u8], RosError> {
-        let n = self.u32(what)? as usize;
-        self.take(n, what)
-    }
-
-    pub fn string(&mut self, what: &str) -> Result<String, RosError> {
-        let b = self.bytes(what)?;
-        String::from_utf8(b.to_vec()).map_err(|_| err(what, "not UTF-8"))
-    }
-
-    /// `std_msgs/Header`: seq, stamp, frame_id; returns the frame id.
-    pub fn header(&mut self) -> Result<String, RosError> {
-        self.u32("header.seq")?;
-        self.u32("header.stamp.sec")?;
-        self.u32("header.stamp.nsec")?;
-        self.string("header.frame_id")
-    }
-
-    pub fn is_done(&self) -> bool {
-        self.at == self.bytes.len()
-    }
-}
-
 impl PointCloud2 {
-    /// Decodes a ROS 1 serialized `sensor_msgs/PointCloud2`.
+    /// Decodes a serialized `sensor_msgs/PointCloud2` with its header.
     ///
     /// # Errors
-    /// Bytes that end before the message does, names that are not UTF-8.
-    pub fn from_ros1(bytes: &[u8]) -> Result<PointCloud2, RosError> {
-        let mut r = Ros1Reader::new(bytes, "sensor_msgs/PointCloud2");
-        r.header()?;
+    /// Bytes that end before the message does, names that are not UTF-8, more than 64 fields.
+    pub fn decode(bytes: &[u8], encoding: Encoding) -> Result<(Header, PointCloud2), RosError> {
+        let mut r = WireReader::new(bytes, encoding, "sensor_msgs/PointCloud2")?;
+        let header = r.header()?;
         let height = r.u32("height")?;
         let width = r.u32("width")?;
-        let n_fields = r.u32("fields")? as usize;
+        let n_fields = r.len("fields")?;
         if n_fields > 64 {
             return Err(err(
                 "fields",
@@ -527,12 +457,12 @@ impl PointCloud2 {
                 count: r.u32("fields.count")?,
             });
         }
-        let is_bigendian = r.u8("is_bigendian")? != 0;
+        let is_bigendian = r.bool("is_bigendian")?;
         let point_step = r.u32("point_step")?;
         let row_step = r.u32("row_step")?;
         let data = r.bytes("data")?.to_vec();
-        let is_dense = r.u8("is_dense")? != 0;
-        Ok(PointCloud2 {
+        let is_dense = r.bool("is_dense")?;
+        let cloud = PointCloud2 {
             height,
             width,
             fields,
@@ -541,7 +471,16 @@ impl PointCloud2 {
             row_step,
             data,
             is_dense,
-        })
+        };
+        Ok((header, cloud))
+    }
+
+    /// Decodes a ROS 1 serialized `sensor_msgs/PointCloud2`.
+    ///
+    /// # Errors
+    /// As [`PointCloud2::decode`].
+    pub fn from_ros1(bytes: &[u8]) -> Result<PointCloud2, RosError> {
+        Ok(Self::decode(bytes, Encoding::Ros1)?.1)
     }
 
     /// The ROS 1 serialization (header with an empty frame and zero stamp).
@@ -567,21 +506,30 @@ impl PointCloud2 {
 }
 
 impl Image {
-    /// Decodes a ROS 1 serialized `sensor_msgs/Image`.
+    /// Decodes a serialized `sensor_msgs/Image` with its header.
     ///
     /// # Errors
     /// Bytes that end before the message does.
-    pub fn from_ros1(bytes: &[u8]) -> Result<Image, RosError> {
-        let mut r = Ros1Reader::new(bytes, "sensor_msgs/Image");
-        r.header()?;
-        Ok(Image {
+    pub fn decode(bytes: &[u8], encoding: Encoding) -> Result<(Header, Image), RosError> {
+        let mut r = WireReader::new(bytes, encoding, "sensor_msgs/Image")?;
+        let header = r.header()?;
+        let image = Image {
             height: r.u32("height")?,
             width: r.u32("width")?,
             encoding: r.string("encoding")?,
-            is_bigendian: r.u8("is_bigendian")? != 0,
+            is_bigendian: r.bool("is_bigendian")?,
             step: r.u32("step")?,
             data: r.bytes("data")?.to_vec(),
-        })
+        };
+        Ok((header, image))
+    }
+
+    /// Decodes a ROS 1 serialized `sensor_msgs/Image`.
+    ///
+    /// # Errors
+    /// As [`Image::decode`].
+    pub fn from_ros1(bytes: &[u8]) -> Result<Image, RosError> {
+        Ok(Self::decode(bytes, Encoding::Ros1)?.1)
     }
 
     /// The ROS 1 serialization (header with an empty frame and zero stamp).
@@ -599,27 +547,112 @@ impl Image {
 }
 
 impl CameraInfo {
-    /// Decodes a ROS 1 serialized `sensor_msgs/CameraInfo` (height, width, D skipped, K; the
-    /// rest is not needed).
+    /// Decodes a serialized `sensor_msgs/CameraInfo` (height, width, D skipped, K; the rest is
+    /// not needed) with its header.
     ///
     /// # Errors
     /// Bytes that end before K does.
-    pub fn from_ros1(bytes: &[u8]) -> Result<CameraInfo, RosError> {
-        let mut r = Ros1Reader::new(bytes, "sensor_msgs/CameraInfo");
-        r.header()?;
+    pub fn decode(bytes: &[u8], encoding: Encoding) -> Result<(Header, CameraInfo), RosError> {
+        let mut r = WireReader::new(bytes, encoding, "sensor_msgs/CameraInfo")?;
+        let header = r.header()?;
         let height = r.u32("height")?;
         let width = r.u32("width")?;
         r.string("distortion_model")?;
-        let n_d = r.u32("D")? as usize;
-        for _ in 0..n_d {
-            r.f64("D")?;
-        }
+        r.f64s("D")?;
         let mut k = [0.0; 9];
         for v in &mut k {
             *v = r.f64("K")?;
         }
-        Ok(CameraInfo { height, width, k })
+        Ok((header, CameraInfo { height, width, k }))
     }
+
+    /// Decodes a ROS 1 serialized `sensor_msgs/CameraInfo`.
+    ///
+    /// # Errors
+    /// As [`CameraInfo::decode`].
+    pub fn from_ros1(bytes: &[u8]) -> Result<CameraInfo, RosError> {
+        Ok(Self::decode(bytes, Encoding::Ros1)?.1)
+    }
+}
+
+/// `sensor_msgs/JointState`'s names and positions (velocities and efforts are not needed).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct JointState {
+    pub name: Vec<String>,
+    pub position: Vec<f64>,
+}
+
+impl JointState {
+    /// Decodes a serialized `sensor_msgs/JointState` with its header.
+    ///
+    /// # Errors
+    /// Bytes that end before the positions do; a position count that differs from the names'.
+    pub fn decode(bytes: &[u8], encoding: Encoding) -> Result<(Header, JointState), RosError> {
+        let mut r = WireReader::new(bytes, encoding, "sensor_msgs/JointState")?;
+        let header = r.header()?;
+        let name = r.strings("name")?;
+        let position = r.f64s("position")?;
+        if position.len() != name.len() {
+            return Err(err(
+                "position",
+                format!(
+                    "{} positions for {} joint names",
+                    position.len(),
+                    name.len()
+                ),
+            ));
+        }
+        Ok((header, JointState { name, position }))
+    }
+}
+
+/// One `geometry_msgs/TransformStamped`: `parent_from_child` maps points of the child frame
+/// into the parent (`header.frame_id`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transform {
+    pub stamp_ns: i64,
+    pub parent: String,
+    pub child: String,
+    pub translation_m: [f64; 3],
+    /// x y z w.
+    pub rotation_xyzw: [f64; 4],
+}
+
+/// Decodes a serialized `tf2_msgs/TFMessage` (`/tf`, `/tf_static`).
+///
+/// # Errors
+/// Bytes that end before the transforms do; a non-finite value or a zero quaternion.
+pub fn decode_tf(bytes: &[u8], encoding: Encoding) -> Result<Vec<Transform>, RosError> {
+    let mut r = WireReader::new(bytes, encoding, "tf2_msgs/TFMessage")?;
+    let n = r.len("transforms")?;
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let header = r.header()?;
+        let child = r.string("transforms.child_frame_id")?;
+        let mut t = [0.0; 3];
+        for v in &mut t {
+            *v = r.f64("transforms.transform.translation")?;
+        }
+        let mut q = [0.0; 4];
+        for v in &mut q {
+            *v = r.f64("transforms.transform.rotation")?;
+        }
+        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !t.iter().chain(&q).all(|v| v.is_finite()) || norm < 1e-9 {
+            return Err(err(
+                format!("transforms[{i}].transform"),
+                format!("{child}: not a rigid transform (t {t:?}, q {q:?})"),
+            ));
+        }
+        out.push(Transform {
+            stamp_ns: header.stamp_ns,
+            parent: header.frame_id,
+            child,
+            translation_m: t,
+            rotation_xyzw: q,
+        });
+    }
+    Ok(out)
 }
 
 /// The f32 in the first 4 bytes of `b`, in the message's byte order.
