@@ -154,6 +154,15 @@ pub(crate) fn disc_visibility(
     open as Real / samples.len() as Real
 }
 
+/// Scenes evaluated so far by this process (synthetic, varied and insertion), for a progress
+/// display; only ever counted up.
+pub static SCENES_DONE: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Counts one scene in [`SCENES_DONE`].
+pub(crate) fn scene_done() {
+    SCENES_DONE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+}
+
 /// Runs detection on `scenes` synthetic scenes starting at `first_seed`.
 pub fn evaluate_synthetic(scenes: usize, first_seed: u64, opts: &DetectOptions) -> SynthReport {
     evaluate_synthetic_varied(scenes, first_seed, opts, Variation::Plain)
@@ -174,6 +183,7 @@ pub fn evaluate_synthetic_varied(
     let mut stage: std::collections::BTreeMap<String, Vec<Real>> = Default::default();
     let mut planes = Vec::new();
     for seed in first_seed..first_seed + scenes as u64 {
+        scene_done();
         let scene = generate_varied(seed, variation);
         let camera = scene.camera();
         let target = scene.target();

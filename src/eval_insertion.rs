@@ -754,6 +754,7 @@ pub fn evaluate_explained(
     let state = RobotState::baxter_untucked();
     let mut rows = Vec::new();
     for seed in first_seed..first_seed + count as u64 {
+        crate::eval::scene_done();
         let scene = generate_insertion(seed);
         let target = &scene.objects[0];
         let gt = target.holes.first();

@@ -248,3 +248,67 @@ pub(crate) fn one_frame(
 pub(crate) fn frame_json(f: &Frame, topic: &str, pose: &Iso3) -> serde_json::Value {
     frame_head(f, topic, Some(pose))
 }
+
+/// `holeplan bench bag BAG --topic T`: where the time of a bag's detection goes, per frame
+/// (medians and totals, ms): reading and decoding the frame (the container, the message, the
+/// cloud), detection, and the JSON line. JSON on stdout.
+pub(crate) fn bench(path: &Path, args: &BagArgs, intrinsics: Option<Intrinsics>) -> Result<()> {
+    use std::time::Instant;
+    let opts = DetectOptions::default();
+    let fopts = args.frame_options(intrinsics, opts.max_points.0)?;
+    let (mut read_ms, mut detect_ms, mut json_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut bytes = 0usize;
+    let all = Instant::now();
+    let mut t = Instant::now();
+    let mut failure = None;
+    for_each_frame(path, &fopts, |frame| {
+        read_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let f = match frame {
+            Ok(f) => f,
+            Err(e) => {
+                failure = Some(e);
+                return ControlFlow::Break(());
+            }
+        };
+        let t1 = Instant::now();
+        match detect(&f.cloud, &opts, &Viewpoint::default()) {
+            Ok(det) => {
+                detect_ms.push(t1.elapsed().as_secs_f64() * 1e3);
+                let t2 = Instant::now();
+                bytes += serde_json::to_string(&det).map(|s| s.len()).unwrap_or(0);
+                json_ms.push(t2.elapsed().as_secs_f64() * 1e3);
+            }
+            Err(e) => {
+                failure = Some(BagError::Frame {
+                    topic: fopts.topic.clone(),
+                    index: f.index,
+                    message: e.to_string(),
+                });
+                return ControlFlow::Break(());
+            }
+        }
+        t = Instant::now();
+        ControlFlow::Continue(())
+    })
+    .with_context(|| format!("reading {}", path.display()))?;
+    if let Some(e) = failure {
+        return Err(e.into());
+    }
+    let wall_s = all.elapsed().as_secs_f64();
+    let stat = |v: &mut Vec<f64>| {
+        let total: f64 = v.iter().sum();
+        v.sort_by(f64::total_cmp);
+        serde_json::json!({"median_ms": v.get(v.len() / 2), "total_ms": total})
+    };
+    let n = read_ms.len();
+    write_out(serde_json::to_string_pretty(&serde_json::json!({
+        "file": path.display().to_string(),
+        "frames": n,
+        "sequential_wall_s": wall_s,
+        "sequential_frames_per_s": n as f64 / wall_s.max(1e-9),
+        "read_and_decode": stat(&mut read_ms),
+        "detect": stat(&mut detect_ms),
+        "json": stat(&mut json_ms),
+        "json_bytes_per_frame": bytes / n.max(1),
+    }))?)
+}

@@ -30,6 +30,20 @@ pub(crate) enum BenchCommand {
     Rrt(RrtBench),
     /// Per-stage median ms of detection over repeated runs, as JSON.
     Perception(PerceptionBench),
+    /// A bag's frames one after another: per-frame median and total ms of reading and
+    /// decoding, detection and the JSON line, as JSON.
+    Bag(BagBench),
+}
+
+#[derive(clap::Args)]
+pub(crate) struct BagBench {
+    /// A .bag or .mcap file.
+    bag: PathBuf,
+    #[command(flatten)]
+    frames: super::bag::BagArgs,
+    /// Pinhole intrinsics fx,fy,cx,cy (else the bag's CameraInfo).
+    #[arg(long)]
+    intrinsics: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -143,6 +157,14 @@ pub(crate) fn run(what: BenchCommand) -> Result<()> {
         BenchCommand::Plan(a) => plan(a),
         BenchCommand::Rrt(a) => rrt(a),
         BenchCommand::Perception(a) => perception(a),
+        BenchCommand::Bag(a) => {
+            let k = a
+                .intrinsics
+                .as_deref()
+                .map(holeplan::Intrinsics::parse)
+                .transpose()?;
+            super::bag::bench(&a.bag, &a.frames, k)
+        }
     }
 }
 

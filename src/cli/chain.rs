@@ -17,8 +17,9 @@ pub(crate) struct DetectArgs {
     cloud: PathBuf,
     #[command(flatten)]
     bag: BagArgs,
-    /// Frames of a bag detected side by side.
-    #[arg(long, default_value_t = 2)]
+    /// Frames of a bag detected side by side, while the next are read (each detection already
+    /// meshes on two threads, so 1 is fastest on 2 cores).
+    #[arg(long, default_value_t = 1)]
     threads: usize,
     /// Pinhole intrinsics fx,fy,cx,cy in pixels.
     #[arg(long)]
@@ -72,6 +73,10 @@ pub(crate) struct PlanArgs {
     /// Write the detection picture.
     #[arg(long)]
     svg: Option<PathBuf>,
+    /// Write the plan's picture (top and side views of the tool path through the hole and the
+    /// arm at its key poses; the failure and what collided when there is no plan).
+    #[arg(long)]
+    plan_svg: Option<PathBuf>,
     /// Write the cloud (grey), the hole contour (red) and the tool path (green), base frame, as
     /// one coloured PLY.
     #[arg(long)]
@@ -102,7 +107,7 @@ pub(crate) fn detect_command(a: DetectArgs) -> Result<()> {
         },
     )?;
     if let Some(p) = a.svg {
-        std::fs::write(&p, holeplan::perception::svg::render(&det))?;
+        std::fs::write(&p, holeplan::perception::svg::render(&det, Some(&cloud)))?;
     }
     let _ = a.json;
     out!("{}", serde_json::to_string_pretty(&det)?);
@@ -179,7 +184,17 @@ pub(crate) fn plan(a: PlanArgs) -> Result<()> {
         &opts,
     )?;
     if let Some(p) = &a.svg {
-        std::fs::write(p, holeplan::perception::svg::render(&det))?;
+        std::fs::write(p, holeplan::perception::svg::render(&det, Some(&cloud)))?;
+    }
+    if let Some(p) = &a.plan_svg {
+        let picture = holeplan::pipeline::picture::render(
+            &planner,
+            &cloud,
+            &base_from_camera,
+            &det,
+            (&result).into(),
+        );
+        std::fs::write(p, picture)?;
     }
     if let (Some(p), Ok(o)) = (&a.ply, &result) {
         std::fs::write(

@@ -83,7 +83,7 @@ pub(crate) fn demo(a: DemoArgs) -> Result<()> {
     let DemoArgs { svg } = a;
     let (report, det) = holeplan::demo::run(svg.is_some()).map_err(|e| anyhow::anyhow!(e))?;
     if let Some(p) = svg {
-        std::fs::write(&p, holeplan::perception::svg::render(&det))?;
+        std::fs::write(&p, holeplan::perception::svg::render(&det, None))?;
     }
     out!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
@@ -117,6 +117,8 @@ pub(crate) fn synth(a: SynthArgs) -> Result<()> {
     } else {
         (a.first_seed..a.first_seed + a.count).collect()
     };
+    let mut progress = super::progress::Progress::new("scenes", Some(seeds.len()));
+    let quiet = progress.is_on();
     for seed in seeds {
         let scene = if a.demo {
             holeplan::synth::scene::demo_scene()
@@ -147,13 +149,27 @@ pub(crate) fn synth(a: SynthArgs) -> Result<()> {
             a.out.join(format!("{stem}.json")),
             serde_json::to_string_pretty(&scene)?,
         )?;
-        eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
+        if quiet {
+            progress.step();
+        } else {
+            eprintln!("wrote scene {seed} ({} objects)", scene.objects.len());
+        }
     }
     Ok(())
 }
 
 pub(crate) fn eval(a: EvalArgs) -> Result<()> {
     let opts = DetectOptions::default();
+    let rooms = if a.variations {
+        holeplan::synth::scene::Variation::ALL.len()
+    } else {
+        1
+    };
+    let _progress = super::progress::Watch::counter(
+        "scenes",
+        a.scenes * rooms + a.insertion,
+        &holeplan::eval::SCENES_DONE,
+    );
     let r = holeplan::eval::evaluate_synthetic(a.scenes, a.first_seed, &opts);
     if a.scenes > 0 {
         out!("{}", holeplan::eval::synth_markdown(&r));

@@ -27,6 +27,11 @@ impl Progress {
         }
     }
 
+    /// Whether the line is drawn (stderr is a terminal).
+    pub(crate) fn is_on(&self) -> bool {
+        self.on
+    }
+
     /// One more done.
     pub(crate) fn step(&mut self) {
         self.done += 1;
@@ -75,6 +80,49 @@ impl Progress {
             let _ = writeln!(std::io::stderr());
         }
         self.on = false;
+    }
+}
+
+/// A progress line that follows a counter others count up (the evaluation's scenes), drawn
+/// from its own thread until dropped.
+pub(crate) struct Watch {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Watch {
+    pub(crate) fn counter(
+        what: &'static str,
+        total: usize,
+        counter: &'static std::sync::atomic::AtomicUsize,
+    ) -> Self {
+        use std::sync::atomic::Ordering;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let start = counter.load(Ordering::Relaxed);
+        let flag = stop.clone();
+        let handle = std::io::stderr().is_terminal().then(|| {
+            std::thread::spawn(move || {
+                let mut p = Progress::new(what, Some(total));
+                while !flag.load(Ordering::Relaxed) {
+                    let now = counter.load(Ordering::Relaxed) - start;
+                    while p.done < now {
+                        p.step();
+                    }
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                p.finish();
+            })
+        });
+        Watch { stop, handle }
+    }
+}
+
+impl Drop for Watch {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
     }
 }
 

@@ -145,6 +145,7 @@ impl InsertionPlanner for Service {
                     holes,
                     points,
                     svg,
+                    plan_svg: None,
                 });
                 r.map(|x| x.0)
             }) {
@@ -241,7 +242,8 @@ impl InsertionPlanner for Service {
                     }
                 }
             };
-            let mut r = st2.run_plan(&req, &jctx, &mut emit);
+            let mut pictures = crate::service::state::Pictures::default();
+            let mut r = st2.run_plan(&req, &jctx, &mut emit, &mut pictures);
             if slow.get() {
                 r = Err(ServiceError::new(
                     tonic::Code::Cancelled,
@@ -268,7 +270,8 @@ impl InsertionPlanner for Service {
                 duration_ms: t.elapsed().as_secs_f64() * 1e3,
                 holes: 0,
                 points: 0,
-                svg: None,
+                svg: pictures.overlay,
+                plan_svg: pictures.plan,
             });
             this.finish("PlanInsertion", &jctx, r.as_ref().map(|_| ()));
             if let Err(e) = r {

@@ -31,6 +31,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/detect", post(detect_body))
         .route("/v1/jobs/recent", get(recent))
         .route("/v1/jobs/{id}/overlay.svg", get(overlay))
+        .route("/v1/jobs/{id}/plan.svg", get(plan_picture))
         .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::map_request_with_state(
             state.clone(),
@@ -321,7 +322,7 @@ async fn detect_response(
             ..Default::default()
         };
         let det = st2.perceive(&cloud, &opts, b)?;
-        let svg = crate::perception::svg::render(&det);
+        let svg = crate::perception::svg::render(&det, Some(&cloud));
         let mut v = serde_json::to_value(&det).unwrap_or_default();
         v["request_id"] = serde_json::Value::String(rid);
         Ok((v, det.holes.len(), det.cloud.points, svg))
@@ -361,6 +362,7 @@ async fn detect_response(
                 holes,
                 points,
                 svg: Some(svg),
+                plan_svg: None,
             });
             json(200, v)
         }
@@ -376,6 +378,7 @@ async fn detect_response(
                 holes: 0,
                 points: 0,
                 svg: None,
+                plan_svg: None,
             });
             error(&e, &request_id)
         }
@@ -395,6 +398,9 @@ async fn recent(State(st): State<Arc<AppState>>) -> Response {
             if j.svg.is_some() {
                 v["overlay"] = serde_json::Value::String(format!("/v1/jobs/{}/overlay.svg", j.id));
             }
+            if j.plan_svg.is_some() {
+                v["plan"] = serde_json::Value::String(format!("/v1/jobs/{}/plan.svg", j.id));
+            }
             v
         })
         .collect();
@@ -402,11 +408,20 @@ async fn recent(State(st): State<Arc<AppState>>) -> Response {
 }
 
 async fn overlay(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Response {
+    picture(&st, &id, |j| j.svg.clone())
+}
+
+async fn plan_picture(State(st): State<Arc<AppState>>, Path(id): Path<String>) -> Response {
+    picture(&st, &id, |j| j.plan_svg.clone())
+}
+
+/// A recent job's picture, or 404 naming the job.
+fn picture(st: &AppState, id: &str, which: impl Fn(&JobRecord) -> Option<String>) -> Response {
     let svg = st
         .recent
         .lock()
         .ok()
-        .and_then(|q| q.iter().find(|j| j.id == id).and_then(|j| j.svg.clone()));
+        .and_then(|q| q.iter().find(|j| j.id == id).and_then(&which));
     match svg {
         Some(s) => ([(header::CONTENT_TYPE, "image/svg+xml")], s).into_response(),
         None => (

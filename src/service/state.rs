@@ -37,6 +37,20 @@ pub struct JobRecord {
     /// The detection picture (served at `/v1/jobs/{id}/overlay.svg`).
     #[serde(skip)]
     pub svg: Option<String>,
+    /// The plan picture of a PlanInsertion job (`/v1/jobs/{id}/plan.svg`; kept for the newest
+    /// [`PLAN_PICTURES_KEPT`] jobs only: it carries a thinned cloud).
+    #[serde(skip)]
+    pub plan_svg: Option<String>,
+}
+
+/// How many of the recent jobs keep their plan picture (about 100-200 kB each).
+pub const PLAN_PICTURES_KEPT: usize = 16;
+
+/// The pictures a PlanInsertion job leaves for `/v1/jobs/{id}/...`.
+#[derive(Debug, Default)]
+pub struct Pictures {
+    pub overlay: Option<String>,
+    pub plan: Option<String>,
 }
 
 /// Shared state.
@@ -148,6 +162,12 @@ impl AppState {
                 q.pop_front();
             }
             q.push_back(r);
+            let n = q.len();
+            if n > PLAN_PICTURES_KEPT
+                && let Some(old) = q.get_mut(n - 1 - PLAN_PICTURES_KEPT)
+            {
+                old.plan_svg = None;
+            }
         }
     }
 
@@ -292,7 +312,7 @@ impl AppState {
             .stage("decode", t.elapsed().as_secs_f64() * 1e3);
         self.checkpoint(ctx, "decode")?;
         let det = self.perceive(&cloud, &opts, b)?;
-        let svg = keep_svg.then(|| crate::perception::svg::render(&det));
+        let svg = keep_svg.then(|| crate::perception::svg::render(&det, Some(&cloud)));
         Ok((convert::detect_response(&det, &ctx.request_id), svg))
     }
 
@@ -303,6 +323,7 @@ impl AppState {
         req: &proto::PlanRequest,
         ctx: &JobCtx,
         emit: &mut dyn FnMut(proto::PlanEvent) -> bool,
+        pictures: &mut Pictures,
     ) -> Result<(), ServiceError> {
         use proto::plan_event::Event;
         use proto::progress::Phase;
@@ -337,7 +358,8 @@ impl AppState {
         let base_from_camera = convert::pose("robot.base_from_camera", bp)?;
         let state = convert::robot_state(robot)?;
         let opts = convert::plan_options(req.options.as_ref())?;
-        let dopts = convert::detect_options(req.detect.as_ref(), self.limits())?;
+        let mut dopts = convert::detect_options(req.detect.as_ref(), self.limits())?;
+        dopts.keep_outlines = true;
         let (_, planner) = self.planner_for(&robot.robot_id, &robot.urdf)?;
         let cloud = convert::sensor(req.sensor.as_ref(), self.limits())?;
         if !emit(progress("perception", Phase::Started)) {
@@ -367,6 +389,14 @@ impl AppState {
         let t = Instant::now();
         let outcome = plan(&planner, &input, &opts, Some(&ctx.cancel));
         let plan_ms = t.elapsed().as_secs_f64() * 1e3;
+        pictures.overlay = Some(crate::perception::svg::render(&det, Some(&cloud)));
+        pictures.plan = Some(crate::pipeline::picture::render(
+            &planner,
+            &cloud,
+            &base_from_camera,
+            &det,
+            (&outcome).into(),
+        ));
         self.metrics.stage("planning", plan_ms);
         let outcome = match outcome {
             Ok(o) => o,

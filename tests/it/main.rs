@@ -5,6 +5,7 @@ mod cli;
 mod fuzz_corpus;
 mod hardening;
 mod kinematics;
+mod pictures;
 mod planning;
 mod properties;
 mod ros;

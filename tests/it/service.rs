@@ -435,6 +435,37 @@ async fn detect_plan_stream_and_bad_inputs() {
         "{}",
         &svg[..60.min(svg.len())]
     );
+    // The plan job's picture: the tool path through the hole and the arm's key poses (a plan
+    // made now: only the newest jobs keep theirs).
+    let mut events = c
+        .plan_insertion(plan_req(&cloud, &camera))
+        .await
+        .unwrap()
+        .into_inner();
+    while events.message().await.unwrap().is_some() {}
+    let (_, recent) = get("/v1/jobs/recent").await;
+    let v: serde_json::Value = serde_json::from_str(&recent).unwrap();
+    let plan_picture = v["jobs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|j| j["method"] == "PlanInsertion" && j["outcome"] == "OK")
+        .and_then(|j| j["plan"].as_str().map(str::to_string))
+        .expect("a planned job with its picture");
+    let (code, svg) = get(&plan_picture).await;
+    assert_eq!(code, 200);
+    let doc = roxmltree::Document::parse(&svg).expect("the plan picture is XML");
+    let texts: Vec<&str> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text())
+        .collect();
+    assert!(
+        texts.iter().any(|t| t.contains("checker passed")),
+        "{texts:?}"
+    );
+    assert!(texts.contains(&"arm: end of insert"), "{texts:?}");
+    assert_eq!(get("/v1/jobs/nope/plan.svg").await.0, 404);
 
     stop(r).await;
 }

@@ -5,6 +5,8 @@
 //! the service calls [`crate::perception::detect::detect`] and [`plan`] itself, to report
 //! between them.
 
+pub mod picture;
+
 use std::sync::atomic::AtomicBool;
 
 use crate::geometry::{Iso3, Point, Real, Vec3};
