@@ -24,6 +24,9 @@ pub(crate) struct DetectArgs {
     /// Pinhole intrinsics fx,fy,cx,cy in pixels.
     #[arg(long)]
     intrinsics: Option<String>,
+    /// A ROS 1 serialized sensor_msgs/CameraInfo file: its K as the intrinsics.
+    #[arg(long, conflicts_with = "intrinsics")]
+    camera_info: Option<PathBuf>,
     /// Camera pose in the robot base frame: x,y,z,qx,qy,qz,qw.
     #[arg(long, allow_hyphen_values = true)]
     base_from_camera: Option<String>,
@@ -50,6 +53,9 @@ pub(crate) struct PlanArgs {
     /// Pinhole intrinsics fx,fy,cx,cy in pixels (depth PNG, or to organize a cloud).
     #[arg(long)]
     intrinsics: Option<String>,
+    /// A ROS 1 serialized sensor_msgs/CameraInfo file: its K as the intrinsics.
+    #[arg(long, conflicts_with = "intrinsics")]
+    camera_info: Option<PathBuf>,
     /// Joint positions NAME=VALUE,... over Baxter's untucked pose (extra joints are ignored).
     #[arg(long, allow_hyphen_values = true)]
     joints: Option<String>,
@@ -83,8 +89,25 @@ pub(crate) struct PlanArgs {
     ply: Option<PathBuf>,
 }
 
+/// The intrinsics of `--intrinsics` or of a `--camera-info` file.
+fn intrinsics_of(
+    text: Option<&str>,
+    camera_info: Option<&std::path::Path>,
+) -> Result<Option<Intrinsics>> {
+    if let Some(p) = camera_info {
+        let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+        let info = holeplan::perception::io::ros::CameraInfo::from_ros1(&bytes)
+            .with_context(|| format!("{}: not a ROS 1 sensor_msgs/CameraInfo", p.display()))?;
+        return Ok(Some(
+            info.intrinsics()
+                .with_context(|| format!("{}: K", p.display()))?,
+        ));
+    }
+    Ok(text.map(Intrinsics::parse).transpose()?)
+}
+
 pub(crate) fn detect_command(a: DetectArgs) -> Result<()> {
-    let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
+    let k = intrinsics_of(a.intrinsics.as_deref(), a.camera_info.as_deref())?;
     let b = a.base_from_camera.as_deref().map(parse_pose).transpose()?;
     if is_bag(&a.cloud) {
         if a.svg.is_some() {
@@ -117,7 +140,7 @@ pub(crate) fn detect_command(a: DetectArgs) -> Result<()> {
 pub(crate) fn plan(a: PlanArgs) -> Result<()> {
     use holeplan::planning::plan::{HoleChoice, PlanOptions, Planner};
     use holeplan::planning::state::RobotState;
-    let k = a.intrinsics.as_deref().map(Intrinsics::parse).transpose()?;
+    let k = intrinsics_of(a.intrinsics.as_deref(), a.camera_info.as_deref())?;
     let given_pose = a
         .base_from_camera
         .as_deref()

@@ -306,3 +306,84 @@ async fn the_service_takes_ros_messages_and_names_their_layout_errors() {
     r.shutdown.cancel();
     r.done.await.unwrap().unwrap();
 }
+
+/// A ROS 1 serialized `sensor_msgs/CameraInfo` written field by field (header, height, width,
+/// distortion model, D, K, R, P, binning, ROI), as `rosbag` records it.
+fn camera_info_ros1(k: &Intrinsics, w: u32, h: u32) -> Vec<u8> {
+    let mut b = Vec::new();
+    let u32s = |b: &mut Vec<u8>, v: u32| b.extend(v.to_le_bytes());
+    let f64s = |b: &mut Vec<u8>, v: &[f64]| v.iter().for_each(|x| b.extend(x.to_le_bytes()));
+    u32s(&mut b, 7); // seq
+    u32s(&mut b, 1);
+    u32s(&mut b, 2); // stamp
+    u32s(&mut b, 6);
+    b.extend(b"camera");
+    u32s(&mut b, h);
+    u32s(&mut b, w);
+    u32s(&mut b, 9);
+    b.extend(b"plumb_bob");
+    u32s(&mut b, 5);
+    f64s(&mut b, &[0.0; 5]);
+    f64s(&mut b, &[k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]);
+    f64s(&mut b, &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+    f64s(
+        &mut b,
+        &[
+            k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+    );
+    b.extend([0u8; 8 + 17]);
+    b
+}
+
+#[test]
+fn detect_takes_a_depth_images_intrinsics_from_a_camera_info_file() {
+    let (cloud, _) = demo();
+    let dir = std::env::temp_dir().join(format!("holeplan-ci-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let img = dir.join("depth.rosimg");
+    std::fs::write(&img, depth_image(&cloud, "32FC1", false).to_ros1()).unwrap();
+    let info = dir.join("info.caminfo");
+    std::fs::write(&info, camera_info_ros1(&KINECT, 640, 480)).unwrap();
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_holeplan"))
+            .arg("detect")
+            .arg(&img)
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            out.stdout,
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let k = format!("{},{},{},{}", KINECT.fx, KINECT.fy, KINECT.cx, KINECT.cy);
+    let (ok_k, by_k, _) = run(&["--intrinsics", &k]);
+    let (ok_info, by_info, err) = run(&["--camera-info", info.to_str().unwrap()]);
+    assert!(ok_k && ok_info, "{err}");
+    let holes = |out: &[u8]| {
+        let v: serde_json::Value = serde_json::from_slice(out).unwrap();
+        v["holes"].clone()
+    };
+    assert_eq!(holes(&by_k), holes(&by_info));
+    assert!(!holes(&by_k).as_array().unwrap().is_empty());
+    // An uncalibrated camera (K all zeros) is named.
+    std::fs::write(
+        &info,
+        camera_info_ros1(
+            &Intrinsics {
+                fx: 0.0,
+                fy: 0.0,
+                cx: 0.0,
+                cy: 0.0,
+            },
+            640,
+            480,
+        ),
+    )
+    .unwrap();
+    let (ok, _, err) = run(&["--camera-info", info.to_str().unwrap()]);
+    assert!(!ok && err.contains("K"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
