@@ -30,27 +30,18 @@ holeplan.v1.Trajectory (the one with chosen = true) ->
 
 import os
 import sys
-import tempfile
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 ARM_ACTION = "/robot/limb/{arm}/follow_joint_trajectory"
 GRIPPER_ACTION = "/robot/end_effector/{arm}_gripper/gripper_action"
 
 
 def load_stubs():
-    """holeplan_pb2 and holeplan_pb2_grpc, generated from the repository's proto."""
-    from grpc_tools import protoc
-    import grpc_tools
-    out = tempfile.mkdtemp(prefix="holeplan-ros-")
-    include = os.path.join(os.path.dirname(grpc_tools.__file__), "_proto")
-    rc = protoc.main(["protoc", f"-I{ROOT}/proto", f"-I{include}", f"--python_out={out}",
-                      f"--grpc_python_out={out}", "holeplan/v1/holeplan.proto"])
-    if rc != 0:
-        raise RuntimeError("protoc failed on proto/holeplan/v1/holeplan.proto")
-    sys.path.insert(0, out)
-    from holeplan.v1 import holeplan_pb2, holeplan_pb2_grpc
-    return holeplan_pb2, holeplan_pb2_grpc
+    """holeplan_pb2 and holeplan_pb2_grpc, generated from the repository's proto (as the
+    reference client does)."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from python_client import load_stubs as generate
+    return generate()
 
 
 def cloud_to_proto(msg, pb):

@@ -348,28 +348,8 @@ pub fn scene_ply(
             pts.push((Point::new(c[0], c[1], c[2]), [230, 30, 30]));
         }
     }
-    if let (Ok(kin), Ok(tool)) = (
-        Kinematics::new(&planner.model, "base", &format!("{}_gripper", plan.arm)),
-        gripper::tool_in_tip(
-            &planner.model,
-            &plan.arm,
-            plan.gripper.opening_m,
-            gripper::DEFAULT_TOOL_DISTANCE_M,
-        ),
-    ) {
-        for w in plan.trajectory.points.windows(2) {
-            for k in 0..10 {
-                let t = k as Real / 10.0;
-                let q: Vec<Real> = w[0]
-                    .positions
-                    .iter()
-                    .zip(&w[1].positions)
-                    .map(|(a, b)| a + t * (b - a))
-                    .collect();
-                let p = (kin.tip_pose_unchecked(&q) * tool).translation.vector;
-                pts.push((Point::from(p), [30, 200, 30]));
-            }
-        }
+    for p in tool_path(planner, plan, 10) {
+        pts.push((p, [30, 200, 30]));
     }
     let mut out = format!(
         "ply\nformat ascii 1.0\ncomment holeplan plan, base frame, metres\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
@@ -380,6 +360,39 @@ pub fn scene_ply(
             "{:.5} {:.5} {:.5} {} {} {}\n",
             p.x, p.y, p.z, c[0], c[1], c[2]
         ));
+    }
+    out
+}
+
+/// The tool point (base frame) along a plan's trajectory, `steps` points per trajectory
+/// segment, joint positions interpolated linearly; empty when the arm's chain or tool is not
+/// in the model.
+pub fn tool_path(planner: &Planner, plan: &Plan, steps: usize) -> Vec<Point> {
+    let (Ok(kin), Ok(tool)) = (
+        Kinematics::new(&planner.model, "base", &format!("{}_gripper", plan.arm)),
+        gripper::tool_in_tip(
+            &planner.model,
+            &plan.arm,
+            plan.gripper.opening_m,
+            gripper::DEFAULT_TOOL_DISTANCE_M,
+        ),
+    ) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for w in plan.trajectory.points.windows(2) {
+        for k in 0..steps {
+            let t = k as Real / steps as Real;
+            let q: Vec<Real> = w[0]
+                .positions
+                .iter()
+                .zip(&w[1].positions)
+                .map(|(a, b)| a + t * (b - a))
+                .collect();
+            out.push(Point::from(
+                (kin.tip_pose_unchecked(&q) * tool).translation.vector,
+            ));
+        }
     }
     out
 }

@@ -195,19 +195,10 @@ pub fn render(
         )
     {
         let pts = &plan.trajectory.points;
-        for w in pts.windows(2) {
-            for k in 0..8 {
-                let t = k as Real / 8.0;
-                let q: Vec<Real> = w[0]
-                    .positions
-                    .iter()
-                    .zip(&w[1].positions)
-                    .map(|(a, b)| a + t * (b - a))
-                    .collect();
-                let p = (kin.tip_pose_unchecked(&q) * tool).translation.vector;
-                tool_path.push([p.x, p.y, p.z]);
-            }
-        }
+        tool_path = super::tool_path(planner, plan, 8)
+            .iter()
+            .map(|p| [p.x, p.y, p.z])
+            .collect();
         if let Some(first) = pts.first() {
             poses.push(("start".into(), arm_points(&kin, &tool, &first.positions)));
         }
