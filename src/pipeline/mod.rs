@@ -364,19 +364,25 @@ pub fn scene_ply(
     out
 }
 
+/// The planned arm's kinematics (base to `{arm}_gripper`) and the insertion tool in its tip
+/// frame at the plan's opening.
+pub fn arm_and_tool(planner: &Planner, plan: &Plan) -> Option<(Kinematics, Iso3)> {
+    let kin = Kinematics::new(&planner.model, "base", &format!("{}_gripper", plan.arm)).ok()?;
+    let tool = gripper::tool_in_tip(
+        &planner.model,
+        &plan.arm,
+        plan.gripper.opening_m,
+        gripper::DEFAULT_TOOL_DISTANCE_M,
+    )
+    .ok()?;
+    Some((kin, tool))
+}
+
 /// The tool point (base frame) along a plan's trajectory, `steps` points per trajectory
 /// segment, joint positions interpolated linearly; empty when the arm's chain or tool is not
 /// in the model.
 pub fn tool_path(planner: &Planner, plan: &Plan, steps: usize) -> Vec<Point> {
-    let (Ok(kin), Ok(tool)) = (
-        Kinematics::new(&planner.model, "base", &format!("{}_gripper", plan.arm)),
-        gripper::tool_in_tip(
-            &planner.model,
-            &plan.arm,
-            plan.gripper.opening_m,
-            gripper::DEFAULT_TOOL_DISTANCE_M,
-        ),
-    ) else {
+    let Some((kin, tool)) = arm_and_tool(planner, plan) else {
         return Vec::new();
     };
     let mut out = Vec::new();

@@ -13,7 +13,6 @@ use crate::perception::cloud::PointCloud;
 use crate::perception::detect::Detection;
 use crate::planning::plan::{Plan, PlanFailure, PlanOutcome, Planner};
 use crate::robot::fk::Kinematics;
-use crate::robot::gripper;
 
 /// One view: which base-frame axes go right and up, and the window it shows (metres).
 struct View {
@@ -184,15 +183,7 @@ pub fn render(
     let mut poses: Vec<(String, Vec<[Real; 3]>)> = Vec::new();
     let mut tool_path: Vec<[Real; 3]> = Vec::new();
     if let Planned::Plan(plan) = &planned
-        && let (Ok(kin), Ok(tool)) = (
-            Kinematics::new(&planner.model, "base", &format!("{}_gripper", plan.arm)),
-            gripper::tool_in_tip(
-                &planner.model,
-                &plan.arm,
-                plan.gripper.opening_m,
-                gripper::DEFAULT_TOOL_DISTANCE_M,
-            ),
-        )
+        && let Some((kin, tool)) = super::arm_and_tool(planner, plan)
     {
         let pts = &plan.trajectory.points;
         tool_path = super::tool_path(planner, plan, 8)
