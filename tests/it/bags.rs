@@ -261,3 +261,35 @@ fn a_wrong_topic_or_a_broken_bag_is_named_never_a_panic() {
         std::fs::remove_dir_all(&dir).ok();
     }
 }
+
+#[test]
+fn plan_on_a_bag_frame_takes_the_camera_pose_from_tf_and_names_a_missing_frame() {
+    let m = meta();
+    let bag = fixtures().join("frames.bag");
+    let run = |frame: &str| {
+        Command::new(env!("CARGO_BIN_EXE_holeplan"))
+            .args(["plan", bag.to_str().unwrap(), "--topic", &cloud_topic()])
+            .args(["--frame", frame])
+            .output()
+            .unwrap()
+    };
+    // Frame 1: the PCL scan's 27 mm mug handle, too narrow for Baxter's finger.
+    let out = run("1");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["frame"]["frame"], 1);
+    let pose: Vec<f64> = v["frame"]["base_from_camera"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    for (a, b) in pose.iter().zip(m["base_from_camera"].as_array().unwrap()) {
+        assert!((a - b.as_f64().unwrap()).abs() < 2e-6, "{pose:?}");
+    }
+    assert_eq!(v["ok"], false);
+    assert_eq!(v["failure"]["code"], "hole_too_narrow", "{}", v["failure"]);
+    assert!(!out.status.success());
+    let out = run("7");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("no frame 7"), "{err}");
+}
