@@ -293,3 +293,50 @@ fn plan_on_a_bag_frame_takes_the_camera_pose_from_tf_and_names_a_missing_frame()
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("no frame 7"), "{err}");
 }
+
+#[test]
+fn every_cut_of_every_recorded_message_is_an_error_never_a_panic() {
+    use holeplan::perception::io::bag::for_each_message;
+    use holeplan::perception::io::ros::{CameraInfo, Image, JointState, PointCloud2, decode_tf};
+    for bag in bags() {
+        let mut kinds = std::collections::BTreeSet::new();
+        for_each_message(&bag, |m| {
+            let enc = m.encoding.unwrap();
+            let decode = |b: &[u8]| -> bool {
+                match m.type_name {
+                    "sensor_msgs/PointCloud2" => PointCloud2::decode(b, enc).is_ok(),
+                    "sensor_msgs/Image" => Image::decode(b, enc).is_ok(),
+                    "sensor_msgs/CameraInfo" => CameraInfo::decode(b, enc).is_ok(),
+                    "sensor_msgs/JointState" => JointState::decode(b, enc).is_ok(),
+                    "tf2_msgs/TFMessage" => decode_tf(b, enc).is_ok(),
+                    other => panic!("unexpected type {other}"),
+                }
+            };
+            if kinds.insert(m.type_name.to_string()) {
+                assert!(decode(m.data), "{} decodes whole", m.type_name);
+                // Every cut within the first 400 bytes (the header and layout), then 50 more
+                // spread over the rest; a cut message never decodes.
+                let n = m.data.len();
+                let cuts = (0..n.min(400)).chain((1..=50).map(|k| n * k / 51));
+                // CameraInfo is read up to K and JointState up to its positions, so a cut past
+                // those still decodes; every other message is read to its last field.
+                let partial = ["sensor_msgs/CameraInfo", "sensor_msgs/JointState"];
+                let read_to = if partial.contains(&m.type_name) {
+                    n.min(100)
+                } else {
+                    n
+                };
+                for cut in cuts.filter(|&c| c < read_to) {
+                    assert!(
+                        !decode(&m.data[..cut]),
+                        "{} cut at {cut} of {n} decoded",
+                        m.type_name
+                    );
+                }
+            }
+            Ok(ControlFlow::Continue(()))
+        })
+        .unwrap();
+        assert_eq!(kinds.len(), 5, "{kinds:?}");
+    }
+}

@@ -112,7 +112,9 @@ pub fn for_each_message(
             ros1_check_index_pos(&map).map_err(|m| format_err("ROS 1 bag", m))?;
             drop(map);
             // A malformed record deep inside the crate can still panic; it becomes a format
-            // error.
+            // error. A panic of `f` itself is not the file's fault: it is carried out of the
+            // guard and resumed.
+            let mut f_panic = None;
             let run = std::panic::AssertUnwindSafe(|| -> Result<(), BagError> {
                 let bag = rosbag::RosBag::new(path).map_err(|e| BagError::Open {
                     path: path.display().to_string(),
@@ -144,8 +146,20 @@ pub fn for_each_message(
                                     log_time_ns: d.time,
                                     data: d.data,
                                 };
-                                if f(msg)?.is_break() {
-                                    return Ok(());
+                                let step =
+                                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                                        f(msg)
+                                    }));
+                                match step {
+                                    Ok(r) => {
+                                        if r?.is_break() {
+                                            return Ok(());
+                                        }
+                                    }
+                                    Err(payload) => {
+                                        f_panic = Some(payload);
+                                        return Ok(());
+                                    }
                                 }
                             }
                         }
@@ -153,12 +167,16 @@ pub fn for_each_message(
                 }
                 Ok(())
             });
-            std::panic::catch_unwind(run).unwrap_or_else(|_| {
+            let r = std::panic::catch_unwind(run).unwrap_or_else(|_| {
                 Err(format_err(
                     "ROS 1 bag",
                     "a malformed record (the reader gave up)".into(),
                 ))
-            })
+            });
+            if let Some(payload) = f_panic {
+                std::panic::resume_unwind(payload);
+            }
+            r
         }
         "mcap" => {
             let map = map_file(path)?;
