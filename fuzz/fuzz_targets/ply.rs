@@ -1,5 +1,5 @@
 //! Fuzz target: `holeplan::fuzzing::ply` on arbitrary bytes (a panic is a bug).
 #![no_main]
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
-    holeplan::fuzzing::ply(data);
+    let _errors = holeplan::fuzzing::ply(data);
 });

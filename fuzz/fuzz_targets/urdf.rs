@@ -1,5 +1,5 @@
 //! Fuzz target: `holeplan::fuzzing::urdf` on arbitrary bytes (a panic is a bug).
 #![no_main]
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
-    holeplan::fuzzing::urdf(data);
+    let _errors = holeplan::fuzzing::urdf(data);
 });
