@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 
 from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
@@ -285,8 +285,7 @@ def write_bags(out, frames, repeat, compress):
             w = Writer2(mcap_dir, version=8, storage_plugin=StoragePlugin.MCAP)
             if compress:
                 # zstd-compressed MCAP chunks.
-                w.set_compression(Writer2.CompressionMode.STORAGE,
-                                  Writer2.CompressionFormat.ZSTD)
+                w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         else:
             w = Writer1(bag1)
             if compress:

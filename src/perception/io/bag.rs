@@ -454,7 +454,9 @@ pub fn for_each_frame(
             "sensor_msgs/PointCloud2" => PointCloud2::decode(m.data, enc)
                 .map_err(decode_err)
                 .and_then(|(h, pc)| {
-                    let k = k.transpose().map_err(decode_err)?;
+                    // A cloud carries its points: CameraInfo's K only helps, and an
+                    // uncalibrated camera's (zeros) is left out, the intrinsics then fitted.
+                    let k = k.and_then(Result::ok);
                     let cloud = pc.to_cloud(k, opts.max_points).map_err(decode_err)?;
                     Ok((h, cloud))
                 }),
