@@ -126,8 +126,7 @@ pub(crate) fn detect_bag(
     let (out_tx, out_rx) = mpsc::channel::<(usize, String, bool)>();
     let topic = fopts.topic.clone();
     let mut progress = Progress::new("frames", None);
-    let mut failed = 0usize;
-    std::thread::scope(|s| -> Result<()> {
+    let failed = std::thread::scope(|s| -> Result<usize> {
         for _ in 0..threads {
             let out_tx = out_tx.clone();
             let frames_rx = &frames_rx;
@@ -166,7 +165,7 @@ pub(crate) fn detect_bag(
         }
         drop(out_tx);
         // The printer: lines in recording order as they complete.
-        let printer = s.spawn(move || -> Result<(usize, usize)> {
+        let printer = s.spawn(move || -> Result<usize> {
             let mut pending = BTreeMap::new();
             let (mut next, mut failed) = (0usize, 0usize);
             for (seq, line, ok) in out_rx {
@@ -177,7 +176,7 @@ pub(crate) fn detect_bag(
                     next += 1;
                 }
             }
-            Ok((next, failed))
+            Ok(failed)
         });
         let mut seq = 0usize;
         let read = for_each_frame(path, &fopts, |frame| {
@@ -194,9 +193,7 @@ pub(crate) fn detect_bag(
             .map_err(|_| anyhow::anyhow!("printer failed"))?;
         progress.finish();
         read.with_context(|| format!("reading {}", path.display()))?;
-        let (_, f) = printed?;
-        failed = f;
-        Ok(())
+        printed
     })?;
     if failed > 0 {
         bail!("{failed} frame(s) failed (their lines say why)");
