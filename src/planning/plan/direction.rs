@@ -1,0 +1,168 @@
+//! The insertion's direction and roll: the cone's candidate lines through the rim ranked by
+//! cost, the tool orientation of a line and roll, and the hooking lift's direction.
+
+use nalgebra::{Rotation3, UnitQuaternion};
+
+use crate::geometry::{Real, Vec3};
+use crate::planning::cone;
+use crate::planning::plan::PlanOptions;
+use crate::planning::plan::goal::{Goal, hole_depth_m, v3};
+
+/// Tool orientation with z along `n` and the tool axis `long_in_tool` (x or y) along the part
+/// of `long` perpendicular to `n`, turned by `roll` about `n`.
+pub(super) fn tool_rotation(
+    n: &Vec3,
+    long: &Vec3,
+    long_is_y: bool,
+    roll: Real,
+) -> UnitQuaternion<Real> {
+    let mut l = long - n * n.dot(long);
+    if l.norm() < 1e-6 {
+        l = crate::geometry::any_perpendicular(n);
+    }
+    let l = l.normalize();
+    let l = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(*n), roll) * l;
+    let (x, y) = if long_is_y {
+        (l.cross(n), l)
+    } else {
+        (l, n.cross(&l))
+    };
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[x, y, *n]))
+}
+
+/// One insertion line and roll the search may try: the direction u (from the robot's side
+/// through the hole), its tilt from the hole's axis and azimuth about it, the roll, and the
+/// cone's clearance for the cross-section along it.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Candidate {
+    pub(super) u: Vec3,
+    /// Entered from the side opposite to equation 1's.
+    pub(super) flipped: bool,
+    pub(super) tilt_deg: Real,
+    pub(super) azimuth_deg: Real,
+    pub(super) roll_offset_deg: Real,
+    pub(super) roll_rad: Real,
+    pub(super) long_is_y: bool,
+    /// Extra margin per side beyond `width_margin_m` with which the section passes, metres.
+    pub(super) clearance_m: Real,
+    pub(super) cost: Real,
+}
+
+/// The cone's candidates, cheapest first. Directions: the axis, then tilts of
+/// `tilt_step_deg` up to `max_tilt_deg` at azimuths every `azimuth_step_deg`, on equation 1's
+/// side and (with `both_sides`) the other; rolls as before (the wide side along the hole's
+/// long axis, `roll_samples_each_side` offsets of `roll_step_deg` each way, and each turned by
+/// 180 degrees). A candidate is kept when the cross-section grown by `width_margin_m` passes
+/// the rim along it. Cost (lower first): tilt / 10 deg + |roll offset| / 60 deg + 4 for the
+/// other side - extra clearance / 2 mm (capped at 5 mm).
+pub(super) fn insertion_candidates(
+    hole: &Goal,
+    n_eq1: &Vec3,
+    section_in_tool: &[Real; 4],
+    opts: &PlanOptions,
+) -> Vec<Candidate> {
+    let b = *section_in_tool;
+    let long_is_y = (b[3] - b[2]) >= (b[1] - b[0]);
+    let long = v3(hole.long_axis);
+    let mut offsets = vec![0.0];
+    for k in 1..=opts.roll_samples_each_side {
+        let d = k as Real * opts.roll_step_deg;
+        offsets.push(d);
+        offsets.push(-d);
+    }
+    let offsets: Vec<Real> = offsets
+        .iter()
+        .copied()
+        .chain(offsets.iter().map(|o| o + 180.0))
+        .collect();
+    let mut out = Vec::new();
+    let sides: &[bool] = if opts.both_sides {
+        &[false, true]
+    } else {
+        &[false]
+    };
+    for &flipped in sides {
+        let axis = if flipped { -n_eq1 } else { *n_eq1 };
+        let mut opening = cone::Opening {
+            axis,
+            long_axis: long,
+            length_m: hole.length_m.max(hole.width_m),
+            width_m: hole.width_m,
+            depth_m: hole_depth_m(hole, opts),
+            outline: Vec::new(),
+        };
+        let p_l = v3(hole.reaching_point);
+        let outline: Vec<Vec3> = hole.outline_m.iter().map(|p| v3(*p) - p_l).collect();
+        opening.set_outline(&outline);
+        let n_tilts = (opts.max_tilt_deg / opts.tilt_step_deg).floor() as usize;
+        for it in 0..=n_tilts {
+            let tilt_deg = it as Real * opts.tilt_step_deg;
+            let azimuths: Vec<Real> = if it == 0 {
+                vec![0.0]
+            } else {
+                let n_az = (360.0_f64 / opts.azimuth_step_deg).round().max(1.0) as usize;
+                (0..n_az)
+                    .map(|k| k as Real * 360.0 / n_az as Real)
+                    .collect()
+            };
+            for az in azimuths {
+                let u = opening.direction(tilt_deg.to_radians(), az.to_radians());
+                for &off in &offsets {
+                    let roll_rad = off.to_radians();
+                    let (x, y) = cone::tool_axes(&u, &long, long_is_y, roll_rad);
+                    let section = cone::Section { x, y, bounds_m: b };
+                    let Some(clear) = opening.clearance(&u, &section, opts.width_margin_m + 0.005)
+                    else {
+                        continue;
+                    };
+                    if clear < opts.width_margin_m {
+                        continue;
+                    }
+                    let extra = clear - opts.width_margin_m;
+                    let roll_from_aligned = {
+                        let r = off.rem_euclid(180.0);
+                        r.min(180.0 - r)
+                    };
+                    let cost = tilt_deg / 10.0
+                        + roll_from_aligned / 60.0
+                        + if flipped { 4.0 } else { 0.0 }
+                        - extra.min(0.005) * 1e3 / 2.0;
+                    out.push(Candidate {
+                        u,
+                        flipped,
+                        tilt_deg,
+                        azimuth_deg: az,
+                        roll_offset_deg: off,
+                        roll_rad,
+                        long_is_y,
+                        clearance_m: clear,
+                        cost,
+                    });
+                }
+            }
+        }
+    }
+    out.sort_by(|x, y| x.cost.total_cmp(&y.cost));
+    out
+}
+
+/// The hooking lift's direction: up, with the part along the hole's axis removed, so the
+/// finger rises against the upper rim (the paper's lift); when the finger is tilted so that
+/// this would also draw it back out along its own axis, that part is removed too (the lift is
+/// then perpendicular to the finger). `None` when nothing of "up" is left.
+pub(super) fn lift_direction(u: &Vec3, axis: &Vec3) -> Option<Vec3> {
+    let up = Vec3::z();
+    let mut d = up - axis * axis.dot(&up);
+    if d.norm() < 1e-6 {
+        return None;
+    }
+    d = d.normalize();
+    if d.dot(u) < 0.0 {
+        d -= u * d.dot(u);
+        if d.norm() < 1e-6 {
+            return None;
+        }
+        d = d.normalize();
+    }
+    Some(d)
+}

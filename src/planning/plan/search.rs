@@ -1,0 +1,482 @@
+//! The goal search (paper section 3.2.3, widened): for each candidate line and roll of the
+//! cone, cheapest first, collision-free IK solutions of the pre-insertion pose (restarts and
+//! the seven-joint arm's other branches), then the straight insertion and the hooking lift;
+//! the first candidate whose three pass wins. A direction whose first rolls all fail is not
+//! tried at its other rolls in the quick pass.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use nalgebra::UnitQuaternion;
+use serde::Serialize;
+
+use crate::geometry::{Iso3, Real, Vec3};
+use crate::planning::plan::cartesian::cartesian;
+use crate::planning::plan::direction::{Candidate, lift_direction, tool_rotation};
+use crate::planning::plan::refusal::{Refusal, SearchSummary};
+use crate::planning::plan::{ArmSetup, Entry, Envs, LineOutcome, Search, TriedLine, is_cancelled};
+use crate::robot::collision::Environment;
+use crate::robot::fk::Kinematics;
+use crate::robot::ik::{self, IkOptions};
+
+/// What the goal search did (reported with the plan and in failures).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct SearchStats {
+    /// Candidate directions x rolls in the cone, and how many were tried.
+    pub candidates: usize,
+    pub tried: usize,
+    /// IK solves run, and the collision-free pre-insertion solutions they gave.
+    pub ik_solves: usize,
+    pub ik_free_solutions: usize,
+    pub unreachable: usize,
+    pub in_collision: usize,
+    pub insertion_blocked: usize,
+    pub lift_blocked: usize,
+}
+
+/// A fully evaluated candidate: joints at p_w, the insertion and lift paths.
+pub(super) struct RollPlan {
+    pub(super) candidate: Candidate,
+    pub(super) rot: UnitQuaternion<Real>,
+    pub(super) p_w: Vec3,
+    /// Where the tool point stops: on the line, with the fingertip `tip_past_rim_m` beyond the
+    /// rim's far face.
+    pub(super) p_e: Vec3,
+    pub(super) lift_dir: Option<Vec3>,
+    pub(super) q_w: Vec<Real>,
+    pub(super) insert: Vec<Vec<Real>>,
+    pub(super) lift: Option<Vec<Vec<Real>>>,
+}
+
+/// The IK search from the current joints for a pre-insertion pose: 10 restarts within 5 ms.
+pub(super) fn first_ik_options(arm: &ArmSetup, seed: u64) -> IkOptions {
+    IkOptions {
+        timeout_s: 0.005,
+        tool: arm.tool,
+        max_restarts: 10,
+        rng_seed: seed,
+        ..Default::default()
+    }
+}
+
+/// Collision-free IK solutions of the pre-insertion pose: first from the current state (with
+/// restarts); when that one collides, more from random seeds across the joint box (other
+/// branches and other elbow positions of the seven-joint arm's self-motion), up to
+/// `ik_solutions` free ones from `ik_seeds` seeds. Ranked by limit margin and closeness to the
+/// current state. Empty when the pose has no solution at all.
+pub(super) fn free_ik(
+    ctx: &Search<'_>,
+    full: &dyn Fn(&[Real]) -> Vec<Real>,
+    env: &Environment,
+    target: &Iso3,
+    q0: &[Real],
+    stats: &mut SearchStats,
+    collision_example: &mut String,
+) -> Vec<Vec<Real>> {
+    let Search {
+        planner,
+        arm,
+        opts,
+        wider,
+        ..
+    } = *ctx;
+    let (cm, model) = (&*planner.collision, &*planner.model);
+    use rand::{Rng, SeedableRng};
+    let first_opts = first_ik_options(arm, opts.seed);
+    stats.ik_solves += 1;
+    let first = ik::solve(&arm.kin, target, q0, &first_opts);
+    if first.is_err() && !wider {
+        stats.unreachable += 1;
+        return Vec::new();
+    }
+    let mut free: Vec<Vec<Real>> = Vec::new();
+    let mut seen: Vec<Vec<Real>> = Vec::new();
+    let mut consider = |q: Vec<Real>, stats: &mut SearchStats, free: &mut Vec<Vec<Real>>| {
+        if seen
+            .iter()
+            .any(|s| s.iter().zip(&q).all(|(a, b)| (a - b).abs() < 0.05))
+        {
+            return;
+        }
+        seen.push(q.clone());
+        let fq = full(&q);
+        let self_hits = cm.self_collisions(model, &fq);
+        let env_hits = cm.environment_collisions(model, &fq, &arm.links, env);
+        if self_hits.is_empty() && env_hits.is_empty() {
+            stats.ik_free_solutions += 1;
+            free.push(q);
+        } else {
+            stats.in_collision += 1;
+            if collision_example.is_empty() {
+                let mut names: Vec<String> =
+                    self_hits.iter().map(|(a, b)| format!("{a}-{b}")).collect();
+                names.extend(env_hits.iter().map(|l| format!("{l}-environment")));
+                *collision_example = names.join(", ");
+            }
+        }
+    };
+    let first_failed = first.is_err();
+    if let Ok(first) = first {
+        consider(first.q, stats, &mut free);
+    }
+    if free.is_empty() {
+        // The wider search (the second pass over the cone) takes four times the seeds, other
+        // ones, and goes on when the solve from the current state failed.
+        let (salt, seeds) = if wider {
+            (0x71de_5eed, (4 * opts.ik_seeds).clamp(16, 256))
+        } else {
+            (0x5eed_1c0de, opts.ik_seeds)
+        };
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(opts.seed ^ salt);
+        let seed_opts = IkOptions {
+            timeout_s: 0.003,
+            max_restarts: 1,
+            ..first_opts
+        };
+        for k in 0..seeds {
+            if free.len() >= opts.ik_solutions {
+                break;
+            }
+            let seed: Vec<Real> = arm
+                .kin
+                .limits
+                .iter()
+                .map(|l| rng.random_range(l.lower..=l.upper))
+                .collect();
+            stats.ik_solves += 1;
+            let o = IkOptions {
+                rng_seed: opts.seed.wrapping_add(k as u64 + 1) ^ if wider { salt } else { 0 },
+                ..seed_opts
+            };
+            if let Ok(s) = ik::solve(&arm.kin, target, &seed, &o) {
+                consider(s.q, stats, &mut free);
+            }
+        }
+    }
+    if first_failed && seen.is_empty() {
+        stats.unreachable += 1;
+    }
+    let dist = |q: &Vec<Real>| {
+        q.iter()
+            .zip(q0)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<Real>()
+            .sqrt()
+    };
+    free.sort_by(|x, y| {
+        let cx = dist(x) - 2.0 * limit_margin(&arm.kin, x);
+        let cy = dist(y) - 2.0 * limit_margin(&arm.kin, y);
+        cx.total_cmp(&cy)
+    });
+    free
+}
+
+pub(super) fn limit_margin(kin: &Kinematics, q: &[Real]) -> Real {
+    q.iter()
+        .zip(&kin.limits)
+        .map(|(v, l)| ((v - l.lower).min(l.upper - v) / (l.upper - l.lower)).max(0.0))
+        .fold(Real::MAX, Real::min)
+}
+
+/// A direction: which side it enters from, its tilt and its azimuth (degrees, rounded).
+type DirectionKey = (bool, i64, i64);
+
+/// The best a failed search got: an insertion blocked part way, or a lift blocked after a
+/// full insertion (which outranks every blocked insertion).
+enum Partial {
+    Insertion { fraction: Real, why: String },
+    Lift { fraction: Real, why: String },
+}
+
+/// The state of one arm's goal search over the cone's candidates.
+struct GoalSearch<'a, 'c> {
+    ctx: &'a Search<'c>,
+    envs: &'a Envs,
+    entry: &'a Entry,
+    q_full: &'a [Real],
+    lines: &'a mut Vec<TriedLine>,
+    stats: SearchStats,
+    collision_example: String,
+    best_partial: Option<Partial>,
+    hopeless: Vec<DirectionKey>,
+    unreachable_of: HashMap<DirectionKey, usize>,
+    blocked_of: HashMap<DirectionKey, usize>,
+}
+
+/// Searches the candidates in order for the first line whose pre-insertion pose, insertion
+/// and lift all pass; within `search_time_s` of `t_start`.
+///
+/// # Errors
+/// [`Refusal::Cancelled`], or why no candidate passed (the best partial result and what the
+/// search did).
+pub(super) fn search_goal(
+    ctx: &Search<'_>,
+    envs: &Envs,
+    entry: &Entry,
+    q_full: &[Real],
+    candidates: &[Candidate],
+    t_start: Instant,
+    lines: &mut Vec<TriedLine>,
+) -> Result<(RollPlan, SearchStats), Refusal> {
+    let deadline = t_start + std::time::Duration::from_secs_f64(ctx.opts.search_time_s);
+    let mut s = GoalSearch {
+        ctx,
+        envs,
+        entry,
+        q_full,
+        lines,
+        stats: SearchStats {
+            candidates: candidates.len(),
+            ..Default::default()
+        },
+        collision_example: String::new(),
+        best_partial: None,
+        hopeless: Vec::new(),
+        unreachable_of: HashMap::new(),
+        blocked_of: HashMap::new(),
+    };
+    let mut budget_spent = false;
+    for c in candidates {
+        if is_cancelled(ctx.cancel) {
+            return Err(Refusal::Cancelled {
+                during: "goal search",
+            });
+        }
+        if Instant::now() >= deadline {
+            budget_spent = true;
+            break;
+        }
+        if let Some(roll) = s.try_candidate(c) {
+            return Ok((roll, s.stats));
+        }
+    }
+    let search = Box::new(SearchSummary {
+        stats: s.stats,
+        elapsed_ms: t_start.elapsed().as_secs_f64() * 1e3,
+        budget_spent_s: budget_spent.then_some(ctx.opts.search_time_s),
+        collision_example: s.collision_example,
+    });
+    Err(match s.best_partial {
+        Some(Partial::Insertion { fraction, why }) => Refusal::InsertionBlocked {
+            best_fraction: fraction,
+            why,
+            search,
+        },
+        Some(Partial::Lift { fraction, why }) => Refusal::LiftBlocked {
+            fraction,
+            why,
+            search,
+        },
+        None => Refusal::Unreachable {
+            arm: ctx.arm.name.clone(),
+            standoff_m: entry.standoff_m,
+            reaching_point_base: [entry.p_l.x, entry.p_l.y, entry.p_l.z],
+            search,
+        },
+    })
+}
+
+impl GoalSearch<'_, '_> {
+    /// The arm's full joint vector with `q_arm` in the arm's joints.
+    fn full(&self, q_arm: &[Real]) -> Vec<Real> {
+        self.ctx.arm.full_joints(self.q_full, q_arm)
+    }
+
+    /// Counts one more failure of a direction; after three it is not tried again.
+    fn count_failure(&mut self, key: DirectionKey, blocked: bool) {
+        let of = if blocked {
+            &mut self.blocked_of
+        } else {
+            &mut self.unreachable_of
+        };
+        let k = of.entry(key).or_default();
+        *k += 1;
+        if *k >= 3 {
+            self.hopeless.push(key);
+        }
+    }
+
+    /// Records a tried line, when the options ask for them.
+    fn record(
+        &mut self,
+        line: &Line,
+        outcome: LineOutcome,
+        fraction: Option<Real>,
+        q: Option<&[Real]>,
+    ) {
+        if !self.ctx.opts.record_lines {
+            return;
+        }
+        let (p_w, p_e) = (line.p_w, line.p_e);
+        let arm_base = q
+            .and_then(|q| self.ctx.arm.kin.link_poses(q).ok())
+            .map(|poses| {
+                poses
+                    .iter()
+                    .map(|p| [p.translation.x, p.translation.y, p.translation.z])
+                    .chain(std::iter::once([p_w.x, p_w.y, p_w.z]))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let c = &line.candidate;
+        self.lines.push(TriedLine {
+            tilt_deg: c.tilt_deg,
+            azimuth_deg: c.azimuth_deg,
+            roll_offset_deg: c.roll_offset_deg,
+            entered_from_far_side: c.flipped,
+            pre_insertion_base: [p_w.x, p_w.y, p_w.z],
+            insertion_end_base: [p_e.x, p_e.y, p_e.z],
+            outcome,
+            fraction,
+            arm_base,
+        });
+    }
+
+    /// Tries one candidate line and roll: its pre-insertion solutions (the best two, four in
+    /// the wider pass), each with the insertion and then the lift.
+    fn try_candidate(&mut self, c: &Candidate) -> Option<RollPlan> {
+        let (arm, opts, wider) = (self.ctx.arm, self.ctx.opts, self.ctx.wider);
+        let key = (
+            c.flipped,
+            c.tilt_deg.round() as i64,
+            c.azimuth_deg.round() as i64,
+        );
+        if !wider && self.hopeless.contains(&key) {
+            return None;
+        }
+        self.stats.tried += 1;
+        let line = Line::new(self.entry, c);
+        let target_w = Iso3::from_parts(nalgebra::Translation3::from(line.p_w), line.rot);
+        let in_collision_before = self.stats.in_collision;
+        let full = |q: &[Real]| arm.full_joints(self.q_full, q);
+        let sols = free_ik(
+            self.ctx,
+            &full,
+            &self.envs.approach,
+            &target_w,
+            &self.entry.q0,
+            &mut self.stats,
+            &mut self.collision_example,
+        );
+        if sols.is_empty() {
+            let outcome = if self.stats.in_collision > in_collision_before {
+                LineOutcome::InCollision
+            } else {
+                LineOutcome::Unreachable
+            };
+            self.record(&line, outcome, None, None);
+            self.count_failure(key, false);
+            return None;
+        }
+        let lift_dir = self
+            .entry
+            .lift_wanted
+            .then(|| lift_direction(&c.u, &self.entry.n_r))
+            .flatten();
+        for q_w in sols.iter().take(if wider { 4 } else { 2 }) {
+            let (insert, frac, why) =
+                self.straight(q_w, &line.rot, &line.p_w, &line.p_e, &self.envs.insert);
+            if frac < 1.0 {
+                self.record(&line, LineOutcome::InsertionBlocked, Some(frac), Some(q_w));
+                self.stats.insertion_blocked += 1;
+                self.count_failure(key, true);
+                let better = match &self.best_partial {
+                    None => true,
+                    Some(Partial::Insertion { fraction, .. }) => frac > *fraction,
+                    // (As the search has always done: a blocked insertion that got farther than
+                    // the best blocked lift's fraction takes its place.)
+                    Some(Partial::Lift { fraction, .. }) => frac > *fraction,
+                };
+                if better {
+                    self.best_partial = Some(Partial::Insertion {
+                        fraction: frac,
+                        why,
+                    });
+                }
+                continue;
+            }
+            let lift = match lift_dir {
+                None => None,
+                Some(d) => {
+                    let q_l = insert.last().expect("insertion has points").clone();
+                    let to = line.p_e + d * opts.lift_height_m;
+                    let (lp, lf, lwhy) =
+                        self.straight(&q_l, &line.rot, &line.p_e, &to, &self.envs.lift);
+                    if lf < 1.0 {
+                        self.record(&line, LineOutcome::LiftBlocked, Some(lf), Some(q_w));
+                        self.stats.lift_blocked += 1;
+                        if !matches!(self.best_partial, Some(Partial::Lift { .. })) {
+                            self.best_partial = Some(Partial::Lift {
+                                fraction: lf,
+                                why: lwhy,
+                            });
+                        }
+                        continue;
+                    }
+                    Some(lp)
+                }
+            };
+            self.record(&line, LineOutcome::Planned, None, Some(q_w));
+            return Some(RollPlan {
+                candidate: *c,
+                rot: line.rot,
+                p_w: line.p_w,
+                p_e: line.p_e,
+                lift_dir,
+                q_w: q_w.clone(),
+                insert,
+                lift,
+            });
+        }
+        None
+    }
+
+    /// A straight motion from `q` at `from` to `to`, each step checked against `env`.
+    fn straight(
+        &self,
+        q: &[Real],
+        rot: &UnitQuaternion<Real>,
+        from: &Vec3,
+        to: &Vec3,
+        env: &Environment,
+    ) -> (Vec<Vec<Real>>, Real, String) {
+        let (planner, arm) = (self.ctx.planner, self.ctx.arm);
+        let mut valid = |a: &[Real], b: &[Real]| {
+            planner
+                .collision
+                .segment_free(
+                    &planner.model,
+                    &self.full(a),
+                    &self.full(b),
+                    0.01,
+                    &arm.links,
+                    env,
+                )
+                .map_err(|e| e.1.join(", "))
+        };
+        cartesian(arm, q, rot, from, to, self.ctx.opts, &mut valid)
+    }
+}
+
+/// One candidate's line: the tool's orientation, the tool point at the pre-insertion pose
+/// (the section's centre, not the tool point, travels along the line through p_l) and where
+/// the insertion stops.
+struct Line {
+    candidate: Candidate,
+    rot: UnitQuaternion<Real>,
+    p_w: Vec3,
+    p_e: Vec3,
+}
+
+impl Line {
+    fn new(entry: &Entry, c: &Candidate) -> Line {
+        let rot = tool_rotation(&c.u, &entry.long_axis, c.long_is_y, c.roll_rad);
+        let centre_off = rot * Vec3::new(entry.section_centre[0], entry.section_centre[1], 0.0);
+        Line {
+            candidate: *c,
+            rot,
+            p_w: entry.p_l - c.u * entry.standoff_m - centre_off,
+            p_e: entry.p_l + c.u * entry.insert_past_centre_m - centre_off,
+        }
+    }
+}
