@@ -222,7 +222,7 @@ pub fn plan(
         message,
         attempts: vec![],
     };
-    validate_options(opts).map_err(|m| fail(FailureCode::InvalidOptions, m))?;
+    validate_options(opts).map_err(|m| fail(FailureCode::InvalidOptions, m.to_string()))?;
     let det = input.detection;
     if det.holes.is_empty() {
         return Err(fail(

@@ -8,10 +8,13 @@ use crate::perception::detect::{DetectOptions, Detection};
 use crate::perception::holes::{Candidate, Hole, HoleGeometry};
 use crate::perception::io::depth_png::depth_to_cloud;
 use crate::perception::io::ros;
-use crate::planning::plan::{ArmChoice, HoleChoice, Opening, Plan, PlanOptions, ReachingPoint};
+use crate::planning::plan::{
+    ArmChoice, HoleChoice, Opening, Plan, PlanOptions, PlanOutcome, ReachingPoint,
+};
 use crate::planning::state::RobotState;
-use crate::service::error::{ServiceError, from_cloud};
+use crate::service::error::{ServiceError, from_cloud, proto_code};
 use crate::service::proto;
+use crate::service::state::JobCtx;
 
 /// Server limits that apply to every request.
 #[derive(Debug, Clone, Copy)]
@@ -403,7 +406,8 @@ pub fn plan_options(o: Option<&proto::PlanOptions>) -> Result<PlanOptions, Servi
     if o.max_holes != 0 {
         p.max_holes = o.max_holes as usize;
     }
-    crate::planning::plan::validate_options(&p).map_err(|m| ServiceError::invalid("options", m))?;
+    crate::planning::plan::validate_options(&p)
+        .map_err(|m| ServiceError::invalid("options", m.to_string()))?;
     Ok(p)
 }
 
@@ -612,5 +616,91 @@ pub fn trajectory(p: &Plan, chosen: bool) -> proto::Trajectory {
                 detail: i.detail.clone(),
             })
             .collect(),
+    }
+}
+
+/// A plan request's phase of a stage, as its progress events say.
+#[derive(Debug, Clone, Copy)]
+pub enum Phase {
+    Started,
+    Finished,
+}
+
+/// The progress event of a stage's phase, `elapsed_ms` into the job.
+pub fn progress(stage: &str, phase: Phase, elapsed_ms: Real) -> proto::PlanEvent {
+    let phase = match phase {
+        Phase::Started => proto::progress::Phase::Started,
+        Phase::Finished => proto::progress::Phase::Finished,
+    };
+    proto::PlanEvent {
+        event: Some(proto::plan_event::Event::Progress(proto::Progress {
+            stage: stage.to_string(),
+            phase: phase as i32,
+            elapsed_ms,
+        })),
+    }
+}
+
+/// The event with the detection's holes, candidates and stage timings.
+pub fn holes_event(det: &Detection) -> proto::PlanEvent {
+    proto::PlanEvent {
+        event: Some(proto::plan_event::Event::Holes(proto::HoleEstimates {
+            holes: det.holes.iter().map(hole).collect(),
+            candidates: det.candidates.iter().map(candidate).collect(),
+            timings: timings(det),
+        })),
+    }
+}
+
+/// The event with a plan's trajectory (`chosen`: the plan the summary names).
+pub fn trajectory_event(p: &Plan, chosen: bool) -> proto::PlanEvent {
+    proto::PlanEvent {
+        event: Some(proto::plan_event::Event::Trajectory(trajectory(p, chosen))),
+    }
+}
+
+/// The closing summary of a planned job: every stage's time (perception's, planning's, the
+/// job's), the chosen arm and hole and why, and every attempt.
+pub fn summary_event(
+    det: &Detection,
+    outcome: &PlanOutcome,
+    plan_ms: Real,
+    job: &JobCtx,
+) -> proto::PlanEvent {
+    let mut timings = timings(det);
+    let pt = &outcome.plan.timings_ms;
+    for (k, v) in [
+        ("planning.goals", pt.goals_ms),
+        ("planning.insertion", pt.insertion_ms),
+        ("planning.approach", pt.approach_ms),
+        ("planning.timing", pt.timing_ms),
+        ("planning.check", pt.check_ms),
+        ("planning.total", plan_ms),
+        ("total", job.elapsed_ms()),
+    ] {
+        timings.push(proto::StageTiming {
+            stage: k.to_string(),
+            ms: v,
+        });
+    }
+    let summary = proto::Summary {
+        timings,
+        chosen_arm: outcome.plan.arm.clone(),
+        chosen_hole: outcome.plan.hole.id as u32,
+        arm_reason: outcome.arm_reason.clone(),
+        attempts: outcome
+            .attempts
+            .iter()
+            .map(|a| proto::Attempt {
+                hole_id: a.hole_id as u32,
+                arm: a.arm.clone(),
+                code: a.code.map_or(0, |c| proto_code(c) as i32),
+                message: a.message.clone(),
+            })
+            .collect(),
+        request_id: job.request_id.clone(),
+    };
+    proto::PlanEvent {
+        event: Some(proto::plan_event::Event::Summary(summary)),
     }
 }

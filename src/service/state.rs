@@ -19,7 +19,7 @@ use crate::robot::model::RobotModel;
 use crate::robot::urdf::{BAXTER_URDF, MeshSource, urdf_id};
 use crate::service::config::ServeConfig;
 use crate::service::convert::{self, Limits};
-use crate::service::error::{ServiceError, from_detect, from_plan, proto_code};
+use crate::service::error::{ServiceError, from_detect, from_plan};
 use crate::service::metrics::Metrics;
 use crate::service::pool::Pool;
 use crate::service::proto;
@@ -87,7 +87,8 @@ pub struct JobCtx {
 }
 
 impl JobCtx {
-    fn elapsed_ms(&self) -> Real {
+    /// Milliseconds since the request arrived.
+    pub(crate) fn elapsed_ms(&self) -> Real {
         self.arrived.elapsed().as_secs_f64() * 1e3
     }
 }
@@ -325,16 +326,10 @@ impl AppState {
         emit: &mut dyn FnMut(proto::PlanEvent) -> bool,
         pictures: &mut Pictures,
     ) -> Result<(), ServiceError> {
-        use proto::plan_event::Event;
-        use proto::progress::Phase;
+        use convert::Phase;
         self.maybe_panic();
-        let progress = |stage: &str, phase: Phase| proto::PlanEvent {
-            event: Some(Event::Progress(proto::Progress {
-                stage: stage.to_string(),
-                phase: phase as i32,
-                elapsed_ms: ctx.elapsed_ms(),
-            })),
-        };
+        let progress =
+            |stage: &str, phase: Phase| convert::progress(stage, phase, ctx.elapsed_ms());
         let gone = || {
             ServiceError::new(
                 Code::Cancelled,
@@ -366,13 +361,7 @@ impl AppState {
             return Err(gone());
         }
         let det = self.perceive(&cloud, &dopts, Some(base_from_camera))?;
-        let holes = proto::PlanEvent {
-            event: Some(Event::Holes(proto::HoleEstimates {
-                holes: det.holes.iter().map(convert::hole).collect(),
-                candidates: det.candidates.iter().map(convert::candidate).collect(),
-                timings: convert::timings(&det),
-            })),
-        };
+        let holes = convert::holes_event(&det);
         if !emit(progress("perception", Phase::Finished)) || !emit(holes) {
             return Err(gone());
         }
@@ -412,54 +401,16 @@ impl AppState {
         if !emit(progress("planning", Phase::Finished)) {
             return Err(gone());
         }
-        if !emit(proto::PlanEvent {
-            event: Some(Event::Trajectory(convert::trajectory(&outcome.plan, true))),
-        }) {
+        if !emit(convert::trajectory_event(&outcome.plan, true)) {
             return Err(gone());
         }
         for alt in &outcome.alternatives {
-            if !emit(proto::PlanEvent {
-                event: Some(Event::Trajectory(convert::trajectory(alt, false))),
-            }) {
+            if !emit(convert::trajectory_event(alt, false)) {
                 return Err(gone());
             }
         }
-        let mut timings = convert::timings(&det);
-        let pt = &outcome.plan.timings_ms;
-        for (k, v) in [
-            ("planning.goals", pt.goals_ms),
-            ("planning.insertion", pt.insertion_ms),
-            ("planning.approach", pt.approach_ms),
-            ("planning.timing", pt.timing_ms),
-            ("planning.check", pt.check_ms),
-            ("planning.total", plan_ms),
-            ("total", ctx.elapsed_ms()),
-        ] {
-            timings.push(proto::StageTiming {
-                stage: k.to_string(),
-                ms: v,
-            });
-        }
-        let summary = proto::Summary {
-            timings,
-            chosen_arm: outcome.plan.arm.clone(),
-            chosen_hole: outcome.plan.hole.id as u32,
-            arm_reason: outcome.arm_reason.clone(),
-            attempts: outcome
-                .attempts
-                .iter()
-                .map(|a| proto::Attempt {
-                    hole_id: a.hole_id as u32,
-                    arm: a.arm.clone(),
-                    code: a.code.map_or(0, |c| proto_code(c) as i32),
-                    message: a.message.clone(),
-                })
-                .collect(),
-            request_id: ctx.request_id.clone(),
-        };
-        if !emit(proto::PlanEvent {
-            event: Some(Event::Summary(summary)),
-        }) {
+        let summary = convert::summary_event(&det, &outcome, plan_ms, ctx);
+        if !emit(summary) {
             return Err(gone());
         }
         Ok(())

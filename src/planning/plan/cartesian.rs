@@ -8,11 +8,33 @@ use crate::planning::plan::{ArmSetup, PlanOptions};
 use crate::robot::ik::{self, IkOptions};
 
 /// Checks one Cartesian step (previous joints, next joints): what collides, if anything.
-pub(super) type StepCheck<'a> = dyn FnMut(&[Real], &[Real]) -> Result<(), String> + 'a;
+pub(super) type StepCheck<'a> = dyn FnMut(&[Real], &[Real]) -> Result<(), Vec<String>> + 'a;
+
+/// Why a straight motion stopped short, at `at_percent` of its length.
+#[derive(Debug, thiserror::Error)]
+pub enum StraightStop {
+    #[error("IK failed at {at_percent:.0} %: {error}")]
+    Ik {
+        at_percent: Real,
+        error: crate::robot::error::RobotError,
+    },
+    #[error("joint jump of {jump_rad:.3} rad at {at_percent:.0} % (limit {limit_rad} rad)")]
+    JointJump {
+        jump_rad: Real,
+        at_percent: Real,
+        limit_rad: Real,
+    },
+    /// The step's contacts: link pairs, or links against the environment.
+    #[error("collision at {at_percent:.0} %: {}", .contacts.join(", "))]
+    Collision {
+        at_percent: Real,
+        contacts: Vec<String>,
+    },
+}
 
 /// Straight-line Cartesian path at constant orientation from the pose of `q0` (tool frame) to
 /// `target` position, in steps of at most `step_m`, each by IK from the previous solution.
-/// Returns the joint path (starting at q0) and the fraction achieved.
+/// Returns the joint path (starting at q0), the fraction achieved, and why it stopped short.
 pub(super) fn cartesian(
     arm: &ArmSetup,
     q0: &[Real],
@@ -21,7 +43,7 @@ pub(super) fn cartesian(
     to: &Vec3,
     opts: &PlanOptions,
     valid: &mut StepCheck,
-) -> (Vec<Vec<Real>>, Real, String) {
+) -> (Vec<Vec<Real>>, Real, Option<StraightStop>) {
     let dist = (to - from).norm();
     let steps = ((dist / opts.cartesian_step_m).ceil() as usize).max(1);
     let mut path = vec![q0.to_vec()];
@@ -40,7 +62,13 @@ pub(super) fn cartesian(
         let done = (k - 1) as Real / steps as Real;
         let sol = match ik::solve(&arm.kin, &target, &prev, &ik_opts) {
             Ok(s) => s,
-            Err(e) => return (path, done, format!("IK failed at {:.0} %: {e}", 100.0 * t)),
+            Err(error) => {
+                let stop = StraightStop::Ik {
+                    at_percent: 100.0 * t,
+                    error,
+                };
+                return (path, done, Some(stop));
+            }
         };
         let jump = sol
             .q
@@ -49,24 +77,21 @@ pub(super) fn cartesian(
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, Real::max);
         if jump > opts.max_joint_jump_rad {
-            return (
-                path,
-                done,
-                format!(
-                    "joint jump of {jump:.3} rad at {:.0} % (limit {} rad)",
-                    100.0 * t,
-                    opts.max_joint_jump_rad
-                ),
-            );
+            let stop = StraightStop::JointJump {
+                jump_rad: jump,
+                at_percent: 100.0 * t,
+                limit_rad: opts.max_joint_jump_rad,
+            };
+            return (path, done, Some(stop));
         }
-        if let Err(what) = valid(&prev, &sol.q) {
-            return (
-                path,
-                done,
-                format!("collision at {:.0} %: {what}", 100.0 * t),
-            );
+        if let Err(contacts) = valid(&prev, &sol.q) {
+            let stop = StraightStop::Collision {
+                at_percent: 100.0 * t,
+                contacts,
+            };
+            return (path, done, Some(stop));
         }
         path.push(sol.q);
     }
-    (path, 1.0, String::new())
+    (path, 1.0, None)
 }

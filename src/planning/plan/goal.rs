@@ -32,6 +32,35 @@ pub struct Goal {
     pub outline_m: Vec<[Real; 3]>,
 }
 
+/// Why a cross-section does not fit a hole's opening at normal incidence, in metres.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DoesNotFit {
+    #[error(
+        "{:.1} mm wide, narrower than {:.1} mm ({:.1} mm + {:.1} mm on each side)",
+        .hole_width_m * 1e3, .needed_width_m * 1e3, .section_width_m * 1e3, .margin_m * 1e3
+    )]
+    Narrower {
+        hole_width_m: Real,
+        needed_width_m: Real,
+        section_width_m: Real,
+        margin_m: Real,
+    },
+    #[error(
+        "the {:.1} x {:.1} mm cross-section ({:.1} x {:.1} mm + {:.1} mm on each side) does not fit inside the {:.1} x {:.1} mm opening taken as an ellipse: its corners reach {:.2} of the ellipse's radius",
+        .grown_m[0] * 1e3, .grown_m[1] * 1e3, .section_m[0] * 1e3, .section_m[1] * 1e3,
+        .margin_m * 1e3, .opening_m[0] * 1e3, .opening_m[1] * 1e3, .corner_reach
+    )]
+    CornersOutside {
+        /// Width and length of the grown section, of the section, and of the opening.
+        grown_m: [Real; 2],
+        section_m: [Real; 2],
+        opening_m: [Real; 2],
+        margin_m: Real,
+        /// How far the grown rectangle's corners reach, in the ellipse's radius.
+        corner_reach: Real,
+    },
+}
+
 /// Whether the passable cross-section (w x l) grown by `margin_m` on every side fits the hole,
 /// modelled as the ellipse of its long extent and its width (inscribed circle): the hole must
 /// be at least w + 2 margin wide, and the grown rectangle, long sides along the long axis (the
@@ -40,35 +69,34 @@ pub struct Goal {
 ///
 /// # Errors
 /// Why not, with the numbers.
-pub fn cross_section_fits(goal: &Goal, cross: &CrossSection, margin_m: Real) -> Result<(), String> {
+pub fn cross_section_fits(
+    goal: &Goal,
+    cross: &CrossSection,
+    margin_m: Real,
+) -> Result<(), DoesNotFit> {
     let w = cross.width_m + 2.0 * margin_m;
     let l = cross.length_m + 2.0 * margin_m;
     let big_w = goal.width_m;
     let big_l = goal.length_m.max(big_w);
     if big_w < w {
-        return Err(format!(
-            "{:.1} mm wide, narrower than {:.1} mm ({:.1} mm + {:.1} mm on each side)",
-            big_w * 1e3,
-            w * 1e3,
-            cross.width_m * 1e3,
-            margin_m * 1e3
-        ));
+        return Err(DoesNotFit::Narrower {
+            hole_width_m: big_w,
+            needed_width_m: w,
+            section_width_m: cross.width_m,
+            margin_m,
+        });
     }
     let fill = (l / big_l).powi(2) + (w / big_w).powi(2);
     if fill <= 1.0 {
         return Ok(());
     }
-    Err(format!(
-        "the {:.1} x {:.1} mm cross-section ({:.1} x {:.1} mm + {:.1} mm on each side) does not fit inside the {:.1} x {:.1} mm opening taken as an ellipse: its corners reach {:.2} of the ellipse's radius",
-        w * 1e3,
-        l * 1e3,
-        cross.width_m * 1e3,
-        cross.length_m * 1e3,
-        margin_m * 1e3,
-        big_w * 1e3,
-        big_l * 1e3,
-        fill.sqrt()
-    ))
+    Err(DoesNotFit::CornersOutside {
+        grown_m: [w, l],
+        section_m: [cross.width_m, cross.length_m],
+        opening_m: [big_w, big_l],
+        margin_m,
+        corner_reach: fill.sqrt(),
+    })
 }
 
 /// Depth of the hole's rim along its axis: the measured one, else `rim_depth_m`.

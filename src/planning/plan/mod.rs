@@ -44,8 +44,9 @@ use crate::robot::model::RobotModel;
 
 use approach::plan_approach;
 use assembly::{Found, assemble};
+pub use cartesian::StraightStop;
 use direction::insertion_candidates;
-pub use goal::{Goal, cross_section_fits};
+pub use goal::{DoesNotFit, Goal, cross_section_fits};
 use goal::{hole_depth_m, v3};
 pub use refusal::{Refusal, SearchSummary};
 pub use search::SearchStats;
@@ -446,8 +447,11 @@ fn arm_setup(
     arm: &str,
     one_finger: bool,
     opts: &PlanOptions,
-) -> Result<ArmSetup, String> {
-    let e = |x: crate::robot::error::RobotError| format!("{arm} arm: {x}");
+) -> Result<ArmSetup, OptionsError> {
+    let e = |source: crate::robot::error::RobotError| OptionsError::Robot {
+        arm: arm.to_string(),
+        source,
+    };
     let kin = Kinematics::new(model, "base", &format!("{arm}_gripper")).map_err(e)?;
     let opening_m = if one_finger {
         gripper::max_opening_m(model, arm).map_err(e)?
@@ -475,11 +479,11 @@ fn arm_setup(
     let acceleration = match &opts.acceleration_limits {
         Some(a) if a.len() == kin.dof() => a.clone(),
         Some(a) => {
-            return Err(format!(
-                "acceleration_limits has {} values, the {arm} arm {} joints",
-                a.len(),
-                kin.dof()
-            ));
+            return Err(OptionsError::AccelerationLimits {
+                given: a.len(),
+                arm: arm.to_string(),
+                joints: kin.dof(),
+            });
         }
         None => kin
             .joint_names
@@ -546,15 +550,55 @@ pub const MAX_ROLL_SAMPLES_EACH_SIDE: usize = 18;
 pub const MAX_HOLES: usize = 16;
 
 /// Checks one option against [`OPTION_RANGES`].
-fn in_range(name: &str, v: Real) -> Result<(), String> {
-    let &(_, lo, hi) = OPTION_RANGES
+/// A plan option that cannot be used, by name, with the value given.
+#[derive(Debug, thiserror::Error)]
+pub enum OptionsError {
+    #[error("{name} must be between {min} and {max}, got {value}")]
+    OutOfRange {
+        name: &'static str,
+        value: Real,
+        min: Real,
+        max: Real,
+    },
+    #[error(
+        "ik_solutions must be between 1 and 32 and ik_seeds at most 256, got {ik_solutions} and {ik_seeds}"
+    )]
+    IkSearch {
+        ik_solutions: usize,
+        ik_seeds: usize,
+    },
+    #[error("max_holes must be between 1 and {MAX_HOLES}, got {0}")]
+    MaxHoles(usize),
+    #[error("roll_samples_each_side must be at most {MAX_ROLL_SAMPLES_EACH_SIDE}, got {0}")]
+    RollSamples(usize),
+    #[error("acceleration_limits has {given} values, the {arm} arm {joints} joints")]
+    AccelerationLimits {
+        given: usize,
+        arm: String,
+        joints: usize,
+    },
+    /// The robot model lacks what the arm needs (its chain, gripper or fingers).
+    #[error("{arm} arm: {source}")]
+    Robot {
+        arm: String,
+        source: crate::robot::error::RobotError,
+    },
+}
+
+fn in_range(name: &'static str, v: Real) -> Result<(), OptionsError> {
+    let &(_, min, max) = OPTION_RANGES
         .iter()
         .find(|r| r.0 == name)
         .expect("every validated option has a range");
-    if v.is_finite() && v >= lo && v <= hi {
+    if v.is_finite() && v >= min && v <= max {
         Ok(())
     } else {
-        Err(format!("{name} must be between {lo} and {hi}, got {v}"))
+        Err(OptionsError::OutOfRange {
+            name,
+            value: v,
+            min,
+            max,
+        })
     }
 }
 
@@ -562,7 +606,7 @@ fn in_range(name: &str, v: Real) -> Result<(), String> {
 ///
 /// # Errors
 /// The first option out of its physical range ([`OPTION_RANGES`]), by name.
-pub fn validate_options(o: &PlanOptions) -> Result<(), String> {
+pub fn validate_options(o: &PlanOptions) -> Result<(), OptionsError> {
     for (name, v) in [
         ("cartesian_step_m", o.cartesian_step_m),
         ("max_joint_jump_rad", o.max_joint_jump_rad),
@@ -590,10 +634,10 @@ pub fn validate_options(o: &PlanOptions) -> Result<(), String> {
         in_range(name, v)?;
     }
     if o.ik_solutions == 0 || o.ik_solutions > 32 || o.ik_seeds > 256 {
-        return Err(format!(
-            "ik_solutions must be between 1 and 32 and ik_seeds at most 256, got {} and {}",
-            o.ik_solutions, o.ik_seeds
-        ));
+        return Err(OptionsError::IkSearch {
+            ik_solutions: o.ik_solutions,
+            ik_seeds: o.ik_seeds,
+        });
     }
     if let Some(a) = o.approach_distance_m {
         in_range("approach_distance_m", a)?;
@@ -604,16 +648,10 @@ pub fn validate_options(o: &PlanOptions) -> Result<(), String> {
         }
     }
     if o.max_holes == 0 || o.max_holes > MAX_HOLES {
-        return Err(format!(
-            "max_holes must be between 1 and {MAX_HOLES}, got {}",
-            o.max_holes
-        ));
+        return Err(OptionsError::MaxHoles(o.max_holes));
     }
     if o.roll_samples_each_side > MAX_ROLL_SAMPLES_EACH_SIDE {
-        return Err(format!(
-            "roll_samples_each_side must be at most {MAX_ROLL_SAMPLES_EACH_SIDE}, got {}",
-            o.roll_samples_each_side
-        ));
+        return Err(OptionsError::RollSamples(o.roll_samples_each_side));
     }
     Ok(())
 }
@@ -744,9 +782,7 @@ fn plan_one(
     if candidates.is_empty() {
         return Err(Refusal::HoleTooNarrow {
             hole_id: hole.id,
-            why: cross_section_fits(hole, &arm.cross, opts.width_margin_m)
-                .err()
-                .unwrap_or_else(|| "the cross-section passes at no roll".into()),
+            why: cross_section_fits(hole, &arm.cross, opts.width_margin_m).err(),
             arm: arm.name.clone(),
             inserted: arm.cross.inserted,
             max_tilt_deg: opts.max_tilt_deg,
@@ -813,7 +849,7 @@ pub fn plan_goals(
         message,
         attempts,
     };
-    validate_options(opts).map_err(|m| fail(FailureCode::InvalidOptions, m, vec![]))?;
+    validate_options(opts).map_err(|m| fail(FailureCode::InvalidOptions, m.to_string(), vec![]))?;
     let model = &*planner.model;
     let arms: Vec<&str> = match opts.arm {
         ArmChoice::Left => vec!["left"],
@@ -832,7 +868,7 @@ pub fn plan_goals(
         for &one in openings {
             per_arm.push(
                 arm_setup(model, a, one, opts)
-                    .map_err(|m| fail(FailureCode::InvalidOptions, m, vec![]))?,
+                    .map_err(|m| fail(FailureCode::InvalidOptions, m.to_string(), vec![]))?,
             );
         }
         setups.push(per_arm);

@@ -6,6 +6,8 @@ use std::fmt;
 
 use crate::geometry::Real;
 use crate::planning::plan::FailureCode;
+use crate::planning::plan::cartesian::StraightStop;
+use crate::planning::plan::goal::DoesNotFit;
 use crate::planning::plan::search::SearchStats;
 use crate::planning::rrt::RrtFailure;
 use crate::robot::gripper::Inserted;
@@ -50,7 +52,7 @@ impl fmt::Display for SearchSummary {
 }
 
 /// Why one arm did not plan one hole.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub enum Refusal {
     /// The arm's current state collides with itself or the approach's obstacles.
     StartInCollision { arm: String, contacts: Vec<String> },
@@ -62,8 +64,9 @@ pub enum Refusal {
     /// No direction of the cone passes the cross-section through the rim.
     HoleTooNarrow {
         hole_id: usize,
-        /// Why the section does not fit at normal incidence, with its numbers.
-        why: String,
+        /// Why the section does not fit at normal incidence (`None`: it fits there, and
+        /// passes at no roll).
+        why: Option<DoesNotFit>,
         arm: String,
         inserted: Inserted,
         max_tilt_deg: Real,
@@ -74,13 +77,13 @@ pub enum Refusal {
     /// Every reachable line's insertion is blocked; the best got this far.
     InsertionBlocked {
         best_fraction: Real,
-        why: String,
+        why: Option<StraightStop>,
         search: Box<SearchSummary>,
     },
     /// A line's insertion passed and its lift was blocked at `fraction`.
     LiftBlocked {
         fraction: Real,
-        why: String,
+        why: Option<StraightStop>,
         search: Box<SearchSummary>,
     },
     /// No line's pre-insertion pose has a collision-free IK solution.
@@ -142,7 +145,11 @@ impl fmt::Display for Refusal {
                 rim_depth_m,
             } => write!(
                 f,
-                "hole {hole_id}: {why} for the {arm} arm's {}, and no direction tilted up to {max_tilt_deg} deg passes the rim ({:.0} mm deep)",
+                "hole {hole_id}: {} for the {arm} arm's {}, and no direction tilted up to {max_tilt_deg} deg passes the rim ({:.0} mm deep)",
+                match why {
+                    Some(why) => why.to_string(),
+                    None => "the cross-section passes at no roll".to_string(),
+                },
                 match inserted {
                     Inserted::Pair => "closed fingers",
                     Inserted::OneFinger => "open finger",
@@ -156,7 +163,8 @@ impl fmt::Display for Refusal {
                 search,
             } => write!(
                 f,
-                "insertion blocked at fraction {best_fraction:.2} at best ({why}); {search}"
+                "insertion blocked at fraction {best_fraction:.2} at best ({}); {search}",
+                text(why)
             ),
             Refusal::LiftBlocked {
                 fraction,
@@ -164,8 +172,9 @@ impl fmt::Display for Refusal {
                 search,
             } => write!(
                 f,
-                "lift blocked at {:.0} %: {why}; {search}",
-                100.0 * fraction
+                "lift blocked at {:.0} %: {}; {search}",
+                100.0 * fraction,
+                text(why)
             ),
             Refusal::Unreachable {
                 arm,
@@ -194,3 +203,8 @@ impl fmt::Display for Refusal {
 }
 
 impl std::error::Error for Refusal {}
+
+/// A stop's text, empty where the motion did not stop.
+fn text(stop: &Option<StraightStop>) -> String {
+    stop.as_ref().map(ToString::to_string).unwrap_or_default()
+}

@@ -11,7 +11,7 @@ use nalgebra::UnitQuaternion;
 use serde::Serialize;
 
 use crate::geometry::{Iso3, Real, Vec3};
-use crate::planning::plan::cartesian::cartesian;
+use crate::planning::plan::cartesian::{StraightStop, cartesian};
 use crate::planning::plan::direction::{Candidate, lift_direction, tool_rotation};
 use crate::planning::plan::refusal::{Refusal, SearchSummary};
 use crate::planning::plan::{ArmSetup, Entry, Envs, LineOutcome, Search, TriedLine, is_cancelled};
@@ -184,8 +184,14 @@ type DirectionKey = (bool, i64, i64);
 /// The best a failed search got: an insertion blocked part way, or a lift blocked after a
 /// full insertion (which outranks every blocked insertion).
 enum Partial {
-    Insertion { fraction: Real, why: String },
-    Lift { fraction: Real, why: String },
+    Insertion {
+        fraction: Real,
+        why: Option<StraightStop>,
+    },
+    Lift {
+        fraction: Real,
+        why: Option<StraightStop>,
+    },
 }
 
 /// The state of one arm's goal search over the cone's candidates.
@@ -439,7 +445,7 @@ impl GoalSearch<'_, '_> {
         from: &Vec3,
         to: &Vec3,
         env: &Environment,
-    ) -> (Vec<Vec<Real>>, Real, String) {
+    ) -> (Vec<Vec<Real>>, Real, Option<StraightStop>) {
         let (planner, arm) = (self.ctx.planner, self.ctx.arm);
         let mut valid = |a: &[Real], b: &[Real]| {
             planner
@@ -452,7 +458,7 @@ impl GoalSearch<'_, '_> {
                     &arm.links,
                     env,
                 )
-                .map_err(|e| e.1.join(", "))
+                .map_err(|e| e.1)
         };
         cartesian(arm, q, rot, from, to, self.ctx.opts, &mut valid)
     }

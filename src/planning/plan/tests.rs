@@ -349,7 +349,7 @@ fn refusals_carry_codes_and_numbers() {
             "roll_samples_each_side",
         ),
     ] {
-        let e = validate_options(&o).unwrap_err();
+        let e = validate_options(&o).unwrap_err().to_string();
         assert!(e.contains(name), "{e}");
     }
     assert!(validate_options(&PlanOptions::default()).is_ok());
