@@ -41,6 +41,9 @@ pub(crate) struct ServeArgs {
     /// HOLEPLAN_TLS_CLIENT_CA).
     #[arg(long)]
     tls_client_ca: Option<String>,
+    /// Any setting, as `NAME=VALUE` (the config file's names; repeatable; applied last).
+    #[arg(long, value_name = "NAME=VALUE")]
+    set: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -162,39 +165,28 @@ pub(crate) enum ClientCommand {
 }
 
 pub(crate) fn serve(a: ServeArgs) -> Result<()> {
+    use holeplan::service::config::ServeConfig;
     let mut cfg = match &a.config {
-        Some(p) => {
-            holeplan::service::config::ServeConfig::from_file(p).map_err(anyhow::Error::msg)?
-        }
+        Some(p) => ServeConfig::from_file(p)?,
         None => Default::default(),
     };
-    cfg.apply_env(|k| std::env::var(k).ok())
-        .map_err(anyhow::Error::msg)?;
-    if let Some(v) = a.grpc_addr {
-        cfg.grpc_addr = v;
-    }
-    if let Some(v) = a.http_addr {
-        cfg.http_addr = v;
-    }
-    if let Some(v) = a.workers {
-        cfg.workers = v;
-    }
-    if let Some(v) = a.queue_capacity {
-        cfg.queue_capacity = v;
-    }
-    if let Some(v) = a.log_format {
-        cfg.log_format = v;
-    }
-    for (flag, field) in [
-        (a.tls_cert, &mut cfg.tls_cert),
-        (a.tls_key, &mut cfg.tls_key),
-        (a.tls_client_ca, &mut cfg.tls_client_ca),
-    ] {
-        if flag.is_some() {
-            *field = flag;
-        }
-    }
-    cfg.validate().map_err(anyhow::Error::msg)?;
+    cfg.apply_env(|k| std::env::var(k).ok())?;
+    // The named flags are shorthands for `--set NAME=VALUE`, applied before the `--set`s.
+    let named: Vec<String> = [
+        ("grpc_addr", a.grpc_addr),
+        ("http_addr", a.http_addr),
+        ("workers", a.workers.map(|v| v.to_string())),
+        ("queue_capacity", a.queue_capacity.map(|v| v.to_string())),
+        ("log_format", a.log_format),
+        ("tls_cert", a.tls_cert),
+        ("tls_key", a.tls_key),
+        ("tls_client_ca", a.tls_client_ca),
+    ]
+    .into_iter()
+    .filter_map(|(name, v)| v.map(|v| format!("{name}={v}")))
+    .chain(a.set)
+    .collect();
+    cfg.apply_assignments(&named)?;
     init_logging(&cfg.log_format);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -130,12 +130,75 @@ impl Default for ServeConfig {
     }
 }
 
-fn parse_bool(name: &str, v: &str) -> Result<bool, String> {
-    match v.trim() {
-        "1" | "true" | "yes" | "on" => Ok(true),
-        "0" | "false" | "no" | "off" => Ok(false),
-        _ => Err(format!("{name}={v:?} is not true or false")),
-    }
+/// A setting that cannot be used, by name and source, with what was given.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config {path}: {message}")]
+    File { path: String, message: String },
+    /// An environment variable or a `--set` flag that does not parse as its setting's type.
+    #[error("{source_name}={value:?} {expected}")]
+    Unparsable {
+        source_name: String,
+        value: String,
+        expected: &'static str,
+    },
+    #[error("--set {0:?}: not a setting (settings: {1})")]
+    UnknownSetting(String, String),
+    #[error("--set {0:?}: write NAME=VALUE")]
+    NotAnAssignment(String),
+    #[error("{name} {value:?} is not an address like 127.0.0.1:50051")]
+    Address { name: &'static str, value: String },
+    #[error("grpc_addr and http_addr are both {0}")]
+    SameAddress(SocketAddr),
+    #[error("{name} {value} must be between {min} and {max}{unit}")]
+    OutOfRange {
+        name: &'static str,
+        value: f64,
+        min: f64,
+        max: f64,
+        unit: &'static str,
+    },
+    #[error("log_format {0:?} must be text or json")]
+    LogFormat(String),
+    #[error("{0}")]
+    Tokens(String),
+    #[error("{0}")]
+    Tls(&'static str),
+}
+
+/// The numeric settings' ranges: (name, least, most, unit). Counts and sizes first, then
+/// seconds.
+const RANGES: &[(&str, f64, f64, &str)] = &[
+    ("workers", 0.0, MAX_WORKERS as f64, ""),
+    ("queue_capacity", 0.0, 4096.0, ""),
+    ("max_message_bytes", 1024.0, (1u64 << 30) as f64, ""),
+    ("max_points", 1.0, 50_000_000.0, ""),
+    ("max_decoded_bytes", 1024.0, (1u64 << 32) as f64, ""),
+    ("max_inflight_body_bytes", 1024.0, (1u64 << 34) as f64, ""),
+    ("max_concurrent_streams", 1.0, 10_000.0, ""),
+    ("max_connections", 1.0, 100_000.0, ""),
+    ("recent_jobs", 0.0, 10_000.0, ""),
+    ("model_cache", 1.0, 1024.0, ""),
+    ("max_urdf_bytes", 1024.0, (1u64 << 30) as f64, ""),
+    ("stream_buffer_events", 1.0, 4096.0, ""),
+    ("drain_timeout_s", 0.0, 3600.0, " seconds"),
+    ("slow_reader_timeout_s", 0.01, 3600.0, " seconds"),
+    ("idle_timeout_s", 0.1, 86_400.0, " seconds"),
+    ("header_read_timeout_s", 0.1, 3600.0, " seconds"),
+    ("unread_timeout_s", 0.1, 3600.0, " seconds"),
+    ("request_timeout_s", 0.1, 3600.0, " seconds"),
+    ("http2_keepalive_interval_s", 1.0, 86_400.0, " seconds"),
+    ("http2_keepalive_timeout_s", 0.1, 3600.0, " seconds"),
+    ("max_connection_age_s", 1.0, 604_800.0, " seconds"),
+    ("max_connection_age_grace_s", 0.0, 3600.0, " seconds"),
+];
+
+/// The settings that may be absent (paths): an empty text unsets them.
+const OPTIONAL: &[&str] = &["auth_tokens_file", "tls_cert", "tls_key", "tls_client_ca"];
+
+/// The environment variable of a setting: `HOLEPLAN_` and its name in capitals.
+pub fn env_var(setting: &str) -> String {
+    format!("HOLEPLAN_{}", setting.to_ascii_uppercase())
 }
 
 impl ServeConfig {
@@ -143,92 +206,90 @@ impl ServeConfig {
     ///
     /// # Errors
     /// An unreadable file or a malformed or unknown field.
-    pub fn from_file(path: &std::path::Path) -> Result<Self, String> {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| format!("config {}: {e}", path.display()))?;
-        serde_json::from_str(&text).map_err(|e| format!("config {}: {e}", path.display()))
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let file = |message: String| ConfigError::File {
+            path: path.display().to_string(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| file(e.to_string()))?;
+        serde_json::from_str(&text).map_err(|e| file(e.to_string()))
     }
 
-    /// Applies `HOLEPLAN_GRPC_ADDR`, `HOLEPLAN_HTTP_ADDR`, `HOLEPLAN_WORKERS`,
-    /// `HOLEPLAN_QUEUE_CAPACITY`, `HOLEPLAN_MAX_MESSAGE_BYTES`, `HOLEPLAN_MAX_POINTS`,
-    /// `HOLEPLAN_MAX_CONCURRENT_STREAMS`, `HOLEPLAN_DRAIN_TIMEOUT_S`, `HOLEPLAN_LOG_FORMAT`,
-    /// `HOLEPLAN_RECENT_JOBS`, `HOLEPLAN_MODEL_CACHE`, `HOLEPLAN_MAX_URDF_BYTES`,
-    /// `HOLEPLAN_SLOW_READER_TIMEOUT_S`, `HOLEPLAN_STREAM_BUFFER_EVENTS`,
-    /// `HOLEPLAN_REGISTER_ROBOT`, `HOLEPLAN_METRICS_REQUIRE_AUTH`, `HOLEPLAN_AUTH_TOKENS_FILE`,
-    /// `HOLEPLAN_AUTH_TOKENS` (comma-separated), `HOLEPLAN_TLS_CERT`, `HOLEPLAN_TLS_KEY`,
-    /// `HOLEPLAN_TLS_CLIENT_CA`.
+    /// The settings' names, as the config file, `--set` and the environment (upper-cased,
+    /// after `HOLEPLAN_`) spell them: every field of [`ServeConfig`] but the tokens read at
+    /// start-up.
+    pub fn setting_names() -> Vec<String> {
+        match serde_json::to_value(ServeConfig::default()) {
+            Ok(serde_json::Value::Object(m)) => m.keys().cloned().collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Sets one setting from its text, as the environment or a flag gives it: numbers and
+    /// booleans (`1`/`0`, `true`/`false`, `yes`/`no`, `on`/`off`) parsed to the setting's
+    /// type, text as it is; for a path setting an empty text unsets it. `source_name` is what
+    /// an error names (the variable or the flag).
+    ///
+    /// # Errors
+    /// An unknown setting, or a text that is not of the setting's type.
+    pub fn set(&mut self, name: &str, text: &str, source_name: &str) -> Result<(), ConfigError> {
+        use serde_json::Value;
+        let mut all = match serde_json::to_value(&*self) {
+            Ok(Value::Object(m)) => m,
+            _ => serde_json::Map::new(),
+        };
+        let unparsable = |expected| ConfigError::Unparsable {
+            source_name: source_name.to_string(),
+            value: text.to_string(),
+            expected,
+        };
+        let Some(current) = all.get(name) else {
+            return Err(ConfigError::UnknownSetting(
+                name.into(),
+                ServeConfig::setting_names().join(", "),
+            ));
+        };
+        let value = if OPTIONAL.contains(&name) {
+            // The optional settings are paths: empty unsets.
+            if text.trim().is_empty() {
+                Value::Null
+            } else {
+                Value::String(text.to_string())
+            }
+        } else {
+            match current {
+                Value::Bool(_) => match text.trim() {
+                    "1" | "true" | "yes" | "on" => Value::Bool(true),
+                    "0" | "false" | "no" | "off" => Value::Bool(false),
+                    _ => return Err(unparsable("is not true or false")),
+                },
+                Value::Number(_) => Value::Number(
+                    text.trim()
+                        .parse()
+                        .map_err(|_| unparsable("is not a valid number"))?,
+                ),
+                _ => Value::String(text.to_string()),
+            }
+        };
+        all.insert(name.to_string(), value);
+        let tokens = std::mem::take(&mut self.auth_tokens);
+        let mut next: ServeConfig = serde_json::from_value(Value::Object(all))
+            .map_err(|_| unparsable("is not a valid number"))?;
+        next.auth_tokens = tokens;
+        *self = next;
+        Ok(())
+    }
+
+    /// Applies the environment: every setting's `HOLEPLAN_<NAME>` ([`env_var`]), and
+    /// `HOLEPLAN_AUTH_TOKENS` (comma-separated tokens).
     ///
     /// # Errors
     /// A variable that does not parse, by name.
-    pub fn apply_env(&mut self, get: impl Fn(&str) -> Option<String>) -> Result<(), String> {
-        fn num<T: std::str::FromStr>(name: &str, v: &str) -> Result<T, String> {
-            v.trim()
-                .parse()
-                .map_err(|_| format!("{name}={v:?} is not a valid number"))
-        }
-        if let Some(v) = get("HOLEPLAN_GRPC_ADDR") {
-            self.grpc_addr = v;
-        }
-        if let Some(v) = get("HOLEPLAN_HTTP_ADDR") {
-            self.http_addr = v;
-        }
-        if let Some(v) = get("HOLEPLAN_LOG_FORMAT") {
-            self.log_format = v;
-        }
-        macro_rules! n {
-            ($var:literal, $field:ident) => {
-                if let Some(v) = get($var) {
-                    self.$field = num($var, &v)?;
-                }
-            };
-        }
-        n!("HOLEPLAN_WORKERS", workers);
-        n!("HOLEPLAN_QUEUE_CAPACITY", queue_capacity);
-        n!("HOLEPLAN_MAX_MESSAGE_BYTES", max_message_bytes);
-        n!("HOLEPLAN_MAX_POINTS", max_points);
-        n!("HOLEPLAN_MAX_CONCURRENT_STREAMS", max_concurrent_streams);
-        n!("HOLEPLAN_DRAIN_TIMEOUT_S", drain_timeout_s);
-        n!("HOLEPLAN_RECENT_JOBS", recent_jobs);
-        n!("HOLEPLAN_MODEL_CACHE", model_cache);
-        n!("HOLEPLAN_MAX_URDF_BYTES", max_urdf_bytes);
-        n!("HOLEPLAN_SLOW_READER_TIMEOUT_S", slow_reader_timeout_s);
-        n!("HOLEPLAN_STREAM_BUFFER_EVENTS", stream_buffer_events);
-        n!("HOLEPLAN_MAX_DECODED_BYTES", max_decoded_bytes);
-        n!("HOLEPLAN_MAX_INFLIGHT_BODY_BYTES", max_inflight_body_bytes);
-        n!("HOLEPLAN_MAX_CONNECTIONS", max_connections);
-        n!("HOLEPLAN_IDLE_TIMEOUT_S", idle_timeout_s);
-        n!("HOLEPLAN_HEADER_READ_TIMEOUT_S", header_read_timeout_s);
-        n!("HOLEPLAN_UNREAD_TIMEOUT_S", unread_timeout_s);
-        n!("HOLEPLAN_REQUEST_TIMEOUT_S", request_timeout_s);
-        n!(
-            "HOLEPLAN_HTTP2_KEEPALIVE_INTERVAL_S",
-            http2_keepalive_interval_s
-        );
-        n!(
-            "HOLEPLAN_HTTP2_KEEPALIVE_TIMEOUT_S",
-            http2_keepalive_timeout_s
-        );
-        n!("HOLEPLAN_MAX_CONNECTION_AGE_S", max_connection_age_s);
-        n!(
-            "HOLEPLAN_MAX_CONNECTION_AGE_GRACE_S",
-            max_connection_age_grace_s
-        );
-        if let Some(v) = get("HOLEPLAN_REGISTER_ROBOT") {
-            self.register_robot = parse_bool("HOLEPLAN_REGISTER_ROBOT", &v)?;
-        }
-        if let Some(v) = get("HOLEPLAN_METRICS_REQUIRE_AUTH") {
-            self.metrics_require_auth = parse_bool("HOLEPLAN_METRICS_REQUIRE_AUTH", &v)?;
-        }
-        if let Some(v) = get("HOLEPLAN_AUTH_TOKENS_FILE") {
-            self.auth_tokens_file = Some(v);
-        }
-        for (var, field) in [
-            ("HOLEPLAN_TLS_CERT", &mut self.tls_cert),
-            ("HOLEPLAN_TLS_KEY", &mut self.tls_key),
-            ("HOLEPLAN_TLS_CLIENT_CA", &mut self.tls_client_ca),
-        ] {
-            if let Some(v) = get(var) {
-                *field = (!v.trim().is_empty()).then_some(v);
+    pub fn apply_env(&mut self, get: impl Fn(&str) -> Option<String>) -> Result<(), ConfigError> {
+        for name in ServeConfig::setting_names() {
+            let var = env_var(&name);
+            if let Some(v) = get(&var) {
+                self.set(&name, &v, &var)?;
             }
         }
         if let Some(v) = get("HOLEPLAN_AUTH_TOKENS") {
@@ -241,10 +302,24 @@ impl ServeConfig {
             );
             // Set but empty would silently mean "no authentication": refuse instead.
             if self.auth_tokens.len() == before {
-                return Err(format!(
+                return Err(ConfigError::Tokens(format!(
                     "HOLEPLAN_AUTH_TOKENS is set but holds no token ({v:?}); unset it to run without authentication"
-                ));
+                )));
             }
+        }
+        Ok(())
+    }
+
+    /// Applies `NAME=VALUE` assignments (the `--set` flags), in order.
+    ///
+    /// # Errors
+    /// One that is not an assignment, names no setting, or does not parse.
+    pub fn apply_assignments(&mut self, assignments: &[String]) -> Result<(), ConfigError> {
+        for a in assignments {
+            let Some((name, value)) = a.split_once('=') else {
+                return Err(ConfigError::NotAnAssignment(a.clone()));
+            };
+            self.set(name.trim(), value, &format!("--set {}", name.trim()))?;
         }
         Ok(())
     }
@@ -253,10 +328,10 @@ impl ServeConfig {
     ///
     /// # Errors
     /// An unreadable file.
-    pub fn load_tokens(&mut self) -> Result<(), String> {
+    pub fn load_tokens(&mut self) -> Result<(), ConfigError> {
         if let Some(p) = &self.auth_tokens_file {
-            let text =
-                std::fs::read_to_string(p).map_err(|e| format!("auth_tokens_file {p}: {e}"))?;
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| ConfigError::Tokens(format!("auth_tokens_file {p}: {e}")))?;
             let before = self.auth_tokens.len();
             self.auth_tokens.extend(
                 text.lines()
@@ -265,9 +340,9 @@ impl ServeConfig {
                     .map(str::to_string),
             );
             if self.auth_tokens.len() == before {
-                return Err(format!(
+                return Err(ConfigError::Tokens(format!(
                     "auth_tokens_file {p} holds no token (only blank lines or comments); a configured token source must yield one"
-                ));
+                )));
             }
         }
         Ok(())
@@ -277,108 +352,51 @@ impl ServeConfig {
     ///
     /// # Errors
     /// The first bad setting, by name, with its value.
-    pub fn validate(&self) -> Result<(SocketAddr, SocketAddr), String> {
-        let addr = |name: &str, v: &str| -> Result<SocketAddr, String> {
-            v.parse()
-                .map_err(|_| format!("{name} {v:?} is not an address like 127.0.0.1:50051"))
+    pub fn validate(&self) -> Result<(SocketAddr, SocketAddr), ConfigError> {
+        let addr = |name: &'static str, v: &str| -> Result<SocketAddr, ConfigError> {
+            v.parse().map_err(|_| ConfigError::Address {
+                name,
+                value: v.to_string(),
+            })
         };
         let g = addr("grpc_addr", &self.grpc_addr)?;
         let h = addr("http_addr", &self.http_addr)?;
         if g == h && g.port() != 0 {
-            return Err(format!("grpc_addr and http_addr are both {g}"));
+            return Err(ConfigError::SameAddress(g));
         }
-        let count = |name: &str, v: usize, lo: usize, hi: usize| -> Result<(), String> {
-            if (lo..=hi).contains(&v) {
-                Ok(())
-            } else {
-                Err(format!("{name} {v} must be between {lo} and {hi}"))
+        let values = serde_json::to_value(self).unwrap_or_default();
+        for &(name, min, max, unit) in RANGES {
+            let value = values
+                .get(name)
+                .and_then(serde_json::Value::as_f64)
+                .unwrap_or(f64::NAN);
+            if !(value.is_finite() && value >= min && value <= max) {
+                return Err(ConfigError::OutOfRange {
+                    name,
+                    value,
+                    min,
+                    max,
+                    unit,
+                });
             }
-        };
-        count("workers", self.workers, 0, MAX_WORKERS)?;
-        count("queue_capacity", self.queue_capacity, 0, 4096)?;
-        count("max_message_bytes", self.max_message_bytes, 1024, 1 << 30)?;
-        count("max_points", self.max_points, 1, 50_000_000)?;
-        count("max_decoded_bytes", self.max_decoded_bytes, 1024, 1 << 32)?;
-        count(
-            "max_inflight_body_bytes",
-            self.max_inflight_body_bytes,
-            1024,
-            1 << 34,
-        )?;
-        count(
-            "max_concurrent_streams",
-            self.max_concurrent_streams as usize,
-            1,
-            10_000,
-        )?;
-        count("max_connections", self.max_connections, 1, 100_000)?;
-        count("recent_jobs", self.recent_jobs, 0, 10_000)?;
-        count("model_cache", self.model_cache, 1, 1024)?;
-        count("max_urdf_bytes", self.max_urdf_bytes, 1024, 1 << 30)?;
-        count("stream_buffer_events", self.stream_buffer_events, 1, 4096)?;
-        let secs = |name: &str, v: f64, lo: f64, hi: f64| -> Result<(), String> {
-            if v.is_finite() && v >= lo && v <= hi {
-                Ok(())
-            } else {
-                Err(format!("{name} {v} must be between {lo} and {hi} seconds"))
-            }
-        };
-        secs("drain_timeout_s", self.drain_timeout_s, 0.0, 3600.0)?;
-        secs(
-            "slow_reader_timeout_s",
-            self.slow_reader_timeout_s,
-            0.01,
-            3600.0,
-        )?;
-        secs("idle_timeout_s", self.idle_timeout_s, 0.1, 86_400.0)?;
-        secs(
-            "header_read_timeout_s",
-            self.header_read_timeout_s,
-            0.1,
-            3600.0,
-        )?;
-        secs("unread_timeout_s", self.unread_timeout_s, 0.1, 3600.0)?;
-        secs("request_timeout_s", self.request_timeout_s, 0.1, 3600.0)?;
-        secs(
-            "http2_keepalive_interval_s",
-            self.http2_keepalive_interval_s,
-            1.0,
-            86_400.0,
-        )?;
-        secs(
-            "http2_keepalive_timeout_s",
-            self.http2_keepalive_timeout_s,
-            0.1,
-            3600.0,
-        )?;
-        secs(
-            "max_connection_age_s",
-            self.max_connection_age_s,
-            1.0,
-            604_800.0,
-        )?;
-        secs(
-            "max_connection_age_grace_s",
-            self.max_connection_age_grace_s,
-            0.0,
-            3600.0,
-        )?;
+        }
         if self.log_format != "text" && self.log_format != "json" {
-            return Err(format!(
-                "log_format {:?} must be text or json",
-                self.log_format
-            ));
+            return Err(ConfigError::LogFormat(self.log_format.clone()));
         }
         if self.auth_tokens.iter().any(|t| t.len() < 16) {
-            return Err("auth tokens must be at least 16 characters".into());
+            return Err(ConfigError::Tokens(
+                "auth tokens must be at least 16 characters".into(),
+            ));
         }
         match (&self.tls_cert, &self.tls_key) {
-            (Some(_), None) => return Err("tls_cert is set but tls_key is not".into()),
-            (None, Some(_)) => return Err("tls_key is set but tls_cert is not".into()),
+            (Some(_), None) => return Err(ConfigError::Tls("tls_cert is set but tls_key is not")),
+            (None, Some(_)) => return Err(ConfigError::Tls("tls_key is set but tls_cert is not")),
             _ => {}
         }
         if self.tls_client_ca.is_some() && self.tls_cert.is_none() {
-            return Err("tls_client_ca needs tls_cert and tls_key (mutual TLS is TLS)".into());
+            return Err(ConfigError::Tls(
+                "tls_client_ca needs tls_cert and tls_key (mutual TLS is TLS)",
+            ));
         }
         Ok((g, h))
     }
@@ -411,9 +429,9 @@ mod tests {
         let e = c
             .apply_env(|k| (k == "HOLEPLAN_QUEUE_CAPACITY").then(|| "many".to_string()))
             .unwrap_err();
-        assert!(e.contains("HOLEPLAN_QUEUE_CAPACITY"), "{e}");
+        assert!(e.to_string().contains("HOLEPLAN_QUEUE_CAPACITY"), "{e}");
         c.http_addr = "nowhere".into();
-        assert!(c.validate().unwrap_err().contains("http_addr"));
+        assert!(c.validate().unwrap_err().to_string().contains("http_addr"));
         let bad: Result<ServeConfig, _> = serde_json::from_str(r#"{"wokers": 2}"#);
         assert!(bad.is_err());
         // Upper bounds: thousands of threads or a terabyte message are refused by name.
@@ -431,9 +449,52 @@ mod tests {
             ),
         ] {
             let c: ServeConfig = serde_json::from_str(json).unwrap();
-            let e = c.validate().unwrap_err();
+            let e = c.validate().unwrap_err().to_string();
             assert!(e.contains(name), "{json}: {e}");
         }
+    }
+
+    #[test]
+    fn every_setting_is_set_alike_from_the_environment_and_from_set_flags() {
+        let names = ServeConfig::setting_names();
+        assert!(names.len() >= 30, "{names:?}");
+        assert!(!names.contains(&"auth_tokens".to_string()));
+        // One variable per setting, spelled from its name.
+        let mut c = ServeConfig::default();
+        c.apply_env(|k| match k {
+            "HOLEPLAN_MAX_CONNECTION_AGE_GRACE_S" => Some("7.5".into()),
+            "HOLEPLAN_REGISTER_ROBOT" => Some("off".into()),
+            "HOLEPLAN_TLS_CERT" => Some("cert.pem".into()),
+            "HOLEPLAN_MAX_CONCURRENT_STREAMS" => Some(" 12 ".into()),
+            _ => None,
+        })
+        .unwrap();
+        assert_eq!(c.max_connection_age_grace_s, 7.5);
+        assert!(!c.register_robot);
+        assert_eq!(c.tls_cert.as_deref(), Some("cert.pem"));
+        assert_eq!(c.max_concurrent_streams, 12);
+        // `--set` after it: a later value wins, an empty path unsets.
+        c.apply_assignments(&[
+            "tls_cert=".into(),
+            "workers=5".into(),
+            "log_format=json".into(),
+        ])
+        .unwrap();
+        assert_eq!(c.tls_cert, None);
+        assert_eq!((c.workers, c.log_format.as_str()), (5, "json"));
+        // Each error names what was given and where.
+        for (a, needle) in [
+            ("wokers=2", "not a setting"),
+            ("workers", "NAME=VALUE"),
+            ("workers=-1", "--set workers=\"-1\" is not a valid number"),
+            ("workers=2.5", "--set workers=\"2.5\" is not a valid number"),
+            ("register_robot=maybe", "is not true or false"),
+        ] {
+            let e = c.apply_assignments(&[a.into()]).unwrap_err().to_string();
+            assert!(e.contains(needle), "{a}: {e}");
+        }
+        // A failed assignment leaves the settings as they were.
+        assert_eq!(c.workers, 5);
     }
 
     #[test]
@@ -442,7 +503,8 @@ mod tests {
             let mut c = ServeConfig::default();
             let e = c
                 .apply_env(|k| (k == "HOLEPLAN_AUTH_TOKENS").then(|| v.to_string()))
-                .unwrap_err();
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("HOLEPLAN_AUTH_TOKENS"), "{v:?}: {e}");
         }
         let dir = std::env::temp_dir().join(format!("holeplan-tokens-{}", std::process::id()));
@@ -451,7 +513,7 @@ mod tests {
             auth_tokens_file: Some(dir.display().to_string()),
             ..Default::default()
         };
-        let e = c.load_tokens().unwrap_err();
+        let e = c.load_tokens().unwrap_err().to_string();
         assert!(e.contains("auth_tokens_file"), "{e}");
         std::fs::write(&dir, "# a comment\n0123456789abcdef\n").unwrap();
         let mut c = ServeConfig {

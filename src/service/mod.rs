@@ -64,8 +64,8 @@ pub struct Running {
 /// A bad setting or an address that cannot be bound.
 pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let mut config = config;
-    config.load_tokens()?;
-    let (g, h) = config.validate()?;
+    config.load_tokens().map_err(|e| e.to_string())?;
+    let (g, h) = config.validate().map_err(|e| e.to_string())?;
     let tls = tls::TlsFiles::from_config(&config)?;
     let grpc_listener = tokio::net::TcpListener::bind(g)
         .await
