@@ -9,6 +9,8 @@
 //! A transform named `a_from_b` maps coordinates in frame `b` to frame `a`, so
 //! `base_from_camera * p_in_camera` reads right to left. This module holds no algorithms.
 
+pub mod polygon;
+
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 

@@ -137,18 +137,6 @@ impl Support {
     }
 }
 
-fn polygon_area(hull: &[[Real; 2]]) -> Real {
-    let n = hull.len();
-    (0..n)
-        .map(|i| {
-            let (a, b) = (hull[i], hull[(i + 1) % n]);
-            a[0] * b[1] - b[0] * a[1]
-        })
-        .sum::<Real>()
-        .abs()
-        * 0.5
-}
-
 /// Finds the raised supports in the clusters of a first clustering: at most one per cluster
 /// (the face with the most points). `pitch` is the angle of one pixel (1 / focal length).
 pub fn find_raised_supports(
@@ -287,7 +275,7 @@ pub fn find_raised_supports(
             hull = convex_hull(&mut sample);
         }
         let points = xy.len();
-        let area_m2 = polygon_area(&hull);
+        let area_m2 = crate::geometry::polygon::signed_area(&hull).abs();
         let fill = footprint_m2 / area_m2.max(1e-12);
         if area_m2 < opts.min_area_m2 || fill < opts.min_fill {
             continue;
