@@ -59,11 +59,14 @@ pub(crate) struct PlanArgs {
     /// Joint positions NAME=VALUE,... over Baxter's untucked pose (extra joints are ignored).
     #[arg(long, allow_hyphen_values = true)]
     joints: Option<String>,
-    #[arg(long, value_enum, default_value = "auto")]
+    /// One of: left, right, auto.
+    #[arg(long, default_value = "auto", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::ArmChoice>()))]
     arm: holeplan::planning::plan::ArmChoice,
-    #[arg(long, value_enum, default_value = "auto")]
+    /// One of: closed, one-finger, auto.
+    #[arg(long, default_value = "auto", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::Opening>()))]
     opening: holeplan::planning::plan::Opening,
-    #[arg(long, value_enum, default_value = "pole")]
+    /// One of: pole, cuboid.
+    #[arg(long, default_value = "pole", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::ReachingPoint>()))]
     reaching_point: holeplan::planning::plan::ReachingPoint,
     /// Plan only this hole id.
     #[arg(long)]

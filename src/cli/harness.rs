@@ -63,7 +63,8 @@ pub(crate) struct EvalArgs {
     #[arg(long, default_value_t = holeplan::eval_insertion::INSERTION_FIRST_SEED)]
     insertion_first_seed: u64,
     /// Gripper opening of the insertion benchmark.
-    #[arg(long, value_enum, default_value = "auto")]
+    /// One of: closed, one-finger, auto.
+    #[arg(long, default_value = "auto", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::Opening>()))]
     opening: holeplan::planning::plan::Opening,
     /// Write the insertion rows as JSON.
     #[arg(long)]

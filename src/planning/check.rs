@@ -84,7 +84,9 @@ pub struct CheckArm<'a> {
     pub acceleration_limits: &'a [Real],
 }
 
-/// Checks a trajectory whose first point must be `start` at rest.
+/// Checks a trajectory whose first point must be `start` at rest: its shape, its start, time,
+/// the limits at every point, the continuity between points, collisions along every segment,
+/// and the tool's pose at each segment's end.
 pub fn check(
     arm: &CheckArm,
     start: &[Real],
@@ -160,7 +162,50 @@ pub fn check(
             points.last().map_or(0.0, |p| p.time_from_start_s)
         ),
     );
-    // Joint, velocity and acceleration limits at every point.
+    let (limit_fail, vel_fail, acc_fail) = limit_failures(arm, points);
+    add(
+        "joint_limits",
+        limit_fail,
+        "every point within the URDF limits".into(),
+    );
+    add(
+        "velocity_limits",
+        vel_fail,
+        "every point within the URDF velocity limits".into(),
+    );
+    add(
+        "acceleration_limits",
+        acc_fail,
+        "every point within the acceleration limits".into(),
+    );
+    let (cont_fail, worst) = continuity_failure(arm, points);
+    add(
+        "continuity",
+        cont_fail,
+        format!("largest position/velocity mismatch {worst:.2e} rad"),
+    );
+    let (col_fail, intervals) = collision_failure(arm, points, segments);
+    add(
+        "collision_free",
+        col_fail,
+        format!(
+            "{intervals} intervals checked every {} rad",
+            tol::COLLISION_STEP_RAD
+        ),
+    );
+    let (goal_fail, goal_detail) = goal_failure(arm, points, segments);
+    add("goal_pose", goal_fail, goal_detail);
+    let passed = items.iter().all(|i| i.passed);
+    CheckReport { passed, items }
+}
+
+/// The first point outside the joint limits, over the velocity limits and over the
+/// acceleration limits (each `None` where every point is within).
+fn limit_failures(
+    arm: &CheckArm,
+    points: &[TrajectoryPoint],
+) -> (Option<String>, Option<String>, Option<String>) {
+    let dof = arm.kin.dof();
     let mut limit_fail = None;
     let mut vel_fail = None;
     let mut acc_fail = None;
@@ -194,22 +239,13 @@ pub fn check(
             }
         }
     }
-    add(
-        "joint_limits",
-        limit_fail,
-        "every point within the URDF limits".into(),
-    );
-    add(
-        "velocity_limits",
-        vel_fail,
-        "every point within the URDF velocity limits".into(),
-    );
-    add(
-        "acceleration_limits",
-        acc_fail,
-        "every point within the acceleration limits".into(),
-    );
-    // Continuity between consecutive points.
+    (limit_fail, vel_fail, acc_fail)
+}
+
+/// The first pair of consecutive points whose motion its velocities do not explain (or whose
+/// velocity jumps, or whose average speed is over the limit), and the largest mismatch.
+fn continuity_failure(arm: &CheckArm, points: &[TrajectoryPoint]) -> (Option<String>, Real) {
+    let dof = arm.kin.dof();
     let mut cont_fail = None;
     let mut worst: Real = 0.0;
     for (i, w) in points.windows(2).enumerate() {
@@ -250,12 +286,16 @@ pub fn check(
             }
         }
     }
-    add(
-        "continuity",
-        cont_fail,
-        format!("largest position/velocity mismatch {worst:.2e} rad"),
-    );
-    // Collisions and goal poses per segment.
+    (cont_fail, worst)
+}
+
+/// The first collision along the segments (each checked against its own obstacles), and the
+/// intervals checked.
+fn collision_failure(
+    arm: &CheckArm,
+    points: &[TrajectoryPoint],
+    segments: &[CheckSegment],
+) -> (Option<String>, usize) {
     let full = |q_arm: &[Real]| -> Vec<Real> {
         let mut q = arm.base_q.to_vec();
         for (k, &j) in arm.joint_index.iter().enumerate() {
@@ -302,14 +342,15 @@ pub fn check(
             }
         }
     }
-    add(
-        "collision_free",
-        col_fail,
-        format!(
-            "{intervals} intervals checked every {} rad",
-            tol::COLLISION_STEP_RAD
-        ),
-    );
+    (col_fail, intervals)
+}
+
+/// The first segment whose end is off its tool target, and every segment's distance to it.
+fn goal_failure(
+    arm: &CheckArm,
+    points: &[TrajectoryPoint],
+    segments: &[CheckSegment],
+) -> (Option<String>, String) {
     let mut goal_fail = None;
     let mut goal_detail = Vec::new();
     for s in segments {
@@ -334,7 +375,5 @@ pub fn check(
             ));
         }
     }
-    add("goal_pose", goal_fail, goal_detail.join("; "));
-    let passed = items.iter().all(|i| i.passed);
-    CheckReport { passed, items }
+    (goal_fail, goal_detail.join("; "))
 }

@@ -39,7 +39,7 @@ pub struct IkOptions {
 }
 
 /// Solution preference (as TRAC-IK's Speed / Distance / Manipulation modes).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Preference {
     /// The first solution (fastest).

@@ -40,7 +40,7 @@ use normals::*;
 use opening::*;
 
 /// How the insertion direction is computed from the contour.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NormalMethod {
     /// The paper's sum of `v_i x v_(i+1)` over contour corners.

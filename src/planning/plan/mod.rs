@@ -53,7 +53,7 @@ pub use search::SearchStats;
 use search::search_goal;
 
 /// Which arm plans.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ArmChoice {
     Left,
@@ -64,7 +64,7 @@ pub enum ArmChoice {
 }
 
 /// The gripper opening during insertion.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Opening {
     /// Fingers closed, acting as one hook.
@@ -77,7 +77,7 @@ pub enum Opening {
 }
 
 /// Which reaching point of the hole.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ReachingPoint {
     /// Pole of inaccessibility: the point of the hole farthest from its rim.
@@ -86,6 +86,29 @@ pub enum ReachingPoint {
     /// Centre of the circumscribed cuboid (the paper's choice).
     Cuboid,
 }
+
+/// `FromStr` for the option enums, by the names their JSON uses (`-` read as `_`, so the
+/// CLI's `one-finger` is `one_finger`); an unknown name is an error that lists the choices.
+macro_rules! by_name {
+    ($t:ident { $($v:ident => $n:literal),+ $(,)? }) => {
+        impl $t {
+            /// The names, as the CLI and the JSON spell them.
+            pub const NAMES: &'static [&'static str] = &[$($n),+];
+        }
+        impl std::str::FromStr for $t {
+            type Err = String;
+            fn from_str(s: &str) -> Result<Self, String> {
+                match s.replace('-', "_").as_str() {
+                    $($n => Ok($t::$v),)+
+                    _ => Err(format!("{s:?} is not one of {}", $t::NAMES.join(", "))),
+                }
+            }
+        }
+    };
+}
+by_name!(ArmChoice { Left => "left", Right => "right", Auto => "auto" });
+by_name!(Opening { Closed => "closed", OneFinger => "one_finger", Auto => "auto" });
+by_name!(ReachingPoint { Pole => "pole", Cuboid => "cuboid" });
 
 /// Which hole is tried first.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]

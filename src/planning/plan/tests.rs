@@ -421,3 +421,19 @@ fn recorded_lines_say_what_became_of_each_candidate() {
     assert_eq!(l.arm_base.last(), Some(&l.pre_insertion_base));
     assert!((l.tilt_deg - o.plan.hole.tilt_deg).abs() < 1e-9);
 }
+
+#[test]
+fn option_names_parse_as_the_json_and_the_cli_spell_them() {
+    assert_eq!("one-finger".parse::<Opening>(), Ok(Opening::OneFinger));
+    assert_eq!("one_finger".parse::<Opening>(), Ok(Opening::OneFinger));
+    assert_eq!("auto".parse::<ArmChoice>(), Ok(ArmChoice::Auto));
+    assert_eq!("cuboid".parse::<ReachingPoint>(), Ok(ReachingPoint::Cuboid));
+    let e = "sideways".parse::<ArmChoice>().unwrap_err();
+    assert!(e.contains("left, right, auto"), "{e}");
+    // Every name parses back to a distinct choice.
+    let parsed: Vec<Opening> = Opening::NAMES.iter().map(|n| n.parse().unwrap()).collect();
+    assert_eq!(
+        parsed,
+        vec![Opening::Closed, Opening::OneFinger, Opening::Auto]
+    );
+}
