@@ -291,40 +291,14 @@ pub fn analyse_loop(
             None,
         ));
     }
-    let pts: Vec<Point> = lp
-        .vertices
-        .iter()
-        .map(|&g| p3(ctx.cloud.point(g as usize)))
-        .collect();
-    // Guessed contour points (material nearer than the sensor's range) have no measured depth:
-    // the normal, the plane and the cuboid are estimated from the measured ones.
-    let guessed: Vec<bool> = lp
-        .vertices
-        .iter()
-        .map(|&g| ctx.cloud.is_guessed(g as usize))
-        .collect();
-    let measured_pts: Vec<Point> = pts
-        .iter()
-        .zip(&guessed)
-        .filter(|(_, g)| !**g)
-        .map(|(p, _)| *p)
-        .collect();
-    // Too few measured points to place the loop by: it is rejected below as
-    // `contour_unmeasured`; until then its guessed points stand in.
-    let few_measured = measured_pts.len() < MIN_MEASURED_CONTOUR_POINTS;
-    let geo_pts: &[Point] = if few_measured { &pts } else { &measured_pts };
+    let lc = LoopContour::of(ctx, lp);
+    let (pts, guessed, measured_pts) = (&lc.pts, &lc.guessed, &lc.measured);
+    let few_measured = lc.few_measured();
+    let geo_pts = lc.geometry_points();
     let contour_mean = centroid(geo_pts);
     let contour_centre = Some([contour_mean.x, contour_mean.y, contour_mean.z]);
     let z_ref = pts.iter().map(|p| p.z).fold(Real::MIN, Real::max);
-    let keep = (geo_pts.len() / 64).max(1);
-    let contour_uvz: Vec<(Real, Real, Real)> = contour_px
-        .iter()
-        .zip(&pts)
-        .zip(&guessed)
-        .filter(|(_, g)| few_measured || !**g)
-        .step_by(keep)
-        .map(|((px, p), _)| (px[0] as Real, px[1] as Real, p.z))
-        .collect();
+    let contour_uvz = lc.samples_uvz(&contour_px);
     let view = view_inside(ctx, mesh, lp, &contour_px, &contour_uvz);
     let InteriorView {
         total,
@@ -358,7 +332,7 @@ pub fn analyse_loop(
             contour_centre,
         ));
     }
-    let est = estimate_normals(ctx, mesh, lp, &contour_px, &pts, geo_pts, contour_mean);
+    let est = estimate_normals(ctx, mesh, lp, &contour_px, pts, geo_pts, contour_mean);
     let n_hat = match o.normal_method {
         NormalMethod::CornerSum => est.corner,
         NormalMethod::Newell => est.newell,
@@ -369,8 +343,8 @@ pub fn analyse_loop(
         NormalMethod::Auto => est.auto,
     };
     let contour = ContourPoints {
-        pts: &pts,
-        guessed: &guessed,
+        pts,
+        guessed,
         geo: geo_pts,
         mean: contour_mean,
         z_ref_m: z_ref,
@@ -397,21 +371,8 @@ pub fn analyse_loop(
     let ray = pole - Point::origin();
     let tilt = angle_between(&n_hat, &ray);
     let centre_arr = [pole.x, pole.y, pole.z];
-    let poly_img: Vec<[Real; 2]> = contour_px
-        .iter()
-        .map(|p| [p[0] as Real, p[1] as Real])
-        .collect();
-    // A handle's whole opening is seen as its outline projects into the image.
-    let apparent_width_m = if whole_seen.is_some() {
-        let projected: Vec<[Real; 2]> = contour_3d
-            .iter()
-            .map(|p| [p.x / (p.z * ctx.pitch), p.y / (p.z * ctx.pitch)])
-            .collect();
-        pole_of_inaccessibility(&projected).map(|(_, r)| 2.0 * r * pixel_m)
-    } else {
-        pole_of_inaccessibility(&decimate(&poly_img, 96)).map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
-    }
-    .unwrap_or(0.0);
+    let apparent_width_m =
+        apparent_width_m(ctx, &contour_px, &contour_3d, pixel_m, whole_seen.is_some());
     let score = size_verdict(
         o,
         tilt,
@@ -420,27 +381,15 @@ pub fn analyse_loop(
         (measured > 0 || whole_seen.is_some()).then_some(seen),
     )
     .map_err(|(reason, detail)| reject(reason, detail, Some(width_m), Some(centre_arr)))?;
-    let cam = HoleGeometry {
-        reaching_point_pole: centre_arr,
-        reaching_point_cuboid: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
-        normal: arr(&n_hat),
-        normals: Normals {
-            corner_sum: arr(&est.corner),
-            newell: arr(&est.newell),
-            plane_fit: arr(&est.fit),
-            robust_fit: arr(&est.robust),
-            band_fit: arr(&est.band),
-            body_axis: arr(&est.body_axis),
-            auto: arr(&est.auto),
-        },
-        long_axis: arr(&long),
-        cuboid: Cuboid {
-            center: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
-            axes: [arr(&long), arr(&short), arr(&n_hat)],
-            extents_m: cuboid_extents_m,
-        },
-        contour: contour_3d.iter().map(|p| [p.x, p.y, p.z]).collect(),
-    };
+    let cam = camera_geometry(
+        &est,
+        n_hat,
+        [long, short],
+        cuboid_center,
+        cuboid_extents_m,
+        pole,
+        &contour_3d,
+    );
     let base = ctx.base_from_camera.map(|t| transform_geometry(&cam, &t));
     Ok(Hole {
         id: 0,
@@ -460,6 +409,131 @@ pub fn analyse_loop(
         base,
         contour_px,
     })
+}
+
+/// A loop's contour points, which of them are guessed (material nearer than the sensor's range
+/// has no measured depth), and the measured ones the normal, the plane and the cuboid are
+/// estimated from.
+struct LoopContour {
+    pts: Vec<Point>,
+    guessed: Vec<bool>,
+    measured: Vec<Point>,
+}
+
+impl LoopContour {
+    fn of(ctx: &HoleContext<'_>, lp: &Loop) -> Self {
+        let pts: Vec<Point> = lp
+            .vertices
+            .iter()
+            .map(|&g| p3(ctx.cloud.point(g as usize)))
+            .collect();
+        let guessed: Vec<bool> = lp
+            .vertices
+            .iter()
+            .map(|&g| ctx.cloud.is_guessed(g as usize))
+            .collect();
+        let measured = pts
+            .iter()
+            .zip(&guessed)
+            .filter(|(_, g)| !**g)
+            .map(|(p, _)| *p)
+            .collect();
+        LoopContour {
+            pts,
+            guessed,
+            measured,
+        }
+    }
+
+    /// Too few measured points to place the loop by: it is rejected as `contour_unmeasured`;
+    /// until then its guessed points stand in.
+    fn few_measured(&self) -> bool {
+        self.measured.len() < MIN_MEASURED_CONTOUR_POINTS
+    }
+
+    /// The points the geometry is estimated from.
+    fn geometry_points(&self) -> &[Point] {
+        if self.few_measured() {
+            &self.pts
+        } else {
+            &self.measured
+        }
+    }
+
+    /// About 64 of those points as (u, v, camera z), for the interior test.
+    fn samples_uvz(&self, contour_px: &[[u32; 2]]) -> Vec<(Real, Real, Real)> {
+        let few = self.few_measured();
+        let keep = (self.geometry_points().len() / 64).max(1);
+        contour_px
+            .iter()
+            .zip(&self.pts)
+            .zip(&self.guessed)
+            .filter(|(_, g)| few || !**g)
+            .step_by(keep)
+            .map(|((px, p), _)| (px[0] as Real, px[1] as Real, p.z))
+            .collect()
+    }
+}
+
+/// The width the opening shows the camera (metres at the contour's depth): the inscribed
+/// circle of the contour in the image (plus a pixel for the rim's own), or, for a handle's
+/// whole opening, of its outline projected into the image.
+fn apparent_width_m(
+    ctx: &HoleContext<'_>,
+    contour_px: &[[u32; 2]],
+    contour_3d: &[Point],
+    pixel_m: Real,
+    whole: bool,
+) -> Real {
+    if whole {
+        let projected: Vec<[Real; 2]> = contour_3d
+            .iter()
+            .map(|p| [p.x / (p.z * ctx.pitch), p.y / (p.z * ctx.pitch)])
+            .collect();
+        pole_of_inaccessibility(&projected).map(|(_, r)| 2.0 * r * pixel_m)
+    } else {
+        let poly_img: Vec<[Real; 2]> = contour_px
+            .iter()
+            .map(|p| [p[0] as Real, p[1] as Real])
+            .collect();
+        pole_of_inaccessibility(&decimate(&poly_img, 96)).map(|(_, r)| (2.0 * r + 1.0) * pixel_m)
+    }
+    .unwrap_or(0.0)
+}
+
+/// The hole's geometry in the camera frame: both reaching points, the chosen normal and every
+/// estimator's, the frame's long axis, the circumscribed cuboid (axes long, short, normal) and
+/// the contour.
+fn camera_geometry(
+    est: &NormalEstimates,
+    n_hat: Vec3,
+    [long, short]: [Vec3; 2],
+    cuboid_center: Point,
+    cuboid_extents_m: [Real; 3],
+    pole: Point,
+    contour_3d: &[Point],
+) -> HoleGeometry {
+    HoleGeometry {
+        reaching_point_pole: [pole.x, pole.y, pole.z],
+        reaching_point_cuboid: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
+        normal: arr(&n_hat),
+        normals: Normals {
+            corner_sum: arr(&est.corner),
+            newell: arr(&est.newell),
+            plane_fit: arr(&est.fit),
+            robust_fit: arr(&est.robust),
+            band_fit: arr(&est.band),
+            body_axis: arr(&est.body_axis),
+            auto: arr(&est.auto),
+        },
+        long_axis: arr(&long),
+        cuboid: Cuboid {
+            center: [cuboid_center.x, cuboid_center.y, cuboid_center.z],
+            axes: [arr(&long), arr(&short), arr(&n_hat)],
+            extents_m: cuboid_extents_m,
+        },
+        contour: contour_3d.iter().map(|p| [p.x, p.y, p.z]).collect(),
+    }
 }
 
 /// Expresses hole geometry in another frame (`to_from_camera`).
