@@ -34,7 +34,7 @@ use std::time::{Duration, Instant};
 
 use tokio_util::sync::CancellationToken;
 
-use crate::service::config::ServeConfig;
+use crate::service::config::{ConfigError, ServeConfig};
 use crate::service::state::AppState;
 
 /// Generated from `proto/holeplan/v1/holeplan.proto`.
@@ -53,7 +53,29 @@ pub struct Running {
     pub state: Arc<AppState>,
     /// Starts the graceful shutdown (as SIGTERM does).
     pub shutdown: CancellationToken,
-    pub done: tokio::task::JoinHandle<Result<(), String>>,
+    pub done: tokio::task::JoinHandle<Result<(), ServiceFailure>>,
+}
+
+/// Why the service did not start, or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceFailure {
+    /// A setting that cannot be used, by name.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The TLS files (each error names its setting) or a TLS configuration rustls refuses.
+    #[error("{0}")]
+    Tls(String),
+    #[error("{setting} {addr}: {error}")]
+    Bind {
+        setting: &'static str,
+        addr: SocketAddr,
+        error: std::io::Error,
+    },
+    /// The state or a server task could not be set up, or a server failed while running.
+    #[error("{0}")]
+    Server(String),
+    #[error("drain_timeout_s ({drain_s:.1} s) passed with {left} job(s) still running")]
+    DrainTimeout { drain_s: f64, left: usize },
 }
 
 /// Binds both listeners, loads the embedded Baxter, and serves until `shutdown` is cancelled:
@@ -62,24 +84,36 @@ pub struct Running {
 ///
 /// # Errors
 /// A bad setting or an address that cannot be bound.
-pub async fn start(config: ServeConfig) -> Result<Running, String> {
+pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
     let mut config = config;
-    config.load_tokens().map_err(|e| e.to_string())?;
-    let (g, h) = config.validate().map_err(|e| e.to_string())?;
-    let tls = tls::TlsFiles::from_config(&config)?;
-    let grpc_listener = tokio::net::TcpListener::bind(g)
-        .await
-        .map_err(|e| format!("grpc_addr {g}: {e}"))?;
-    let http_listener = tokio::net::TcpListener::bind(h)
-        .await
-        .map_err(|e| format!("http_addr {h}: {e}"))?;
-    let grpc_addr = grpc_listener.local_addr().map_err(|e| e.to_string())?;
-    let http_addr = http_listener.local_addr().map_err(|e| e.to_string())?;
+    config.load_tokens()?;
+    let (g, h) = config.validate()?;
+    let tls = tls::TlsFiles::from_config(&config).map_err(ServiceFailure::Tls)?;
+    let grpc_listener =
+        tokio::net::TcpListener::bind(g)
+            .await
+            .map_err(|error| ServiceFailure::Bind {
+                setting: "grpc_addr",
+                addr: g,
+                error,
+            })?;
+    let http_listener =
+        tokio::net::TcpListener::bind(h)
+            .await
+            .map_err(|error| ServiceFailure::Bind {
+                setting: "http_addr",
+                addr: h,
+                error,
+            })?;
+    let server = |e: &dyn std::fmt::Display| ServiceFailure::Server(e.to_string());
+    let grpc_addr = grpc_listener.local_addr().map_err(|e| server(&e))?;
+    let http_addr = http_listener.local_addr().map_err(|e| server(&e))?;
     let cfg = config.clone();
     let state = Arc::new(
         tokio::task::spawn_blocking(move || AppState::new(cfg))
             .await
-            .map_err(|e| e.to_string())??,
+            .map_err(|e| server(&e))?
+            .map_err(ServiceFailure::Server)?,
     );
     let shutdown = CancellationToken::new();
     let stop_servers = CancellationToken::new();
@@ -92,12 +126,12 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| server(&e))?;
     let reflection_v1alpha = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| server(&e))?;
     let svc = proto::insertion_planner_server::InsertionPlannerServer::new(grpc::Service {
         state: state.clone(),
     })
@@ -133,7 +167,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     if let Some(files) = &tls {
         builder = builder
             .tls_config(files.grpc_config())
-            .map_err(|e| format!("gRPC TLS: {e}"))?;
+            .map_err(|e| ServiceFailure::Tls(format!("gRPC TLS: {e}")))?;
     }
     let grpc_rules = state.grpc_conns.clone();
     let grpc_budget = state.body_budget.clone();
@@ -172,7 +206,8 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let http_stop = stop_servers.clone();
     let http: std::pin::Pin<Box<dyn Future<Output = ()> + Send>> = match &tls {
         Some(files) => {
-            let listener = tls::TlsListener::start(http_listener, files, stop_servers.clone())?;
+            let listener = tls::TlsListener::start(http_listener, files, stop_servers.clone())
+                .map_err(ServiceFailure::Tls)?;
             Box::pin(conn::serve_http(
                 listener,
                 http_rules,
@@ -203,7 +238,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
     let done = tokio::spawn(async move {
         let servers = tokio::spawn(async move {
             let (a, ()) = tokio::join!(grpc, http);
-            a.map_err(|e| format!("gRPC server: {e}"))
+            a.map_err(|e| ServiceFailure::Server(format!("gRPC server: {e}")))
         });
         sd.cancelled().await;
         tracing::info!("shutting down: draining");
@@ -224,16 +259,18 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
         tokio::time::sleep(Duration::from_millis(100)).await;
         stop_servers.cancel();
         st.pool.close();
-        let r = servers.await.map_err(|e| e.to_string())?;
+        let r = servers
+            .await
+            .map_err(|e| ServiceFailure::Server(e.to_string()))?;
         tracing::info!("stopped");
         r?;
         if drained {
             Ok(())
         } else {
-            Err(format!(
-                "drain_timeout_s ({:.1} s) passed with {left} job(s) still running",
-                drain.as_secs_f64()
-            ))
+            Err(ServiceFailure::DrainTimeout {
+                drain_s: drain.as_secs_f64(),
+                left,
+            })
         }
     });
     tracing::info!(
@@ -257,7 +294,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, String> {
 ///
 /// # Errors
 /// A start-up error, or a server that fails.
-pub async fn serve(config: ServeConfig) -> Result<(), String> {
+pub async fn serve(config: ServeConfig) -> Result<(), ServiceFailure> {
     let running = start(config).await?;
     eprintln!(
         "holeplan serving gRPC on {} and HTTP on {}",
@@ -297,5 +334,8 @@ pub async fn serve(config: ServeConfig) -> Result<(), String> {
             sd.cancel();
         }
     });
-    running.done.await.map_err(|e| e.to_string())?
+    running
+        .done
+        .await
+        .map_err(|e| ServiceFailure::Server(e.to_string()))?
 }

@@ -337,7 +337,7 @@ async fn a_token_source_without_tokens_stops_the_start_and_auth_rules_hold() {
     })
     .await
     {
-        Err(e) => e,
+        Err(e) => e.to_string(),
         Ok(_) => panic!("started without a token"),
     };
     assert!(e.contains("auth_tokens_file"), "{e}");

@@ -163,7 +163,7 @@ async fn bad_certificate_settings_stop_start_up_naming_the_setting() {
     let err = |c: ServeConfig| async move {
         match start(c).await {
             Ok(_) => panic!("started with a bad TLS setting"),
-            Err(e) => e,
+            Err(e) => e.to_string(),
         }
     };
     let mut c = config(&p, false);
