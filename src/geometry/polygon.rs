@@ -91,6 +91,16 @@ pub fn pole_of_inaccessibility(poly: &[[Real; 2]]) -> Option<([Real; 2], Real)> 
 /// is a small disc about the pole; a gourd's larger lobe still wins when it is more than
 /// `tolerance` wider.
 pub fn central_pole(poly: &[[Real; 2]], tolerance: Real) -> Option<([Real; 2], Real)> {
+    central_pole_blocks(poly, tolerance, true)
+}
+
+/// [`central_pole`], with the skip of blocks that cannot hold a plateau point on or off (off:
+/// every cell visited, as the test compares).
+fn central_pole_blocks(
+    poly: &[[Real; 2]],
+    tolerance: Real,
+    skip_blocks: bool,
+) -> Option<([Real; 2], Real)> {
     let (pole, r_max) = pole_of_inaccessibility(poly)?;
     if tolerance <= 0.0 {
         return Some((pole, r_max));
@@ -102,8 +112,32 @@ pub fn central_pole(poly: &[[Real; 2]], tolerance: Real) -> Option<([Real; 2], R
     let floor = r_max - tolerance;
     let mut plateau = vec![(pole, tolerance)];
     let (nx, ny) = (((x1 - x0) / cell) as usize, ((y1 - y0) / cell) as usize);
+    // Blocks of BLOCK x BLOCK cells that cannot hold a plateau point are skipped: the signed
+    // clearance changes by at most the distance moved, so no cell of a block whose centre's
+    // clearance plus the block's half-diagonal is at most the floor is on the plateau. The
+    // cells left are visited in the same order as without the skip (the centroid's sums are
+    // the same to the last bit).
+    const BLOCK: usize = 8;
+    let (bx, by) = (nx / BLOCK + 1, ny / BLOCK + 1);
+    let half_diagonal = 0.5 * (BLOCK as Real) * cell * std::f64::consts::SQRT_2;
+    let margin = 1e-9 * (r_max.abs() + 1.0);
+    let mut live = vec![true; bx * by];
+    for b in 0..by {
+        for a in 0..bx {
+            let c = [
+                x0 + ((a * BLOCK) as Real + 0.5 * (BLOCK - 1) as Real) * cell,
+                y0 + ((b * BLOCK) as Real + 0.5 * (BLOCK - 1) as Real) * cell,
+            ];
+            if skip_blocks && let Some(d) = clearance_above(poly, c, Real::MIN) {
+                live[b * bx + a] = d + half_diagonal + margin > floor;
+            }
+        }
+    }
     for j in 0..=ny {
         for i in 0..=nx {
+            if !live[(j / BLOCK) * bx + i / BLOCK] {
+                continue;
+            }
             let q = [x0 + i as Real * cell, y0 + j as Real * cell];
             if let Some(d) = clearance_above(poly, q, floor).filter(|d| *d > floor) {
                 plateau.push((q, d - floor));
@@ -163,4 +197,35 @@ pub fn offset_convex(poly: &[[Real; 2]], d: Real) -> Vec<[Real; 2]> {
             ]
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn the_central_pole_skips_no_plateau_cell_it_would_have_visited() {
+        // Random star polygons (slots, lobes, jagged pixel-like outlines) at several
+        // tolerances: the pole with the block skip is the pole without it, to the bit.
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(7);
+        for _ in 0..60 {
+            let n = rng.random_range(12..120);
+            let (sx, sy) = (rng.random_range(0.5..3.0), rng.random_range(0.5..3.0));
+            let poly: Vec<[Real; 2]> = (0..n)
+                .map(|k| {
+                    let t = k as Real / n as Real * std::f64::consts::TAU;
+                    let r = 1.0 + 0.3 * (3.0 * t).sin() + rng.random_range(-0.05..0.05);
+                    [sx * r * t.cos(), sy * r * t.sin()]
+                })
+                .collect();
+            for tol in [0.01, 0.05, 0.2, 0.6] {
+                assert_eq!(
+                    central_pole_blocks(&poly, tol, true),
+                    central_pole_blocks(&poly, tol, false),
+                    "tolerance {tol}"
+                );
+            }
+        }
+    }
 }
