@@ -78,6 +78,20 @@ pub enum ServiceFailure {
     DrainTimeout { drain_s: f64, left: usize },
 }
 
+/// A listener on `addr`, the address of `setting`.
+async fn bind(
+    setting: &'static str,
+    addr: SocketAddr,
+) -> Result<tokio::net::TcpListener, ServiceFailure> {
+    tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|error| ServiceFailure::Bind {
+            setting,
+            addr,
+            error,
+        })
+}
+
 /// Binds both listeners, loads the embedded Baxter, and serves until `shutdown` is cancelled:
 /// then health turns NOT_SERVING, new requests are refused (UNAVAILABLE), running jobs finish
 /// (up to the drain timeout), and the servers stop.
@@ -89,22 +103,8 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
     config.load_tokens()?;
     let (g, h) = config.validate()?;
     let tls = tls::TlsFiles::from_config(&config).map_err(ServiceFailure::Tls)?;
-    let grpc_listener =
-        tokio::net::TcpListener::bind(g)
-            .await
-            .map_err(|error| ServiceFailure::Bind {
-                setting: "grpc_addr",
-                addr: g,
-                error,
-            })?;
-    let http_listener =
-        tokio::net::TcpListener::bind(h)
-            .await
-            .map_err(|error| ServiceFailure::Bind {
-                setting: "http_addr",
-                addr: h,
-                error,
-            })?;
+    let grpc_listener = bind("grpc_addr", g).await?;
+    let http_listener = bind("http_addr", h).await?;
     let server = |e: &dyn std::fmt::Display| ServiceFailure::Server(e.to_string());
     let grpc_addr = grpc_listener.local_addr().map_err(|e| server(&e))?;
     let http_addr = http_listener.local_addr().map_err(|e| server(&e))?;
