@@ -393,7 +393,7 @@ fn draw_view(
             r#"stroke-linejoin="round" stroke-opacity="0.85""#,
         );
     }
-    v.polyline(s, &tool_path, "#10a010", 1.6, "");
+    v.polyline(s, tool_path, "#10a010", 1.6, "");
 }
 
 /// The key poses' legend, the tool path's and the hole contour's, above the notes.
