@@ -142,11 +142,73 @@ fn orient(n: Vec3, d: Real) -> (Vec3, Real) {
     if d < 0.0 { (-n, -d) } else { (n, d) }
 }
 
-/// Finds the table plane.
+/// Finds the table plane: planes extracted one after another by RANSAC on a sample of the
+/// cloud, the support plane chosen among them (see [`choose_support`]), and its frame, extent
+/// and noise.
 ///
 /// # Errors
 /// Returns a message when no plane with enough support exists.
 pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch, String> {
+    let (sample, stride) = sample_points(cloud, opts);
+    if sample.len() < 50 {
+        return Err(format!("only {} finite sample points", sample.len()));
+    }
+    let pitch = cloud
+        .effective_intrinsics()
+        .map(|k| 1.0 / (k.fx * k.fy).sqrt())
+        .unwrap_or(1.0 / 525.0);
+    let (up, up_tol) = match opts.up_in_camera {
+        Some(u) => (u.normalize(), opts.up_tolerance_rad),
+        None => (Vec3::new(0.0, -1.0, 0.0), DEFAULT_UP_TOLERANCE_RAD),
+    };
+    let mut rng = Pcg64Mcg::seed_from_u64(opts.seed);
+    let mut alive = vec![true; sample.len()];
+    let min_support = ((sample.len() as Real * opts.min_fraction) as usize).max(30);
+    let mut found: Vec<Found> = Vec::new();
+    for _ in 0..opts.max_planes {
+        let Some(f) = extract_plane(&sample, &alive, &mut rng, opts, min_support) else {
+            break;
+        };
+        let (n, d, inl) = f;
+        let mut area = 0.0;
+        for &i in &inl {
+            let p = sample[i].coords;
+            let r = p.norm().max(1e-6);
+            let cos = (n.dot(&p) / r).abs().max(0.2);
+            let foot = p.z.max(1e-3) * pitch * stride as Real;
+            area += foot * foot / cos;
+            alive[i] = false;
+        }
+        let meets = angle_between(&n, &up) <= up_tol;
+        found.push((Hypothesis { n, d }, area, meets, inl.len()));
+    }
+    if found.is_empty() {
+        return Err(format!(
+            "no plane with at least {min_support} of {} sampled points within {} m",
+            sample.len(),
+            opts.threshold_m
+        ));
+    }
+    let (best, extracted) = choose_support(&sample, &found, opts.threshold_m);
+    if opts.up_in_camera.is_some() && !found[best].2 {
+        return Err(format!(
+            "no plane within {:.1} degrees of the expected up direction (largest plane is {:.1} degrees off)",
+            opts.up_tolerance_rad.to_degrees(),
+            angle_between(&found[best].0.n, &up).to_degrees()
+        ));
+    }
+    let table = table_plane(&sample, stride, &found[best], opts, up);
+    Ok(PlaneSearch { table, extracted })
+}
+
+/// A plane extracted: its hypothesis, its area (metres squared, from the pixel footprints),
+/// whether it meets the up prior, and its sampled inliers.
+type Found = (Hypothesis, Real, bool, usize);
+
+/// Every `stride`-th pixel of every `stride`-th row of an organized cloud (every
+/// `stride * stride`-th point of an unorganized one), finite ones only, with `stride` chosen
+/// for about `sample_points` of them.
+fn sample_points(cloud: &PointCloud, opts: &PlaneOptions) -> (Vec<Point>, usize) {
     let n_all = cloud.points.len();
     let stride = ((n_all as Real / opts.sample_points.max(100) as Real)
         .sqrt()
@@ -174,103 +236,90 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             }
         }
     }
-    if sample.len() < 50 {
-        return Err(format!("only {} finite sample points", sample.len()));
+    (sample, stride)
+}
+
+/// One plane by RANSAC over the alive sample points (scored on at most 2000 of them, with the
+/// adaptive iteration count of a 99.9 % chance of an all-inlier triple), refined twice by
+/// least squares on its inliers; its oriented normal and offset and its inliers. `None` when
+/// too few points are left or the plane has too little support.
+fn extract_plane(
+    sample: &[Point],
+    alive: &[bool],
+    rng: &mut Pcg64Mcg,
+    opts: &PlaneOptions,
+    min_support: usize,
+) -> Option<(Vec3, Real, Vec<usize>)> {
+    let idx: Vec<usize> = (0..sample.len()).filter(|&i| alive[i]).collect();
+    if idx.len() < min_support {
+        return None;
     }
-    let pitch = cloud
-        .effective_intrinsics()
-        .map(|k| 1.0 / (k.fx * k.fy).sqrt())
-        .unwrap_or(1.0 / 525.0);
-    let (up, up_tol) = match opts.up_in_camera {
-        Some(u) => (u.normalize(), opts.up_tolerance_rad),
-        None => (Vec3::new(0.0, -1.0, 0.0), DEFAULT_UP_TOLERANCE_RAD),
+    // The scoring points, copied out contiguously so that the count per hypothesis is a
+    // straight (vectorizable) pass.
+    let score_set: Vec<Point> = if idx.len() > 2000 {
+        (0..2000)
+            .map(|_| sample[idx[rng.random_range(0..idx.len())]])
+            .collect()
+    } else {
+        idx.iter().map(|&i| sample[i]).collect()
     };
-    let mut rng = Pcg64Mcg::seed_from_u64(opts.seed);
-    let mut alive = vec![true; sample.len()];
-    let min_support = ((sample.len() as Real * opts.min_fraction) as usize).max(30);
-    let mut found: Vec<(Hypothesis, Real, bool, usize)> = Vec::new();
-    for _ in 0..opts.max_planes {
-        let idx: Vec<usize> = (0..sample.len()).filter(|&i| alive[i]).collect();
-        if idx.len() < min_support {
-            break;
+    let thr = opts.threshold_m;
+    let mut best: Option<(Hypothesis, usize)> = None;
+    let mut needed = opts.max_iterations;
+    let mut it = 0;
+    while it < needed.min(opts.max_iterations) {
+        it += 1;
+        let a = sample[idx[rng.random_range(0..idx.len())]];
+        let b = sample[idx[rng.random_range(0..idx.len())]];
+        let c = sample[idx[rng.random_range(0..idx.len())]];
+        let n = (b - a).cross(&(c - a));
+        let nn = n.norm();
+        if nn < 1e-9 {
+            continue;
         }
-        // The scoring points, copied out contiguously so that the count per hypothesis is a
-        // straight (vectorizable) pass.
-        let score_set: Vec<Point> = if idx.len() > 2000 {
-            (0..2000)
-                .map(|_| sample[idx[rng.random_range(0..idx.len())]])
-                .collect()
-        } else {
-            idx.iter().map(|&i| sample[i]).collect()
-        };
-        let thr = opts.threshold_m;
-        let mut best: Option<(Hypothesis, usize)> = None;
-        let mut needed = opts.max_iterations;
-        let mut it = 0;
-        while it < needed.min(opts.max_iterations) {
-            it += 1;
-            let a = sample[idx[rng.random_range(0..idx.len())]];
-            let b = sample[idx[rng.random_range(0..idx.len())]];
-            let c = sample[idx[rng.random_range(0..idx.len())]];
-            let n = (b - a).cross(&(c - a));
-            let nn = n.norm();
-            if nn < 1e-9 {
-                continue;
-            }
-            let n = n / nn;
-            let d = -n.dot(&a.coords);
-            let count: usize = score_set
-                .iter()
-                .map(|p| usize::from((n.dot(&p.coords) + d).abs() < thr))
-                .sum();
-            if best.as_ref().is_none_or(|(_, c)| count > *c) {
-                best = Some((Hypothesis { n, d }, count));
-                let w_in = (count as Real / score_set.len() as Real).clamp(1e-3, 0.999);
-                let k = (1.0 - 0.999f64).ln() / (1.0 - w_in.powi(3)).ln();
-                needed = (k.ceil() as usize).max(30);
-            }
+        let n = n / nn;
+        let d = -n.dot(&a.coords);
+        let count: usize = score_set
+            .iter()
+            .map(|p| usize::from((n.dot(&p.coords) + d).abs() < thr))
+            .sum();
+        if best.as_ref().is_none_or(|(_, c)| count > *c) {
+            best = Some((Hypothesis { n, d }, count));
+            let w_in = (count as Real / score_set.len() as Real).clamp(1e-3, 0.999);
+            let k = (1.0 - 0.999f64).ln() / (1.0 - w_in.powi(3)).ln();
+            needed = (k.ceil() as usize).max(30);
         }
-        let Some((mut hyp, _)) = best else { break };
-        // Least-squares refinement on the sampled inliers, twice.
-        let mut inl: Vec<usize> = Vec::new();
-        for _ in 0..2 {
-            inl = idx
-                .iter()
-                .copied()
-                .filter(|&i| (hyp.n.dot(&sample[i].coords) + hyp.d).abs() < thr)
-                .collect();
-            let pts: Vec<Point> = inl.iter().map(|&i| sample[i]).collect();
-            if let Some((n, d, _)) = fit_ls(&pts) {
-                hyp = Hypothesis { n, d };
-            }
-        }
-        if inl.len() < min_support {
-            break;
-        }
-        let (n, d) = orient(hyp.n, hyp.d);
-        let mut area = 0.0;
-        for &i in &inl {
-            let p = sample[i].coords;
-            let r = p.norm().max(1e-6);
-            let cos = (n.dot(&p) / r).abs().max(0.2);
-            let foot = p.z.max(1e-3) * pitch * stride as Real;
-            area += foot * foot / cos;
-            alive[i] = false;
-        }
-        let meets = angle_between(&n, &up) <= up_tol;
-        found.push((Hypothesis { n, d }, area, meets, inl.len()));
     }
-    if found.is_empty() {
-        return Err(format!(
-            "no plane with at least {min_support} of {} sampled points within {} m",
-            sample.len(),
-            opts.threshold_m
-        ));
+    let (mut hyp, _) = best?;
+    // Least-squares refinement on the sampled inliers, twice.
+    let mut inl: Vec<usize> = Vec::new();
+    for _ in 0..2 {
+        inl = idx
+            .iter()
+            .copied()
+            .filter(|&i| (hyp.n.dot(&sample[i].coords) + hyp.d).abs() < thr)
+            .collect();
+        let pts: Vec<Point> = inl.iter().map(|&i| sample[i]).collect();
+        if let Some((n, d, _)) = fit_ls(&pts) {
+            hyp = Hypothesis { n, d };
+        }
     }
-    // The support plane: of the planes that meet the up prior, the one with the most points
-    // resting on it (the objects stand on the table, not on the floor 75 cm below or on a wall
-    // behind), then the most inliers; never the largest by metric area alone, which a far
-    // floor wins (its pixels cover more area each).
+    if inl.len() < min_support {
+        return None;
+    }
+    let (n, d) = orient(hyp.n, hyp.d);
+    Some((n, d, inl))
+}
+
+/// The support plane: of the planes that meet the up prior, the one with the most points
+/// resting on it (the objects stand on the table, not on the floor 75 cm below or on a wall
+/// behind), then the most inliers; never the largest by metric area alone, which a far floor
+/// wins (its pixels cover more area each). Its index, and every plane as reported.
+fn choose_support(
+    sample: &[Point],
+    found: &[Found],
+    threshold_m: Real,
+) -> (usize, Vec<PlaneFound>) {
     // Points of any extracted plane are surfaces, not objects: a floor seen beyond the table
     // must not count as resting on a plane tilted through it.
     let on_a_plane: Vec<bool> = sample
@@ -278,12 +327,12 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         .map(|p| {
             found
                 .iter()
-                .any(|(h, _, _, _)| (h.n.dot(&p.coords) + h.d).abs() < opts.threshold_m)
+                .any(|(h, _, _, _)| (h.n.dot(&p.coords) + h.d).abs() < threshold_m)
         })
         .collect();
     let resting: Vec<usize> = found
         .iter()
-        .map(|(h, _, _, _)| resting_points(&sample, &on_a_plane, h, opts.threshold_m))
+        .map(|(h, _, _, _)| resting_points(sample, &on_a_plane, h, threshold_m))
         .collect();
     let best = (0..found.len())
         .max_by_key(|&i| (found[i].2, resting[i], found[i].3))
@@ -304,18 +353,22 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             }
         })
         .collect();
-    if opts.up_in_camera.is_some() && !found[best].2 {
-        return Err(format!(
-            "no plane within {:.1} degrees of the expected up direction (largest plane is {:.1} degrees off)",
-            opts.up_tolerance_rad.to_degrees(),
-            angle_between(&found[best].0.n, &up).to_degrees()
-        ));
-    }
-    // The plane is the least-squares fit on the sample's inliers (refined twice above): with
-    // thousands of points its normal is good to a few thousandths of a degree, so a pass over
-    // the whole cloud would only cost time. Counts are scaled to the whole cloud.
-    let (n, d) = (found[best].0.n, found[best].0.d);
-    let area = found[best].1;
+    (best, extracted)
+}
+
+/// The chosen plane as the table: its least-squares fit on the sample's inliers (refined
+/// twice in [`extract_plane`]: with thousands of points its normal is good to a few
+/// thousandths of a degree, so a pass over the whole cloud would only cost time), inlier count
+/// scaled to the whole cloud, its frame, the convex hull of its extent and its RMS.
+fn table_plane(
+    sample: &[Point],
+    stride: usize,
+    best: &Found,
+    opts: &PlaneOptions,
+    up: Vec3,
+) -> Plane {
+    let (n, d) = (best.0.n, best.0.d);
+    let area = best.1;
     let sample_inliers = sample
         .iter()
         .filter(|p| (n.dot(&p.coords) + d).abs() < opts.threshold_m)
@@ -343,7 +396,7 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let plane_from_camera = camera_from_plane.inverse();
     let mut xy = Vec::new();
     let mut sq = 0.0;
-    for p in &sample {
+    for p in sample {
         let dist = n.dot(&p.coords) + d;
         if dist.abs() < opts.threshold_m {
             let q = plane_from_camera * p;
@@ -360,19 +413,16 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         (sq / xy.len() as Real).sqrt()
     };
     let hull = convex_hull(&mut xy);
-    Ok(PlaneSearch {
-        table: Plane {
-            normal: [n.x, n.y, n.z],
-            offset_m: d,
-            inliers: cnt_scaled,
-            area_m2: area,
-            rms_m,
-            up_angle_rad: opts.up_in_camera.map(|_| angle_between(&n, &up)),
-            extent_hull_in_plane: hull,
-            camera_from_plane,
-        },
-        extracted,
-    })
+    Plane {
+        normal: [n.x, n.y, n.z],
+        offset_m: d,
+        inliers: cnt_scaled,
+        area_m2: area,
+        rms_m,
+        up_angle_rad: opts.up_in_camera.map(|_| angle_between(&n, &up)),
+        extent_hull_in_plane: hull,
+        camera_from_plane,
+    }
 }
 
 /// The lowest height above a plane at which a point at `range_m` from the camera stands on
