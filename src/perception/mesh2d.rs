@@ -146,7 +146,10 @@ const CELL_TRIANGLES: [([usize; 3], [u8; 3]); 4] = [
     ([1, 3, 2], [2, 4, 7]),
 ];
 
-/// Triangulates one cluster (global pixel indices) and extracts its boundary loops.
+/// Triangulates one cluster (global pixel indices) and extracts its boundary loops: the
+/// cluster's points on a local grid over its pixel box, the edges that pass the 3-D limit,
+/// the triangles of each cell, the connected components, and the boundary traced into loops
+/// (plus the loops closed across necks).
 pub fn mesh_cluster(
     cloud: &Grid<'_>,
     indices: &[u32],
@@ -169,6 +172,52 @@ pub fn mesh_cluster(
         bridge[l] = cloud.is_bridge(g as usize);
         local[l] = cloud.point(g as usize);
     }
+    let patch = Patch {
+        lw,
+        lh,
+        inside: &inside,
+        bridge: &bridge,
+        local: &local,
+    };
+    let edges = edge_bits(&patch, pitch, opts);
+    let mut tri = triangulate(&patch, &edges);
+    let (component, component_sizes) = components(&tri.has_tri, &mut tri.sets);
+    let mut loops = trace_loops(&tri.out_bits, &component, lw, lh, [u0, v0, w]);
+    let necks = neck_loops(cloud, &loops, opts);
+    loops.extend(necks);
+    ClusterMesh {
+        u0,
+        v0,
+        lw,
+        lh,
+        component,
+        triangles: tri.triangles,
+        component_sizes,
+        loops,
+    }
+}
+
+/// A cluster's points on the local grid of its pixel box (row-major, `lw` wide).
+struct Patch<'a> {
+    lw: usize,
+    lh: usize,
+    inside: &'a [bool],
+    bridge: &'a [bool],
+    local: &'a [[f32; 3]],
+}
+
+/// Which of the four edges leaving each local pixel pass the 3-D limit (bridges always do),
+/// each tested once: bit 0 to the right (l, l + 1), bit 1 down (l, l + lw), bit 2 down the
+/// diagonal (l, l + lw + 1), bit 3 the anti-diagonal of the cell whose top-left corner is l
+/// (l + 1, l + lw).
+fn edge_bits(patch: &Patch<'_>, pitch: Real, opts: &MeshOptions) -> Vec<u8> {
+    let Patch {
+        lw,
+        lh,
+        inside,
+        bridge,
+        local,
+    } = *patch;
     let pt = |l: usize| -> &[f32; 3] { &local[l] };
     let ok = |a: usize, b: usize| -> bool {
         if !inside[a] || !inside[b] {
@@ -183,9 +232,6 @@ pub fn mesh_cluster(
         let limit_m = max_edge_m(z, pitch, opts);
         d3_squared(pa, pb) <= limit_m * limit_m
     };
-    // Which of the four edges leaving each local pixel pass `ok`, each tested once: bit 0 to
-    // the right (l, l + 1), bit 1 down (l, l + lw), bit 2 down the diagonal (l, l + lw + 1),
-    // bit 3 the anti-diagonal of the cell whose top-left corner is l (l + 1, l + lw).
     let mut edges = vec![0u8; lw * lh];
     for v in 0..lh {
         let row = v * lw;
@@ -211,6 +257,24 @@ pub fn mesh_cluster(
             edges[l] = e;
         }
     }
+    edges
+}
+
+/// The cells' triangles: per local pixel, the directions of its triangle edges (`out_bits`,
+/// in [`DIRS`] order) and whether it has a triangle; the union of each triangle's corners;
+/// the triangle count.
+struct Triangulation {
+    out_bits: Vec<u8>,
+    has_tri: Vec<bool>,
+    sets: UnionFind,
+    triangles: usize,
+}
+
+/// Each cell split along the diagonal that gives it more triangles (the shorter in 3-D on a
+/// tie).
+fn triangulate(patch: &Patch<'_>, edges: &[u8]) -> Triangulation {
+    let (lw, lh, local) = (patch.lw, patch.lh, patch.local);
+    let pt = |l: usize| -> &[f32; 3] { &local[l] };
     let mut out_bits = vec![0u8; lw * lh];
     let mut sets = UnionFind::new(lw * lh);
     let mut triangles = 0usize;
@@ -271,11 +335,22 @@ pub fn mesh_cluster(
             }
         }
     }
-    // Component labels, compacted in the order of their first pixel.
-    let mut component = vec![u32::MAX; lw * lh];
-    let mut remap = vec![u32::MAX; lw * lh];
+    Triangulation {
+        out_bits,
+        has_tri,
+        sets,
+        triangles,
+    }
+}
+
+/// Component labels per local pixel (`u32::MAX`: no triangle), compacted in the order of their
+/// first pixel, and each component's pixel count; `sets` unites each triangle's corners.
+fn components(has_tri: &[bool], sets: &mut UnionFind) -> (Vec<u32>, Vec<usize>) {
+    let n = has_tri.len();
+    let mut component = vec![u32::MAX; n];
+    let mut remap = vec![u32::MAX; n];
     let mut component_sizes = Vec::new();
-    for l in 0..lw * lh {
+    for l in 0..n {
         if has_tri[l] {
             let r = sets.find(l as u32) as usize;
             if remap[r] == u32::MAX {
@@ -287,7 +362,19 @@ pub fn mesh_cluster(
             component[l] = id;
         }
     }
-    // Boundary half-edges: present, and their twin absent.
+    (component, component_sizes)
+}
+
+/// The boundary half-edges (present, their twin absent) traced into closed loops, turning as
+/// far right as possible; vertices as global pixel indices (`origin`: the box's first column
+/// and row, and the image width).
+fn trace_loops(
+    out_bits: &[u8],
+    component: &[u32],
+    lw: usize,
+    lh: usize,
+    [u0, v0, w]: [usize; 3],
+) -> Vec<Loop> {
     let offsets = DIRS.map(|(du, dv)| dv as isize * lw as isize + du as isize);
     let step = |l: usize, k: usize| -> usize { (l as isize + offsets[k]) as usize };
     let mut bnd = vec![0u8; lw * lh];
@@ -372,18 +459,7 @@ pub fn mesh_cluster(
             });
         }
     }
-    let necks = neck_loops(cloud, &loops, opts);
-    loops.extend(necks);
-    ClusterMesh {
-        u0,
-        v0,
-        lw,
-        lh,
-        component,
-        triangles,
-        component_sizes,
-        loops,
-    }
+    loops
 }
 
 /// Inner loops cut from outer ones across a neck. Where a handle's end disappears behind its
