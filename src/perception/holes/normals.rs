@@ -220,44 +220,8 @@ pub(super) fn thin_band(
         return (Vec::new(), None, Vec::new());
     }
     let thin_limit = 1.5 * q + 1.0;
-    // A tube seen from any side shows its true width; a surface seen at a grazing angle (a mug
-    // body near its silhouette) looks thin in the image but is wide in 3-D. Keep contour
-    // vertices whose nearest outer-boundary vertex is about as far in 3-D as in the image.
-    let outer_pts: Vec<(i64, i64, Point)> = mesh
-        .loops
-        .iter()
-        .filter(|l| l.signed_area_px > 0.0 && l.component == lp.component)
-        .flat_map(|l| l.vertices.iter())
-        .map(|&g| {
-            (
-                (g % cw) as i64,
-                (g / cw) as i64,
-                p3(ctx.cloud.point(g as usize)),
-            )
-        })
-        .filter(|&(u, v, _)| {
-            u >= bu0 as i64 && v >= bv0 as i64 && u <= bu1 as i64 && v <= bv1 as i64
-        })
-        .collect();
-    let thin: Vec<usize> = (0..contour_px.len())
-        .filter(|&k| {
-            if widths_px[k] > thin_limit || ctx.cloud.is_guessed(lp.vertices[k] as usize) {
-                return false;
-            }
-            let (u, v) = (contour_px[k][0] as i64, contour_px[k][1] as i64);
-            let Some((d2, p)) = outer_pts
-                .iter()
-                .map(|(ou, ov, op)| ((ou - u) * (ou - u) + (ov - v) * (ov - v), op))
-                .min_by_key(|x| x.0)
-            else {
-                return false;
-            };
-            let here = p3(ctx.cloud.point(lp.vertices[k] as usize));
-            let pixel_m = here.z * ctx.pitch;
-            let image_m = ((d2 as Real).sqrt() + 1.0) * pixel_m;
-            (here - p).norm() <= 1.5 * image_m + 0.004
-        })
-        .collect();
+    let window = [bu0, bv0, bu1, bv1];
+    let thin = thin_vertices(ctx, mesh, lp, contour_px, &widths_px, thin_limit, window);
     if thin.len() < 5 {
         return (Vec::new(), None, Vec::new());
     }
@@ -285,20 +249,14 @@ pub(super) fn thin_band(
         }),
     );
     let reach = (q + 1.0).min(band_px);
-    let mut pts = Vec::new();
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            let g = (v + bv0) * ctx.cloud.width + u + bu0;
-            if d_hole[i] <= reach
-                && d_outer[i] <= thin_limit
-                && mesh.component_of(u + bu0, v + bv0) == Some(lp.component)
-                && !ctx.cloud.is_guessed(g)
-            {
-                pts.push(p3(ctx.cloud.point(g)));
-            }
-        }
-    }
+    let pts = band_points(
+        ctx,
+        mesh,
+        lp,
+        (&d_hole, reach),
+        (&d_outer, thin_limit),
+        window,
+    );
     let bar_px = |k: usize| match &d_bar {
         Some(d) => d[(contour_px[k][1] as usize - bv0) * w + contour_px[k][0] as usize - bu0],
         None => widths_px[k],
@@ -313,6 +271,85 @@ pub(super) fn thin_band(
     widths.sort_by(Real::total_cmp);
     let radius = (widths.len() >= 5).then(|| 0.5 * widths[widths.len() / 2]);
     (pts, radius, thin)
+}
+
+/// The thin contour vertices: material width (`widths_px`, to the outer boundary) at most
+/// `thin_limit`, measured depth, and about as far in 3-D from the nearest outer-boundary vertex
+/// as in the image. A tube seen from any side shows its true width; a surface seen at a grazing
+/// angle (a mug body near its silhouette) looks thin in the image but is wide in 3-D.
+fn thin_vertices(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    lp: &Loop,
+    contour_px: &[[u32; 2]],
+    widths_px: &[f32],
+    thin_limit: f32,
+    [bu0, bv0, bu1, bv1]: [usize; 4],
+) -> Vec<usize> {
+    let cw = ctx.cloud.width as u32;
+    let outer_pts: Vec<(i64, i64, Point)> = mesh
+        .loops
+        .iter()
+        .filter(|l| l.signed_area_px > 0.0 && l.component == lp.component)
+        .flat_map(|l| l.vertices.iter())
+        .map(|&g| {
+            (
+                (g % cw) as i64,
+                (g / cw) as i64,
+                p3(ctx.cloud.point(g as usize)),
+            )
+        })
+        .filter(|&(u, v, _)| {
+            u >= bu0 as i64 && v >= bv0 as i64 && u <= bu1 as i64 && v <= bv1 as i64
+        })
+        .collect();
+    (0..contour_px.len())
+        .filter(|&k| {
+            if widths_px[k] > thin_limit || ctx.cloud.is_guessed(lp.vertices[k] as usize) {
+                return false;
+            }
+            let (u, v) = (contour_px[k][0] as i64, contour_px[k][1] as i64);
+            let Some((d2, p)) = outer_pts
+                .iter()
+                .map(|(ou, ov, op)| ((ou - u) * (ou - u) + (ov - v) * (ov - v), op))
+                .min_by_key(|x| x.0)
+            else {
+                return false;
+            };
+            let here = p3(ctx.cloud.point(lp.vertices[k] as usize));
+            let pixel_m = here.z * ctx.pitch;
+            let image_m = ((d2 as Real).sqrt() + 1.0) * pixel_m;
+            (here - p).norm() <= 1.5 * image_m + 0.004
+        })
+        .collect()
+}
+
+/// The band's points: the loop's component within `reach` of the seeds (`d_hole`) and within
+/// `thin_limit` of the outer boundary (`d_outer`), measured (not guessed), in the window.
+fn band_points(
+    ctx: &HoleContext<'_>,
+    mesh: &ClusterMesh,
+    lp: &Loop,
+    (d_hole, reach): (&[f32], f32),
+    (d_outer, thin_limit): (&[f32], f32),
+    [bu0, bv0, bu1, bv1]: [usize; 4],
+) -> Vec<Point> {
+    let (w, h) = (bu1 - bu0 + 1, bv1 - bv0 + 1);
+    let mut pts = Vec::new();
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let g = (v + bv0) * ctx.cloud.width + u + bu0;
+            if d_hole[i] <= reach
+                && d_outer[i] <= thin_limit
+                && mesh.component_of(u + bu0, v + bv0) == Some(lp.component)
+                && !ctx.cloud.is_guessed(g)
+            {
+                pts.push(p3(ctx.cloud.point(g)));
+            }
+        }
+    }
+    pts
 }
 
 /// The loop's candidate normals, each oriented away from the hand camera (see
