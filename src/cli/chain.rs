@@ -60,13 +60,13 @@ pub(crate) struct PlanArgs {
     #[arg(long, allow_hyphen_values = true)]
     joints: Option<String>,
     /// One of: left, right, auto.
-    #[arg(long, default_value = "auto", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::ArmChoice>()))]
+    #[arg(long, default_value = "auto")]
     arm: holeplan::planning::plan::ArmChoice,
     /// One of: closed, one-finger, auto.
-    #[arg(long, default_value = "auto", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::Opening>()))]
+    #[arg(long, default_value = "auto")]
     opening: holeplan::planning::plan::Opening,
     /// One of: pole, cuboid.
-    #[arg(long, default_value = "pole", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::ReachingPoint>()))]
+    #[arg(long, default_value = "pole")]
     reaching_point: holeplan::planning::plan::ReachingPoint,
     /// Plan only this hole id.
     #[arg(long)]

@@ -64,7 +64,7 @@ pub(crate) struct EvalArgs {
     insertion_first_seed: u64,
     /// Gripper opening of the insertion benchmark.
     /// One of: closed, one-finger, auto.
-    #[arg(long, default_value = "auto", value_parser = clap::builder::ValueParser::new(|s: &str| s.parse::<holeplan::planning::plan::Opening>()))]
+    #[arg(long, default_value = "auto")]
     opening: holeplan::planning::plan::Opening,
     /// Write the insertion rows as JSON.
     #[arg(long)]

@@ -14,7 +14,6 @@ use crate::planning::plan::{
 use crate::planning::state::RobotState;
 use crate::service::error::{ServiceError, from_cloud, proto_code};
 use crate::service::proto;
-use crate::service::state::JobCtx;
 
 /// Server limits that apply to every request.
 #[derive(Debug, Clone, Copy)]
@@ -665,7 +664,8 @@ pub fn summary_event(
     det: &Detection,
     outcome: &PlanOutcome,
     plan_ms: Real,
-    job: &JobCtx,
+    total_ms: Real,
+    request_id: &str,
 ) -> proto::PlanEvent {
     let mut timings = timings(det);
     let pt = &outcome.plan.timings_ms;
@@ -676,7 +676,7 @@ pub fn summary_event(
         ("planning.timing", pt.timing_ms),
         ("planning.check", pt.check_ms),
         ("planning.total", plan_ms),
-        ("total", job.elapsed_ms()),
+        ("total", total_ms),
     ] {
         timings.push(proto::StageTiming {
             stage: k.to_string(),
@@ -698,7 +698,7 @@ pub fn summary_event(
                 message: a.message.clone(),
             })
             .collect(),
-        request_id: job.request_id.clone(),
+        request_id: request_id.to_string(),
     };
     proto::PlanEvent {
         event: Some(proto::plan_event::Event::Summary(summary)),

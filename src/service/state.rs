@@ -88,7 +88,7 @@ pub struct JobCtx {
 
 impl JobCtx {
     /// Milliseconds since the request arrived.
-    pub(crate) fn elapsed_ms(&self) -> Real {
+    fn elapsed_ms(&self) -> Real {
         self.arrived.elapsed().as_secs_f64() * 1e3
     }
 }
@@ -409,7 +409,8 @@ impl AppState {
                 return Err(gone());
             }
         }
-        let summary = convert::summary_event(&det, &outcome, plan_ms, ctx);
+        let summary =
+            convert::summary_event(&det, &outcome, plan_ms, ctx.elapsed_ms(), &ctx.request_id);
         if !emit(summary) {
             return Err(gone());
         }

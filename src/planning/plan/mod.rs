@@ -996,6 +996,19 @@ struct Pass<'a> {
     cancel: Option<&'a AtomicBool>,
 }
 
+impl<'a> Pass<'a> {
+    /// This pass's search with one arm.
+    fn with_arm(&self, arm: &'a ArmSetup) -> Search<'a> {
+        Search {
+            planner: self.planner,
+            arm,
+            opts: self.opts,
+            wider: self.wider,
+            cancel: self.cancel,
+        }
+    }
+}
+
 /// One arm's openings on one goal, in order (closed fingers first under `auto`, one finger if
 /// they fail), the fingers set to each opening: every attempt, with its plan where one passed.
 fn try_openings(
@@ -1016,13 +1029,7 @@ fn try_openings(
             }
         }
         let mut lines = Vec::new();
-        let ctx = Search {
-            planner: pass.planner,
-            arm: s,
-            opts: pass.opts,
-            wider: pass.wider,
-            cancel: pass.cancel,
-        };
+        let ctx = pass.with_arm(s);
         match plan_one(&ctx, hole, envs, &q_arm, clamped, &mut lines) {
             Ok(p) => {
                 let a = Attempt {
