@@ -58,7 +58,7 @@ pub fn urdf(data: &[u8]) -> Errors {
     {
         note(
             &mut e,
-            crate::service::state::robot_info(&m, &[]).map_err(|x| x.message),
+            crate::service::convert::robot_info(&m, &[]).map_err(|x| x.message),
         );
     }
     e

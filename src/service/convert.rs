@@ -12,7 +12,7 @@ use crate::planning::plan::{
     ArmChoice, HoleChoice, Opening, Plan, PlanOptions, PlanOutcome, ReachingPoint,
 };
 use crate::planning::state::RobotState;
-use crate::service::error::{ServiceError, from_cloud, proto_code};
+use crate::service::error::{Reason, ServiceError, from_cloud};
 use crate::service::proto;
 
 /// Server limits that apply to every request.
@@ -694,7 +694,7 @@ pub fn summary_event(
             .map(|a| proto::Attempt {
                 hole_id: a.hole_id as u32,
                 arm: a.arm.clone(),
-                code: a.code.map_or(0, |c| proto_code(c) as i32),
+                code: a.code.map_or(0, |c| plan_code(c) as i32),
                 message: a.message.clone(),
             })
             .collect(),
@@ -703,4 +703,86 @@ pub fn summary_event(
     proto::PlanEvent {
         event: Some(proto::plan_event::Event::Summary(summary)),
     }
+}
+
+/// The proto enum of a planning failure code.
+pub fn plan_code(c: crate::planning::plan::FailureCode) -> proto::FailureCode {
+    use crate::planning::plan::FailureCode as F;
+    use proto::FailureCode as P;
+    match c {
+        F::InvalidRobotState => P::InvalidRobotState,
+        F::InvalidOptions => P::InvalidOptions,
+        F::NoHole => P::NoHole,
+        F::HoleTooNarrow => P::HoleTooNarrow,
+        F::Unreachable => P::Unreachable,
+        F::StartInCollision => P::StartInCollision,
+        F::ApproachNotFound => P::ApproachNotFound,
+        F::InsertionBlocked => P::InsertionBlocked,
+        F::LiftBlocked => P::LiftBlocked,
+        F::HoleTooVertical => P::HoleTooVertical,
+        F::CheckFailed => P::CheckFailed,
+        F::Cancelled => P::Cancelled,
+    }
+}
+
+/// The proto enum of a service error's reason.
+pub fn failure_code(r: Reason) -> proto::FailureCode {
+    use proto::FailureCode as P;
+    match r {
+        Reason::InvalidInput => P::InvalidInput,
+        Reason::Overloaded => P::Overloaded,
+        Reason::UnknownRobot => P::UnknownRobot,
+        Reason::NoPlane => P::NoPlane,
+        Reason::Internal => P::InternalError,
+        Reason::Cancelled => P::Cancelled,
+        Reason::Plan(c) => plan_code(c),
+    }
+}
+
+/// The robot's description: its arms (as given, or Baxter's `left` / `right` when its links are
+/// there) with their joints.
+///
+/// # Errors
+/// INVALID_ARGUMENT when an arm's links do not form a chain, or no arm can be found.
+pub fn robot_info(
+    model: &crate::robot::model::RobotModel,
+    arms: &[proto::ArmSpec],
+) -> Result<proto::RobotInfo, ServiceError> {
+    let mut out = Vec::new();
+    let specs: Vec<(String, String, String)> = if arms.is_empty() {
+        ["left", "right"]
+            .iter()
+            .filter(|a| {
+                model.link(&format!("{a}_gripper")).is_some() && model.link("base").is_some()
+            })
+            .map(|a| (a.to_string(), "base".to_string(), format!("{a}_gripper")))
+            .collect()
+    } else {
+        arms.iter()
+            .map(|a| (a.name.clone(), a.base_link.clone(), a.tip_link.clone()))
+            .collect()
+    };
+    if specs.is_empty() {
+        return Err(ServiceError::invalid(
+            "arms",
+            "this URDF has no Baxter arms (base -> left_gripper / right_gripper): name each arm (base link, tip link, tool frame, finger joints)",
+        ));
+    }
+    for (i, (name, base, tip)) in specs.iter().enumerate() {
+        let kin = crate::robot::fk::Kinematics::new(model, base, tip)
+            .map_err(|e| ServiceError::invalid(&format!("arms[{i}]"), e.to_string()))?;
+        out.push(proto::ArmInfo {
+            name: name.clone(),
+            base_link: base.clone(),
+            tip_link: tip.clone(),
+            joints: kin.joint_names.clone(),
+        });
+    }
+    Ok(proto::RobotInfo {
+        id: model.id.clone(),
+        name: model.name.clone(),
+        arms: out,
+        links: model.links.len() as u32,
+        joints: model.joints.len() as u32,
+    })
 }

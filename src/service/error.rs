@@ -7,16 +7,35 @@ use tonic_types::{ErrorDetails, StatusExt};
 
 use crate::perception::error::{CloudError, DetectError};
 use crate::planning::plan::{FailureCode, PlanFailure};
-use crate::service::proto;
 
 /// The error domain of `ErrorInfo`.
 pub const ERROR_DOMAIN: &str = "holeplan.v1";
+
+/// The machine-readable reason of a failed request (`ErrorInfo.reason`, the proto's
+/// `FailureCode` by name: see `convert::failure_code`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reason {
+    /// The request is malformed or over a limit.
+    InvalidInput,
+    /// The queue is full, or the server is draining.
+    Overloaded,
+    /// The robot id is not registered here.
+    UnknownRobot,
+    /// No support plane in the cloud.
+    NoPlane,
+    /// A panic or a lost job: a defect of ours.
+    Internal,
+    /// The client went away or the deadline passed.
+    Cancelled,
+    /// Planning's own failure code.
+    Plan(FailureCode),
+}
 
 /// A failed request.
 #[derive(Debug, Clone)]
 pub struct ServiceError {
     pub code: Code,
-    pub reason: proto::FailureCode,
+    pub reason: Reason,
     /// The request field at fault (for INVALID_ARGUMENT).
     pub field: Option<String>,
     pub message: String,
@@ -26,19 +45,33 @@ impl ServiceError {
     pub fn invalid(field: &str, message: impl Into<String>) -> Self {
         ServiceError {
             code: Code::InvalidArgument,
-            reason: proto::FailureCode::InvalidInput,
+            reason: Reason::InvalidInput,
             field: Some(field.to_string()),
             message: format!("{field}: {}", message.into()),
         }
     }
 
-    pub fn new(code: Code, reason: proto::FailureCode, message: impl Into<String>) -> Self {
+    pub fn new(code: Code, reason: Reason, message: impl Into<String>) -> Self {
         ServiceError {
             code,
             reason,
             field: None,
             message: message.into(),
         }
+    }
+
+    /// INTERNAL: a defect of ours, with the request id to quote in a report.
+    pub fn internal(request_id: &str, what: &str) -> Self {
+        ServiceError::new(
+            Code::Internal,
+            Reason::Internal,
+            format!("internal error (request id {request_id}): {what}"),
+        )
+    }
+
+    /// The reason's name as `ErrorInfo` and the REST body carry it (`INVALID_INPUT`, ...).
+    pub fn reason_name(&self) -> &'static str {
+        crate::service::convert::failure_code(self.reason).as_str_name()
     }
 
     /// The error with the stage prefixed to its message.
@@ -51,7 +84,7 @@ impl ServiceError {
     pub fn to_status(&self, request_id: &str) -> tonic::Status {
         let mut details = ErrorDetails::new();
         details.set_error_info(
-            self.reason.as_str_name(),
+            self.reason_name(),
             ERROR_DOMAIN,
             [("request_id".to_string(), request_id.to_string())],
         );
@@ -89,7 +122,7 @@ pub fn refusal(r: crate::service::pool::Refused) -> ServiceError {
     match r {
         crate::service::pool::Refused::Full { capacity, workers } => ServiceError::new(
             Code::ResourceExhausted,
-            proto::FailureCode::Overloaded,
+            Reason::Overloaded,
             format!(
                 "the queue is full (queue_capacity {capacity}, {workers} workers busy); retry in a moment or on another replica"
             ),
@@ -102,7 +135,7 @@ pub fn refusal(r: crate::service::pool::Refused) -> ServiceError {
 pub fn draining() -> ServiceError {
     ServiceError::new(
         Code::Unavailable,
-        proto::FailureCode::Overloaded,
+        Reason::Overloaded,
         "the server is draining (shutting down); retry on another replica",
     )
 }
@@ -111,13 +144,13 @@ pub fn from_cloud(field: &str, e: &CloudError) -> ServiceError {
     match e {
         CloudError::TooManyPoints { .. } | CloudError::GridTooLarge { .. } => ServiceError {
             code: Code::InvalidArgument,
-            reason: proto::FailureCode::InvalidInput,
+            reason: Reason::InvalidInput,
             field: Some(field.into()),
             message: format!("{field}: {e} (the server's max_points limit)"),
         },
         CloudError::DecodeBudget { .. } => ServiceError {
             code: Code::InvalidArgument,
-            reason: proto::FailureCode::InvalidInput,
+            reason: Reason::InvalidInput,
             field: Some(field.into()),
             message: format!("{field}: {e} (the server's max_decoded_bytes limit)"),
         },
@@ -129,40 +162,19 @@ pub fn from_cloud(field: &str, e: &CloudError) -> ServiceError {
 pub fn from_detect(e: &DetectError) -> ServiceError {
     match e {
         DetectError::Cloud(c) => from_cloud("sensor", c),
-        DetectError::NoPlane(_) => ServiceError::new(
-            Code::FailedPrecondition,
-            proto::FailureCode::NoPlane,
-            e.to_string(),
-        ),
+        DetectError::NoPlane(_) => {
+            ServiceError::new(Code::FailedPrecondition, Reason::NoPlane, e.to_string())
+        }
         DetectError::BadOption { name, .. } => {
             ServiceError::invalid(&format!("options.{name}"), e.to_string())
         }
     }
 }
 
-/// The proto enum of a planning failure code.
-pub fn proto_code(c: FailureCode) -> proto::FailureCode {
-    use proto::FailureCode as P;
-    match c {
-        FailureCode::InvalidRobotState => P::InvalidRobotState,
-        FailureCode::InvalidOptions => P::InvalidOptions,
-        FailureCode::NoHole => P::NoHole,
-        FailureCode::HoleTooNarrow => P::HoleTooNarrow,
-        FailureCode::Unreachable => P::Unreachable,
-        FailureCode::StartInCollision => P::StartInCollision,
-        FailureCode::ApproachNotFound => P::ApproachNotFound,
-        FailureCode::InsertionBlocked => P::InsertionBlocked,
-        FailureCode::LiftBlocked => P::LiftBlocked,
-        FailureCode::HoleTooVertical => P::HoleTooVertical,
-        FailureCode::CheckFailed => P::CheckFailed,
-        FailureCode::Cancelled => P::Cancelled,
-    }
-}
-
 /// Planning failures: bad state or options are INVALID_ARGUMENT, a cancel CANCELLED, a failed
 /// check INTERNAL (a plan we would not hand out), the rest FAILED_PRECONDITION.
 pub fn from_plan(e: &PlanFailure) -> ServiceError {
-    let reason = proto_code(e.code);
+    let reason = Reason::Plan(e.code);
     let (code, field) = match e.code {
         FailureCode::InvalidRobotState => (Code::InvalidArgument, Some("robot")),
         FailureCode::InvalidOptions => (Code::InvalidArgument, Some("options")),

@@ -1,6 +1,8 @@
 //! The tonic service: each call gets a request id (returned as `x-request-id` metadata) and a
-//! deadline (from `grpc-timeout`), is refused at once while draining or when the queue is full,
-//! runs on the worker pool, and maps every error once to a status with details.
+//! deadline (from `grpc-timeout`) and runs as a [`Job`] (refused while draining or when the
+//! queue is full, answered by its result, its panic or its deadline); each method's work on the
+//! worker (decode, detect, plan, stream the events) is here, and every error becomes a status
+//! with details once.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -10,10 +12,13 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status};
 use tracing::Instrument;
 
-use crate::service::error::{ServiceError, draining, refusal};
+use crate::pipeline::{PlanInput, plan};
+use crate::service::convert::{self, Phase};
+use crate::service::error::{Reason, ServiceError, from_plan};
+use crate::service::job::{Job, Leaves};
 use crate::service::proto;
 use crate::service::proto::insertion_planner_server::InsertionPlanner;
-use crate::service::state::{AppState, JobCtx, JobRecord};
+use crate::service::state::{AppState, JobCtx};
 
 /// The gRPC service over the shared state.
 #[derive(Clone)]
@@ -45,7 +50,7 @@ fn status_of(e: &ServiceError, request_id: &str) -> Status {
         // A retry hint in the standard details.
         let mut d = tonic_types::ErrorDetails::new();
         d.set_error_info(
-            e.reason.as_str_name(),
+            e.reason_name(),
             crate::service::error::ERROR_DOMAIN,
             [("request_id".to_string(), request_id.to_string())],
         );
@@ -81,32 +86,15 @@ impl Service {
             cancel: Arc::new(AtomicBool::new(false)),
         }
     }
+}
 
-    /// UNAVAILABLE (recorded like any answer) once the server is draining.
-    fn refuse_if_draining(&self, method: &'static str, ctx: &JobCtx) -> Result<(), Status> {
-        if !self.state.draining.load(Ordering::SeqCst) {
-            return Ok(());
-        }
-        let e = draining();
-        self.finish(method, ctx, Err(&e));
-        Err(status_of(&e, &ctx.request_id))
+/// The response with its `x-request-id`.
+fn with_id<T>(r: T, ctx: &JobCtx) -> Response<T> {
+    let mut resp = Response::new(r);
+    if let Ok(v) = ctx.request_id.parse() {
+        resp.metadata_mut().insert("x-request-id", v);
     }
-
-    fn finish(&self, method: &'static str, ctx: &JobCtx, outcome: Result<(), &ServiceError>) {
-        let code = match outcome {
-            Ok(()) => "OK".to_string(),
-            Err(e) => format!("{:?}", e.code),
-        };
-        let ms = ctx.arrived.elapsed().as_secs_f64() * 1e3;
-        self.state.metrics.request(method, &code);
-        self.state.metrics.stage(&format!("{method}.total"), ms);
-        match outcome {
-            Ok(()) => tracing::info!(method, request_id = %ctx.request_id, ms, "done"),
-            Err(e) => {
-                tracing::warn!(method, request_id = %ctx.request_id, ms, code = ?e.code, reason = e.reason.as_str_name(), "{}", e.message)
-            }
-        }
-    }
+    resp
 }
 
 #[tonic::async_trait]
@@ -117,91 +105,17 @@ impl InsertionPlanner for Service {
     ) -> Result<Response<proto::DetectResponse>, Status> {
         let ctx = self.ctx(&request);
         let span = tracing::info_span!("DetectHoles", request_id = %ctx.request_id);
-        async move {
-            let st = self.state.clone();
-            self.refuse_if_draining("DetectHoles", &ctx)?;
-            let req = request.into_inner();
-            let jctx = ctx.clone();
-            let st2 = st.clone();
-            let rx = match st.pool.submit(move || {
-                let t = Instant::now();
-                let r = st2.run_detect(&req, &jctx, true);
-                let (outcome, message, holes, points, svg) = match &r {
-                    Ok((resp, svg)) => (
-                        "OK".to_string(),
-                        String::new(),
-                        resp.holes.len(),
-                        resp.points as usize,
-                        svg.clone(),
-                    ),
-                    Err(e) => (format!("{:?}", e.code), e.message.clone(), 0, 0, None),
-                };
-                st2.record(JobRecord {
-                    id: jctx.request_id.clone(),
-                    method: "DetectHoles",
-                    outcome,
-                    message,
-                    duration_ms: t.elapsed().as_secs_f64() * 1e3,
-                    holes,
-                    points,
-                    svg,
-                    plan_svg: None,
-                });
-                r.map(|x| x.0)
-            }) {
-                Ok(rx) => rx,
-                Err(r) => {
-                    let e = refusal(r);
-                    self.finish("DetectHoles", &ctx, Err(&e));
-                    return Err(status_of(&e, &ctx.request_id));
-                }
-            };
-            let wait = async {
-                match rx.await {
-                    Ok(Ok(r)) => r,
-                    Ok(Err(panic)) => Err(ServiceError::new(
-                        Code::Internal,
-                        proto::FailureCode::InternalError,
-                        format!("internal error (request id {}): {panic}", ctx.request_id),
-                    )),
-                    Err(_) => Err(ServiceError::new(
-                        Code::Internal,
-                        proto::FailureCode::InternalError,
-                        format!(
-                            "internal error (request id {}): the job was lost",
-                            ctx.request_id
-                        ),
-                    )),
-                }
-            };
-            let result = match ctx.deadline {
-                Some(d) => match tokio::time::timeout_at(d.into(), wait).await {
-                    Ok(r) => r,
-                    Err(_) => {
-                        ctx.cancel.store(true, Ordering::SeqCst);
-                        Err(ServiceError::new(
-                            Code::DeadlineExceeded,
-                            proto::FailureCode::Cancelled,
-                            "the deadline passed before detection finished",
-                        ))
-                    }
-                },
-                None => wait.await,
-            };
-            self.finish("DetectHoles", &ctx, result.as_ref().map(|_| ()));
-            match result {
-                Ok(r) => {
-                    let mut resp = Response::new(r);
-                    if let Ok(v) = ctx.request_id.parse() {
-                        resp.metadata_mut().insert("x-request-id", v);
-                    }
-                    Ok(resp)
-                }
-                Err(e) => Err(status_of(&e, &ctx.request_id)),
-            }
+        let req = request.into_inner();
+        let answer = async {
+            Job::new(&self.state, "DetectHoles", &ctx)
+                .submit(move |st, ctx, leaves| detect(st, &req, ctx, leaves))?
+                .answer(std::future::pending())
+                .await
+        };
+        match answer.instrument(span).await {
+            Ok(r) => Ok(with_id(r, &ctx)),
+            Err(e) => Err(status_of(&e, &ctx.request_id)),
         }
-        .instrument(span)
-        .await
     }
 
     type PlanInsertionStream = ReceiverStream<Result<proto::PlanEvent, Status>>;
@@ -211,134 +125,29 @@ impl InsertionPlanner for Service {
         request: Request<proto::PlanRequest>,
     ) -> Result<Response<Self::PlanInsertionStream>, Status> {
         let ctx = self.ctx(&request);
-        let st = self.state.clone();
-        self.refuse_if_draining("PlanInsertion", &ctx)?;
         let req = request.into_inner();
         // Bounded: a reader that does not read holds at most `stream_buffer_events` events
         // here (plus what HTTP/2 flow control lets through); then the worker waits up to
         // `slow_reader_timeout_s` and gives up, cancelling the job.
         let (tx, rx) = tokio::sync::mpsc::channel::<Result<proto::PlanEvent, Status>>(
-            st.config.stream_buffer_events.max(1),
+            self.state.config.stream_buffer_events.max(1),
         );
-        let jctx = ctx.clone();
-        let st2 = st.clone();
+        let patience = Duration::from_secs_f64(self.state.config.slow_reader_timeout_s);
         let wtx = tx.clone();
-        let this = self.clone();
-        let job = move || {
-            let _span =
-                tracing::info_span!("PlanInsertion", request_id = %jctx.request_id).entered();
-            let t = Instant::now();
-            let patience = Duration::from_secs_f64(st2.config.slow_reader_timeout_s);
-            let slow = std::cell::Cell::new(false);
-            let mut emit = |ev: proto::PlanEvent| -> bool {
-                match send_patiently(&wtx, Ok(ev), patience, Some(&jctx.cancel)) {
-                    Sent::Yes => true,
-                    Sent::Gone => false,
-                    Sent::TimedOut => {
-                        tracing::warn!(request_id = %jctx.request_id, "slow reader: giving up");
-                        slow.set(true);
-                        jctx.cancel.store(true, Ordering::SeqCst);
-                        false
-                    }
-                }
-            };
-            let mut pictures = crate::service::state::Pictures::default();
-            let mut r = st2.run_plan(&req, &jctx, &mut emit, &mut pictures);
-            if slow.get() {
-                r = Err(ServiceError::new(
-                    tonic::Code::Cancelled,
-                    proto::FailureCode::Cancelled,
-                    format!(
-                        "slow reader: no event taken for {:.1} s (slow_reader_timeout_s); the job was cancelled",
-                        patience.as_secs_f64()
-                    ),
-                ));
-            }
-            let rec_outcome = match &r {
-                Ok(()) => "OK".to_string(),
-                Err(e) => format!("{:?}", e.code),
-            };
-            st2.record(JobRecord {
-                id: jctx.request_id.clone(),
-                method: "PlanInsertion",
-                outcome: rec_outcome,
-                message: r
-                    .as_ref()
-                    .err()
-                    .map(|e| e.message.clone())
-                    .unwrap_or_default(),
-                duration_ms: t.elapsed().as_secs_f64() * 1e3,
-                holes: 0,
-                points: 0,
-                svg: pictures.overlay,
-                plan_svg: pictures.plan,
-            });
-            this.finish("PlanInsertion", &jctx, r.as_ref().map(|_| ()));
-            if let Err(e) = r {
-                // Best effort, and never longer than the reader's patience: a reader that
-                // reads nothing must not hold the worker.
-                let _ = send_patiently(&wtx, Err(status_of(&e, &jctx.request_id)), patience, None);
-            }
-        };
-        let submitted = st.pool.submit(job);
-        let rx_done = match submitted {
-            Ok(r) => r,
-            Err(r) => {
-                let e = refusal(r);
-                self.finish("PlanInsertion", &ctx, Err(&e));
-                return Err(status_of(&e, &ctx.request_id));
-            }
-        };
-        // Watcher: cancels the job when the client goes or the deadline passes; reports a
-        // worker panic.
-        let wctx = ctx.clone();
-        let patience = Duration::from_secs_f64(st.config.slow_reader_timeout_s);
-        let this = self.clone();
+        let pending = Job::new(&self.state, "PlanInsertion", &ctx)
+            .submit(move |st, ctx, leaves| plan_streamed(st, &req, ctx, &wtx, patience, leaves))
+            .map_err(|e| status_of(&e, &ctx.request_id))?;
+        // The answer: the job's error (or the deadline's) ends the stream; a client that goes
+        // away cancels the job.
+        let request_id = ctx.request_id.clone();
         tokio::spawn(async move {
-            let deadline = async {
-                match wctx.deadline {
-                    Some(d) => tokio::time::sleep_until(d.into()).await,
-                    None => std::future::pending().await,
-                }
-            };
-            tokio::select! {
-                biased;
-                r = rx_done => {
-                    if let Ok(Err(panic)) = r {
-                        let e = ServiceError::new(
-                            Code::Internal,
-                            proto::FailureCode::InternalError,
-                            format!("internal error (request id {}): {panic}", wctx.request_id),
-                        );
-                        this.finish("PlanInsertion", &wctx, Err(&e));
-                        let _ = tokio::time::timeout(
-                            patience,
-                            tx.send(Err(status_of(&e, &wctx.request_id))),
-                        )
-                        .await;
-                    }
-                }
-                _ = tx.closed() => { wctx.cancel.store(true, Ordering::SeqCst); }
-                _ = deadline => {
-                    wctx.cancel.store(true, Ordering::SeqCst);
-                    let e = ServiceError::new(
-                        Code::DeadlineExceeded,
-                        proto::FailureCode::Cancelled,
-                        "the deadline passed before planning finished",
-                    );
-                    let _ = tokio::time::timeout(
-                        patience,
-                        tx.send(Err(status_of(&e, &wctx.request_id))),
-                    )
-                    .await;
-                }
+            let r = pending.answer(tx.closed()).await;
+            if let Err(e) = r {
+                let _ =
+                    tokio::time::timeout(patience, tx.send(Err(status_of(&e, &request_id)))).await;
             }
         });
-        let mut resp = Response::new(ReceiverStream::new(rx));
-        if let Ok(v) = ctx.request_id.parse() {
-            resp.metadata_mut().insert("x-request-id", v);
-        }
-        Ok(resp)
+        Ok(with_id(ReceiverStream::new(rx), &ctx))
     }
 
     async fn register_robot(
@@ -346,22 +155,22 @@ impl InsertionPlanner for Service {
         request: Request<proto::RegisterRobotRequest>,
     ) -> Result<Response<proto::RobotInfo>, Status> {
         let ctx = self.ctx(&request);
-        let st = self.state.clone();
         let req = request.into_inner();
-        let st2 = st.clone();
-        let r = match st.pool.submit(move || st2.run_register(&req)) {
-            Ok(rx) => match rx.await {
-                Ok(Ok(r)) => r,
-                _ => Err(ServiceError::new(
-                    Code::Internal,
-                    proto::FailureCode::InternalError,
-                    format!("internal error (request id {})", ctx.request_id),
-                )),
-            },
-            Err(r) => Err(refusal(r)),
+        let answer = async {
+            Job::new(&self.state, "RegisterRobot", &ctx)
+                .submit(move |st, _, _| {
+                    if req.urdf.is_empty() {
+                        return Err(ServiceError::invalid("urdf", "empty"));
+                    }
+                    let model = st.load_urdf(&req.urdf)?;
+                    convert::robot_info(&model, &req.arms)
+                })?
+                .answer(std::future::pending())
+                .await
         };
-        self.finish("RegisterRobot", &ctx, r.as_ref().map(|_| ()));
-        r.map(Response::new)
+        answer
+            .await
+            .map(|r| with_id(r, &ctx))
             .map_err(|e| status_of(&e, &ctx.request_id))
     }
 
@@ -377,19 +186,175 @@ impl InsertionPlanner for Service {
             id
         };
         let r = match self.state.models.get(&id) {
-            Some(m) => crate::service::state::robot_info(&m, &[]),
+            Some(m) => convert::robot_info(&m, &[]),
             None => Err(ServiceError::new(
                 Code::NotFound,
-                proto::FailureCode::UnknownRobot,
+                Reason::UnknownRobot,
                 format!(
                     "robot id {id:?} is not known here: register it again (replicas share no state)"
                 ),
             )),
         };
-        self.finish("GetRobot", &ctx, r.as_ref().map(|_| ()));
-        r.map(Response::new)
+        crate::service::job::finish(&self.state, "GetRobot", &ctx, r.as_ref().map(|_| ()));
+        r.map(|r| with_id(r, &ctx))
             .map_err(|e| status_of(&e, &ctx.request_id))
     }
+}
+
+/// DetectHoles on a worker: decode, detect, the response (and the picture for the record).
+fn detect(
+    st: &AppState,
+    req: &proto::DetectRequest,
+    ctx: &JobCtx,
+    leaves: &mut Leaves,
+) -> Result<proto::DetectResponse, ServiceError> {
+    st.checkpoint(ctx, "queue")?;
+    let t = Instant::now();
+    let cloud = convert::sensor(req.sensor.as_ref(), st.limits())?;
+    let mut opts = convert::detect_options(req.options.as_ref(), st.limits())?;
+    opts.keep_outlines = true;
+    let b = req
+        .base_from_camera
+        .as_ref()
+        .map(|p| convert::pose("base_from_camera", p))
+        .transpose()?;
+    st.metrics.stage("decode", t.elapsed().as_secs_f64() * 1e3);
+    st.checkpoint(ctx, "decode")?;
+    let det = st.perceive(&cloud, &opts, b)?;
+    leaves.holes = det.holes.len();
+    leaves.points = det.cloud.points;
+    leaves.svg = Some(crate::perception::svg::render(&det, Some(&cloud)));
+    Ok(convert::detect_response(&det, &ctx.request_id))
+}
+
+/// PlanInsertion on a worker, its events sent into the stream's buffer as they come; a reader
+/// that takes none for `patience` cancels the job.
+fn plan_streamed(
+    st: &AppState,
+    req: &proto::PlanRequest,
+    ctx: &JobCtx,
+    tx: &tokio::sync::mpsc::Sender<Result<proto::PlanEvent, Status>>,
+    patience: Duration,
+    leaves: &mut Leaves,
+) -> Result<(), ServiceError> {
+    let slow = std::cell::Cell::new(false);
+    let mut emit = |ev: proto::PlanEvent| -> bool {
+        match send_patiently(tx, Ok(ev), patience, Some(&ctx.cancel)) {
+            Sent::Yes => true,
+            Sent::Gone => false,
+            Sent::TimedOut => {
+                tracing::warn!(request_id = %ctx.request_id, "slow reader: giving up");
+                slow.set(true);
+                ctx.cancel.store(true, Ordering::SeqCst);
+                false
+            }
+        }
+    };
+    let r = plan_events(st, req, ctx, &mut emit, leaves);
+    if slow.get() {
+        return Err(ServiceError::new(
+            Code::Cancelled,
+            Reason::Cancelled,
+            format!(
+                "slow reader: no event taken for {:.1} s (slow_reader_timeout_s); the job was cancelled",
+                patience.as_secs_f64()
+            ),
+        ));
+    }
+    r
+}
+
+/// The plan's events in order: progress, the holes, the trajectories, the summary. `emit`
+/// returns false when the client is gone.
+fn plan_events(
+    st: &AppState,
+    req: &proto::PlanRequest,
+    ctx: &JobCtx,
+    emit: &mut dyn FnMut(proto::PlanEvent) -> bool,
+    leaves: &mut Leaves,
+) -> Result<(), ServiceError> {
+    let progress = |stage: &str, phase: Phase| convert::progress(stage, phase, ctx.elapsed_ms());
+    let gone = || ServiceError::new(Code::Cancelled, Reason::Cancelled, "the client went away");
+    if !emit(progress("queue", Phase::Finished)) {
+        return Err(gone());
+    }
+    st.checkpoint(ctx, "queue")?;
+    let Some(robot) = req.robot.as_ref() else {
+        return Err(ServiceError::invalid(
+            "robot",
+            "missing: joint state and base_from_camera are required",
+        ));
+    };
+    let Some(bp) = robot.base_from_camera.as_ref() else {
+        return Err(ServiceError::invalid("robot.base_from_camera", "missing"));
+    };
+    let base_from_camera = convert::pose("robot.base_from_camera", bp)?;
+    let state = convert::robot_state(robot)?;
+    let opts = convert::plan_options(req.options.as_ref())?;
+    let mut dopts = convert::detect_options(req.detect.as_ref(), st.limits())?;
+    dopts.keep_outlines = true;
+    let (_, planner) = st.planner_for(&robot.robot_id, &robot.urdf)?;
+    let cloud = convert::sensor(req.sensor.as_ref(), st.limits())?;
+    if !emit(progress("perception", Phase::Started)) {
+        return Err(gone());
+    }
+    let det = st.perceive(&cloud, &dopts, Some(base_from_camera))?;
+    leaves.holes = det.holes.len();
+    leaves.points = det.cloud.points;
+    if !emit(progress("perception", Phase::Finished)) || !emit(convert::holes_event(&det)) {
+        return Err(gone());
+    }
+    st.checkpoint(ctx, "perception")?;
+    if !emit(progress("planning", Phase::Started)) {
+        return Err(gone());
+    }
+    let input = PlanInput {
+        detection: &det,
+        cloud: &cloud,
+        base_from_camera,
+        state: &state,
+    };
+    let t = Instant::now();
+    let outcome = plan(&planner, &input, &opts, Some(&ctx.cancel));
+    let plan_ms = t.elapsed().as_secs_f64() * 1e3;
+    leaves.svg = Some(crate::perception::svg::render(&det, Some(&cloud)));
+    leaves.plan_svg = Some(crate::pipeline::picture::render(
+        &planner,
+        &cloud,
+        &base_from_camera,
+        &det,
+        (&outcome).into(),
+    ));
+    st.metrics.stage("planning", plan_ms);
+    let outcome = match outcome {
+        Ok(o) => o,
+        Err(e) => {
+            // A cancel inside planning: say whether it was the deadline.
+            if e.code == crate::planning::plan::FailureCode::Cancelled {
+                st.checkpoint(ctx, "planning")?;
+            }
+            return Err(from_plan(&e));
+        }
+    };
+    st.checkpoint(ctx, "planning")?;
+    let trajectories = std::iter::once(convert::trajectory_event(&outcome.plan, true)).chain(
+        outcome
+            .alternatives
+            .iter()
+            .map(|alt| convert::trajectory_event(alt, false)),
+    );
+    for ev in std::iter::once(progress("planning", Phase::Finished)).chain(trajectories) {
+        if !emit(ev) {
+            return Err(gone());
+        }
+    }
+    // The summary's total counts the trajectories' sending.
+    let summary =
+        convert::summary_event(&det, &outcome, plan_ms, ctx.elapsed_ms(), &ctx.request_id);
+    if !emit(summary) {
+        return Err(gone());
+    }
+    Ok(())
 }
 
 /// How a send to a stream's buffer ended.

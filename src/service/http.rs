@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use axum::Router;
@@ -16,9 +16,9 @@ use axum::routing::{get, post};
 use tonic::Code;
 
 use crate::perception::detect::DetectOptions;
-use crate::service::error::{ServiceError, from_cloud};
-use crate::service::proto;
-use crate::service::state::{AppState, JobRecord};
+use crate::service::error::{Reason, ServiceError, from_cloud};
+use crate::service::job::{self, Job};
+use crate::service::state::{AppState, JobCtx, JobRecord};
 
 /// The router over the shared state.
 pub fn router(state: Arc<AppState>) -> Router {
@@ -113,7 +113,7 @@ fn error(e: &ServiceError, request_id: &str) -> Response {
         serde_json::json!({
             "error": e.message,
             "code": format!("{:?}", e.code),
-            "reason": e.reason.as_str_name(),
+            "reason": e.reason_name(),
             "field": e.field,
             "request_id": request_id,
         }),
@@ -244,11 +244,13 @@ async fn detect_response(
     body: Result<Bytes, axum::extract::rejection::BytesRejection>,
     request_id: &str,
 ) -> Response {
-    let request_id = request_id.to_string();
-    let arrived = Instant::now();
-    if st.draining.load(Ordering::SeqCst) {
-        return error(&crate::service::error::draining(), &request_id);
-    }
+    const METHOD: &str = "POST /v1/detect";
+    let ctx = JobCtx {
+        request_id: request_id.to_string(),
+        arrived: Instant::now(),
+        deadline: None,
+        cancel: Arc::new(AtomicBool::new(false)),
+    };
     let body = match body {
         Ok(b) => b,
         Err(rej) => {
@@ -259,7 +261,7 @@ async fn detect_response(
                 } else {
                     Code::InvalidArgument
                 },
-                reason: proto::FailureCode::InvalidInput,
+                reason: Reason::InvalidInput,
                 field: Some("body".into()),
                 message: if status == StatusCode::PAYLOAD_TOO_LARGE {
                     format!(
@@ -270,119 +272,79 @@ async fn detect_response(
                     format!("body: {}", rej.body_text())
                 },
             };
-            st.metrics
-                .request("POST /v1/detect", &format!("{:?}", e.code));
-            let mut r = error(&e, &request_id);
+            job::finish(&st, METHOD, &ctx, Err(&e));
+            let mut r = error(&e, request_id);
             *r.status_mut() = status;
             return r;
         }
     };
-    let st2 = st.clone();
-    let rid = request_id.clone();
-    let job = move || -> Result<(serde_json::Value, usize, usize, String), ServiceError> {
-        let max = st2.config.max_points;
-        let k = q
-            .get("intrinsics")
-            .map(|s| crate::perception::cloud::Intrinsics::parse(s))
-            .transpose()
-            .map_err(|e| ServiceError::invalid("intrinsics", e.to_string()))?;
-        let b = q
-            .get("base_from_camera")
-            .map(|s| crate::geometry::parse_pose(s))
-            .transpose()
-            .map_err(|e| ServiceError::invalid("base_from_camera", e.to_string()))?;
-        let format = q.get("format").map(String::as_str).unwrap_or_else(|| {
-            if body.starts_with(b"ply") {
-                "ply"
-            } else {
-                "pcd"
-            }
-        });
-        let mut cloud = match format {
-            "pcd" => crate::perception::io::pcd::parse_pcd_limited(
-                &body,
-                max,
-                st2.config.max_decoded_bytes,
-            ),
-            "ply" => crate::perception::io::ply::parse_ply_cloud(&body, max),
-            other => {
-                return Err(ServiceError::invalid(
-                    "format",
-                    format!("{other:?} is not pcd or ply"),
-                ));
-            }
-        }
-        .map_err(|e| from_cloud("body", &e))?;
-        if k.is_some() {
-            cloud.intrinsics = k;
-        }
-        let opts = DetectOptions {
-            keep_outlines: true,
-            max_points: crate::perception::detect::MaxPoints(max),
-            ..Default::default()
-        };
-        let det = st2.perceive(&cloud, &opts, b)?;
-        let svg = crate::perception::svg::render(&det, Some(&cloud));
-        let mut v = serde_json::to_value(&det).unwrap_or_default();
-        v["request_id"] = serde_json::Value::String(rid);
-        Ok((v, det.holes.len(), det.cloud.points, svg))
+    let answer = async {
+        Job::new(&st, METHOD, &ctx)
+            .submit(move |st, ctx, leaves| detect(st, &q, &body, ctx, leaves))?
+            .answer(std::future::pending())
+            .await
     };
-    let rx = match st.pool.submit(job) {
-        Ok(rx) => rx,
-        Err(r) => {
-            let e = crate::service::error::refusal(r);
-            st.metrics
-                .request("POST /v1/detect", &format!("{:?}", e.code));
-            return error(&e, &request_id);
+    match answer.await {
+        Ok(v) => json(200, v),
+        Err(e) => error(&e, request_id),
+    }
+}
+
+/// The detection of a posted body on a worker: its format and query parameters read, the
+/// `holeplan detect` JSON with the request id.
+fn detect(
+    st: &AppState,
+    q: &HashMap<String, String>,
+    body: &[u8],
+    ctx: &JobCtx,
+    leaves: &mut job::Leaves,
+) -> Result<serde_json::Value, ServiceError> {
+    let max = st.config.max_points;
+    let k = q
+        .get("intrinsics")
+        .map(|s| crate::perception::cloud::Intrinsics::parse(s))
+        .transpose()
+        .map_err(|e| ServiceError::invalid("intrinsics", e.to_string()))?;
+    let b = q
+        .get("base_from_camera")
+        .map(|s| crate::geometry::parse_pose(s))
+        .transpose()
+        .map_err(|e| ServiceError::invalid("base_from_camera", e.to_string()))?;
+    let format = q.get("format").map(String::as_str).unwrap_or_else(|| {
+        if body.starts_with(b"ply") {
+            "ply"
+        } else {
+            "pcd"
         }
-    };
-    let r = match rx.await {
-        Ok(Ok(r)) => r,
-        Ok(Err(panic)) => Err(ServiceError::new(
-            Code::Internal,
-            proto::FailureCode::InternalError,
-            format!("internal error (request id {request_id}): {panic}"),
-        )),
-        Err(_) => Err(ServiceError::new(
-            Code::Internal,
-            proto::FailureCode::InternalError,
-            format!("internal error (request id {request_id})"),
-        )),
-    };
-    let ms = arrived.elapsed().as_secs_f64() * 1e3;
-    match r {
-        Ok((v, holes, points, svg)) => {
-            st.metrics.request("POST /v1/detect", "OK");
-            st.record(JobRecord {
-                id: request_id.clone(),
-                method: "POST /v1/detect",
-                outcome: "OK".into(),
-                message: String::new(),
-                duration_ms: ms,
-                holes,
-                points,
-                svg: Some(svg),
-                plan_svg: None,
-            });
-            json(200, v)
+    });
+    let mut cloud = match format {
+        "pcd" => {
+            crate::perception::io::pcd::parse_pcd_limited(body, max, st.config.max_decoded_bytes)
         }
-        Err(e) => {
-            st.metrics
-                .request("POST /v1/detect", &format!("{:?}", e.code));
-            st.record(JobRecord {
-                id: request_id.clone(),
-                method: "POST /v1/detect",
-                outcome: format!("{:?}", e.code),
-                message: e.message.clone(),
-                duration_ms: ms,
-                holes: 0,
-                points: 0,
-                svg: None,
-                plan_svg: None,
-            });
-            error(&e, &request_id)
+        "ply" => crate::perception::io::ply::parse_ply_cloud(body, max),
+        other => {
+            return Err(ServiceError::invalid(
+                "format",
+                format!("{other:?} is not pcd or ply"),
+            ));
         }
     }
+    .map_err(|e| from_cloud("body", &e))?;
+    if k.is_some() {
+        cloud.intrinsics = k;
+    }
+    let opts = DetectOptions {
+        keep_outlines: true,
+        max_points: crate::perception::detect::MaxPoints(max),
+        ..Default::default()
+    };
+    let det = st.perceive(&cloud, &opts, b)?;
+    leaves.holes = det.holes.len();
+    leaves.points = det.cloud.points;
+    leaves.svg = Some(crate::perception::svg::render(&det, Some(&cloud)));
+    let mut v = serde_json::to_value(&det).unwrap_or_default();
+    v["request_id"] = serde_json::Value::String(ctx.request_id.clone());
+    Ok(v)
 }
 
 async fn recent(State(st): State<Arc<AppState>>) -> Response {

@@ -4,7 +4,7 @@
 //! - `config`: settings from defaults, file, environment and flags, validated at start.
 //! - `pool`: the fixed worker pool with its bounded queue.
 //! - `conn`: connection limits and timeouts. `budget`: the byte budget of bodies in receipt.
-//! - `state`: shared state and the jobs (detect, streamed plan, register).
+//! - `state`: the shared state. `job`: the life of a job, the same for every entry point.
 //! - `convert`: wire messages to library types and back, with every input check.
 //! - `error`: errors mapped once to status codes with details.
 //! - `grpc`: the tonic service. `http`: the axum routes. `metrics`: counters and histograms.
@@ -20,6 +20,7 @@ pub mod convert;
 pub mod error;
 pub mod grpc;
 pub mod http;
+pub mod job;
 #[cfg(feature = "harness")]
 pub mod load;
 pub mod metrics;

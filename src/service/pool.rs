@@ -95,14 +95,7 @@ impl Pool {
         let (otx, orx) = tokio::sync::oneshot::channel();
         let stats = self.stats.clone();
         let job: Job = Box::new(move || {
-            let r = std::panic::catch_unwind(AssertUnwindSafe(f)).map_err(|p| {
-                stats.panicked.fetch_add(1, Ordering::Relaxed);
-                p.downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| p.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "a worker panicked".to_string())
-            });
-            let _ = otx.send(r);
+            let _ = otx.send(catch(&stats, f));
         });
         let guard = self.tx.lock().map_err(|_| Refused::Closed)?;
         let Some(tx) = guard.as_ref() else {
@@ -122,6 +115,14 @@ impl Pool {
                 })
             }
         }
+    }
+
+    /// Runs `f` here, its panic caught and counted: `Err(message)`.
+    ///
+    /// # Errors
+    /// The panic's message.
+    pub fn catch<R>(&self, f: impl FnOnce() -> R) -> Result<R, String> {
+        catch(&self.stats, f)
     }
 
     /// Jobs running or waiting.
@@ -147,6 +148,17 @@ impl Pool {
             let _ = h.join();
         }
     }
+}
+
+/// Runs `f`, its panic caught and counted in `stats`.
+fn catch<R>(stats: &PoolStats, f: impl FnOnce() -> R) -> Result<R, String> {
+    std::panic::catch_unwind(AssertUnwindSafe(f)).map_err(|p| {
+        stats.panicked.fetch_add(1, Ordering::Relaxed);
+        p.downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a worker panicked".to_string())
+    })
 }
 
 #[cfg(test)]

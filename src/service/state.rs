@@ -1,10 +1,10 @@
-//! The state every request shares (worker pool, robot models and their planners, metrics,
-//! recent jobs, the draining flag) and the jobs themselves: detection and the streamed plan,
-//! run on a worker with their stage boundaries checked for cancellation and the deadline.
+//! The state every request shares: the worker pool, the robot models and their planners, the
+//! metrics, the recent jobs, the draining flag; and what jobs ask of it (a request id, a robot's
+//! planner, detection as every method runs it, the check at each stage boundary).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, RwLock};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -12,17 +12,15 @@ use tonic::Code;
 
 use crate::geometry::Real;
 use crate::perception::detect::{Viewpoint, detect};
-use crate::pipeline::{PlanInput, plan};
 use crate::planning::plan::Planner;
 use crate::robot::cache::ModelCache;
 use crate::robot::model::RobotModel;
 use crate::robot::urdf::{BAXTER_URDF, MeshSource, urdf_id};
 use crate::service::config::ServeConfig;
-use crate::service::convert::{self, Limits};
-use crate::service::error::{ServiceError, from_detect, from_plan};
+use crate::service::convert::Limits;
+use crate::service::error::{Reason, ServiceError, from_detect};
 use crate::service::metrics::Metrics;
 use crate::service::pool::Pool;
-use crate::service::proto;
 
 /// A finished job as `/v1/jobs/recent` shows it.
 #[derive(Debug, Clone, Serialize)]
@@ -70,12 +68,14 @@ pub struct AppState {
     pub recent: Mutex<VecDeque<JobRecord>>,
     pub started: Instant,
     next_id: AtomicU64,
-    /// Fault injection for tests only (not settable from the command line or the
-    /// environment): a pause at every stage boundary, milliseconds.
-    pub test_stage_delay_ms: AtomicU64,
-    /// Fault injection for tests only: the next job panics inside its worker.
-    pub test_panic_next: AtomicBool,
+    stage_hook: RwLock<Option<StageHook>>,
 }
+
+/// Called on the worker when a job starts (stage `"start"`) and at each of its stage boundaries
+/// (`"queue"`, `"decode"`, `"perception"`, `"planning"`), before the cancellation and deadline
+/// check. None unless set ([`AppState::set_stage_hook`], from code only): a place to trace a
+/// job's stages, and how the tests slow jobs down or make one panic.
+pub type StageHook = Arc<dyn Fn(&str, &JobCtx) + Send + Sync>;
 
 /// What a job knows about its request.
 #[derive(Clone)]
@@ -88,7 +88,7 @@ pub struct JobCtx {
 
 impl JobCtx {
     /// Milliseconds since the request arrived.
-    fn elapsed_ms(&self) -> Real {
+    pub fn elapsed_ms(&self) -> Real {
         self.arrived.elapsed().as_secs_f64() * 1e3
     }
 }
@@ -129,8 +129,7 @@ impl AppState {
             recent: Mutex::new(VecDeque::new()),
             started: Instant::now(),
             next_id: AtomicU64::new(1),
-            test_stage_delay_ms: AtomicU64::new(0),
-            test_panic_next: AtomicBool::new(false),
+            stage_hook: RwLock::new(None),
             config,
         })
     }
@@ -172,37 +171,43 @@ impl AppState {
         }
     }
 
-    /// Stops a job at a stage boundary when it was cancelled or its deadline passed; applies
-    /// the test delay.
-    fn checkpoint(&self, ctx: &JobCtx, stage: &str) -> Result<(), ServiceError> {
-        let delay = self.test_stage_delay_ms.load(Ordering::Relaxed);
-        if delay > 0 {
-            let end = Instant::now() + std::time::Duration::from_millis(delay);
-            while Instant::now() < end && !ctx.cancel.load(Ordering::Relaxed) {
-                std::thread::sleep(std::time::Duration::from_millis(2));
-            }
+    /// Sets (or with None clears) the hook every job calls at its stage boundaries.
+    pub fn set_stage_hook(&self, hook: Option<StageHook>) {
+        if let Ok(mut h) = self.stage_hook.write() {
+            *h = hook;
         }
+    }
+
+    /// Runs the stage hook, if one is set.
+    pub fn at_stage(&self, ctx: &JobCtx, stage: &str) {
+        let hook = self.stage_hook.read().ok().and_then(|h| h.clone());
+        if let Some(h) = hook {
+            h(stage, ctx);
+        }
+    }
+
+    /// Stops a job at a stage boundary when it was cancelled or its deadline passed (after the
+    /// stage hook).
+    ///
+    /// # Errors
+    /// DEADLINE_EXCEEDED or CANCELLED naming the stage.
+    pub fn checkpoint(&self, ctx: &JobCtx, stage: &str) -> Result<(), ServiceError> {
+        self.at_stage(ctx, stage);
         if ctx.deadline.is_some_and(|d| Instant::now() >= d) {
             return Err(ServiceError::new(
                 Code::DeadlineExceeded,
-                proto::FailureCode::Cancelled,
+                Reason::Cancelled,
                 format!("{stage}: the deadline passed"),
             ));
         }
         if ctx.cancel.load(Ordering::Relaxed) {
             return Err(ServiceError::new(
                 Code::Cancelled,
-                proto::FailureCode::Cancelled,
+                Reason::Cancelled,
                 format!("{stage}: cancelled (the client went away)"),
             ));
         }
         Ok(())
-    }
-
-    fn maybe_panic(&self) {
-        if self.test_panic_next.swap(false, Ordering::SeqCst) {
-            panic!("injected worker panic (test)");
-        }
     }
 
     /// The model and planner a request names: its inline URDF (cached by hash), its robot id,
@@ -225,7 +230,7 @@ impl AppState {
         let Some(model) = self.models.get(&id) else {
             return Err(ServiceError::new(
                 Code::NotFound,
-                proto::FailureCode::UnknownRobot,
+                Reason::UnknownRobot,
                 format!(
                     "robot id {id:?} is not known here: register it again with RegisterRobot or send the URDF inline (replicas share no state)"
                 ),
@@ -255,7 +260,7 @@ impl AppState {
         if !self.config.register_robot {
             return Err(ServiceError::new(
                 Code::FailedPrecondition,
-                proto::FailureCode::InvalidInput,
+                Reason::InvalidInput,
                 "robot registration (RegisterRobot and inline URDFs) is turned off on this server (register_robot = false)",
             ));
         }
@@ -290,190 +295,4 @@ impl AppState {
         self.metrics.stage("perception", det.timings_ms.total_ms);
         Ok(det)
     }
-
-    /// DetectHoles on a worker.
-    pub fn run_detect(
-        &self,
-        req: &proto::DetectRequest,
-        ctx: &JobCtx,
-        keep_svg: bool,
-    ) -> Result<(proto::DetectResponse, Option<String>), ServiceError> {
-        self.maybe_panic();
-        self.checkpoint(ctx, "queue")?;
-        let t = Instant::now();
-        let cloud = convert::sensor(req.sensor.as_ref(), self.limits())?;
-        let mut opts = convert::detect_options(req.options.as_ref(), self.limits())?;
-        opts.keep_outlines = keep_svg;
-        let b = req
-            .base_from_camera
-            .as_ref()
-            .map(|p| convert::pose("base_from_camera", p))
-            .transpose()?;
-        self.metrics
-            .stage("decode", t.elapsed().as_secs_f64() * 1e3);
-        self.checkpoint(ctx, "decode")?;
-        let det = self.perceive(&cloud, &opts, b)?;
-        let svg = keep_svg.then(|| crate::perception::svg::render(&det, Some(&cloud)));
-        Ok((convert::detect_response(&det, &ctx.request_id), svg))
-    }
-
-    /// PlanInsertion on a worker; `emit` sends an event and returns false when the client is
-    /// gone.
-    pub fn run_plan(
-        &self,
-        req: &proto::PlanRequest,
-        ctx: &JobCtx,
-        emit: &mut dyn FnMut(proto::PlanEvent) -> bool,
-        pictures: &mut Pictures,
-    ) -> Result<(), ServiceError> {
-        use convert::Phase;
-        self.maybe_panic();
-        let progress =
-            |stage: &str, phase: Phase| convert::progress(stage, phase, ctx.elapsed_ms());
-        let gone = || {
-            ServiceError::new(
-                Code::Cancelled,
-                proto::FailureCode::Cancelled,
-                "the client went away",
-            )
-        };
-        if !emit(progress("queue", Phase::Finished)) {
-            return Err(gone());
-        }
-        self.checkpoint(ctx, "queue")?;
-        let Some(robot) = req.robot.as_ref() else {
-            return Err(ServiceError::invalid(
-                "robot",
-                "missing: joint state and base_from_camera are required",
-            ));
-        };
-        let Some(bp) = robot.base_from_camera.as_ref() else {
-            return Err(ServiceError::invalid("robot.base_from_camera", "missing"));
-        };
-        let base_from_camera = convert::pose("robot.base_from_camera", bp)?;
-        let state = convert::robot_state(robot)?;
-        let opts = convert::plan_options(req.options.as_ref())?;
-        let mut dopts = convert::detect_options(req.detect.as_ref(), self.limits())?;
-        dopts.keep_outlines = true;
-        let (_, planner) = self.planner_for(&robot.robot_id, &robot.urdf)?;
-        let cloud = convert::sensor(req.sensor.as_ref(), self.limits())?;
-        if !emit(progress("perception", Phase::Started)) {
-            return Err(gone());
-        }
-        let det = self.perceive(&cloud, &dopts, Some(base_from_camera))?;
-        let holes = convert::holes_event(&det);
-        if !emit(progress("perception", Phase::Finished)) || !emit(holes) {
-            return Err(gone());
-        }
-        self.checkpoint(ctx, "perception")?;
-        if !emit(progress("planning", Phase::Started)) {
-            return Err(gone());
-        }
-        let input = PlanInput {
-            detection: &det,
-            cloud: &cloud,
-            base_from_camera,
-            state: &state,
-        };
-        let t = Instant::now();
-        let outcome = plan(&planner, &input, &opts, Some(&ctx.cancel));
-        let plan_ms = t.elapsed().as_secs_f64() * 1e3;
-        pictures.overlay = Some(crate::perception::svg::render(&det, Some(&cloud)));
-        pictures.plan = Some(crate::pipeline::picture::render(
-            &planner,
-            &cloud,
-            &base_from_camera,
-            &det,
-            (&outcome).into(),
-        ));
-        self.metrics.stage("planning", plan_ms);
-        let outcome = match outcome {
-            Ok(o) => o,
-            Err(e) => {
-                // A cancel inside planning: say whether it was the deadline.
-                if e.code == crate::planning::plan::FailureCode::Cancelled {
-                    self.checkpoint(ctx, "planning")?;
-                }
-                return Err(from_plan(&e));
-            }
-        };
-        self.checkpoint(ctx, "planning")?;
-        if !emit(progress("planning", Phase::Finished)) {
-            return Err(gone());
-        }
-        if !emit(convert::trajectory_event(&outcome.plan, true)) {
-            return Err(gone());
-        }
-        for alt in &outcome.alternatives {
-            if !emit(convert::trajectory_event(alt, false)) {
-                return Err(gone());
-            }
-        }
-        let summary =
-            convert::summary_event(&det, &outcome, plan_ms, ctx.elapsed_ms(), &ctx.request_id);
-        if !emit(summary) {
-            return Err(gone());
-        }
-        Ok(())
-    }
-
-    /// RegisterRobot on a worker.
-    pub fn run_register(
-        &self,
-        req: &proto::RegisterRobotRequest,
-    ) -> Result<proto::RobotInfo, ServiceError> {
-        if req.urdf.is_empty() {
-            return Err(ServiceError::invalid("urdf", "empty"));
-        }
-        let model = self.load_urdf(&req.urdf)?;
-        robot_info(&model, &req.arms)
-    }
-}
-
-/// The robot's description: its arms (as given, or Baxter's `left` / `right` when its links are
-/// there) with their joints.
-///
-/// # Errors
-/// INVALID_ARGUMENT when an arm's links do not form a chain, or no arm can be found.
-pub fn robot_info(
-    model: &RobotModel,
-    arms: &[proto::ArmSpec],
-) -> Result<proto::RobotInfo, ServiceError> {
-    let mut out = Vec::new();
-    let specs: Vec<(String, String, String)> = if arms.is_empty() {
-        ["left", "right"]
-            .iter()
-            .filter(|a| {
-                model.link(&format!("{a}_gripper")).is_some() && model.link("base").is_some()
-            })
-            .map(|a| (a.to_string(), "base".to_string(), format!("{a}_gripper")))
-            .collect()
-    } else {
-        arms.iter()
-            .map(|a| (a.name.clone(), a.base_link.clone(), a.tip_link.clone()))
-            .collect()
-    };
-    if specs.is_empty() {
-        return Err(ServiceError::invalid(
-            "arms",
-            "this URDF has no Baxter arms (base -> left_gripper / right_gripper): name each arm (base link, tip link, tool frame, finger joints)",
-        ));
-    }
-    for (i, (name, base, tip)) in specs.iter().enumerate() {
-        let kin = crate::robot::fk::Kinematics::new(model, base, tip)
-            .map_err(|e| ServiceError::invalid(&format!("arms[{i}]"), e.to_string()))?;
-        out.push(proto::ArmInfo {
-            name: name.clone(),
-            base_link: base.clone(),
-            tip_link: tip.clone(),
-            joints: kin.joint_names.clone(),
-        });
-    }
-    Ok(proto::RobotInfo {
-        id: model.id.clone(),
-        name: model.name.clone(),
-        arms: out,
-        links: model.links.len() as u32,
-        joints: model.joints.len() as u32,
-    })
 }

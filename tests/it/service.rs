@@ -47,6 +47,38 @@ async fn start_small(
     (r, st, c)
 }
 
+/// Slows every job by `ms` at each stage boundary (less when it is cancelled meanwhile); 0 stops
+/// slowing them.
+fn slow_stages(st: &holeplan::service::state::AppState, ms: u64) {
+    if ms == 0 {
+        st.set_stage_hook(None);
+        return;
+    }
+    st.set_stage_hook(Some(std::sync::Arc::new(
+        move |stage: &str, ctx: &holeplan::service::state::JobCtx| {
+            if stage == "start" {
+                return;
+            }
+            let end = std::time::Instant::now() + Duration::from_millis(ms);
+            while std::time::Instant::now() < end && !ctx.cancel.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        },
+    )));
+}
+
+/// Makes the next job panic as its worker takes it.
+fn panic_next_job(st: &holeplan::service::state::AppState) {
+    let armed = std::sync::atomic::AtomicBool::new(true);
+    st.set_stage_hook(Some(std::sync::Arc::new(
+        move |stage: &str, _: &holeplan::service::state::JobCtx| {
+            if stage == "start" && armed.swap(false, Ordering::SeqCst) {
+                panic!("injected worker panic (test)");
+            }
+        },
+    )));
+}
+
 /// Graceful shutdown; the server must exit cleanly.
 async fn stop(r: Running) {
     r.shutdown.cancel();
@@ -506,7 +538,7 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
     let small = || detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
 
     // A worker panic is answered INTERNAL with the request id; the pool keeps its worker.
-    st.test_panic_next.store(true, Ordering::SeqCst);
+    panic_next_job(&st);
     let e = c.detect_holes(small()).await.unwrap_err();
     assert_eq!(e.code(), Code::Internal);
     assert!(e.message().contains("request id"), "{}", e.message());
@@ -515,7 +547,7 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
 
     // Full: one job holds the only worker (slowed at each stage boundary), the next is refused.
     // The refused request is one point, so that it arrives while the first still runs.
-    st.test_stage_delay_ms.store(1000, Ordering::SeqCst);
+    slow_stages(&st, 1000);
     idle(&st).await;
     let mut c2 = c.clone();
     let first = tokio::spawn(async move { c2.detect_holes(small()).await });
@@ -544,7 +576,7 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
 
     // Cancellation: a client that goes away in the middle of a stream frees the worker at the
     // next stage boundary; the job is recorded as cancelled, not finished.
-    st.test_stage_delay_ms.store(1500, Ordering::SeqCst);
+    slow_stages(&st, 1500);
     let (cloud, camera) = demo();
     let mut s = c
         .plan_insertion(plan_req(&cloud, &camera))
@@ -565,7 +597,7 @@ async fn overload_deadline_cancel_panic_and_graceful_shutdown() {
     assert_eq!(last.outcome, "Cancelled", "{}", last.message);
 
     // Graceful shutdown: the running job finishes; then the server stops and exits cleanly.
-    st.test_stage_delay_ms.store(300, Ordering::SeqCst);
+    slow_stages(&st, 300);
     idle(&st).await;
     let mut c3 = c.clone();
     let running = tokio::spawn(async move { c3.detect_holes(small()).await });
@@ -719,7 +751,7 @@ async fn a_reader_that_never_reads_is_given_up_and_its_worker_freed() {
 async fn a_deadline_that_passes_in_the_queue_is_answered_there_and_the_job_skipped() {
     let (r, st, mut c) = start_small(1, 2).await;
     let small = || detect_req(sensor_from_cloud(&scan("mosd_learn33.pcd")));
-    st.test_stage_delay_ms.store(800, Ordering::SeqCst);
+    slow_stages(&st, 800);
     let mut c2 = c.clone();
     let first = tokio::spawn(async move { c2.detect_holes(small()).await });
     while st.pool.stats.busy.load(Ordering::SeqCst) == 0 {
@@ -736,7 +768,7 @@ async fn a_deadline_that_passes_in_the_queue_is_answered_there_and_the_job_skipp
     let before = st.recent.lock().unwrap().len();
     first.await.unwrap().unwrap();
     // When the worker reaches the expired job it stops at the queue boundary.
-    st.test_stage_delay_ms.store(0, Ordering::SeqCst);
+    slow_stages(&st, 0);
     let rec = record_after(&st, before, "DetectHoles").await;
     let rec = if rec.outcome == "OK" {
         record_after(&st, before + 1, "DetectHoles").await
@@ -751,7 +783,7 @@ async fn a_deadline_that_passes_in_the_queue_is_answered_there_and_the_job_skipp
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_under_load_answers_every_request_and_finishes_accepted_jobs() {
     let (r, st, c) = start_small(2, 6).await;
-    st.test_stage_delay_ms.store(40, Ordering::SeqCst);
+    slow_stages(&st, 40);
     let completed_before = st.pool.stats.completed.load(Ordering::SeqCst);
     // A streamed plan in flight too: it must end with its summary (or be refused whole).
     let (cloud, camera) = demo();
