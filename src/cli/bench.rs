@@ -324,7 +324,7 @@ fn rrt(a: RrtBench) -> Result<()> {
         }
         None => ARM_PROBLEM_JSON.to_string(),
     };
-    let p = ArmProblem::from_json(&text).map_err(anyhow::Error::msg)?;
+    let p = ArmProblem::from_json(&text)?;
     let seeds: Vec<u64> = (first_seed..first_seed + seeds).collect();
     let runs = bench(&p, &seeds, timeout_s);
     out!("{}", serde_json::to_string_pretty(&runs)?);

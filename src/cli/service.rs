@@ -94,7 +94,7 @@ impl CloudCall {
             .map(Intrinsics::parse)
             .transpose()?;
         let sensor = holeplan::service::client::sensor_from_file(&self.cloud, k)
-            .map_err(anyhow::Error::msg)?;
+            .with_context(|| format!("reading {}", self.cloud.display()))?;
         let b = self
             .base_from_camera
             .as_deref()
@@ -361,7 +361,8 @@ async fn client_spread(
 ) -> Result<()> {
     use holeplan::service::client::sensor_from_file;
     use holeplan::service::proto;
-    let sensor = sensor_from_file(&cloud, None).map_err(anyhow::Error::msg)?;
+    let sensor =
+        sensor_from_file(&cloud, None).with_context(|| format!("reading {}", cloud.display()))?;
     let urls: Vec<String> = servers.split(',').map(|s| s.trim().to_string()).collect();
     let mut clients = Vec::new();
     for u in &urls {

@@ -69,7 +69,7 @@ pub enum DetectError {
     #[error(transparent)]
     Cloud(#[from] CloudError),
     #[error("no table plane found: {0}")]
-    NoPlane(String),
+    NoPlane(crate::perception::plane::NoPlane),
     #[error("bad option {name}: {message}")]
     BadOption { name: &'static str, message: String },
 }

@@ -142,16 +142,40 @@ fn orient(n: Vec3, d: Real) -> (Vec3, Real) {
     if d < 0.0 { (-n, -d) } else { (n, d) }
 }
 
+/// Why no support plane was found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoPlane {
+    #[error("only {finite} finite sample points")]
+    TooFewPoints { finite: usize },
+    #[error(
+        "no plane with at least {min_support} of {sampled} sampled points within {threshold_m} m"
+    )]
+    NoSupport {
+        min_support: usize,
+        sampled: usize,
+        threshold_m: Real,
+    },
+    #[error(
+        "no plane within {tolerance_deg:.1} degrees of the expected up direction (largest plane is {best_off_deg:.1} degrees off)"
+    )]
+    NotUp {
+        tolerance_deg: Real,
+        best_off_deg: Real,
+    },
+}
+
 /// Finds the table plane: planes extracted one after another by RANSAC on a sample of the
 /// cloud, the support plane chosen among them (see [`choose_support`]), and its frame, extent
 /// and noise.
 ///
 /// # Errors
-/// Returns a message when no plane with enough support exists.
-pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch, String> {
+/// [`NoPlane`] when no plane with enough support exists.
+pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch, NoPlane> {
     let (sample, stride) = sample_points(cloud, opts);
     if sample.len() < 50 {
-        return Err(format!("only {} finite sample points", sample.len()));
+        return Err(NoPlane::TooFewPoints {
+            finite: sample.len(),
+        });
     }
     let pitch = cloud
         .effective_intrinsics()
@@ -183,19 +207,18 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         found.push((Hypothesis { n, d }, area, meets, inl.len()));
     }
     if found.is_empty() {
-        return Err(format!(
-            "no plane with at least {min_support} of {} sampled points within {} m",
-            sample.len(),
-            opts.threshold_m
-        ));
+        return Err(NoPlane::NoSupport {
+            min_support,
+            sampled: sample.len(),
+            threshold_m: opts.threshold_m,
+        });
     }
     let (best, extracted) = choose_support(&sample, &found, opts.threshold_m);
     if opts.up_in_camera.is_some() && !found[best].2 {
-        return Err(format!(
-            "no plane within {:.1} degrees of the expected up direction (largest plane is {:.1} degrees off)",
-            opts.up_tolerance_rad.to_degrees(),
-            angle_between(&found[best].0.n, &up).to_degrees()
-        ));
+        return Err(NoPlane::NotUp {
+            tolerance_deg: opts.up_tolerance_rad.to_degrees(),
+            best_off_deg: angle_between(&found[best].0.n, &up).to_degrees(),
+        });
     }
     let table = table_plane(&sample, stride, &found[best], opts, up);
     Ok(PlaneSearch { table, extracted })
@@ -593,7 +616,10 @@ mod tests {
             up_in_camera: Some(Vec3::x()),
             ..Default::default()
         };
-        assert!(find_table(&c, &opts).unwrap_err().contains("up direction"));
+        assert!(matches!(
+            find_table(&c, &opts).unwrap_err(),
+            NoPlane::NotUp { .. }
+        ));
     }
 
     #[test]

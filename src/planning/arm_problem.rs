@@ -41,15 +41,24 @@ pub struct ArmProblem {
     pub queries: Vec<Query>,
 }
 
+/// An arm problem file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ArmProblemError {
+    #[error("arm problem: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("arm problem: {what} does not have {dof} values")]
+    Dimensions { what: &'static str, dof: usize },
+}
+
 impl ArmProblem {
     /// Parses and checks the problem.
     ///
     /// # Errors
     /// Malformed JSON, or dimensions that do not agree.
-    pub fn from_json(text: &str) -> Result<Self, String> {
-        let p: ArmProblem = serde_json::from_str(text).map_err(|e| format!("arm problem: {e}"))?;
+    pub fn from_json(text: &str) -> Result<Self, ArmProblemError> {
+        let p: ArmProblem = serde_json::from_str(text)?;
         let d = p.lo.len();
-        let bad = |what: &str| Err(format!("arm problem: {what} does not have {d} values"));
+        let bad = |what: &'static str| Err(ArmProblemError::Dimensions { what, dof: d });
         if p.hi.len() != d || p.wall.window_centre.len() != d || p.wall.joint >= d || d == 0 {
             return bad("the box or the wall");
         }

@@ -13,9 +13,8 @@ use crate::service::proto::insertion_planner_client::InsertionPlannerClient;
 pub fn sensor_from_file(
     path: &Path,
     intrinsics: Option<crate::perception::cloud::Intrinsics>,
-) -> Result<proto::SensorInput, String> {
-    let cloud = crate::perception::io::read_cloud(path, intrinsics, usize::MAX)
-        .map_err(|e| format!("reading {}: {e}", path.display()))?;
+) -> Result<proto::SensorInput, crate::perception::error::CloudError> {
+    let cloud = crate::perception::io::read_cloud(path, intrinsics, usize::MAX)?;
     Ok(sensor_from_cloud(&cloud))
 }
 

@@ -64,8 +64,8 @@ pub enum ServiceFailure {
     #[error(transparent)]
     Config(#[from] ConfigError),
     /// The TLS files (each error names its setting) or a TLS configuration rustls refuses.
-    #[error("{0}")]
-    Tls(String),
+    #[error(transparent)]
+    Tls(#[from] tls::TlsError),
     #[error("{setting} {addr}: {error}")]
     Bind {
         setting: &'static str,
@@ -114,7 +114,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
         tokio::task::spawn_blocking(move || AppState::new(cfg))
             .await
             .map_err(|e| server(&e))?
-            .map_err(ServiceFailure::Server)?,
+            .map_err(|e| ServiceFailure::Server(format!("the embedded Baxter: {e}")))?,
     );
     let shutdown = CancellationToken::new();
     let stop_servers = CancellationToken::new();
@@ -168,7 +168,10 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
     if let Some(files) = &tls {
         builder = builder
             .tls_config(files.grpc_config())
-            .map_err(|e| ServiceFailure::Tls(format!("gRPC TLS: {e}")))?;
+            .map_err(|e| tls::TlsError::Config {
+                context: "gRPC TLS",
+                detail: e.to_string(),
+            })?;
     }
     let grpc_rules = state.grpc_conns.clone();
     let grpc_budget = state.body_budget.clone();

@@ -98,11 +98,9 @@ impl AppState {
     ///
     /// # Errors
     /// The embedded model failing to load (a build defect).
-    pub fn new(config: ServeConfig) -> Result<Self, String> {
+    pub fn new(config: ServeConfig) -> Result<Self, crate::robot::error::RobotError> {
         let models = ModelCache::new(config.model_cache);
-        let baxter = models
-            .get_or_load(BAXTER_URDF, &MeshSource::default())
-            .map_err(|e| format!("embedded Baxter: {e}"))?;
+        let baxter = models.get_or_load(BAXTER_URDF, &MeshSource::default())?;
         let baxter_id = urdf_id(BAXTER_URDF);
         let mut planners = HashMap::new();
         planners.insert(baxter_id.clone(), Arc::new(Planner::new(baxter)));

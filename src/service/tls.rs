@@ -21,6 +21,69 @@ pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
 /// Handshaken HTTP connections waiting for axum to take them.
 const ACCEPTED_BACKLOG: usize = 64;
 
+/// A TLS set-up or connection that failed, naming the setting (or flag) at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum TlsError {
+    #[error("{setting} {path}: {source}")]
+    Read {
+        setting: &'static str,
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{setting}: not a PEM certificate file ({detail})")]
+    NotPem {
+        setting: &'static str,
+        detail: String,
+    },
+    #[error("{setting}: no CERTIFICATE block in the file")]
+    NoCertificate { setting: &'static str },
+    #[error("{setting}: no usable private key ({detail})")]
+    NoKey {
+        setting: &'static str,
+        detail: String,
+    },
+    #[error("{setting}: a certificate is not a usable CA ({detail})")]
+    NotCa {
+        setting: &'static str,
+        detail: String,
+    },
+    #[error("{key} does not fit {cert}: {detail}")]
+    KeyMismatch {
+        key: &'static str,
+        cert: &'static str,
+        detail: String,
+    },
+    /// rustls refused the configuration (`context` says which part).
+    #[error("{context}: {detail}")]
+    Config {
+        context: &'static str,
+        detail: String,
+    },
+    #[error("--cert and --key go together")]
+    CertWithoutKey,
+    #[error("server name {name:?}: {detail}")]
+    ServerName { name: String, detail: String },
+    #[error("connecting to {addr}: {source}")]
+    Connect {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("TLS handshake with {addr}: {source}")]
+    Handshake {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("the listener has no address: {0}")]
+    NoAddress(std::io::Error),
+}
+
+fn config_error(context: &'static str) -> impl Fn(rustls::Error) -> TlsError {
+    move |e| TlsError::Config {
+        context,
+        detail: e.to_string(),
+    }
+}
+
 /// The PEM files of a TLS set-up, read and parsed.
 #[derive(Clone)]
 pub struct TlsFiles {
@@ -29,23 +92,32 @@ pub struct TlsFiles {
     pub client_ca_pem: Option<Vec<u8>>,
 }
 
-fn read(setting: &str, path: &str) -> Result<Vec<u8>, String> {
-    std::fs::read(path).map_err(|e| format!("{setting} {path}: {e}"))
+fn read(setting: &'static str, path: &str) -> Result<Vec<u8>, TlsError> {
+    std::fs::read(path).map_err(|source| TlsError::Read {
+        setting,
+        path: path.to_string(),
+        source,
+    })
 }
 
-fn certs(setting: &str, pem: &[u8]) -> Result<Vec<CertificateDer<'static>>, String> {
+fn certs(setting: &'static str, pem: &[u8]) -> Result<Vec<CertificateDer<'static>>, TlsError> {
     let certs: Vec<_> = CertificateDer::pem_slice_iter(pem)
         .collect::<Result<_, _>>()
-        .map_err(|e| format!("{setting}: not a PEM certificate file ({e})"))?;
+        .map_err(|e| TlsError::NotPem {
+            setting,
+            detail: e.to_string(),
+        })?;
     if certs.is_empty() {
-        return Err(format!("{setting}: no CERTIFICATE block in the file"));
+        return Err(TlsError::NoCertificate { setting });
     }
     Ok(certs)
 }
 
-fn key(setting: &str, pem: &[u8]) -> Result<PrivateKeyDer<'static>, String> {
-    PrivateKeyDer::from_pem_slice(pem)
-        .map_err(|e| format!("{setting}: no usable private key ({e})"))
+fn key(setting: &'static str, pem: &[u8]) -> Result<PrivateKeyDer<'static>, TlsError> {
+    PrivateKeyDer::from_pem_slice(pem).map_err(|e| TlsError::NoKey {
+        setting,
+        detail: e.to_string(),
+    })
 }
 
 /// ring rather than aws-lc-rs (no C++/cmake toolchain in the build). rustls marks ring's
@@ -55,12 +127,13 @@ fn provider() -> Arc<rustls::crypto::CryptoProvider> {
     Arc::new(rustls::crypto::ring::default_provider())
 }
 
-fn roots(setting: &str, pem: &[u8]) -> Result<rustls::RootCertStore, String> {
+fn roots(setting: &'static str, pem: &[u8]) -> Result<rustls::RootCertStore, TlsError> {
     let mut roots = rustls::RootCertStore::empty();
     for c in certs(setting, pem)? {
-        roots
-            .add(c)
-            .map_err(|e| format!("{setting}: a certificate is not a usable CA ({e})"))?;
+        roots.add(c).map_err(|e| TlsError::NotCa {
+            setting,
+            detail: e.to_string(),
+        })?;
     }
     Ok(roots)
 }
@@ -71,7 +144,7 @@ impl TlsFiles {
     /// # Errors
     /// An unreadable file, a file without a certificate or key, or a key that does not match
     /// the certificate, by setting name.
-    pub fn from_config(c: &ServeConfig) -> Result<Option<TlsFiles>, String> {
+    pub fn from_config(c: &ServeConfig) -> Result<Option<TlsFiles>, TlsError> {
         let (Some(cert), Some(key_path)) = (&c.tls_cert, &c.tls_key) else {
             return Ok(None);
         };
@@ -93,12 +166,12 @@ impl TlsFiles {
     ///
     /// # Errors
     /// As [`TlsFiles::from_config`].
-    pub fn server_config(&self, alpn: &[&[u8]]) -> Result<rustls::ServerConfig, String> {
+    pub fn server_config(&self, alpn: &[&[u8]]) -> Result<rustls::ServerConfig, TlsError> {
         let chain = certs("tls_cert", &self.cert_pem)?;
         let key = key("tls_key", &self.key_pem)?;
         let builder = rustls::ServerConfig::builder_with_provider(provider())
             .with_safe_default_protocol_versions()
-            .map_err(|e| format!("TLS: {e}"))?;
+            .map_err(config_error("TLS"))?;
         let builder = match &self.client_ca_pem {
             Some(pem) => {
                 let verifier = rustls::server::WebPkiClientVerifier::builder_with_provider(
@@ -106,14 +179,22 @@ impl TlsFiles {
                     provider(),
                 )
                 .build()
-                .map_err(|e| format!("tls_client_ca: {e}"))?;
+                .map_err(|e| TlsError::Config {
+                    context: "tls_client_ca",
+                    detail: e.to_string(),
+                })?;
                 builder.with_client_cert_verifier(verifier)
             }
             None => builder.with_no_client_auth(),
         };
-        let mut config = builder
-            .with_single_cert(chain, key)
-            .map_err(|e| format!("tls_key does not fit tls_cert: {e}"))?;
+        let mut config =
+            builder
+                .with_single_cert(chain, key)
+                .map_err(|e| TlsError::KeyMismatch {
+                    key: "tls_key",
+                    cert: "tls_cert",
+                    detail: e.to_string(),
+                })?;
         config.alpn_protocols = alpn.iter().map(|p| p.to_vec()).collect();
         Ok(config)
     }
@@ -150,10 +231,10 @@ impl TlsListener {
         tcp: TcpListener,
         files: &TlsFiles,
         stop: CancellationToken,
-    ) -> Result<TlsListener, String> {
+    ) -> Result<TlsListener, TlsError> {
         let config = files.server_config(&[b"h2", b"http/1.1"])?;
         let acceptor = tokio_rustls::TlsAcceptor::from(Arc::new(config));
-        let local_addr = tcp.local_addr().map_err(|e| e.to_string())?;
+        let local_addr = tcp.local_addr().map_err(TlsError::NoAddress)?;
         let (tx, rx) = tokio::sync::mpsc::channel(ACCEPTED_BACKLOG);
         tokio::spawn(async move {
             loop {
@@ -224,9 +305,9 @@ impl ClientTls {
         ca: Option<&str>,
         cert: Option<&str>,
         key: Option<&str>,
-    ) -> Result<Option<ClientTls>, String> {
+    ) -> Result<Option<ClientTls>, TlsError> {
         if cert.is_some() != key.is_some() {
-            return Err("--cert and --key go together".into());
+            return Err(TlsError::CertWithoutKey);
         }
         if ca.is_none() && cert.is_none() {
             return Ok(None);
@@ -254,19 +335,23 @@ impl ClientTls {
     ///
     /// # Errors
     /// A file without a certificate or key.
-    pub fn client_config(&self) -> Result<rustls::ClientConfig, String> {
+    pub fn client_config(&self) -> Result<rustls::ClientConfig, TlsError> {
         let mut roots = rustls::RootCertStore::empty();
         if let Some(ca) = &self.ca_pem {
             roots = self::roots("--ca", ca)?;
         }
         let b = rustls::ClientConfig::builder_with_provider(provider())
             .with_safe_default_protocol_versions()
-            .map_err(|e| format!("TLS: {e}"))?
+            .map_err(config_error("TLS"))?
             .with_root_certificates(roots);
         match (&self.cert_pem, &self.key_pem) {
             (Some(c), Some(k)) => b
                 .with_client_auth_cert(certs("--cert", c)?, key("--key", k)?)
-                .map_err(|e| format!("--key does not fit --cert: {e}")),
+                .map_err(|e| TlsError::KeyMismatch {
+                    key: "--key",
+                    cert: "--cert",
+                    detail: e.to_string(),
+                }),
             _ => Ok(b.with_no_client_auth()),
         }
     }
@@ -280,15 +365,17 @@ pub async fn connect_tls(
     addr: SocketAddr,
     server_name: &str,
     tls: &ClientTls,
-) -> Result<tokio_rustls::client::TlsStream<TcpStream>, String> {
+) -> Result<tokio_rustls::client::TlsStream<TcpStream>, TlsError> {
     let connector = tokio_rustls::TlsConnector::from(Arc::new(tls.client_config()?));
-    let name = ServerName::try_from(server_name.to_string())
-        .map_err(|e| format!("server name {server_name:?}: {e}"))?;
+    let name = ServerName::try_from(server_name.to_string()).map_err(|e| TlsError::ServerName {
+        name: server_name.to_string(),
+        detail: e.to_string(),
+    })?;
     let tcp = TcpStream::connect(addr)
         .await
-        .map_err(|e| format!("connecting to {addr}: {e}"))?;
+        .map_err(|source| TlsError::Connect { addr, source })?;
     connector
         .connect(name, tcp)
         .await
-        .map_err(|e| format!("TLS handshake with {addr}: {e}"))
+        .map_err(|source| TlsError::Handshake { addr, source })
 }

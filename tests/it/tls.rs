@@ -88,7 +88,9 @@ async fn grpc_call(r: &Running, tls: Option<&ClientTls>) -> Result<(), String> {
 /// GET /healthz over TLS; the status code, or the error text.
 async fn https_healthz(r: &Running, tls: &ClientTls) -> Result<u16, String> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut s = connect_tls(r.http_addr, "127.0.0.1", tls).await?;
+    let mut s = connect_tls(r.http_addr, "127.0.0.1", tls)
+        .await
+        .map_err(|e| e.to_string())?;
     s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
         .await
         .map_err(|e| e.to_string())?;
@@ -163,27 +165,59 @@ async fn bad_certificate_settings_stop_start_up_naming_the_setting() {
     let err = |c: ServeConfig| async move {
         match start(c).await {
             Ok(_) => panic!("started with a bad TLS setting"),
-            Err(e) => e.to_string(),
+            Err(e) => e,
         }
     };
+    use holeplan::service::ServiceFailure::Tls;
+    use holeplan::service::tls::TlsError;
     let mut c = config(&p, false);
     c.tls_key = Some(p.path("missing.key"));
-    assert!(err(c).await.starts_with("tls_key"));
+    let e = err(c).await;
+    assert!(
+        matches!(
+            &e,
+            Tls(TlsError::Read {
+                setting: "tls_key",
+                ..
+            })
+        ),
+        "{e}"
+    );
     let mut c = config(&p, false);
     c.tls_key = Some(p.path("client.key"));
     let e = err(c).await;
-    assert!(e.contains("tls_key does not fit tls_cert"), "{e}");
+    assert!(matches!(&e, Tls(TlsError::KeyMismatch { .. })), "{e}");
+    assert!(
+        e.to_string().contains("tls_key does not fit tls_cert"),
+        "{e}"
+    );
     let mut c = config(&p, false);
     c.tls_cert = Some(p.path("server.key"));
     let e = err(c).await;
-    assert!(e.contains("tls_cert"), "{e}");
+    assert!(
+        matches!(
+            &e,
+            Tls(TlsError::NoCertificate {
+                setting: "tls_cert"
+            })
+        ),
+        "{e}"
+    );
     let mut c = config(&p, true);
     c.tls_client_ca = Some(p.path("server.key"));
     let e = err(c).await;
-    assert!(e.contains("tls_client_ca"), "{e}");
+    assert!(
+        matches!(
+            &e,
+            Tls(TlsError::NoCertificate {
+                setting: "tls_client_ca"
+            })
+        ),
+        "{e}"
+    );
     let mut c = config(&p, false);
     c.tls_key = None;
-    let e = err(c).await;
+    let e = err(c).await.to_string();
     assert!(e.contains("tls_cert is set but tls_key is not"), "{e}");
     let _ = std::fs::remove_dir_all(&p.dir);
 }
