@@ -213,8 +213,6 @@ pub fn evaluate_synthetic_varied(
             };
             planes.push(which);
         }
-        let cam_p = Point::from(camera.translation.vector);
-        let cam_from_base = camera.inverse();
         let found: Vec<(Point, &crate::perception::holes::Hole)> = det
             .holes
             .iter()
@@ -225,90 +223,18 @@ pub fn evaluate_synthetic_varied(
             })
             .collect();
         let mut used = vec![false; found.len()];
+        let seen = SceneSeen {
+            seed,
+            target: &target,
+            camera: &camera,
+            det: &det,
+            found: &found,
+        };
         for obj in &scene.objects {
             for gt in &obj.holes {
-                let c = Point::from(Vec3::from(gt.center_base));
-                let axis = Vec3::from(gt.axis_base);
-                let ray = c - cam_p;
-                let facing = angle_between(&axis, &ray)
-                    .min(angle_between(&-axis, &ray))
-                    .to_degrees();
-                let dist = ray.norm();
-                let in_spec = gt.width_m >= 0.02 && facing <= 45.0 && (0.8..=1.2).contains(&dist);
-                let best = found
-                    .iter()
-                    .enumerate()
-                    .filter(|(i, _)| !used[*i])
-                    .map(|(i, (p, h))| (i, (p - c).norm(), *h))
-                    .filter(|(_, d, _)| *d < MATCH_RADIUS_M)
-                    .min_by(|a, b| a.1.total_cmp(&b.1));
-                let mut out = HoleOutcome {
-                    seed,
-                    kind: obj.kind,
-                    in_spec,
-                    width_m: gt.width_m,
-                    facing_deg: facing,
-                    distance_m: dist,
-                    depth_m: (cam_from_base * c).z,
-                    seen_through_fraction: disc_visibility(
-                        |o, d, t| target.cast(o, d, 1e-6, t).is_some(),
-                        &cam_p,
-                        &c,
-                        &axis,
-                        0.5 * gt.width_m,
-                        0.01,
-                    ),
-                    seen_clear_through_fraction: disc_visibility(
-                        |o, d, t| target.hits_object(o, d, 1e-6, t),
-                        &cam_p,
-                        &c,
-                        &axis,
-                        0.5 * gt.width_m,
-                        CLEAR_BEYOND_M,
-                    ),
-                    detected: false,
-                    center_error_m: None,
-                    cuboid_center_error_m: None,
-                    center_error_axial_m: None,
-                    center_error_lateral_m: None,
-                    normal_error_deg: None,
-                    normal_error_by_method_deg: None,
-                    miss_reason: None,
-                };
-                if let Some((i, d, h)) = best {
+                let (out, matched) = hole_outcome(&seen, obj.kind, gt, &used);
+                if let Some(i) = matched {
                     used[i] = true;
-                    let b = h.base.as_ref().expect("filtered above");
-                    out.detected = true;
-                    out.center_error_m = Some(d);
-                    let e = Point::from(Vec3::from(b.reaching_point_pole)) - c;
-                    let ax = if axis.dot(&ray) < 0.0 { -axis } else { axis };
-                    out.center_error_axial_m = Some(e.dot(&ax));
-                    out.center_error_lateral_m = Some((e - ax * e.dot(&ax)).norm());
-                    out.cuboid_center_error_m =
-                        Some((Point::from(Vec3::from(b.reaching_point_cuboid)) - c).norm());
-                    out.normal_error_deg = Some(axis_error_deg(&b.normal, &axis));
-                    out.normal_error_by_method_deg = Some([
-                        axis_error_deg(&b.normals.corner_sum, &axis),
-                        axis_error_deg(&b.normals.newell, &axis),
-                        axis_error_deg(&b.normals.plane_fit, &axis),
-                        axis_error_deg(&b.normals.robust_fit, &axis),
-                        axis_error_deg(&b.normals.band_fit, &axis),
-                        axis_error_deg(&b.normals.body_axis, &axis),
-                        axis_error_deg(&b.normals.auto, &axis),
-                    ]);
-                }
-                if !out.detected {
-                    let c_cam = cam_from_base * c;
-                    out.miss_reason = det
-                        .candidates
-                        .iter()
-                        .filter_map(|k| {
-                            k.center_camera
-                                .map(|p| ((Point::from(Vec3::from(p)) - c_cam).norm(), k))
-                        })
-                        .filter(|(d, _)| *d < 0.05)
-                        .min_by(|a, b| a.0.total_cmp(&b.0))
-                        .map(|(_, k)| format!("{:?}: {}", k.reason, k.detail));
                 }
                 holes.push(out);
             }
@@ -373,6 +299,122 @@ pub fn evaluate_synthetic_varied(
             .map(|(k, mut v)| (k, percentile(&mut v, 0.5)))
             .collect(),
     }
+}
+
+/// One synthetic scene as the detector saw it.
+#[derive(Clone, Copy)]
+struct SceneSeen<'a> {
+    seed: u64,
+    target: &'a crate::synth::scene::SceneTarget,
+    camera: &'a crate::geometry::Iso3,
+    det: &'a crate::perception::detect::Detection,
+    /// The detected holes' reaching points (base frame).
+    found: &'a [(Point, &'a crate::perception::holes::Hole)],
+}
+
+/// How one true hole was detected: matched to the nearest unused detection within
+/// `MATCH_RADIUS_M` (returned with the index of the detection it took), with its errors; or,
+/// when missed, the nearest candidate's rejection.
+fn hole_outcome(
+    scene: &SceneSeen,
+    kind: ObjectKind,
+    gt: &crate::synth::scene::GtHole,
+    used: &[bool],
+) -> (HoleOutcome, Option<usize>) {
+    let SceneSeen {
+        seed,
+        target,
+        camera,
+        det,
+        found,
+    } = *scene;
+    let cam_p = Point::from(camera.translation.vector);
+    let cam_from_base = camera.inverse();
+    let c = Point::from(Vec3::from(gt.center_base));
+    let axis = Vec3::from(gt.axis_base);
+    let ray = c - cam_p;
+    let facing = angle_between(&axis, &ray)
+        .min(angle_between(&-axis, &ray))
+        .to_degrees();
+    let dist = ray.norm();
+    let in_spec = gt.width_m >= 0.02 && facing <= 45.0 && (0.8..=1.2).contains(&dist);
+    let best = found
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| !used[*i])
+        .map(|(i, (p, h))| (i, (p - c).norm(), *h))
+        .filter(|(_, d, _)| *d < MATCH_RADIUS_M)
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    let mut matched = None;
+    let mut out = HoleOutcome {
+        seed,
+        kind,
+        in_spec,
+        width_m: gt.width_m,
+        facing_deg: facing,
+        distance_m: dist,
+        depth_m: (cam_from_base * c).z,
+        seen_through_fraction: disc_visibility(
+            |o, d, t| target.cast(o, d, 1e-6, t).is_some(),
+            &cam_p,
+            &c,
+            &axis,
+            0.5 * gt.width_m,
+            0.01,
+        ),
+        seen_clear_through_fraction: disc_visibility(
+            |o, d, t| target.hits_object(o, d, 1e-6, t),
+            &cam_p,
+            &c,
+            &axis,
+            0.5 * gt.width_m,
+            CLEAR_BEYOND_M,
+        ),
+        detected: false,
+        center_error_m: None,
+        cuboid_center_error_m: None,
+        center_error_axial_m: None,
+        center_error_lateral_m: None,
+        normal_error_deg: None,
+        normal_error_by_method_deg: None,
+        miss_reason: None,
+    };
+    if let Some((i, d, h)) = best {
+        matched = Some(i);
+        let b = h.base.as_ref().expect("filtered above");
+        out.detected = true;
+        out.center_error_m = Some(d);
+        let e = Point::from(Vec3::from(b.reaching_point_pole)) - c;
+        let ax = if axis.dot(&ray) < 0.0 { -axis } else { axis };
+        out.center_error_axial_m = Some(e.dot(&ax));
+        out.center_error_lateral_m = Some((e - ax * e.dot(&ax)).norm());
+        out.cuboid_center_error_m =
+            Some((Point::from(Vec3::from(b.reaching_point_cuboid)) - c).norm());
+        out.normal_error_deg = Some(axis_error_deg(&b.normal, &axis));
+        out.normal_error_by_method_deg = Some([
+            axis_error_deg(&b.normals.corner_sum, &axis),
+            axis_error_deg(&b.normals.newell, &axis),
+            axis_error_deg(&b.normals.plane_fit, &axis),
+            axis_error_deg(&b.normals.robust_fit, &axis),
+            axis_error_deg(&b.normals.band_fit, &axis),
+            axis_error_deg(&b.normals.body_axis, &axis),
+            axis_error_deg(&b.normals.auto, &axis),
+        ]);
+    }
+    if !out.detected {
+        let c_cam = cam_from_base * c;
+        out.miss_reason = det
+            .candidates
+            .iter()
+            .filter_map(|k| {
+                k.center_camera
+                    .map(|p| ((Point::from(Vec3::from(p)) - c_cam).norm(), k))
+            })
+            .filter(|(d, _)| *d < 0.05)
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, k)| format!("{:?}: {}", k.reason, k.detail));
+    }
+    (out, matched)
 }
 
 /// One line per variation: detection of the in-spec holes at least half seen through, the

@@ -729,6 +729,54 @@ fn true_goal(gt: &crate::synth::scene::GtHole) -> Goal {
     }
 }
 
+/// A scene's row before anything is planned: what the object and its hole are, and whether
+/// the hole is in the population.
+fn new_row(seed: u64, scene: &Scene, planner: &Planner) -> InsertionRow {
+    let target = &scene.objects[0];
+    let gt = target.holes.first();
+    let axis_from_horizontal_deg = gt.map_or(Real::NAN, |g| {
+        Vec3::from(g.axis_base)
+            .normalize()
+            .z
+            .abs()
+            .min(1.0)
+            .asin()
+            .to_degrees()
+    });
+    InsertionRow {
+        seed,
+        kind: format!("{:?}", target.kind).to_lowercase(),
+        raised: scene.support_box.is_some(),
+        floor: scene.floor_z_m.is_some(),
+        true_width_mm: gt.map_or(Real::NAN, |g| g.width_m * 1e3),
+        axis_from_horizontal_deg,
+        view_from_axis_deg: gt.map_or(Real::NAN, |g| {
+            let ray = Vec3::from(g.center_base) - scene.camera().translation.vector;
+            let a = crate::geometry::angle_between(&ray, &Vec3::from(g.axis_base)).to_degrees();
+            a.min(180.0 - a)
+        }),
+        ineligible: population_exclusion(scene, planner).err(),
+        through_view_px: None,
+        clear_past_object: None,
+        planned: false,
+        failure: None,
+        failure_message: None,
+        arm: None,
+        opening: None,
+        tilt_deg: None,
+        crossing_offset_mm: None,
+        through_hole: false,
+        max_penetration_mm: None,
+        max_penetration_at: None,
+        lift_into_handle: None,
+        success: false,
+        upper_bound_success: None,
+        upper_bound_failure: None,
+        perception_ms: 0.0,
+        plan_ms: 0.0,
+    }
+}
+
 /// Runs the benchmark over `count` scenes from `first_seed`.
 pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<InsertionRow> {
     evaluate_explained(count, first_seed, opts, None).expect("no pictures are written")
@@ -756,49 +804,8 @@ pub fn evaluate_explained(
     for seed in first_seed..first_seed + count as u64 {
         crate::eval::scene_done();
         let scene = generate_insertion(seed);
-        let target = &scene.objects[0];
-        let gt = target.holes.first();
-        let axis_from_horizontal_deg = gt.map_or(Real::NAN, |g| {
-            Vec3::from(g.axis_base)
-                .normalize()
-                .z
-                .abs()
-                .min(1.0)
-                .asin()
-                .to_degrees()
-        });
-        let mut row = InsertionRow {
-            seed,
-            kind: format!("{:?}", target.kind).to_lowercase(),
-            raised: scene.support_box.is_some(),
-            floor: scene.floor_z_m.is_some(),
-            true_width_mm: gt.map_or(Real::NAN, |g| g.width_m * 1e3),
-            axis_from_horizontal_deg,
-            view_from_axis_deg: gt.map_or(Real::NAN, |g| {
-                let ray = Vec3::from(g.center_base) - scene.camera().translation.vector;
-                let a = crate::geometry::angle_between(&ray, &Vec3::from(g.axis_base)).to_degrees();
-                a.min(180.0 - a)
-            }),
-            ineligible: population_exclusion(&scene, &planner).err(),
-            through_view_px: None,
-            clear_past_object: None,
-            planned: false,
-            failure: None,
-            failure_message: None,
-            arm: None,
-            opening: None,
-            tilt_deg: None,
-            crossing_offset_mm: None,
-            through_hole: false,
-            max_penetration_mm: None,
-            max_penetration_at: None,
-            lift_into_handle: None,
-            success: false,
-            upper_bound_success: None,
-            upper_bound_failure: None,
-            perception_ms: 0.0,
-            plan_ms: 0.0,
-        };
+        let mut row = new_row(seed, &scene, &planner);
+        let gt = scene.objects[0].holes.first();
         let Some(gt) = gt.filter(|_| row.ineligible.is_none()) else {
             rows.push(row);
             continue;
@@ -1005,6 +1012,33 @@ fn write_why(
     )
 }
 
+/// The population's failures counted by what went wrong, one list item each.
+fn failure_counts(pop: &[&InsertionRow]) -> String {
+    let mut codes: std::collections::BTreeMap<String, usize> = Default::default();
+    for r in pop {
+        if r.success {
+            continue;
+        }
+        let c = if let Some(c) = r.failure {
+            format!("{c:?}")
+        } else if !r.planned {
+            "perception error".into()
+        } else if !r.through_hole {
+            "planned but missing the true hole".into()
+        } else if r.lift_into_handle == Some(false) {
+            "planned but the lift slides out".into()
+        } else {
+            "planned but penetrating > 1 mm".into()
+        };
+        *codes.entry(c).or_default() += 1;
+    }
+    let mut out = "\nFailures:\n".to_string();
+    for (c, k) in codes {
+        out += &format!("- {c}: {k}\n");
+    }
+    out
+}
+
 /// The markdown summary: success over the population, by kind and by on the table / raised
 /// and floor / no floor, the upper bound, the failure codes, and who is not in the population.
 pub fn markdown(rows: &[InsertionRow]) -> String {
@@ -1059,28 +1093,7 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
     out += &line("the object's own body behind the opening", &|r| {
         r.clear_past_object.is_some_and(|f| f < 0.5)
     });
-    let mut codes: std::collections::BTreeMap<String, usize> = Default::default();
-    for r in &pop {
-        if r.success {
-            continue;
-        }
-        let c = if let Some(c) = r.failure {
-            format!("{c:?}")
-        } else if !r.planned {
-            "perception error".into()
-        } else if !r.through_hole {
-            "planned but missing the true hole".into()
-        } else if r.lift_into_handle == Some(false) {
-            "planned but the lift slides out".into()
-        } else {
-            "planned but penetrating > 1 mm".into()
-        };
-        *codes.entry(c).or_default() += 1;
-    }
-    out += "\nFailures:\n";
-    for (c, k) in codes {
-        out += &format!("- {c}: {k}\n");
-    }
+    out += &failure_counts(&pop);
     let ub_fail: Vec<String> = pop
         .iter()
         .filter(|r| r.upper_bound_success == Some(false))

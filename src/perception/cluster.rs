@@ -108,7 +108,70 @@ pub fn clusters_labels_counts_excluding(
     supports: &[Support],
 ) -> (Vec<Cluster>, Vec<u32>, ValueCounts) {
     let plane_from_camera = plane.camera_from_plane.inverse();
-    let (w, h) = (cloud.width, cloud.height);
+    let mut id = vec![u32::MAX; cloud.points.len()];
+    let (pixels, finite, infinite) = candidate_pixels(cloud, plane, opts, supports, &mut id);
+    let groups = connected(cloud, &pixels, &id, opts.tolerance_m);
+    let mut out: Vec<Cluster> = groups
+        .into_iter()
+        .filter(|g| g.len() >= opts.min_points)
+        .filter(|g| {
+            let step = (g.len() / 64).max(1);
+            let (mut inside, mut total) = (0usize, 0usize);
+            for &i in g.iter().step_by(step) {
+                let q = plane_from_camera * crate::geometry::p3(cloud.points[i as usize]);
+                total += 1;
+                // A raised support stands on the table and may hide the part of it under
+                // its objects: over a support counts as over the table.
+                if plane.extent_contains([q.x, q.y])
+                    || supports.iter().any(|s| s.covers([q.x, q.y]))
+                {
+                    inside += 1;
+                }
+            }
+            inside as Real >= opts.min_inside_fraction * total as Real
+        })
+        // A cluster wholly in a support's band just beyond its hull is a strip of the face
+        // seen past the objects on it (the far edge of a box top through a handle).
+        .filter(|g| {
+            !supports.iter().any(|s| {
+                s.holds_strip(g.iter().map(|&i| {
+                    let p = cloud.points[i as usize];
+                    let q = plane_from_camera * crate::geometry::p3(p);
+                    (plane.height(&p), [q.x, q.y])
+                }))
+            })
+        })
+        .map(|indices| cluster_of(cloud, plane, indices))
+        .collect();
+    out.sort_by(|a, b| b.size.cmp(&a.size).then(a.indices[0].cmp(&b.indices[0])));
+    // Reuse the id image as the label image.
+    for &p in &pixels {
+        id[p as usize] = u32::MAX;
+    }
+    for (k, c) in out.iter_mut().enumerate() {
+        c.id = k;
+        for &p in &c.indices {
+            id[p as usize] = k as u32;
+        }
+    }
+    let counts = ValueCounts {
+        finite,
+        any_infinite: infinite,
+    };
+    (out, id, counts)
+}
+
+/// The pass over every point: the pixels whose height above the plane is in range (outside the
+/// supports), listed with compact ids in `id` (the union-find runs over them only); with the
+/// count of finite points and whether any coordinate is infinite.
+fn candidate_pixels(
+    cloud: &PointCloud,
+    plane: &Plane,
+    opts: &ClusterOptions,
+    supports: &[Support],
+    id: &mut [u32],
+) -> (Vec<u32>, usize, bool) {
+    let plane_from_camera = plane.camera_from_plane.inverse();
     let n = cloud.points.len();
     // One pass: candidate pixels get compact ids (the union-find runs over them only).
     let (nx, ny, nz, d) = (
@@ -118,7 +181,6 @@ pub fn clusters_labels_counts_excluding(
         plane.offset_m as f32,
     );
     let (lo, hi) = (opts.min_height_m as f32, opts.max_height_m as f32);
-    let mut id = vec![u32::MAX; n];
     const EXP: u32 = 0x7F80_0000;
     // The pass over every point, on two threads for large clouds (one half each: the pass is
     // bound by memory, and each core's cache takes half). Each half lists its candidate
@@ -185,8 +247,14 @@ pub fn clusters_labels_counts_excluding(
         id[q as usize] += base;
     }
     pixels.extend_from_slice(&pb);
-    let (finite, infinite) = (fa + fb, ia || ib);
-    let tol2 = (opts.tolerance_m * opts.tolerance_m) as f32;
+    (pixels, fa + fb, ia || ib)
+}
+
+/// The candidate pixels joined into groups of neighbours closer than `tolerance_m`, each group
+/// its pixel indices, in the order of the first pixel.
+fn connected(cloud: &PointCloud, pixels: &[u32], id: &[u32], tolerance_m: Real) -> Vec<Vec<u32>> {
+    let (w, h) = (cloud.width, cloud.height);
+    let tol2 = (tolerance_m * tolerance_m) as f32;
     let mut uf = UnionFind::new(pixels.len());
     // Forward neighbours: right, down, down-right, down-left, and two-pixel steps that bridge a
     // single missing pixel.
@@ -216,79 +284,35 @@ pub fn clusters_labels_counts_excluding(
         }
         groups[slot[r] as usize].push(pi);
     }
-    let mut out: Vec<Cluster> = groups
-        .into_iter()
-        .filter(|g| g.len() >= opts.min_points)
-        .filter(|g| {
-            let step = (g.len() / 64).max(1);
-            let (mut inside, mut total) = (0usize, 0usize);
-            for &i in g.iter().step_by(step) {
-                let q = plane_from_camera * crate::geometry::p3(cloud.points[i as usize]);
-                total += 1;
-                // A raised support stands on the table and may hide the part of it under
-                // its objects: over a support counts as over the table.
-                if plane.extent_contains([q.x, q.y])
-                    || supports.iter().any(|s| s.covers([q.x, q.y]))
-                {
-                    inside += 1;
-                }
-            }
-            inside as Real >= opts.min_inside_fraction * total as Real
-        })
-        // A cluster wholly in a support's band just beyond its hull is a strip of the face
-        // seen past the objects on it (the far edge of a box top through a handle).
-        .filter(|g| {
-            !supports.iter().any(|s| {
-                s.holds_strip(g.iter().map(|&i| {
-                    let p = cloud.points[i as usize];
-                    let q = plane_from_camera * crate::geometry::p3(p);
-                    (plane.height(&p), [q.x, q.y])
-                }))
-            })
-        })
-        .map(|indices| {
-            let mut bmin = [Real::MAX; 3];
-            let mut bmax = [Real::MIN; 3];
-            let mut hr = [Real::MAX, Real::MIN];
-            let mut pb = [usize::MAX, usize::MAX, 0, 0];
-            for &i in &indices {
-                let p = &cloud.points[i as usize];
-                for k in 0..3 {
-                    bmin[k] = bmin[k].min(p[k] as Real);
-                    bmax[k] = bmax[k].max(p[k] as Real);
-                }
-                let ht = plane.height(p);
-                hr = [hr[0].min(ht), hr[1].max(ht)];
-                let (u, v) = (i as usize % w, i as usize / w);
-                pb = [pb[0].min(u), pb[1].min(v), pb[2].max(u), pb[3].max(v)];
-            }
-            Cluster {
-                id: 0,
-                size: indices.len(),
-                bbox_min_camera: bmin,
-                bbox_max_camera: bmax,
-                height_range_m: hr,
-                pixel_bbox: pb,
-                indices,
-            }
-        })
-        .collect();
-    out.sort_by(|a, b| b.size.cmp(&a.size).then(a.indices[0].cmp(&b.indices[0])));
-    // Reuse the id image as the label image.
-    for &p in &pixels {
-        id[p as usize] = u32::MAX;
-    }
-    for (k, c) in out.iter_mut().enumerate() {
-        c.id = k;
-        for &p in &c.indices {
-            id[p as usize] = k as u32;
+    groups
+}
+
+/// A group of pixels as a cluster: its camera-frame box, height range and pixel box.
+fn cluster_of(cloud: &PointCloud, plane: &Plane, indices: Vec<u32>) -> Cluster {
+    let mut bmin = [Real::MAX; 3];
+    let mut bmax = [Real::MIN; 3];
+    let mut hr = [Real::MAX, Real::MIN];
+    let mut pb = [usize::MAX, usize::MAX, 0, 0];
+    for &i in &indices {
+        let p = &cloud.points[i as usize];
+        for k in 0..3 {
+            bmin[k] = bmin[k].min(p[k] as Real);
+            bmax[k] = bmax[k].max(p[k] as Real);
         }
+        let ht = plane.height(p);
+        hr = [hr[0].min(ht), hr[1].max(ht)];
+        let (u, v) = (i as usize % cloud.width, i as usize / cloud.width);
+        pb = [pb[0].min(u), pb[1].min(v), pb[2].max(u), pb[3].max(v)];
     }
-    let counts = ValueCounts {
-        finite,
-        any_infinite: infinite,
-    };
-    (out, id, counts)
+    Cluster {
+        id: 0,
+        size: indices.len(),
+        bbox_min_camera: bmin,
+        bbox_max_camera: bmax,
+        height_range_m: hr,
+        pixel_bbox: pb,
+        indices,
+    }
 }
 
 #[cfg(test)]

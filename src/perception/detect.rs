@@ -237,44 +237,8 @@ fn detect_on_threads(
         base_from_camera: view.base_from_camera,
         opts: &opts.hole,
     };
-    // Each group is meshed and its loops analysed on its own, so the groups are shared
-    // between two threads (the larger first, each to the thread with less pixel area so far)
-    // and their results put back in group order: the output does not depend on the split.
     let t = Instant::now();
-    let area = |g: &ObjectGroup| {
-        let b = g.pixel_bbox;
-        (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
-    };
-    let total_area: usize = groups.iter().map(area).sum();
-    let mut results: Vec<Option<GroupResult>> = (0..groups.len()).map(|_| None).collect();
-    if mesh_threads >= 2 && groups.len() >= 2 && total_area >= PARALLEL_MESH_MIN_PX {
-        let mut order: Vec<usize> = (0..groups.len()).collect();
-        order.sort_by_key(|&i| std::cmp::Reverse(area(&groups[i])));
-        let (mut mine, mut theirs) = (Vec::new(), Vec::new());
-        let (mut a_mine, mut a_theirs) = (0, 0);
-        for i in order {
-            if a_mine <= a_theirs {
-                a_mine += area(&groups[i]);
-                mine.push(i);
-            } else {
-                a_theirs += area(&groups[i]);
-                theirs.push(i);
-            }
-        }
-        let run = |ids: &[usize]| -> Vec<(usize, GroupResult)> {
-            ids.iter()
-                .map(|&i| (i, analyse_group(&ctx, &groups[i], &label, opts)))
-                .collect()
-        };
-        let (ra, rb) = on_two_threads(|| run(&mine), || run(&theirs));
-        for (i, r) in ra.into_iter().chain(rb) {
-            results[i] = Some(r);
-        }
-    } else {
-        for (slot, g) in results.iter_mut().zip(&groups) {
-            *slot = Some(analyse_group(&ctx, g, &label, opts));
-        }
-    }
+    let results = analyse_groups(&ctx, &groups, &label, opts, mesh_threads);
     // The stage times are wall time, split between meshing and loops as the threads' own
     // times were.
     let wall_ms = ms(t);
@@ -282,7 +246,7 @@ fn detect_on_threads(
     let mut holes = Vec::new();
     let mut candidates = Vec::new();
     let mut loops = Vec::new();
-    for r in results.into_iter().flatten() {
+    for r in results {
         mesh_busy += r.mesh_ms;
         holes_busy += r.holes_ms;
         holes.extend(r.holes);
@@ -324,6 +288,54 @@ fn detect_on_threads(
         },
         loops,
     })
+}
+
+/// Each group meshed and its loops analysed, in group order. A group is analysed on its own,
+/// so with two threads the groups are shared between them (the larger first, each to the thread
+/// with less pixel area so far) and their results put back in group order: the output does not
+/// depend on the split.
+fn analyse_groups(
+    ctx: &HoleContext,
+    groups: &[ObjectGroup],
+    label: &[u32],
+    opts: &DetectOptions,
+    mesh_threads: usize,
+) -> Vec<GroupResult> {
+    let area = |g: &ObjectGroup| {
+        let b = g.pixel_bbox;
+        (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
+    };
+    let total_area: usize = groups.iter().map(area).sum();
+    let mut results: Vec<Option<GroupResult>> = (0..groups.len()).map(|_| None).collect();
+    if mesh_threads >= 2 && groups.len() >= 2 && total_area >= PARALLEL_MESH_MIN_PX {
+        let mut order: Vec<usize> = (0..groups.len()).collect();
+        order.sort_by_key(|&i| std::cmp::Reverse(area(&groups[i])));
+        let (mut mine, mut theirs) = (Vec::new(), Vec::new());
+        let (mut a_mine, mut a_theirs) = (0, 0);
+        for i in order {
+            if a_mine <= a_theirs {
+                a_mine += area(&groups[i]);
+                mine.push(i);
+            } else {
+                a_theirs += area(&groups[i]);
+                theirs.push(i);
+            }
+        }
+        let run = |ids: &[usize]| -> Vec<(usize, GroupResult)> {
+            ids.iter()
+                .map(|&i| (i, analyse_group(ctx, &groups[i], label, opts)))
+                .collect()
+        };
+        let (ra, rb) = on_two_threads(|| run(&mine), || run(&theirs));
+        for (i, r) in ra.into_iter().chain(rb) {
+            results[i] = Some(r);
+        }
+    } else {
+        for (slot, g) in results.iter_mut().zip(groups) {
+            *slot = Some(analyse_group(ctx, g, label, opts));
+        }
+    }
+    results.into_iter().flatten().collect()
 }
 
 /// Total pixel area of the groups' bounding boxes from which they are meshed on two threads

@@ -137,6 +137,44 @@ impl Support {
     }
 }
 
+/// The height bins of a face's histogram.
+const BIN_M: Real = 0.002;
+
+/// The height of a cluster's face: the densest band of `2 band_m` above the lowest face height
+/// (in bins of 2 mm), then the median of the heights within it; None when the band holds fewer
+/// than `min_points`.
+fn face_height(heights: &[Real], top_m: Real, opts: &SupportOptions) -> Option<Real> {
+    let top = top_m.max(0.0);
+    let bins = ((top / BIN_M).ceil() as usize + 1).min(1000);
+    let mut hist = vec![0usize; bins];
+    for &h in heights {
+        if h >= 0.0 {
+            hist[((h / BIN_M) as usize).min(bins - 1)] += 1;
+        }
+    }
+    // The densest band of `2 band_m` above the lowest face height.
+    let half = ((opts.band_m / BIN_M).round() as usize).max(1);
+    let first = (opts.min_height_m / BIN_M).ceil() as usize;
+    let (centre, count) = (first..bins)
+        .map(|b| {
+            let lo = b.saturating_sub(half);
+            let hi = (b + half).min(bins - 1);
+            (b, hist[lo..=hi].iter().sum::<usize>())
+        })
+        .max_by_key(|&(b, n)| (n, std::cmp::Reverse(b)))?;
+    if count < opts.min_points {
+        return None;
+    }
+    let rough = (centre as Real + 0.5) * BIN_M;
+    let mut band: Vec<Real> = heights
+        .iter()
+        .copied()
+        .filter(|h| (h - rough).abs() <= opts.band_m + BIN_M)
+        .collect();
+    band.sort_by(Real::total_cmp);
+    Some(band[band.len() / 2])
+}
+
 /// Finds the raised supports in the clusters of a first clustering: at most one per cluster
 /// (the face with the most points). `pitch` is the angle of one pixel (1 / focal length).
 pub fn find_raised_supports(
@@ -150,7 +188,6 @@ pub fn find_raised_supports(
     if !opts.enabled {
         return Vec::new();
     }
-    const BIN_M: Real = 0.002;
     let plane_from_camera = table.camera_from_plane.inverse();
     let n = table.normal_vec();
     // A point's place in the table's plane frame and its pixel's footprint on a horizontal
@@ -199,38 +236,9 @@ pub fn find_raised_supports(
             .iter()
             .map(|&i| table.height(&cloud.points[i as usize]))
             .collect();
-        let top = c.height_range_m[1].max(0.0);
-        let bins = ((top / BIN_M).ceil() as usize + 1).min(1000);
-        let mut hist = vec![0usize; bins];
-        for &h in &heights {
-            if h >= 0.0 {
-                hist[((h / BIN_M) as usize).min(bins - 1)] += 1;
-            }
-        }
-        // The densest band of `2 band_m` above the lowest face height.
-        let half = ((opts.band_m / BIN_M).round() as usize).max(1);
-        let first = (opts.min_height_m / BIN_M).ceil() as usize;
-        let Some((centre, count)) = (first..bins)
-            .map(|b| {
-                let lo = b.saturating_sub(half);
-                let hi = (b + half).min(bins - 1);
-                (b, hist[lo..=hi].iter().sum::<usize>())
-            })
-            .max_by_key(|&(b, n)| (n, std::cmp::Reverse(b)))
-        else {
+        let Some(face_h) = face_height(&heights, c.height_range_m[1], opts) else {
             continue;
         };
-        if count < opts.min_points {
-            continue;
-        }
-        let rough = (centre as Real + 0.5) * BIN_M;
-        let mut band: Vec<Real> = heights
-            .iter()
-            .copied()
-            .filter(|h| (h - rough).abs() <= opts.band_m + BIN_M)
-            .collect();
-        band.sort_by(Real::total_cmp);
-        let face_h = band[band.len() / 2];
         let mut xy = Vec::new();
         let mut footprint_m2 = 0.0;
         for (&i, &h) in c.indices.iter().zip(&heights) {

@@ -105,6 +105,86 @@ fn clamp_to_limits(kin: &Kinematics, q: &mut [Real]) {
     }
 }
 
+/// What a solution costs under the preference (lower is better).
+fn preference_cost(prefer: Preference, kin: &Kinematics, seed: &[Real], q: &[Real]) -> Real {
+    match prefer {
+        Preference::First => 0.0,
+        Preference::NearSeed => q.iter().zip(seed).map(|(a, b)| (a - b) * (a - b)).sum(),
+        Preference::FarFromLimits => -q
+            .iter()
+            .zip(&kin.limits)
+            .filter(|(_, l)| l.lower.is_finite() && l.upper.is_finite())
+            .map(|(v, l)| ((v - l.lower).min(l.upper - v) / (l.upper - l.lower)).max(0.0))
+            .fold(Real::MAX, Real::min),
+    }
+}
+
+/// A random configuration inside the limits (within +-pi for an unbounded joint).
+fn random_within_limits(kin: &Kinematics, rng: &mut Pcg64Mcg, q: &mut [Real]) {
+    for (v, l) in q.iter_mut().zip(&kin.limits) {
+        let (lo, hi) = if l.lower.is_finite() && l.upper.is_finite() {
+            (l.lower, l.upper)
+        } else {
+            (-std::f64::consts::PI, std::f64::consts::PI)
+        };
+        *v = rng.random_range(lo..=hi);
+    }
+}
+
+/// One damped least-squares step from `q` towards removing the error `e`, with an active set
+/// for the joint limits: joints that the step would push past a limit are put on the limit and
+/// left out, and the others are solved again for what remains of the error, so they make up
+/// for it (up to three passes). None when the damped system is singular.
+fn constrained_step(
+    kin: &Kinematics,
+    jac: &[[Real; 6]],
+    q: &[Real; MAX_DOF],
+    e: Vector6<Real>,
+    lambda: Real,
+) -> Option<[Real; MAX_DOF]> {
+    let mut free_mask = [true; MAX_DOF];
+    let mut qn = *q;
+    let mut e_rem = e;
+    for _pass in 0..3 {
+        let mut jjt = Matrix6::<Real>::zeros();
+        for (i, c) in jac.iter().enumerate() {
+            if free_mask[i] {
+                let v = Vector6::from_column_slice(c);
+                jjt += v * v.transpose();
+            }
+        }
+        for d in 0..6 {
+            jjt[(d, d)] += lambda;
+        }
+        let ch = jjt.cholesky()?;
+        let y = ch.solve(&e_rem);
+        let mut newly_clamped = false;
+        let mut trial = qn;
+        for (i, c) in jac.iter().enumerate() {
+            if free_mask[i] {
+                trial[i] += Vector6::from_column_slice(c).dot(&y);
+            }
+        }
+        for (i, c) in jac.iter().enumerate() {
+            let l = &kin.limits[i];
+            if free_mask[i] && (trial[i] < l.lower || trial[i] > l.upper) {
+                let to = trial[i].clamp(l.lower, l.upper);
+                // Take this joint's motion up to the limit out of the error.
+                let moved = to - qn[i];
+                e_rem -= Vector6::from_column_slice(c) * moved;
+                qn[i] = to;
+                free_mask[i] = false;
+                newly_clamped = true;
+            }
+        }
+        if !newly_clamped {
+            qn = trial;
+            break;
+        }
+    }
+    Some(qn)
+}
+
 /// Solves for joint values that put the tool frame at `target` (base frame).
 ///
 /// # Errors
@@ -136,18 +216,7 @@ pub fn solve(
     let mut best = (Real::MAX, [0.0; MAX_DOF], 0.0, 0.0);
     let (mut iterations, mut restarts) = (0usize, 0usize);
     let tol = opts.tolerance;
-    let cost = |q: &[Real]| -> Real {
-        match opts.prefer {
-            Preference::First => 0.0,
-            Preference::NearSeed => q.iter().zip(seed).map(|(a, b)| (a - b) * (a - b)).sum(),
-            Preference::FarFromLimits => -q
-                .iter()
-                .zip(&kin.limits)
-                .filter(|(_, l)| l.lower.is_finite() && l.upper.is_finite())
-                .map(|(v, l)| ((v - l.lower).min(l.upper - v) / (l.upper - l.lower)).max(0.0))
-                .fold(Real::MAX, Real::min),
-        }
-    };
+    let cost = |q: &[Real]| preference_cost(opts.prefer, kin, seed, q);
     let mut found: Option<(Real, IkSolution)> = None;
     loop {
         let mut lambda = 1e-3;
@@ -183,59 +252,13 @@ pub fn solve(
                     e.fixed_rows::<3>(3).norm(),
                 );
             }
-            // Levenberg-Marquardt step with an active set for the joint limits: joints that the
-            // step would push past a limit are put on the limit and left out, and the others
-            // are solved again for what remains of the error, so they make up for it.
+            // Levenberg-Marquardt with the joint limits' active set (`constrained_step`).
             let mut accepted = false;
             for _ in 0..6 {
-                let mut free_mask = [true; MAX_DOF];
-                let mut qn = q;
-                let mut e_rem = e;
-                let mut ok = true;
-                for _pass in 0..3 {
-                    let mut jjt = Matrix6::<Real>::zeros();
-                    for (i, c) in jac[..n].iter().enumerate() {
-                        if free_mask[i] {
-                            let v = Vector6::from_column_slice(c);
-                            jjt += v * v.transpose();
-                        }
-                    }
-                    for d in 0..6 {
-                        jjt[(d, d)] += lambda;
-                    }
-                    let Some(ch) = jjt.cholesky() else {
-                        ok = false;
-                        break;
-                    };
-                    let y = ch.solve(&e_rem);
-                    let mut newly_clamped = false;
-                    let mut trial = qn;
-                    for (i, c) in jac[..n].iter().enumerate() {
-                        if free_mask[i] {
-                            trial[i] += Vector6::from_column_slice(c).dot(&y);
-                        }
-                    }
-                    for i in 0..n {
-                        let l = &kin.limits[i];
-                        if free_mask[i] && (trial[i] < l.lower || trial[i] > l.upper) {
-                            let to = trial[i].clamp(l.lower, l.upper);
-                            // Take this joint's motion up to the limit out of the error.
-                            let moved = to - qn[i];
-                            e_rem -= Vector6::from_column_slice(&jac[i]) * moved;
-                            qn[i] = to;
-                            free_mask[i] = false;
-                            newly_clamped = true;
-                        }
-                    }
-                    if !newly_clamped {
-                        qn = trial;
-                        break;
-                    }
-                }
-                if !ok {
+                let Some(mut qn) = constrained_step(kin, &jac[..n], &q, e, lambda) else {
                     lambda *= 10.0;
                     continue;
-                }
+                };
                 clamp_to_limits(kin, &mut qn[..n]);
                 let pn = kin.tip_pose_unchecked(&qn[..n]) * opts.tool;
                 let en = error(&pn, target, free);
@@ -262,14 +285,7 @@ pub fn solve(
             break;
         }
         restarts += 1;
-        for (v, l) in q[..n].iter_mut().zip(&kin.limits) {
-            let (lo, hi) = if l.lower.is_finite() && l.upper.is_finite() {
-                (l.lower, l.upper)
-            } else {
-                (-std::f64::consts::PI, std::f64::consts::PI)
-            };
-            *v = rng.random_range(lo..=hi);
-        }
+        random_within_limits(kin, &mut rng, &mut q[..n]);
     }
     if let Some((_, mut sol)) = found {
         sol.elapsed_us = start.elapsed().as_micros() as u64;

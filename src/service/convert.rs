@@ -63,181 +63,192 @@ pub fn sensor(s: Option<&proto::SensorInput>, limits: Limits) -> Result<PointClo
         ));
     };
     let cloud = match input {
-        Input::Cloud(c) => {
-            let f = "sensor.cloud";
-            if c.xyz_f32_le.is_empty() {
-                return Err(ServiceError::invalid(f, "the cloud is empty"));
-            }
-            if c.xyz_f32_le.len() % 12 != 0 {
-                return Err(ServiceError::invalid(
-                    &format!("{f}.xyz_f32_le"),
-                    format!(
-                        "{} bytes is not a multiple of 12 (three little-endian f32 per point)",
-                        c.xyz_f32_le.len()
-                    ),
-                ));
-            }
-            let n_bytes = c.xyz_f32_le.len() / 12;
-            if n_bytes > limits.max_points {
-                return Err(ServiceError::invalid(
-                    f,
-                    format!(
-                        "{n_bytes} points, over the max_points limit of {}",
-                        limits.max_points
-                    ),
-                ));
-            }
-            let n = dims(f, c.width, c.height.max(1), limits.max_points)?;
-            if n != n_bytes {
-                return Err(ServiceError::invalid(
-                    f,
-                    format!(
-                        "width {} x height {} = {n} points, but the bytes hold {n_bytes}",
-                        c.width,
-                        c.height.max(1)
-                    ),
-                ));
-            }
-            let points: Vec<[f32; 3]> = c
-                .xyz_f32_le
-                .chunks_exact(12)
-                .map(|b| {
-                    let g = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
-                    [g(0), g(4), g(8)]
-                })
-                .collect();
-            let k = c
-                .intrinsics
-                .as_ref()
-                .map(|k| intrinsics(&format!("{f}.intrinsics"), k))
-                .transpose()?;
-            PointCloud {
-                points,
-                width: c.width as usize,
-                height: c.height.max(1) as usize,
-                intrinsics: k,
-            }
-        }
-        Input::Depth(d) => {
-            let f = "sensor.depth";
-            let n = dims(f, d.width, d.height, limits.max_points)?;
-            let Some(k) = d.intrinsics.as_ref() else {
-                return Err(ServiceError::invalid(
-                    &format!("{f}.intrinsics"),
-                    "required for a depth image",
-                ));
-            };
-            let k = intrinsics(&format!("{f}.intrinsics"), k)?;
-            use proto::depth_image::Data;
-            let depth_m: Vec<f32> = match &d.data {
-                Some(Data::DepthU16MmLe(b)) => {
-                    if b.len() != 2 * n {
-                        return Err(ServiceError::invalid(
-                            &format!("{f}.depth_u16_mm_le"),
-                            format!(
-                                "{} bytes, but width {} x height {} needs {}",
-                                b.len(),
-                                d.width,
-                                d.height,
-                                2 * n
-                            ),
-                        ));
-                    }
-                    b.chunks_exact(2)
-                        .map(|x| {
-                            let mm = u16::from_le_bytes([x[0], x[1]]);
-                            if mm == 0 { f32::NAN } else { mm as f32 * 1e-3 }
-                        })
-                        .collect()
-                }
-                Some(Data::DepthF32MLe(b)) => {
-                    if b.len() != 4 * n {
-                        return Err(ServiceError::invalid(
-                            &format!("{f}.depth_f32_m_le"),
-                            format!(
-                                "{} bytes, but width {} x height {} needs {}",
-                                b.len(),
-                                d.width,
-                                d.height,
-                                4 * n
-                            ),
-                        ));
-                    }
-                    b.chunks_exact(4)
-                        .map(|x| {
-                            let v = f32::from_le_bytes([x[0], x[1], x[2], x[3]]);
-                            if v == 0.0 { f32::NAN } else { v }
-                        })
-                        .collect()
-                }
-                None => {
-                    return Err(ServiceError::invalid(
-                        f,
-                        "no depth data: send depth_u16_mm_le or depth_f32_m_le",
-                    ));
-                }
-            };
-            depth_to_cloud(&depth_m, d.width as usize, d.height as usize, k)
-                .map_err(|e| from_cloud(f, &e))?
-        }
-        Input::RosCloud(c) => {
-            let f = "sensor.ros_cloud";
-            let k = c
-                .intrinsics
-                .as_ref()
-                .map(|k| intrinsics(&format!("{f}.intrinsics"), k))
-                .transpose()?;
-            let fields: Vec<ros::PointField> = c
-                .fields
-                .iter()
-                .enumerate()
-                .map(|(i, p)| {
-                    let datatype = u8::try_from(p.datatype).map_err(|_| {
-                        ServiceError::invalid(
-                            &format!("{f}.fields[{i}].datatype"),
-                            format!("{} is not a PointField datatype (1-8)", p.datatype),
-                        )
-                    })?;
-                    Ok(ros::PointField {
-                        name: p.name.clone(),
-                        offset: p.offset,
-                        datatype,
-                        count: p.count,
-                    })
-                })
-                .collect::<Result<_, ServiceError>>()?;
-            let msg = ros::PointCloud2View {
-                height: c.height,
-                width: c.width,
-                fields: &fields,
-                is_bigendian: c.is_bigendian,
-                point_step: c.point_step,
-                row_step: c.row_step,
-                data: &c.data,
-            };
-            msg.to_cloud(k, limits.max_points)
-                .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))?
-        }
-        Input::RosDepth(d) => {
-            let f = "sensor.ros_depth";
-            let k = ros::intrinsics_from_k(&d.camera_info_k, "camera_info_k")
-                .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))?;
-            let img = ros::ImageView {
-                height: d.height,
-                width: d.width,
-                encoding: &d.encoding,
-                is_bigendian: d.is_bigendian,
-                step: d.step,
-                data: &d.data,
-            };
-            img.to_cloud(k, limits.max_points)
-                .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))?
-        }
+        Input::Cloud(c) => xyz_cloud(c, limits)?,
+        Input::Depth(d) => depth_image(d, limits)?,
+        Input::RosCloud(c) => ros_cloud(c, limits)?,
+        Input::RosDepth(d) => ros_depth(d, limits)?,
     };
     cloud
         .validate(limits.max_points)
         .map_err(|e| from_cloud("sensor", &e))?;
     Ok(cloud)
+}
+
+/// Packed little-endian XYZ floats with their grid and optional intrinsics.
+fn xyz_cloud(c: &proto::PointCloud, limits: Limits) -> Result<PointCloud, ServiceError> {
+    let f = "sensor.cloud";
+    if c.xyz_f32_le.is_empty() {
+        return Err(ServiceError::invalid(f, "the cloud is empty"));
+    }
+    if !c.xyz_f32_le.len().is_multiple_of(12) {
+        return Err(ServiceError::invalid(
+            &format!("{f}.xyz_f32_le"),
+            format!(
+                "{} bytes is not a multiple of 12 (three little-endian f32 per point)",
+                c.xyz_f32_le.len()
+            ),
+        ));
+    }
+    let n_bytes = c.xyz_f32_le.len() / 12;
+    if n_bytes > limits.max_points {
+        return Err(ServiceError::invalid(
+            f,
+            format!(
+                "{n_bytes} points, over the max_points limit of {}",
+                limits.max_points
+            ),
+        ));
+    }
+    let n = dims(f, c.width, c.height.max(1), limits.max_points)?;
+    if n != n_bytes {
+        return Err(ServiceError::invalid(
+            f,
+            format!(
+                "width {} x height {} = {n} points, but the bytes hold {n_bytes}",
+                c.width,
+                c.height.max(1)
+            ),
+        ));
+    }
+    let points: Vec<[f32; 3]> = c
+        .xyz_f32_le
+        .chunks_exact(12)
+        .map(|b| {
+            let g = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+            [g(0), g(4), g(8)]
+        })
+        .collect();
+    let k = c
+        .intrinsics
+        .as_ref()
+        .map(|k| intrinsics(&format!("{f}.intrinsics"), k))
+        .transpose()?;
+    Ok(PointCloud {
+        points,
+        width: c.width as usize,
+        height: c.height.max(1) as usize,
+        intrinsics: k,
+    })
+}
+
+/// A u16-millimetre or f32-metre depth image, back-projected with its intrinsics.
+fn depth_image(d: &proto::DepthImage, limits: Limits) -> Result<PointCloud, ServiceError> {
+    let f = "sensor.depth";
+    let n = dims(f, d.width, d.height, limits.max_points)?;
+    let Some(k) = d.intrinsics.as_ref() else {
+        return Err(ServiceError::invalid(
+            &format!("{f}.intrinsics"),
+            "required for a depth image",
+        ));
+    };
+    let k = intrinsics(&format!("{f}.intrinsics"), k)?;
+    use proto::depth_image::Data;
+    let depth_m: Vec<f32> = match &d.data {
+        Some(Data::DepthU16MmLe(b)) => {
+            if b.len() != 2 * n {
+                return Err(ServiceError::invalid(
+                    &format!("{f}.depth_u16_mm_le"),
+                    format!(
+                        "{} bytes, but width {} x height {} needs {}",
+                        b.len(),
+                        d.width,
+                        d.height,
+                        2 * n
+                    ),
+                ));
+            }
+            b.chunks_exact(2)
+                .map(|x| {
+                    let mm = u16::from_le_bytes([x[0], x[1]]);
+                    if mm == 0 { f32::NAN } else { mm as f32 * 1e-3 }
+                })
+                .collect()
+        }
+        Some(Data::DepthF32MLe(b)) => {
+            if b.len() != 4 * n {
+                return Err(ServiceError::invalid(
+                    &format!("{f}.depth_f32_m_le"),
+                    format!(
+                        "{} bytes, but width {} x height {} needs {}",
+                        b.len(),
+                        d.width,
+                        d.height,
+                        4 * n
+                    ),
+                ));
+            }
+            b.chunks_exact(4)
+                .map(|x| {
+                    let v = f32::from_le_bytes([x[0], x[1], x[2], x[3]]);
+                    if v == 0.0 { f32::NAN } else { v }
+                })
+                .collect()
+        }
+        None => {
+            return Err(ServiceError::invalid(
+                f,
+                "no depth data: send depth_u16_mm_le or depth_f32_m_le",
+            ));
+        }
+    };
+    depth_to_cloud(&depth_m, d.width as usize, d.height as usize, k).map_err(|e| from_cloud(f, &e))
+}
+
+/// A ROS `sensor_msgs/PointCloud2` as its fields describe it.
+fn ros_cloud(c: &proto::RosPointCloud2, limits: Limits) -> Result<PointCloud, ServiceError> {
+    let f = "sensor.ros_cloud";
+    let k = c
+        .intrinsics
+        .as_ref()
+        .map(|k| intrinsics(&format!("{f}.intrinsics"), k))
+        .transpose()?;
+    let fields: Vec<ros::PointField> = c
+        .fields
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let datatype = u8::try_from(p.datatype).map_err(|_| {
+                ServiceError::invalid(
+                    &format!("{f}.fields[{i}].datatype"),
+                    format!("{} is not a PointField datatype (1-8)", p.datatype),
+                )
+            })?;
+            Ok(ros::PointField {
+                name: p.name.clone(),
+                offset: p.offset,
+                datatype,
+                count: p.count,
+            })
+        })
+        .collect::<Result<_, ServiceError>>()?;
+    let msg = ros::PointCloud2View {
+        height: c.height,
+        width: c.width,
+        fields: &fields,
+        is_bigendian: c.is_bigendian,
+        point_step: c.point_step,
+        row_step: c.row_step,
+        data: &c.data,
+    };
+    msg.to_cloud(k, limits.max_points)
+        .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))
+}
+
+/// A ROS depth `sensor_msgs/Image` with its `camera_info` K.
+fn ros_depth(d: &proto::RosDepthImage, limits: Limits) -> Result<PointCloud, ServiceError> {
+    let f = "sensor.ros_depth";
+    let k = ros::intrinsics_from_k(&d.camera_info_k, "camera_info_k")
+        .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))?;
+    let img = ros::ImageView {
+        height: d.height,
+        width: d.width,
+        encoding: &d.encoding,
+        is_bigendian: d.is_bigendian,
+        step: d.step,
+        data: &d.data,
+    };
+    img.to_cloud(k, limits.max_points)
+        .map_err(|e| ServiceError::invalid(&format!("{f}.{}", e.field), e.to_string()))
 }
 
 /// A pose; the quaternion must be finite and unit (within 1e-3).

@@ -518,7 +518,6 @@ pub async fn run_hostile(
     tls: Option<&crate::service::tls::ClientTls>,
     duration: Duration,
 ) -> Result<HostileReport, String> {
-    use tokio::io::AsyncWriteExt;
     let server = format!("http://{}", t.grpc_addr);
     let base = crate::service::client::connect(&server, tls).await?;
     let bomb = std::sync::Arc::new({
@@ -566,7 +565,7 @@ pub async fn run_hostile(
                 },
             ),
         ] {
-            let mut c = base.clone();
+            let c = base.clone();
             let mut req = crate::service::client::plan_request(
                 sensor.clone(),
                 &crate::planning::state::RobotState::baxter_untucked(),
@@ -575,22 +574,7 @@ pub async fn run_hostile(
             req.options = Some(opts);
             let mut req = tonic::Request::new(req);
             req.set_timeout(Duration::from_secs(5));
-            tasks.spawn(async move {
-                let outcome = match c.plan_insertion(req).await {
-                    Err(e) => format!("{:?}", e.code()),
-                    Ok(resp) => {
-                        let mut s = resp.into_inner();
-                        loop {
-                            match s.message().await {
-                                Err(e) => break format!("{:?}", e.code()),
-                                Ok(Some(_)) => continue,
-                                Ok(None) => break "Ok".to_string(),
-                            }
-                        }
-                    }
-                };
-                (kind.to_string(), outcome)
-            });
+            tasks.spawn(streamed_plan(c, req, kind));
         }
         // A bomb every 2 s.
         if k.is_multiple_of(4) {
@@ -616,28 +600,7 @@ pub async fn run_hostile(
                         .to_string(),
                 ),
             ] {
-                let addr = t.http_addr.clone();
-                tasks.spawn(async move {
-                    let Ok(mut s) = tokio::net::TcpStream::connect(addr.as_str()).await else {
-                        return (kind.to_string(), "refused".to_string());
-                    };
-                    if kind.starts_with("slow body") {
-                        let _ = s.write_all(head.as_bytes()).await;
-                    }
-                    let start = Instant::now();
-                    let mut bytes = head.bytes().cycle();
-                    let outcome = loop {
-                        if start.elapsed() > Duration::from_secs(300) {
-                            break "still open after 300 s".to_string();
-                        }
-                        let b = bytes.next().unwrap_or(b'a');
-                        if s.write_all(&[b]).await.is_err() {
-                            break format!("cut off after {:.0} s", start.elapsed().as_secs_f64());
-                        }
-                        tokio::time::sleep(Duration::from_secs(1)).await;
-                    };
-                    (kind.to_string(), outcome)
-                });
+                tasks.spawn(trickle(t.http_addr.clone(), kind, head));
             }
         }
     }
@@ -653,42 +616,93 @@ pub async fn run_hostile(
     }
     report.idle_opened = idle.len();
     for s in &mut idle {
-        // Read what the server sent (an HTTP/2 preface's SETTINGS, a GOAWAY) until the end of
-        // the stream, or until nothing comes for 20 ms (still open).
-        let mut buf = [0u8; 256];
-        let closed = loop {
-            match tokio::time::timeout(
-                Duration::from_millis(20),
-                tokio::io::AsyncReadExt::read(s, &mut buf),
-            )
-            .await
-            {
-                Ok(Ok(0)) | Ok(Err(_)) => break true,
-                Ok(Ok(_)) => continue,
-                Err(_) => break false,
-            }
-        };
-        report.idle_closed_by_server += usize::from(closed);
+        report.idle_closed_by_server += usize::from(closed_by_server(s).await);
     }
     drop(idle);
     tokio::time::sleep(Duration::from_secs(3)).await;
-    let status = async {
-        use tokio::io::AsyncReadExt;
-        let mut s = tokio::net::TcpStream::connect(t.http_addr.as_str())
-            .await
-            .ok()?;
-        s.write_all(b"GET /v1/status HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
-            .await
-            .ok()?;
-        let mut buf = Vec::new();
-        s.read_to_end(&mut buf).await.ok()?;
-        let text = String::from_utf8_lossy(&buf).to_string();
-        let body = text.split_once("\r\n\r\n")?.1.to_string();
-        serde_json::from_str::<serde_json::Value>(&body).ok()
-    };
+    let status = status_json(&t.http_addr);
     if let Ok(Some(v)) = tokio::time::timeout(Duration::from_secs(10), status).await {
         report.busy_after = v["workers"]["busy"].as_u64();
         report.queued_after = v["queue"]["depth"].as_u64();
     }
     Ok(report)
+}
+
+/// A streamed plan to its end: its outcome is the status code, or `Ok`.
+async fn streamed_plan(
+    mut c: proto::insertion_planner_client::InsertionPlannerClient<tonic::transport::Channel>,
+    req: tonic::Request<proto::PlanRequest>,
+    kind: &'static str,
+) -> (String, String) {
+    let outcome = match c.plan_insertion(req).await {
+        Err(e) => format!("{:?}", e.code()),
+        Ok(resp) => {
+            let mut s = resp.into_inner();
+            loop {
+                match s.message().await {
+                    Err(e) => break format!("{:?}", e.code()),
+                    Ok(Some(_)) => continue,
+                    Ok(None) => break "Ok".to_string(),
+                }
+            }
+        }
+    };
+    (kind.to_string(), outcome)
+}
+
+/// `head` (for a slow body, after it the body) sent a byte a second until the server cuts the
+/// connection off, or 300 s.
+async fn trickle(addr: String, kind: &'static str, head: String) -> (String, String) {
+    use tokio::io::AsyncWriteExt;
+    let Ok(mut s) = tokio::net::TcpStream::connect(addr.as_str()).await else {
+        return (kind.to_string(), "refused".to_string());
+    };
+    if kind.starts_with("slow body") {
+        let _ = s.write_all(head.as_bytes()).await;
+    }
+    let start = Instant::now();
+    let mut bytes = head.bytes().cycle();
+    let outcome = loop {
+        if start.elapsed() > Duration::from_secs(300) {
+            break "still open after 300 s".to_string();
+        }
+        let b = bytes.next().unwrap_or(b'a');
+        if s.write_all(&[b]).await.is_err() {
+            break format!("cut off after {:.0} s", start.elapsed().as_secs_f64());
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+    };
+    (kind.to_string(), outcome)
+}
+
+/// Whether the server closed an idle connection: what it sent (an HTTP/2 preface's SETTINGS, a
+/// GOAWAY) read to the end of the stream, or until nothing comes for 20 ms (still open).
+async fn closed_by_server(s: &mut tokio::net::TcpStream) -> bool {
+    let mut buf = [0u8; 256];
+    loop {
+        match tokio::time::timeout(
+            Duration::from_millis(20),
+            tokio::io::AsyncReadExt::read(s, &mut buf),
+        )
+        .await
+        {
+            Ok(Ok(0)) | Ok(Err(_)) => break true,
+            Ok(Ok(_)) => continue,
+            Err(_) => break false,
+        }
+    }
+}
+
+/// `GET /v1/status` as JSON.
+async fn status_json(addr: &str) -> Option<serde_json::Value> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
+    s.write_all(b"GET /v1/status HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+        .await
+        .ok()?;
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.ok()?;
+    let text = String::from_utf8_lossy(&buf).to_string();
+    let body = text.split_once("\r\n\r\n")?.1.to_string();
+    serde_json::from_str::<serde_json::Value>(&body).ok()
 }

@@ -103,7 +103,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
     let mut config = config;
     config.load_tokens()?;
     let (g, h) = config.validate()?;
-    let tls = tls::TlsFiles::from_config(&config).map_err(ServiceFailure::Tls)?;
+    let tls = tls::TlsFiles::from_config(&config)?;
     let grpc_listener = bind("grpc_addr", g).await?;
     let http_listener = bind("http_addr", h).await?;
     let server = |e: &dyn std::fmt::Display| ServiceFailure::Server(e.to_string());
@@ -118,21 +118,80 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
     );
     let shutdown = CancellationToken::new();
     let stop_servers = CancellationToken::new();
+    let (health, grpc) = grpc_server(
+        &config,
+        &state,
+        grpc_listener,
+        tls.as_ref(),
+        stop_servers.clone(),
+    )
+    .await?;
+    let http = http_server(
+        &config,
+        &state,
+        http_listener,
+        tls.as_ref(),
+        stop_servers.clone(),
+    )?;
+    let servers = tokio::spawn(async move {
+        let (a, ()) = tokio::join!(grpc, http);
+        a.map_err(|e| ServiceFailure::Server(format!("gRPC server: {e}")))
+    });
+    let done = tokio::spawn(drain_and_stop(
+        state.clone(),
+        health,
+        shutdown.clone(),
+        stop_servers,
+        Duration::from_secs_f64(config.drain_timeout_s),
+        servers,
+    ));
+    tracing::info!(
+        %grpc_addr,
+        %http_addr,
+        workers = state.pool.workers,
+        tls = tls.is_some(),
+        mutual_tls = tls.as_ref().is_some_and(|t| t.client_ca_pem.is_some()),
+        "serving"
+    );
+    Ok(Running {
+        grpc_addr,
+        http_addr,
+        state,
+        shutdown,
+        done,
+    })
+}
 
+type Serving<T> = std::pin::Pin<Box<dyn Future<Output = T> + Send>>;
+
+/// The gRPC server (planner, health, reflection v1 and v1alpha; bearer tokens on all but
+/// health; connection limits and the body budget), serving until `stop`; with its health
+/// reporter.
+async fn grpc_server(
+    config: &ServeConfig,
+    state: &Arc<AppState>,
+    listener: tokio::net::TcpListener,
+    tls: Option<&tls::TlsFiles>,
+    stop: CancellationToken,
+) -> Result<
+    (
+        tonic_health::server::HealthReporter,
+        Serving<Result<(), tonic::transport::Error>>,
+    ),
+    ServiceFailure,
+> {
+    let server = |e: &dyn std::fmt::Display| ServiceFailure::Server(e.to_string());
     let (health, health_service) = tonic_health::server::health_reporter();
     health
         .set_serving::<proto::insertion_planner_server::InsertionPlannerServer<grpc::Service>>()
         .await;
-    let reflection_v1 = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| server(&e))?;
-    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1alpha()
-        .map_err(|e| server(&e))?;
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1().map_err(|e| server(&e))?;
+    let reflection_v1alpha = reflection().build_v1alpha().map_err(|e| server(&e))?;
     let svc = proto::insertion_planner_server::InsertionPlannerServer::new(grpc::Service {
         state: state.clone(),
     })
@@ -151,12 +210,10 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
             Err(tonic::Status::unauthenticated(auth::REFUSAL))
         }
     };
-    let svc = tonic::service::interceptor::InterceptedService::new(svc, check.clone());
-    let reflection_v1 =
-        tonic::service::interceptor::InterceptedService::new(reflection_v1, check.clone());
-    let reflection_v1alpha =
-        tonic::service::interceptor::InterceptedService::new(reflection_v1alpha, check);
-    let grpc_stop = stop_servers.clone();
+    use tonic::service::interceptor::InterceptedService;
+    let svc = InterceptedService::new(svc, check.clone());
+    let reflection_v1 = InterceptedService::new(reflection_v1, check.clone());
+    let reflection_v1alpha = InterceptedService::new(reflection_v1alpha, check);
     let secs = Duration::from_secs_f64;
     let mut builder = tonic::transport::Server::builder()
         .timeout(secs(config.request_timeout_s))
@@ -165,7 +222,7 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
         .max_connection_age(secs(config.max_connection_age_s))
         .max_connection_age_grace(secs(config.max_connection_age_grace_s))
         .tcp_keepalive(Some(Duration::from_secs(60)));
-    if let Some(files) = &tls {
+    if let Some(files) = tls {
         builder = builder
             .tls_config(files.grpc_config())
             .map_err(|e| tls::TlsError::Config {
@@ -173,25 +230,25 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
                 detail: e.to_string(),
             })?;
     }
-    let grpc_rules = state.grpc_conns.clone();
-    let grpc_budget = state.body_budget.clone();
-    let grpc_incoming = tokio_stream::StreamExt::filter_map(
-        tokio_stream::wrappers::TcpListenerStream::new(grpc_listener),
+    let rules = state.grpc_conns.clone();
+    let budget = state.body_budget.clone();
+    let incoming = tokio_stream::StreamExt::filter_map(
+        tokio_stream::wrappers::TcpListenerStream::new(listener),
         move |accepted| {
             // No Nagle: a small response would otherwise wait for the peer's delayed ACK
             // (40 ms per call for a single client).
             let tcp = accepted.ok()?;
             let _ = tcp.set_nodelay(true);
-            let (_, track) = grpc_rules.admit();
+            let (_, track) = rules.admit();
             Some(Ok::<_, std::io::Error>(conn::Tracked::new(tcp, track?)))
         },
     );
-    let grpc = builder
+    let serving = builder
         .max_concurrent_streams(config.max_concurrent_streams)
         .layer(conn::TrackLayer)
         .layer(tower::util::MapRequestLayer::new(
             move |req: ::http::Request<tonic::body::Body>| {
-                let budget = grpc_budget.clone();
+                let budget = budget.clone();
                 req.map(|b| tonic::body::Body::new(budget::BudgetBody::new(b, budget)))
             },
         ))
@@ -199,99 +256,96 @@ pub async fn start(config: ServeConfig) -> Result<Running, ServiceFailure> {
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
         .add_service(svc)
-        .serve_with_incoming_shutdown(grpc_incoming, async move { grpc_stop.cancelled().await });
+        .serve_with_incoming_shutdown(incoming, async move { stop.cancelled().await });
+    Ok((health, Box::pin(serving)))
+}
+
+/// The REST server (behind TLS when set), with its reserve router for health checks when the
+/// connection limit is reached, serving until `stop`.
+fn http_server(
+    config: &ServeConfig,
+    state: &Arc<AppState>,
+    listener: tokio::net::TcpListener,
+    tls: Option<&tls::TlsFiles>,
+    stop: CancellationToken,
+) -> Result<Serving<()>, ServiceFailure> {
     let app = http::router(state.clone());
     let reserve_app = http::health_router(state.clone());
     let timeouts = conn::HttpTimeouts {
-        header_read: secs(config.header_read_timeout_s),
-        request: secs(config.request_timeout_s),
+        header_read: Duration::from_secs_f64(config.header_read_timeout_s),
+        request: Duration::from_secs_f64(config.request_timeout_s),
     };
-    let http_rules = state.http_conns.clone();
-    let http_stop = stop_servers.clone();
-    let http: std::pin::Pin<Box<dyn Future<Output = ()> + Send>> = match &tls {
+    let rules = state.http_conns.clone();
+    Ok(match tls {
         Some(files) => {
-            let listener = tls::TlsListener::start(http_listener, files, stop_servers.clone())
-                .map_err(ServiceFailure::Tls)?;
+            let listener = tls::TlsListener::start(listener, files, stop.clone())?;
             Box::pin(conn::serve_http(
                 listener,
-                http_rules,
+                rules,
                 app,
                 reserve_app,
                 timeouts,
-                http_stop,
+                stop,
             ))
         }
         None => {
             use axum::serve::ListenerExt;
-            let listener = http_listener.tap_io(|tcp| {
+            let listener = listener.tap_io(|tcp| {
                 let _ = tcp.set_nodelay(true);
             });
             Box::pin(conn::serve_http(
                 listener,
-                http_rules,
+                rules,
                 app,
                 reserve_app,
                 timeouts,
-                http_stop,
+                stop,
             ))
         }
-    };
-    let st = state.clone();
-    let sd = shutdown.clone();
-    let drain = Duration::from_secs_f64(config.drain_timeout_s);
-    let done = tokio::spawn(async move {
-        let servers = tokio::spawn(async move {
-            let (a, ()) = tokio::join!(grpc, http);
-            a.map_err(|e| ServiceFailure::Server(format!("gRPC server: {e}")))
-        });
-        sd.cancelled().await;
-        tracing::info!("shutting down: draining");
-        st.draining.store(true, Ordering::SeqCst);
-        health
-            .set_not_serving::<proto::insertion_planner_server::InsertionPlannerServer<grpc::Service>>()
-            .await;
-        let t = Instant::now();
-        while st.pool.in_flight() > 0 && t.elapsed() < drain {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-        let left = st.pool.in_flight();
-        if left > 0 {
-            tracing::warn!(left, "drain timeout: jobs still running");
-        }
-        let drained = left == 0;
-        // Let the last responses leave before the servers stop.
-        tokio::time::sleep(Duration::from_millis(100)).await;
-        stop_servers.cancel();
-        st.pool.close();
-        let r = servers
-            .await
-            .map_err(|e| ServiceFailure::Server(e.to_string()))?;
-        tracing::info!("stopped");
-        r?;
-        if drained {
-            Ok(())
-        } else {
-            Err(ServiceFailure::DrainTimeout {
-                drain_s: drain.as_secs_f64(),
-                left,
-            })
-        }
-    });
-    tracing::info!(
-        %grpc_addr,
-        %http_addr,
-        workers = state.pool.workers,
-        tls = tls.is_some(),
-        mutual_tls = tls.as_ref().is_some_and(|t| t.client_ca_pem.is_some()),
-        "serving"
-    );
-    Ok(Running {
-        grpc_addr,
-        http_addr,
-        state,
-        shutdown,
-        done,
     })
+}
+
+/// Waits for `shutdown`, then drains: health NOT_SERVING and new requests refused, running
+/// jobs given up to `drain`, then the servers stopped and the pool closed.
+async fn drain_and_stop(
+    state: Arc<AppState>,
+    health: tonic_health::server::HealthReporter,
+    shutdown: CancellationToken,
+    stop_servers: CancellationToken,
+    drain: Duration,
+    servers: tokio::task::JoinHandle<Result<(), ServiceFailure>>,
+) -> Result<(), ServiceFailure> {
+    shutdown.cancelled().await;
+    tracing::info!("shutting down: draining");
+    state.draining.store(true, Ordering::SeqCst);
+    health
+        .set_not_serving::<proto::insertion_planner_server::InsertionPlannerServer<grpc::Service>>()
+        .await;
+    let t = Instant::now();
+    while state.pool.in_flight() > 0 && t.elapsed() < drain {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let left = state.pool.in_flight();
+    if left > 0 {
+        tracing::warn!(left, "drain timeout: jobs still running");
+    }
+    // Let the last responses leave before the servers stop.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    stop_servers.cancel();
+    state.pool.close();
+    let r = servers
+        .await
+        .map_err(|e| ServiceFailure::Server(e.to_string()))?;
+    tracing::info!("stopped");
+    r?;
+    if left == 0 {
+        Ok(())
+    } else {
+        Err(ServiceFailure::DrainTimeout {
+            drain_s: drain.as_secs_f64(),
+            left,
+        })
+    }
 }
 
 /// `holeplan serve`: starts, logs, and shuts down on SIGTERM or Ctrl-C.

@@ -327,57 +327,7 @@ pub fn parse_pcd_limited(
             }
             pts
         }
-        DataKind::Ascii => {
-            let text = std::str::from_utf8(body)
-                .map_err(|_| CloudError::BadValue("ascii body is not text".into()))?;
-            let mut col = Vec::with_capacity(h.fields.len());
-            let mut acc = 0usize;
-            for f in &h.fields {
-                col.push(acc);
-                acc += f.count;
-            }
-            let values_per_point = acc;
-            let xyz_cols = layout.map(|(fi, _, _)| col[fi]);
-            let mut pts = Vec::new();
-            for (line_no, line) in text.lines().enumerate() {
-                let line = line.trim();
-                if line.is_empty() {
-                    continue;
-                }
-                if pts.len() == n {
-                    return Err(CloudError::CountMismatch {
-                        claimed: n,
-                        found: n + 1,
-                    });
-                }
-                let vals: Vec<&str> = line.split_whitespace().collect();
-                if vals.len() != values_per_point {
-                    return Err(CloudError::BadValue(format!(
-                        "ascii line {} has {} values, fields need {values_per_point}",
-                        line_no + 1,
-                        vals.len()
-                    )));
-                }
-                let mut p = [0f32; 3];
-                for (s, &c) in xyz_cols.iter().enumerate() {
-                    p[s] = parse_ascii_float(vals[c]).ok_or_else(|| {
-                        CloudError::BadValue(format!(
-                            "ascii line {}: {:?} is not a number",
-                            line_no + 1,
-                            vals[c]
-                        ))
-                    })?;
-                }
-                pts.push(p);
-            }
-            if pts.len() != n {
-                return Err(CloudError::CountMismatch {
-                    claimed: n,
-                    found: pts.len(),
-                });
-            }
-            pts
-        }
+        DataKind::Ascii => ascii_points(body, &h, &layout)?,
     };
     Ok(PointCloud {
         points,
@@ -385,6 +335,64 @@ pub fn parse_pcd_limited(
         height: h.height,
         intrinsics: None,
     })
+}
+
+/// An ascii body's x/y/z, one point a line.
+fn ascii_points(
+    body: &[u8],
+    h: &Header,
+    layout: &[(usize, usize, usize); 3],
+) -> Result<Vec<[f32; 3]>, CloudError> {
+    let n = h.points;
+    let text = std::str::from_utf8(body)
+        .map_err(|_| CloudError::BadValue("ascii body is not text".into()))?;
+    let mut col = Vec::with_capacity(h.fields.len());
+    let mut acc = 0usize;
+    for f in &h.fields {
+        col.push(acc);
+        acc += f.count;
+    }
+    let values_per_point = acc;
+    let xyz_cols = layout.map(|(fi, _, _)| col[fi]);
+    let mut pts = Vec::new();
+    for (line_no, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        if pts.len() == n {
+            return Err(CloudError::CountMismatch {
+                claimed: n,
+                found: n + 1,
+            });
+        }
+        let vals: Vec<&str> = line.split_whitespace().collect();
+        if vals.len() != values_per_point {
+            return Err(CloudError::BadValue(format!(
+                "ascii line {} has {} values, fields need {values_per_point}",
+                line_no + 1,
+                vals.len()
+            )));
+        }
+        let mut p = [0f32; 3];
+        for (s, &c) in xyz_cols.iter().enumerate() {
+            p[s] = parse_ascii_float(vals[c]).ok_or_else(|| {
+                CloudError::BadValue(format!(
+                    "ascii line {}: {:?} is not a number",
+                    line_no + 1,
+                    vals[c]
+                ))
+            })?;
+        }
+        pts.push(p);
+    }
+    if pts.len() != n {
+        return Err(CloudError::CountMismatch {
+            claimed: n,
+            found: pts.len(),
+        });
+    }
+    Ok(pts)
 }
 
 fn parse_ascii_float(s: &str) -> Option<f32> {

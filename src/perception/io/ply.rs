@@ -120,12 +120,9 @@ impl<'a> Cursor<'a> {
     }
 }
 
-/// Parses a PLY file held in memory.
-///
-/// # Errors
-/// A malformed header, no vertex element or no x/y/z, a truncated body, or more than
-/// `max_points` vertices.
-pub fn parse_ply(bytes: &[u8], max_points: usize, want_faces: bool) -> Result<PlyData, CloudError> {
+/// The header: the body's format, the elements with their properties, and where the body
+/// starts.
+fn parse_header(bytes: &[u8]) -> Result<(Format, Vec<Element>, usize), CloudError> {
     if !bytes.starts_with(b"ply") {
         return Err(err("file does not start with \"ply\""));
     }
@@ -190,6 +187,16 @@ pub fn parse_ply(bytes: &[u8], max_points: usize, want_faces: bool) -> Result<Pl
         }
     }
     let format = format.ok_or_else(|| err("no format line"))?;
+    Ok((format, elements, body_start))
+}
+
+/// Parses a PLY file held in memory.
+///
+/// # Errors
+/// A malformed header, no vertex element or no x/y/z, a truncated body, or more than
+/// `max_points` vertices.
+pub fn parse_ply(bytes: &[u8], max_points: usize, want_faces: bool) -> Result<PlyData, CloudError> {
+    let (format, elements, body_start) = parse_header(bytes)?;
     // Every entry must read something, or a claimed count would be looped over for nothing.
     if let Some(e) = elements.iter().find(|e| e.count > 0 && e.props.is_empty()) {
         return Err(err(format!(
