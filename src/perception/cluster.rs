@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
 use crate::perception::plane::Plane;
-use crate::perception::raster::{UnionFind, on_two_threads};
+use crate::perception::raster::{PixelBox, UnionFind, on_two_threads, pixel_uv};
 use crate::perception::support::Support;
 
 /// Options of the object and cluster stages (metres).
@@ -54,7 +54,7 @@ pub struct Cluster {
     /// Height range above the table (metres).
     pub height_range_m: [Real; 2],
     /// Pixel bounding box (u0, v0, u1, v1), inclusive.
-    pub pixel_bbox: [usize; 4],
+    pub pixel_bbox: PixelBox,
     /// Grid indices of the points (row-major pixel index).
     #[serde(skip)]
     pub indices: Vec<u32>,
@@ -261,7 +261,7 @@ fn connected(cloud: &PointCloud, pixels: &[u32], id: &[u32], tolerance_m: Real) 
     let offsets: [(isize, isize); 6] = [(1, 0), (0, 1), (1, 1), (-1, 1), (2, 0), (0, 2)];
     for (k, &pi) in pixels.iter().enumerate() {
         let i = pi as usize;
-        let (u, v) = (i % w, i / w);
+        let (u, v) = pixel_uv(i, w);
         for &(du, dv) in &offsets {
             let (uu, vv) = (u as isize + du, v as isize + dv);
             if uu < 0 || uu >= w as isize || vv >= h as isize {
@@ -292,7 +292,7 @@ fn cluster_of(cloud: &PointCloud, plane: &Plane, indices: Vec<u32>) -> Cluster {
     let mut bmin = [Real::MAX; 3];
     let mut bmax = [Real::MIN; 3];
     let mut hr = [Real::MAX, Real::MIN];
-    let mut pb = [usize::MAX, usize::MAX, 0, 0];
+    let mut pb = PixelBox::EMPTY;
     for &i in &indices {
         let p = &cloud.points[i as usize];
         for k in 0..3 {
@@ -301,8 +301,8 @@ fn cluster_of(cloud: &PointCloud, plane: &Plane, indices: Vec<u32>) -> Cluster {
         }
         let ht = plane.height(p);
         hr = [hr[0].min(ht), hr[1].max(ht)];
-        let (u, v) = (i as usize % cloud.width, i as usize / cloud.width);
-        pb = [pb[0].min(u), pb[1].min(v), pb[2].max(u), pb[3].max(v)];
+        let (u, v) = pixel_uv(i as usize, cloud.width);
+        pb.include(u, v);
     }
     Cluster {
         id: 0,
@@ -339,7 +339,7 @@ mod tests {
         PointCloud {
             points: (0..w * h)
                 .map(|i| {
-                    let (u, v) = (i % w, i / w);
+                    let (u, v) = pixel_uv(i, w);
                     [u as f32 * 0.004, v as f32 * 0.004, z(u, v)]
                 })
                 .collect(),

@@ -301,10 +301,7 @@ fn analyse_groups(
     opts: &DetectOptions,
     mesh_threads: usize,
 ) -> Vec<GroupResult> {
-    let area = |g: &ObjectGroup| {
-        let b = g.pixel_bbox;
-        (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
-    };
+    let area = |g: &ObjectGroup| g.pixel_bbox.area();
     let total_area: usize = groups.iter().map(area).sum();
     let mut results: Vec<Option<GroupResult>> = (0..groups.len()).map(|_| None).collect();
     if mesh_threads >= 2 && groups.len() >= 2 && total_area >= PARALLEL_MESH_MIN_PX {
@@ -559,14 +556,7 @@ mod tests {
             let two = detect_on_threads(cloud, &opts, view, 2).unwrap();
             let text = |d: &Detection| format!("{:?} {:?} {:?}", d.holes, d.candidates, d.loops);
             assert_eq!(text(&one), text(&two), "cloud {k}");
-            let area: usize = one
-                .clusters
-                .iter()
-                .map(|c| {
-                    let b = c.pixel_bbox;
-                    (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
-                })
-                .sum();
+            let area: usize = one.clusters.iter().map(|c| c.pixel_bbox.area()).sum();
             assert!(
                 one.clusters.len() >= 2 && area >= PARALLEL_MESH_MIN_PX,
                 "cloud {k} is not shared: {} clusters, {area} px",

@@ -20,7 +20,7 @@
 
 use crate::geometry::Real;
 use crate::perception::grid::Grid;
-use crate::perception::raster::UnionFind;
+use crate::perception::raster::{PixelBox, UnionFind, pixel_uv};
 
 /// Neighbour directions (du, dv), counter-clockwise in (u, v) taken as (x, y).
 pub const DIRS: [(i32, i32); 8] = [
@@ -153,21 +153,20 @@ const CELL_TRIANGLES: [([usize; 3], [u8; 3]); 4] = [
 pub fn mesh_cluster(
     cloud: &Grid<'_>,
     indices: &[u32],
-    pixel_bbox: [usize; 4],
+    pixel_bbox: PixelBox,
     pitch: Real,
     opts: &MeshOptions,
 ) -> ClusterMesh {
     let w = cloud.width;
-    let (u0, v0) = (pixel_bbox[0], pixel_bbox[1]);
-    let lw = pixel_bbox[2] - u0 + 1;
-    let lh = pixel_bbox[3] - v0 + 1;
+    let (u0, v0) = (pixel_bbox.u0, pixel_bbox.v0);
+    let (lw, lh) = (pixel_bbox.width(), pixel_bbox.height());
     let mut inside = vec![false; lw * lh];
     let mut bridge = vec![false; lw * lh];
     // Local copy of the points (the bridge overlay applied once).
     let mut local = vec![[f32::NAN; 3]; lw * lh];
     for &g in indices {
-        let (u, v) = (g as usize % w, g as usize / w);
-        let l = (v - v0) * lw + (u - u0);
+        let (u, v) = pixel_uv(g as usize, w);
+        let l = pixel_bbox.local(u, v);
         inside[l] = true;
         bridge[l] = cloud.is_bridge(g as usize);
         local[l] = cloud.point(g as usize);
@@ -656,7 +655,7 @@ mod tests {
         let m = mesh_cluster(
             &Grid::new(&c),
             &idx,
-            [1, 1, 18, 18],
+            PixelBox::from([1, 1, 18, 18]),
             1.0 / 525.0,
             &MeshOptions::default(),
         );
@@ -688,7 +687,7 @@ mod tests {
             }
         });
         let mesh =
-            |opts: &MeshOptions| mesh_cluster(&Grid::new(&c), &idx, [1, 1, 22, 22], pitch, opts);
+            |opts: &MeshOptions| mesh_cluster(&Grid::new(&c), &idx, [1, 1, 22, 22].into(), pitch, opts);
         let off = mesh(&MeshOptions {
             neck_max_px: 0,
             ..Default::default()
@@ -733,7 +732,7 @@ mod tests {
         let m = mesh_cluster(
             &Grid::new(&c),
             &idx,
-            [0, 0, 11, 11],
+            PixelBox::from([0, 0, 11, 11]),
             pitch,
             &MeshOptions::default(),
         );

@@ -177,7 +177,7 @@ pub fn render(det: &Detection, cloud: Option<&PointCloud>) -> String {
     for c in &det.clusters {
         label(
             &mut s,
-            (c.pixel_bbox[0] as f64, c.pixel_bbox[1] as f64 - 2.0),
+            (c.pixel_bbox.u0 as f64, c.pixel_bbox.v0 as f64 - 2.0),
             &format!("cluster {} ({} pts)", c.id, c.size),
             font * 0.8,
             "#334",

@@ -20,7 +20,7 @@ use crate::geometry::Real;
 use crate::perception::cloud::is_finite;
 use crate::perception::cluster::Cluster;
 use crate::perception::grid::Grid;
-use crate::perception::raster::UnionFind;
+use crate::perception::raster::{PixelBox, UnionFind, pixel_uv};
 
 mod near_range;
 mod shadow;
@@ -74,7 +74,7 @@ pub struct ObjectGroup {
     pub cluster_ids: Vec<usize>,
     /// Pixel indices: the clusters' points followed by bridge pixels.
     pub indices: Vec<u32>,
-    pub pixel_bbox: [usize; 4],
+    pub pixel_bbox: PixelBox,
     /// Number of bridge pixels at the end of `indices`.
     pub bridges: usize,
     /// Nearest depth of the group's clusters (camera z, metres).
@@ -149,7 +149,8 @@ pub fn group_and_bridge(
     for c in clusters {
         for &i in &c.indices {
             let i = i as usize;
-            let at = (i, (i % width) as isize, (i / width) as isize);
+            let (u, v) = pixel_uv(i, width);
+            let at = (i, u as isize, v as isize);
             for (n, d) in FORWARD.into_iter().enumerate() {
                 let r = walk(cloud, label, at, d, opts.max_gap_px);
                 if r.is_none_or(|(_, gap)| gap > 0) && first_step_missing(cloud, label, at, d) {
@@ -182,7 +183,7 @@ pub fn group_and_bridge(
         g.nearest_m = g.nearest_m.min(c.bbox_min_camera[2]);
         g.cluster_ids.push(c.id);
         g.indices.extend_from_slice(&c.indices);
-        g.pixel_bbox = bbox_union(g.pixel_bbox, c.pixel_bbox);
+        g.pixel_bbox = g.pixel_bbox.union(c.pixel_bbox);
     }
     let gid = |sets: &mut UnionFind, l: u32| group_of[sets.find(l) as usize];
     let w = cloud.width as isize;
@@ -191,24 +192,21 @@ pub fn group_and_bridge(
     let deep = groups
         .iter()
         .map(|g| g.pixel_bbox)
-        .reduce(bbox_union)
+        .reduce(PixelBox::union)
         .filter(|_| opts.keep_deep_shadows_open && fb_px_m > 0.0)
         .map(|win| (win, deep_shadows(cloud.cloud(), fb_px_m, win)));
     let is_deep = |q: usize| {
         deep.as_ref().is_some_and(|(win, mask)| {
-            let (u, v) = (q % width, q / width);
-            u >= win[0]
-                && u <= win[2]
-                && v >= win[1]
-                && v <= win[3]
-                && mask[(v - win[1]) * (win[2] - win[0] + 1) + u - win[0]]
+            let (u, v) = pixel_uv(q, width);
+            win.contains(u, v) && mask[win.local(u, v)]
         })
     };
     let mut bridge: Vec<(usize, u32)> = Vec::new();
     for &(i, n) in &over_missing {
         let i = i as usize;
         let d = FORWARD[n as usize];
-        let at = (i, (i % width) as isize, (i / width) as isize);
+        let (u, v) = pixel_uv(i, width);
+        let at = (i, u as isize, v as isize);
         let Some((j, gap)) = walk(cloud, label, at, d, opts.max_gap_px) else {
             continue;
         };
@@ -250,25 +248,16 @@ pub fn group_and_bridge(
     groups
 }
 
-pub(super) fn bbox_union(a: [usize; 4], b: [usize; 4]) -> [usize; 4] {
-    [
-        a[0].min(b[0]),
-        a[1].min(b[1]),
-        a[2].max(b[2]),
-        a[3].max(b[3]),
-    ]
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     /// A cluster of the given pixels of a `w`-wide grid (only what grouping reads is set).
     fn cluster(id: usize, indices: Vec<u32>, w: usize) -> Cluster {
-        let mut bb = [usize::MAX, usize::MAX, 0, 0];
+        let mut bb = PixelBox::EMPTY;
         for &i in &indices {
-            let (u, v) = (i as usize % w, i as usize / w);
-            bb = bbox_union(bb, [u, v, u, v]);
+            let (u, v) = pixel_uv(i as usize, w);
+            bb.include(u, v);
         }
         Cluster {
             id,
@@ -374,7 +363,7 @@ mod tests {
                 height: 1,
                 intrinsics: None,
             };
-            let deep = deep_shadows(&cloud, 525.0 * 0.075, [0, 0, w - 1, 0]);
+            let deep = deep_shadows(&cloud, 525.0 * 0.075, [0, 0, w - 1, 0].into());
             deep.iter().filter(|&&d| d).count()
         };
         // The handle's (+u) shadow on the body (-u): explained, not deep.
@@ -548,7 +537,7 @@ mod tests {
                 height: 1,
                 intrinsics: None,
             };
-            projector_shadows(&cloud, 525.0 * 0.075, [0, 0, z.len() - 1, 0])
+            projector_shadows(&cloud, 525.0 * 0.075, [0, 0, z.len() - 1, 0].into())
         };
         let nan = f32::NAN;
         assert_eq!(

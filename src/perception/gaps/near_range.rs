@@ -9,75 +9,13 @@ use std::collections::{HashMap, VecDeque};
 use crate::geometry::Real;
 use crate::perception::cloud::{Intrinsics, PointCloud, is_finite};
 use crate::perception::gaps::shadow::projector_shadows;
-use crate::perception::gaps::{GapOptions, ObjectGroup, bbox_union};
+use crate::perception::gaps::{GapOptions, ObjectGroup};
 use crate::perception::grid::Grid;
 use crate::perception::plane::Plane;
-use crate::perception::raster::UnionFind;
+use crate::perception::raster::{UnionFind, Window, pixel_uv};
 
 /// The 4-neighbours a fill grows through.
 const N4: [(isize, isize); 4] = [(1, 0), (-1, 0), (0, 1), (0, -1)];
-
-/// A rectangle of the image worked in; local indices are row-major in it.
-#[derive(Debug, Clone, Copy)]
-struct Window {
-    u0: usize,
-    v0: usize,
-    width: usize,
-    height: usize,
-    image_width: usize,
-}
-
-impl Window {
-    /// The groups' bounding box grown by `pad` pixels, within the image.
-    fn around(groups: &[ObjectGroup], pad: usize, image_width: usize, image_height: usize) -> Self {
-        let mut b = [usize::MAX, usize::MAX, 0, 0];
-        for g in groups {
-            let p = g.pixel_bbox;
-            b = [
-                b[0].min(p[0].saturating_sub(pad)),
-                b[1].min(p[1].saturating_sub(pad)),
-                b[2].max((p[2] + pad).min(image_width - 1)),
-                b[3].max((p[3] + pad).min(image_height - 1)),
-            ];
-        }
-        Window {
-            u0: b[0],
-            v0: b[1],
-            width: b[2] - b[0] + 1,
-            height: b[3] - b[1] + 1,
-            image_width,
-        }
-    }
-
-    /// (first column, first row, last column, last row).
-    fn bounds(&self) -> [usize; 4] {
-        [
-            self.u0,
-            self.v0,
-            self.u0 + self.width - 1,
-            self.v0 + self.height - 1,
-        ]
-    }
-
-    fn len(&self) -> usize {
-        self.width * self.height
-    }
-
-    /// The image index of local index `l`.
-    fn global(&self, l: usize) -> usize {
-        (self.v0 + l / self.width) * self.image_width + self.u0 + l % self.width
-    }
-
-    /// The local index one step `d` from `l`, when it is inside the window.
-    fn step(&self, l: usize, d: (isize, isize)) -> Option<usize> {
-        let (u, v) = (
-            (l % self.width) as isize + d.0,
-            (l / self.width) as isize + d.1,
-        );
-        (u >= 0 && v >= 0 && u < self.width as isize && v < self.height as isize)
-            .then(|| v as usize * self.width + u as usize)
-    }
-}
 
 /// Fills missing depth that is material nearer than the sensor's minimum range, and groups the
 /// clusters that this material joins.
@@ -116,7 +54,12 @@ pub fn fill_near_range(
     // Work in the groups' bounding box grown by the fill distance: a filled region must touch
     // a group.
     let pad = opts.near_range_fill_px.min(u16::MAX as usize - 1);
-    let win = Window::around(&groups, pad, cloud.width, cloud.height);
+    let win = Window::around(
+        groups.iter().map(|g| g.pixel_bbox),
+        pad,
+        cloud.width,
+        cloud.height,
+    );
     let Some(seeds) = seeds(raw, &win, plane, heights_m, opts) else {
         return groups;
     };
@@ -190,8 +133,8 @@ fn breadth_first_fill(
     pad: usize,
     fillable: impl Fn(usize) -> bool,
 ) -> Option<Fill> {
-    let mut z = vec![f32::NAN; win.len()];
-    let mut dist = vec![u16::MAX; win.len()];
+    let mut z = vec![f32::NAN; win.pixels()];
+    let mut dist = vec![u16::MAX; win.pixels()];
     let mut queue = VecDeque::new();
     for &l in seeds {
         for d in N4 {
@@ -244,9 +187,9 @@ fn regions_touching(
         }
     }
     let mut sets = UnionFind::new(groups.len());
-    let mut in_region = vec![false; win.len()];
+    let mut in_region = vec![false; win.pixels()];
     let mut regions: Vec<Region> = Vec::new();
-    for s in 0..win.len() {
+    for s in 0..win.pixels() {
         if dist[s] == u16::MAX || in_region[s] {
             continue;
         }
@@ -333,7 +276,7 @@ fn merge_groups(
         o.indices.extend_from_slice(&g.indices[..measured]);
         bridges.extend_from_slice(&g.indices[measured..]);
         o.cluster_ids.extend_from_slice(&g.cluster_ids);
-        o.pixel_bbox = bbox_union(o.pixel_bbox, g.pixel_bbox);
+        o.pixel_bbox = o.pixel_bbox.union(g.pixel_bbox);
         o.nearest_m = o.nearest_m.min(g.nearest_m);
     }
     for (pixels, g) in regions {
@@ -342,7 +285,8 @@ fn merge_groups(
         for m in pixels {
             let j = win.global(m);
             let z = fill.z[m] as Real;
-            let (u, v) = ((j % w) as Real, (j / w) as Real);
+            let (u, v) = pixel_uv(j, w);
+            let (u, v) = (u as Real, v as Real);
             cloud.add_guess(
                 j,
                 [
@@ -353,7 +297,8 @@ fn merge_groups(
             );
             label[j] = l;
             bridges.push(j as u32);
-            o.pixel_bbox = bbox_union(o.pixel_bbox, [j % w, j / w, j % w, j / w]);
+            let (u, v) = pixel_uv(j, w);
+            o.pixel_bbox.include(u, v);
         }
     }
     parts

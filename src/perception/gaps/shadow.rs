@@ -4,19 +4,19 @@
 
 use crate::geometry::Real;
 use crate::perception::cloud::is_finite;
+use crate::perception::raster::PixelBox;
 
 /// Marks, in the window `win` (a mask of its pixels, row-major), each row's runs of missing
 /// pixels between two measured ones for which `keep(run length, depth of the -u neighbour,
 /// depth of the +u neighbour)` holds (metres, camera z).
 fn mark_missing_runs(
     cloud: &crate::perception::cloud::PointCloud,
-    win: [usize; 4],
+    win: PixelBox,
     keep: impl Fn(Real, Real, Real) -> bool,
 ) -> Vec<bool> {
     let w = cloud.width;
-    let ww = win[2] - win[0] + 1;
-    let mut mask = vec![false; ww * (win[3] - win[1] + 1)];
-    for v in win[1]..=win[3] {
+    let mut mask = vec![false; win.area()];
+    for v in win.v0..=win.v1 {
         let row = &cloud.points[v * w..(v + 1) * w];
         let mut u = 0;
         while u < w {
@@ -29,14 +29,13 @@ fn mark_missing_runs(
                 u += 1;
             }
             // Missing pixels a..u, between the measured pixels a - 1 and u.
-            if a == 0 || u == w || u <= win[0] || a > win[2] {
+            if a == 0 || u == w || u <= win.u0 || a > win.u1 {
                 continue;
             }
             let (z_l, z_r) = (row[a - 1][2] as Real, row[u][2] as Real);
             if z_l > 0.0 && z_r > 0.0 && keep((u - a) as Real, z_l, z_r) {
-                let (lo, hi) = (a.max(win[0]), (u - 1).min(win[2]));
-                let base = (v - win[1]) * ww;
-                mask[base + lo - win[0]..=base + hi - win[0]].fill(true);
+                let (lo, hi) = (a.max(win.u0), (u - 1).min(win.u1));
+                mask[win.local(lo, v)..=win.local(hi, v)].fill(true);
             }
         }
     }
@@ -50,10 +49,10 @@ fn mark_missing_runs(
 pub(super) fn projector_shadows(
     cloud: &crate::perception::cloud::PointCloud,
     fb_px_m: Real,
-    win: [usize; 4],
+    win: PixelBox,
 ) -> Vec<bool> {
     if fb_px_m <= 0.0 {
-        return vec![false; (win[2] - win[0] + 1) * (win[3] - win[1] + 1)];
+        return vec![false; win.area()];
     }
     mark_missing_runs(cloud, win, |run, z_far, z_near| {
         z_near < z_far && run <= fb_px_m * (1.0 / z_near - 1.0 / z_far) + 1.0
@@ -71,7 +70,7 @@ pub(super) fn projector_shadows(
 pub(super) fn deep_shadows(
     cloud: &crate::perception::cloud::PointCloud,
     fb_px_m: Real,
-    win: [usize; 4],
+    win: PixelBox,
 ) -> Vec<bool> {
     mark_missing_runs(cloud, win, |run, z_l, z_r| {
         run > fb_px_m * (1.0 / z_r - 1.0 / z_l) + 1.0 && run <= fb_px_m / z_r
