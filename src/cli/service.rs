@@ -318,9 +318,7 @@ async fn client_detect(
     use holeplan::service::client::{connect, pose_msg, status_json};
     use holeplan::service::proto;
     let (sensor, b) = input.load()?;
-    let mut c = connect(&input.server, tls.as_ref())
-        .await
-        .map_err(anyhow::Error::msg)?;
+    let mut c = connect(&input.server, tls.as_ref()).await?;
     let req = proto::DetectRequest {
         sensor: Some(sensor),
         base_from_camera: b.as_ref().map(pose_msg),
@@ -477,9 +475,7 @@ async fn client_plan(
             .over(&holeplan::planning::state::RobotState::baxter_untucked()),
         None => holeplan::planning::state::RobotState::baxter_untucked(),
     };
-    let mut c = connect(&input.server, tls.as_ref())
-        .await
-        .map_err(anyhow::Error::msg)?;
+    let mut c = connect(&input.server, tls.as_ref()).await?;
     let mut req = tonic::Request::new(holeplan::service::client::plan_request(sensor, &state, &b));
     if let Some(ms) = timeout_ms {
         req.set_timeout(std::time::Duration::from_millis(ms));

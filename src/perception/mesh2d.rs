@@ -686,8 +686,9 @@ mod tests {
                 Some(1.0)
             }
         });
-        let mesh =
-            |opts: &MeshOptions| mesh_cluster(&Grid::new(&c), &idx, [1, 1, 22, 22].into(), pitch, opts);
+        let mesh = |opts: &MeshOptions| {
+            mesh_cluster(&Grid::new(&c), &idx, [1, 1, 22, 22].into(), pitch, opts)
+        };
         let off = mesh(&MeshOptions {
             neck_max_px: 0,
             ..Default::default()

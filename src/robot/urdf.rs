@@ -40,11 +40,22 @@ fn iso(p: &urdf_rs::Pose) -> Iso3 {
     )
 }
 
+/// Why an STL file gave no vertices.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StlError {
+    #[error("STL is neither binary nor text")]
+    NotStl,
+    #[error("bad vertex line {0:?}")]
+    BadVertex(String),
+    #[error("STL holds no triangles")]
+    Empty,
+}
+
 /// Vertices of an STL file (binary or ASCII), scaled.
 ///
 /// # Errors
 /// A truncated or malformed file.
-pub fn stl_vertices(bytes: &[u8], scale: [Real; 3]) -> Result<Vec<[f32; 3]>, String> {
+pub fn stl_vertices(bytes: &[u8], scale: [Real; 3]) -> Result<Vec<[f32; 3]>, StlError> {
     let mut out = Vec::new();
     let binary_len = |b: &[u8]| {
         (b.len() >= 84).then(|| 84 + 50 * u32::from_le_bytes([b[80], b[81], b[82], b[83]]) as usize)
@@ -71,13 +82,12 @@ pub fn stl_vertices(bytes: &[u8], scale: [Real; 3]) -> Result<Vec<[f32; 3]>, Str
         }
         return Ok(out);
     }
-    let text =
-        std::str::from_utf8(bytes).map_err(|_| "STL is neither binary nor text".to_string())?;
+    let text = std::str::from_utf8(bytes).map_err(|_| StlError::NotStl)?;
     for line in text.lines() {
         let t: Vec<&str> = line.split_whitespace().collect();
         if t.first() == Some(&"vertex") && t.len() == 4 {
             let v: Result<Vec<f32>, _> = t[1..].iter().map(|s| s.parse::<f32>()).collect();
-            let v = v.map_err(|_| format!("bad vertex line {line:?}"))?;
+            let v = v.map_err(|_| StlError::BadVertex(line.to_string()))?;
             out.push([
                 v[0] * scale[0] as f32,
                 v[1] * scale[1] as f32,
@@ -86,7 +96,7 @@ pub fn stl_vertices(bytes: &[u8], scale: [Real; 3]) -> Result<Vec<[f32; 3]>, Str
         }
     }
     if out.is_empty() {
-        return Err("STL holds no triangles".into());
+        return Err(StlError::Empty);
     }
     Ok(out)
 }

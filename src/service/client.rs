@@ -84,21 +84,35 @@ pub fn plan_request(
 pub async fn connect(
     server: &str,
     tls: Option<&crate::service::tls::ClientTls>,
-) -> Result<InsertionPlannerClient<tonic::transport::Channel>, String> {
+) -> Result<InsertionPlannerClient<tonic::transport::Channel>, ConnectError> {
+    let failed = |what: &'static str| {
+        move |source| ConnectError {
+            what,
+            server: server.to_string(),
+            source,
+        }
+    };
     let mut ep = tonic::transport::Endpoint::from_shared(server.to_string())
-        .map_err(|e| format!("server {server:?}: {e}"))?;
+        .map_err(failed("the address of"))?;
     if tls.is_some() || server.starts_with("https://") {
         ep = ep
             .tls_config(tls.cloned().unwrap_or_default().grpc_config())
-            .map_err(|e| format!("TLS for {server}: {e}"))?;
+            .map_err(failed("TLS for"))?;
     }
-    let ch = ep
-        .connect()
-        .await
-        .map_err(|e| format!("connecting to {server}: {e}"))?;
+    let ch = ep.connect().await.map_err(failed("connecting to"))?;
     Ok(InsertionPlannerClient::new(ch)
         .max_decoding_message_size(256 << 20)
         .max_encoding_message_size(256 << 20))
+}
+
+/// A server the client could not reach.
+#[derive(Debug, thiserror::Error)]
+#[error("{what} {server}: {source}")]
+pub struct ConnectError {
+    /// What failed: "the address of", "TLS for", "connecting to".
+    pub what: &'static str,
+    pub server: String,
+    pub source: tonic::transport::Error,
 }
 
 /// A status as one JSON object (code, message, reason from the details).

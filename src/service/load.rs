@@ -121,7 +121,9 @@ pub async fn run_load(
     timeout: Option<Duration>,
 ) -> Result<LoadResult, String> {
     let (sensor, camera) = demo_depth();
-    let base = crate::service::client::connect(server, tls).await?;
+    let base = crate::service::client::connect(server, tls)
+        .await
+        .map_err(|e| e.to_string())?;
     let end = Instant::now() + duration;
     let mut tasks = Vec::new();
     for _ in 0..clients {
@@ -344,7 +346,9 @@ pub async fn run_overload(
     let capacity_per_s = cap.throughput_per_s.max(1.0);
     let offered_per_s = factor * capacity_per_s;
     let (sensor, camera) = demo_depth();
-    let base = crate::service::client::connect(server, tls).await?;
+    let base = crate::service::client::connect(server, tls)
+        .await
+        .map_err(|e| e.to_string())?;
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / offered_per_s));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let t0 = Instant::now();
@@ -519,7 +523,9 @@ pub async fn run_hostile(
     duration: Duration,
 ) -> Result<HostileReport, String> {
     let server = format!("http://{}", t.grpc_addr);
-    let base = crate::service::client::connect(&server, tls).await?;
+    let base = crate::service::client::connect(&server, tls)
+        .await
+        .map_err(|e| e.to_string())?;
     let bomb = std::sync::Arc::new({
         let b = compression_bomb(1_000_000, 1000);
         let mut req = format!(

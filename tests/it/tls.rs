@@ -78,7 +78,9 @@ fn client_tls(p: &Pki, ca: &str, identity: Option<&str>) -> ClientTls {
 async fn grpc_call(r: &Running, tls: Option<&ClientTls>) -> Result<(), String> {
     let scheme = if tls.is_some() { "https" } else { "http" };
     let url = format!("{scheme}://127.0.0.1:{}", r.grpc_addr.port());
-    let mut c = holeplan::service::client::connect(&url, tls).await?;
+    let mut c = holeplan::service::client::connect(&url, tls)
+        .await
+        .map_err(|e| e.to_string())?;
     c.get_robot(proto::GetRobotRequest::default())
         .await
         .map(|_| ())
