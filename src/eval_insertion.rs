@@ -97,6 +97,9 @@ pub struct InsertionRow {
     /// The same planner on the exact hole and obstacles with a long budget, judged alike.
     pub upper_bound_success: Option<bool>,
     pub upper_bound_failure: Option<String>,
+    /// The plan replayed in the rigid-body simulator on the true scene (`--physics`; planned
+    /// rows only).
+    pub physics: Option<crate::physics::HookOutcome>,
     pub perception_ms: Real,
     pub plan_ms: Real,
 }
@@ -772,6 +775,7 @@ fn new_row(seed: u64, scene: &Scene, planner: &Planner) -> InsertionRow {
         success: false,
         upper_bound_success: None,
         upper_bound_failure: None,
+        physics: None,
         perception_ms: 0.0,
         plan_ms: 0.0,
     }
@@ -779,7 +783,7 @@ fn new_row(seed: u64, scene: &Scene, planner: &Planner) -> InsertionRow {
 
 /// Runs the benchmark over `count` scenes from `first_seed`.
 pub fn evaluate(count: usize, first_seed: u64, opts: &PlanOptions) -> Vec<InsertionRow> {
-    evaluate_explained(count, first_seed, opts, None).expect("no pictures are written")
+    evaluate_explained(count, first_seed, opts, None, None).expect("no pictures are written")
 }
 
 /// [`evaluate`], and for every hole of the population that the upper bound cannot reach, a
@@ -795,6 +799,7 @@ pub fn evaluate_explained(
     first_seed: u64,
     opts: &PlanOptions,
     why_dir: Option<&std::path::Path>,
+    physics: Option<&crate::physics::PhysicsOptions>,
 ) -> std::io::Result<Vec<InsertionRow>> {
     let planner = Planner::new(Arc::new(
         crate::robot::urdf::baxter().expect("the embedded Baxter loads"),
@@ -923,6 +928,9 @@ pub fn evaluate_explained(
                 row.max_penetration_at = j.verdict.max_penetration_at;
                 row.lift_into_handle = j.verdict.lift_into_handle;
                 row.success = j.ok;
+                if let Some(p) = physics {
+                    row.physics = crate::physics::replay_hook(&planner, &scene, &o.plan, p).ok();
+                }
             }
         }
         rows.push(row);
@@ -1050,11 +1058,18 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
             100.0 * a as Real / b as Real
         }
     };
+    let physics = pop.iter().any(|r| r.physics.is_some());
     let mut out = format!(
-        "Insertion benchmark: {} scenes (seeds {}..), {} true holes in the population.\n\n| group | holes | success | upper bound (exact hole) | planned | penetrating > 1 mm |\n|---|---:|---:|---:|---:|---:|\n",
+        "Insertion benchmark: {} scenes (seeds {}..), {} true holes in the population.\n\n| group | holes | success | upper bound (exact hole) | planned | penetrating > 1 mm |{}\n|---|---:|---:|---:|---:|---:|{}\n",
         rows.len(),
         rows.first().map_or(0, |r| r.seed),
-        pop.len()
+        pop.len(),
+        if physics {
+            " hooked in physics, of the successful |"
+        } else {
+            ""
+        },
+        if physics { "---:|" } else { "" },
     );
     let line = |name: &str, f: &dyn Fn(&InsertionRow) -> bool| -> String {
         let g: Vec<&&InsertionRow> = pop.iter().filter(|r| f(r)).collect();
@@ -1073,8 +1088,22 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
                         .is_some_and(|p| p > MAX_PENETRATION_M * 1e3)
             })
             .count();
+        let hooked = if physics {
+            let verified: Vec<_> = g.iter().filter(|r| r.success).collect();
+            let h = verified
+                .iter()
+                .filter(|r| r.physics.as_ref().is_some_and(|p| p.hooked))
+                .count();
+            format!(
+                " {h} of {} ({:.1} %) |",
+                verified.len(),
+                pct(h, verified.len())
+            )
+        } else {
+            String::new()
+        };
         format!(
-            "| {name} | {n} | {ok} ({:.1} %) | {ub} ({:.1} %) | {planned} | {bad} |\n",
+            "| {name} | {n} | {ok} ({:.1} %) | {ub} ({:.1} %) | {planned} | {bad} |{hooked}\n",
             pct(ok, n),
             pct(ub, n)
         )

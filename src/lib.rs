@@ -16,6 +16,7 @@
 //! - `synth`: synthetic scenes with ground truth (a ray-cast Kinect v1 model).
 //! - `eval`: the accuracy benchmark over synthetic scenes and the real scans.
 //! - `eval_insertion`: the insertion benchmark in simulation, judged on the ground truth.
+//! - `physics`: a planned insertion replayed in a rigid-body simulator (is the object hooked).
 //! - `bench`: repeated-run timing of the pipeline stages (and `service::load`, the load
 //!   generator).
 //! - `demo`: the built-in scene the `holeplan demo` command runs.
@@ -35,6 +36,8 @@ pub mod eval_insertion;
 pub mod fuzzing;
 pub mod geometry;
 pub mod perception;
+#[cfg(feature = "harness")]
+pub mod physics;
 pub mod pipeline;
 pub mod planning;
 pub mod robot;

@@ -74,6 +74,10 @@ pub(crate) struct EvalArgs {
     /// and SEED.why.json into this directory.
     #[arg(long)]
     insertion_why: Option<PathBuf>,
+    /// Also replay every plan of the insertion benchmark in the rigid-body simulator on the
+    /// true scene and report whether the object is hooked (a few seconds per plan).
+    #[arg(long)]
+    physics: bool,
     /// Also run the synthetic scenes in every room variation (floor, wall, higher table,
     /// platform, the holed object stacked on a box) and print one line per variation.
     #[arg(long)]
@@ -214,6 +218,9 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
             a.insertion_first_seed,
             &opts,
             a.insertion_why.as_deref(),
+            a.physics
+                .then(holeplan::physics::PhysicsOptions::default)
+                .as_ref(),
         )?;
         out!("{}", holeplan::eval_insertion::markdown(&rows));
         if let Some(p) = a.insertion_json {

@@ -114,6 +114,9 @@ pub struct GtObject {
     pub holes: Vec<GtHole>,
     /// For open containers: the cavity as (bottom centre, axis, radius, height), base frame.
     pub cavity: Option<([Real; 3], [Real; 3], Real, Real)>,
+    /// The object's triangles in the scene's mesh.
+    #[serde(skip)]
+    pub triangles: std::ops::Range<usize>,
 }
 
 /// One scene.
@@ -255,6 +258,7 @@ fn push_object(
     cavity: Option<([Real; 3], [Real; 3], Real, Real)>,
 ) {
     let (t, c, r) = place(m, pose);
+    let first_triangle = mesh.triangles.len();
     mesh.append(&t);
     let holes = hole
         .map(|(centre, axis, width)| {
@@ -264,6 +268,7 @@ fn push_object(
         })
         .unwrap_or_default();
     objects.push(GtObject {
+        triangles: first_triangle..mesh.triangles.len(),
         kind,
         base_from_object: pose7(pose),
         bound_center_base: [c.x, c.y, c.z],
@@ -285,9 +290,11 @@ fn push_ring(
     small_r: Real,
 ) {
     let (t, c, r) = place(&mesh::torus(big_r, small_r, None, 96, 28), pose);
+    let first_triangle = mesh.triangles.len();
     mesh.append(&t);
     let centre = pose.translation.vector;
     objects.push(GtObject {
+        triangles: first_triangle..mesh.triangles.len(),
         kind: ObjectKind::Ring,
         base_from_object: pose7(pose),
         bound_center_base: [c.x, c.y, c.z],
@@ -652,6 +659,7 @@ fn generate_stacked(seed: u64, stacked: bool) -> Scene {
             let (m, handle_c) = procedural_mug(rb, height, rh_tube, big_r, hc);
             let pose = mug_pose(&mut rng, &m, &Vec3::y(), [tx, ty, target_z], &cam_p);
             let (t, c, r) = place(&m, &pose);
+            let first_triangle = mesh.triangles.len();
             mesh.append(&t);
             let (centre, width, length) = mug_hole(rb, handle_c, big_r - rh_tube);
             let cb = pose * centre;
@@ -659,6 +667,7 @@ fn generate_stacked(seed: u64, stacked: bool) -> Scene {
             let bottom = pose * Point::origin();
             let up = pose.rotation * Vec3::z();
             objects.push(GtObject {
+                triangles: first_triangle..mesh.triangles.len(),
                 kind,
                 base_from_object: pose7(&pose),
                 bound_center_base: [c.x, c.y, c.z],
@@ -756,8 +765,10 @@ fn push_support_box(
     size: [Real; 3],
 ) -> ([Real; 7], [Real; 3]) {
     let (t, c, r) = place(&mesh::cuboid(size[0], size[1], size[2]), pose);
+    let first_triangle = mesh.triangles.len();
     mesh.append(&t);
     objects.push(GtObject {
+        triangles: first_triangle..mesh.triangles.len(),
         kind: ObjectKind::Box,
         base_from_object: pose7(pose),
         bound_center_base: [c.x, c.y, c.z],
@@ -1150,9 +1161,11 @@ fn add_clutter(
         if clash {
             continue;
         }
+        let first_triangle = mesh.triangles.len();
         mesh.append(&t);
         let bottom = pose * Point::origin();
         objects.push(GtObject {
+            triangles: first_triangle..mesh.triangles.len(),
             kind: ck,
             base_from_object: pose7(&pose),
             bound_center_base: [c.x, c.y, c.z],
@@ -1189,8 +1202,10 @@ pub fn demo_scene() -> Scene {
         rot_z_to(&axis),
     );
     let ring = mesh::torus(big_r, small_r, None, 96, 28).transformed(&pose);
+    let first_triangle = mesh.triangles.len();
     mesh.append(&ring);
     objects.push(GtObject {
+        triangles: first_triangle..mesh.triangles.len(),
         kind: ObjectKind::Ring,
         base_from_object: pose7(&pose),
         bound_center_base: [at.x, at.y, table_z + lift],
@@ -1212,12 +1227,14 @@ pub fn demo_scene() -> Scene {
         nalgebra::Translation3::new(0.72, -0.10, table_z),
         nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), -75f64.to_radians()),
     );
+    let first_triangle = mesh.triangles.len();
     mesh.append(&m.transformed(&pose));
     let (centre, width, length) = mug_hole(rb, handle_c, hr - tube);
     let cb = pose * centre;
     let ab = pose.rotation * Vec3::y();
     let bottom = pose * Point::origin();
     objects.push(GtObject {
+        triangles: first_triangle..mesh.triangles.len(),
         kind: ObjectKind::Mug,
         base_from_object: pose7(&pose),
         bound_center_base: [0.72, -0.10, table_z + 0.05],
@@ -1234,8 +1251,10 @@ pub fn demo_scene() -> Scene {
         nalgebra::Translation3::new(0.95, 0.0, table_z),
         nalgebra::UnitQuaternion::from_axis_angle(&Vec3::z_axis(), 0.3),
     );
+    let first_triangle = mesh.triangles.len();
     mesh.append(&mesh::cuboid(0.10, 0.07, 0.12).transformed(&pose));
     objects.push(GtObject {
+        triangles: first_triangle..mesh.triangles.len(),
         kind: ObjectKind::Box,
         base_from_object: pose7(&pose),
         bound_center_base: [0.95, 0.0, table_z + 0.06],
@@ -1314,5 +1333,29 @@ mod tests {
         assert_eq!(a.base_from_camera, b.base_from_camera);
         assert_eq!(a.mesh.vertices.len(), b.mesh.vertices.len());
         assert!(!a.objects.is_empty() && !a.objects[0].holes.is_empty());
+    }
+
+    #[test]
+    fn each_insertion_scene_triangle_belongs_to_one_object() {
+        for seed in 40000..40012 {
+            let s = generate_insertion(seed);
+            let mut ranges: Vec<_> = s.objects.iter().map(|o| o.triangles.clone()).collect();
+            ranges.sort_by_key(|r| r.start);
+            let mut next = 0;
+            for r in &ranges {
+                assert_eq!(r.start, next, "seed {seed}: a gap or an overlap at {next}");
+                assert!(r.end > r.start, "seed {seed}: an object without triangles");
+                next = r.end;
+            }
+            assert_eq!(next, s.mesh.triangles.len(), "seed {seed}");
+            // The target is first, and its triangles lie within its bounding sphere.
+            let o = &s.objects[0];
+            let c = Point::from(Vec3::from(o.bound_center_base));
+            for t in &s.mesh.triangles[o.triangles.clone()] {
+                for &i in t {
+                    assert!((s.mesh.vertices[i as usize] - c).norm() <= o.bound_radius_m + 1e-9);
+                }
+            }
+        }
     }
 }

@@ -45,8 +45,10 @@ fn scene_of(objects: Vec<(mesh::TriMesh, Iso3)>) -> Scene {
     let mut all = mesh::TriMesh::default();
     let mut gt = Vec::new();
     for (m, pose) in objects {
+        let first_triangle = all.triangles.len();
         all.append(&m.transformed(&pose));
         gt.push(GtObject {
+            triangles: first_triangle..all.triangles.len(),
             kind: ObjectKind::Cup,
             base_from_object: [0.0; 7],
             bound_center_base: [pose.translation.x, pose.translation.y, pose.translation.z],
