@@ -54,7 +54,9 @@ pub(super) struct Candidate {
 /// long axis, `roll_samples_each_side` offsets of `roll_step_deg` each way, and each turned by
 /// 180 degrees). A candidate is kept when the cross-section grown by `width_margin_m` passes
 /// the rim along it. Cost (lower first): tilt / 10 deg + |roll offset| / 60 deg + 4 for the
-/// other side - extra clearance / 2 mm (capped at 5 mm).
+/// other side - extra clearance / 2 mm (capped at 5 mm) + the finger's slope below the
+/// horizontal / 5 deg (a finger that points down lets what it lifts slide off its tip: the
+/// physics replay showed rings doing so).
 pub(super) fn insertion_candidates(
     hole: &Goal,
     n_eq1: &Vec3,
@@ -123,10 +125,12 @@ pub(super) fn insertion_candidates(
                         let r = off.rem_euclid(180.0);
                         r.min(180.0 - r)
                     };
+                    let droop_deg = (-u.z).clamp(0.0, 1.0).asin().to_degrees();
                     let cost = tilt_deg / 10.0
                         + roll_from_aligned / 60.0
                         + if flipped { 4.0 } else { 0.0 }
-                        - extra.min(0.005) * 1e3 / 2.0;
+                        - extra.min(0.005) * 1e3 / 2.0
+                        + droop_deg / 5.0;
                     out.push(Candidate {
                         u,
                         flipped,
@@ -165,4 +169,41 @@ pub(super) fn lift_direction(u: &Vec3, axis: &Vec3) -> Option<Vec3> {
         d = d.normalize();
     }
     Some(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 90 mm round hole whose axis rises 20 degrees towards the robot: entering along the
+    /// axis points the finger 20 degrees down, and the cheapest candidate is a tilted entry
+    /// that keeps the finger level or above.
+    #[test]
+    fn the_cheapest_entry_does_not_point_the_finger_down_when_the_cone_allows() {
+        let a = 20f64.to_radians();
+        // The hole's axis from the robot's side through the hole: away (+x) and down.
+        let n_eq1 = Vec3::new(a.cos(), 0.0, -a.sin());
+        let hole = Goal {
+            id: 0,
+            reaching_point: [0.8, 0.0, 0.0],
+            normal: [n_eq1.x, n_eq1.y, n_eq1.z],
+            long_axis: [0.0, 1.0, 0.0],
+            width_m: 0.09,
+            length_m: 0.09,
+            depth_m: Some(0.008),
+            outline_m: Vec::new(),
+        };
+        // A finger's section, 16 x 20 mm.
+        let section = [-0.008, 0.008, -0.01, 0.01];
+        let c = insertion_candidates(&hole, &n_eq1, &section, &PlanOptions::default());
+        let along_axis = c
+            .iter()
+            .find(|c| c.tilt_deg == 0.0)
+            .expect("the axis passes");
+        assert!(along_axis.u.z < -0.3);
+        let best = &c[0];
+        assert!(best.tilt_deg >= 20.0, "{best:?}");
+        assert!(best.u.z >= -1e-9, "the finger points down: {:?}", best.u);
+        assert!(best.cost < along_axis.cost);
+    }
 }
