@@ -428,18 +428,7 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
         .iter()
         .map(|n| model.joint(n).expect("chain joints exist"))
         .collect();
-    let state = RobotState::baxter_untucked();
-    let mut q_full = vec![0.0; model.joints.len()];
-    for (n, v) in state.names.iter().zip(&state.positions) {
-        if let Some(j) = model.joint(n) {
-            q_full[j] = *v;
-        }
-    }
-    if let Ok(fv) = gripper::finger_joint_values(model, &p.arm, p.gripper.opening_m) {
-        for (j, v) in fv {
-            q_full[j] = v;
-        }
-    }
+    let q_full = crate::physics::resting_joints(model, &p.arm, p.gripper.opening_m);
     let tool_at = |q: &[Real]| (kin.tip_pose_unchecked(q) * tool).translation.vector;
     let pts = &p.trajectory.points;
     let seg = |name: &str| p.segments.iter().find(|s| s.name == name);
@@ -461,14 +450,7 @@ fn judge(planner: &Planner, scene: &Scene, judge: &mut Judge, p: &Plan) -> Verdi
     }
     // Penetration over the approach and the insertion.
     let arm_links = model.links_below(joint_index[0]);
-    let gripper_links: Vec<usize> = arm_links
-        .iter()
-        .copied()
-        .filter(|&l| {
-            let n = &model.links[l].name;
-            n.contains("finger") || n.ends_with("gripper_base")
-        })
-        .collect();
+    let gripper_links = crate::physics::gripper_links(model, joint_index[0]);
     let shapes: Vec<(usize, usize, Iso3, parry3d_f64::shape::SharedShape, Real)> = arm_links
         .iter()
         .flat_map(|&l| {

@@ -21,6 +21,7 @@ use crate::planning::plan::{Plan, Planner};
 use crate::planning::state::RobotState;
 use crate::robot::collision::to_pose;
 use crate::robot::gripper;
+use crate::robot::model::RobotModel;
 use crate::synth::scene::{ObjectKind, Scene};
 
 /// How the replay runs and judges.
@@ -82,7 +83,7 @@ pub fn mass_kg(kind: ObjectKind) -> Real {
 pub struct HookWorld {
     world: PhysicsWorld,
     object: RigidBodyHandle,
-    object_colliders: Vec<ColliderHandle>,
+    object_collider: ColliderHandle,
     /// Object vertices in its body frame (for its lowest point).
     object_points: Vec<Vector>,
     kinematic: Vec<(RigidBodyHandle, Vec<ColliderHandle>)>,
@@ -164,7 +165,7 @@ impl HookWorld {
             HookWorld {
                 world,
                 object: object_body,
-                object_colliders: vec![oc],
+                object_collider: oc,
                 object_points: local,
                 kinematic: moving,
                 steps: 0,
@@ -215,7 +216,7 @@ impl HookWorld {
     /// from the shapes, so that it holds for a held object too, whose contacts with kinematic
     /// bodies the engine does not track).
     pub fn object_gap_m(&self) -> Real {
-        let oc = &self.world.colliders[self.object_colliders[0]];
+        let oc = &self.world.colliders[self.object_collider];
         let mut best = Real::MAX;
         for (_, cs) in &self.kinematic {
             for &c in cs {
@@ -232,14 +233,12 @@ impl HookWorld {
 
     /// Whether the object touches any kinematic body.
     pub fn object_on_kinematic(&self) -> bool {
-        self.object_colliders.iter().any(|&oc| {
-            self.kinematic.iter().any(|(_, cs)| {
-                cs.iter().any(|&c| {
-                    self.world
-                        .narrow_phase
-                        .contact_pair(oc, c)
-                        .is_some_and(|p| p.has_any_active_contact())
-                })
+        self.kinematic.iter().any(|(_, cs)| {
+            cs.iter().any(|&c| {
+                self.world
+                    .narrow_phase
+                    .contact_pair(self.object_collider, c)
+                    .is_some_and(|p| p.has_any_active_contact())
             })
         })
     }
@@ -247,6 +246,36 @@ impl HookWorld {
 
 /// A held ring is let go when the lifting finger comes this near it, metres.
 const RELEASE_GAP_M: Real = 0.001;
+
+/// The model's whole joint vector at rest: Baxter's untucked state, the fingers at
+/// `opening_m` (when the model has them).
+pub fn resting_joints(model: &RobotModel, arm: &str, opening_m: Real) -> Vec<Real> {
+    let mut q_full = vec![0.0; model.joints.len()];
+    let state = RobotState::baxter_untucked();
+    for (n, v) in state.names.iter().zip(&state.positions) {
+        if let Some(j) = model.joint(n) {
+            q_full[j] = *v;
+        }
+    }
+    if let Ok(fv) = gripper::finger_joint_values(model, arm, opening_m) {
+        for (j, v) in fv {
+            q_full[j] = v;
+        }
+    }
+    q_full
+}
+
+/// The gripper's links (its base and fingers) below an arm's first joint.
+pub fn gripper_links(model: &RobotModel, first_joint: usize) -> Vec<usize> {
+    model
+        .links_below(first_joint)
+        .into_iter()
+        .filter(|&l| {
+            let n = &model.links[l].name;
+            n.contains("finger") || n.ends_with("gripper_base")
+        })
+        .collect()
+}
 
 /// The arm's joints at time `t_s` along the trajectory (linear between its points).
 fn joints_at(plan: &Plan, t_s: Real) -> Vec<Real> {
@@ -291,27 +320,8 @@ pub fn replay_hook(
                 .ok_or_else(|| format!("joint {n} not in the model"))
         })
         .collect::<Result<_, _>>()?;
-    let mut q_full = vec![0.0; model.joints.len()];
-    let state = RobotState::baxter_untucked();
-    for (n, v) in state.names.iter().zip(&state.positions) {
-        if let Some(j) = model.joint(n) {
-            q_full[j] = *v;
-        }
-    }
-    for (j, v) in gripper::finger_joint_values(model, &plan.arm, plan.gripper.opening_m)
-        .map_err(|e| e.to_string())?
-    {
-        q_full[j] = v;
-    }
-    // The gripper's links: its base and fingers.
-    let moving: Vec<usize> = model
-        .links_below(arm_joints[0])
-        .into_iter()
-        .filter(|&l| {
-            let n = &model.links[l].name;
-            n.contains("finger") || n.ends_with("gripper_base")
-        })
-        .collect();
+    let mut q_full = resting_joints(model, &plan.arm, plan.gripper.opening_m);
+    let moving = gripper_links(model, arm_joints[0]);
     let poses_at = |t_s: Real, q_full: &mut Vec<Real>| -> Vec<Iso3> {
         for (&j, v) in arm_joints.iter().zip(joints_at(plan, t_s)) {
             q_full[j] = v;
