@@ -66,6 +66,23 @@ pub struct HookOutcome {
     pub convex_parts: usize,
     pub steps: usize,
     pub sim_ms: Real,
+    /// Every 0.1 s of the replay: what the object and the finger did.
+    pub trace: Vec<TraceSample>,
+}
+
+/// One sample of a replay's trace.
+#[derive(Debug, Clone, Serialize)]
+pub struct TraceSample {
+    /// Since the insertion began (the settling before it is not traced), seconds.
+    pub t_s: Real,
+    /// Which part of the motion: insert, lift, hold.
+    pub phase: &'static str,
+    /// The object's centre (its vertices' mean at rest, carried), world frame.
+    pub object_centre: [Real; 3],
+    /// Its lowest point's height above its support, metres.
+    pub above_support_m: Real,
+    /// The smallest distance from the object to the gripper, metres.
+    pub gap_m: Real,
 }
 
 /// The mass of an object, kilograms: the YCB objects' stated masses (mug 118 g, pitcher base
@@ -106,6 +123,11 @@ impl HookWorld {
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = opts.dt_s;
         world.integration_parameters.num_solver_iterations = 8;
+        // Contact recycling (rapier's default) keeps a pair's contacts while the pair's relative
+        // pose drifts less than its window; with a kinematic finger moving against a resting
+        // object the pair stayed stale and the finger passed through a mug's handle (insertion
+        // seed 40003; test `a_moving_finger_drags_a_resting_ring`).
+        world.integration_parameters.contact_recycling = false;
         let vertices: Vec<Vector> = object
             .0
             .iter()
@@ -380,7 +402,22 @@ pub fn replay_hook(
         w.step(&start);
     }
     let rest_z = w.object_bottom_z();
+    let mut trace = Vec::new();
+    let sample_every = (0.1 / opts.dt_s).round().max(1.0) as usize;
+    let mut sample = |w: &HookWorld, k: usize, t_s: Real, phase: &'static str| {
+        if k % sample_every == 0 {
+            let c = w.object_centre();
+            trace.push(TraceSample {
+                t_s,
+                phase,
+                object_centre: [c.x, c.y, c.z],
+                above_support_m: w.object_bottom_z() - support_z,
+                gap_m: w.object_gap_m(),
+            });
+        }
+    };
     let mut t = t0;
+    let mut k = 0;
     while t < t1 {
         t = (t + opts.dt_s).min(t1);
         let poses = poses_at(t, &mut q_full);
@@ -389,11 +426,15 @@ pub fn replay_hook(
             held = false;
             w.hold_object(false);
         }
+        k += 1;
+        sample(&w, k, t - t0, if t < lift_from_s { "insert" } else { "lift" });
     }
     let end = poses_at(t1, &mut q_full);
     let hold_steps = (opts.hold_s / opts.dt_s).round() as usize;
-    for _ in 0..hold_steps {
+    for i in 0..hold_steps {
         w.step(&end);
+        k += 1;
+        sample(&w, k, t1 - t0 + (i + 1) as Real * opts.dt_s, "hold");
     }
     let bottom = w.object_bottom_z();
     let on_finger = w.object_on_kinematic();
@@ -406,6 +447,7 @@ pub fn replay_hook(
         convex_parts: parts,
         steps: w.steps,
         sim_ms: started.elapsed().as_secs_f64() * 1e3,
+        trace,
     })
 }
 
@@ -507,6 +549,41 @@ mod tests {
         let after = w.object_centre().z;
         assert!(after < hanging - 0.5, "the ring is still at {after:.3} m");
         assert!(!w.object_on_kinematic());
+    }
+
+    /// A ring lying flat on a fixed floor, a kinematic peg standing in its hole and then moved
+    /// sideways 10 cm in 1 s: the peg meets the inner rim and drags the ring along (with rapier's
+    /// contact recycling on, the pair's contacts stayed stale and the peg passed through).
+    #[test]
+    fn a_moving_finger_drags_a_resting_ring() {
+        let ring = crate::synth::mesh::torus(0.04, 0.006, None, 48, 16)
+            .transformed(&Iso3::translation(0.0, 0.0, 0.0061));
+        let floor = (
+            Iso3::translation(0.0, 0.0, -0.01),
+            SharedShape::cuboid(0.5, 0.5, 0.01),
+        );
+        let peg = vec![(Iso3::identity(), SharedShape::cuboid(0.0075, 0.0075, 0.03))];
+        let peg_at = |x: Real| Iso3::translation(x, 0.0, 0.035);
+        let (mut w, _) = HookWorld::new(
+            (&ring.vertices, &ring.triangles),
+            0.08,
+            vec![floor],
+            vec![peg],
+            &[peg_at(0.0)],
+            &PhysicsOptions::default(),
+        );
+        for _ in 0..60 {
+            w.step(&[peg_at(0.0)]);
+        }
+        let x0 = w.object_centre().x;
+        for i in 1..=240 {
+            w.step(&[peg_at(0.1 * i as Real / 240.0)]);
+        }
+        let moved = w.object_centre().x - x0;
+        assert!(
+            moved > 0.05,
+            "the ring moved {moved:.3} m with a peg moved 0.1 m through its hole"
+        );
     }
 
     #[test]
