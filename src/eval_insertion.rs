@@ -100,6 +100,8 @@ pub struct InsertionRow {
     /// The plan replayed in the rigid-body simulator on the true scene (`--physics`; planned
     /// rows only).
     pub physics: Option<crate::physics::HookOutcome>,
+    /// With `--grasp cage`, a one-finger plan's caging certificate.
+    pub cage: Option<crate::planning::cage::CageCertificate>,
     pub perception_ms: Real,
     pub plan_ms: Real,
 }
@@ -758,6 +760,7 @@ fn new_row(seed: u64, scene: &Scene, planner: &Planner) -> InsertionRow {
         upper_bound_success: None,
         upper_bound_failure: None,
         physics: None,
+        cage: None,
         perception_ms: 0.0,
         plan_ms: 0.0,
     }
@@ -910,6 +913,7 @@ pub fn evaluate_explained(
                 row.max_penetration_at = j.verdict.max_penetration_at;
                 row.lift_into_handle = j.verdict.lift_into_handle;
                 row.success = j.ok;
+                row.cage = o.plan.grasp.certificate.clone();
                 if let Some(p) = physics {
                     row.physics = crate::physics::replay_hook(&planner, &scene, &o.plan, p).ok();
                 }
@@ -1047,11 +1051,11 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
         rows.first().map_or(0, |r| r.seed),
         pop.len(),
         if physics {
-            " hooked in physics, of the successful |"
+            " hooked in physics, of the successful | held through the shake, of the successful | one-finger cage plans: linked (certificate) | of them caged in physics |"
         } else {
             ""
         },
-        if physics { "---:|" } else { "" },
+        if physics { "---:|---:|---:|---:|" } else { "" },
     );
     let line = |name: &str, f: &dyn Fn(&InsertionRow) -> bool| -> String {
         let g: Vec<&&InsertionRow> = pop.iter().filter(|r| f(r)).collect();
@@ -1076,10 +1080,32 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
                 .iter()
                 .filter(|r| r.physics.as_ref().is_some_and(|p| p.hooked))
                 .count();
+            let shaken = verified
+                .iter()
+                .filter(|r| {
+                    r.physics
+                        .as_ref()
+                        .is_some_and(|p| p.hooked && p.held_after_shake)
+                })
+                .count();
+            // The cage plans among the verified ones: their certificates and their physics.
+            let cages: Vec<_> = verified.iter().filter(|r| r.cage.is_some()).collect();
+            let linked = cages
+                .iter()
+                .filter(|r| r.cage.as_ref().is_some_and(|c| c.linking_number.abs() == 1))
+                .count();
+            let caged = cages
+                .iter()
+                .filter(|r| r.physics.as_ref().is_some_and(|p| p.caged == Some(true)))
+                .count();
             format!(
-                " {h} of {} ({:.1} %) |",
+                " {h} of {} ({:.1} %) | {shaken} ({:.1} %) | {linked} of {} | {caged} of {} ({:.1} %) |",
                 verified.len(),
-                pct(h, verified.len())
+                pct(h, verified.len()),
+                pct(shaken, verified.len()),
+                cages.len(),
+                cages.len(),
+                pct(caged, cages.len())
             )
         } else {
             String::new()

@@ -37,6 +37,16 @@ pub struct PhysicsOptions {
     pub friction: Real,
     /// How far above its support the object's lowest point must be to be off it, metres.
     pub off_support_m: Real,
+    /// The shake after the hold: the gripper moved sinusoidally along x, then y, then z of the
+    /// base frame, `shake_cycles` cycles of `shake_amplitude_m` at `shake_hz` each (peak
+    /// acceleration (2 pi f)^2 A: 3.2 m/s^2 by default), then `settle_s` of rest.
+    pub shake_amplitude_m: Real,
+    pub shake_hz: Real,
+    pub shake_cycles: usize,
+    /// The gripper's closing speed (each finger's travel per second) and how far past the first
+    /// touch of both fingers it squeezes (each finger), metres.
+    pub close_speed_m_s: Real,
+    pub squeeze_m: Real,
 }
 
 impl Default for PhysicsOptions {
@@ -47,6 +57,11 @@ impl Default for PhysicsOptions {
             hold_s: 1.0,
             friction: 0.5,
             off_support_m: 0.01,
+            shake_amplitude_m: 0.02,
+            shake_hz: 2.0,
+            shake_cycles: 2,
+            close_speed_m_s: 0.05,
+            squeeze_m: 0.0005,
         }
     }
 }
@@ -66,6 +81,13 @@ pub struct HookOutcome {
     pub convex_parts: usize,
     pub steps: usize,
     pub sim_ms: Real,
+    /// For a cage: where the closing fingers stopped (each finger's travel from closed, metres).
+    pub closed_opening_m: Option<Real>,
+    /// After the shake: still off its support and touching the gripper.
+    pub held_after_shake: bool,
+    pub above_support_after_shake_m: Real,
+    /// For a cage: hooked, and held through the shake. `None` for a hook.
+    pub caged: Option<bool>,
     /// Every 0.1 s of the replay: what the object and the finger did.
     pub trace: Vec<TraceSample>,
 }
@@ -126,7 +148,7 @@ impl HookWorld {
         // Contact recycling (rapier's default) keeps a pair's contacts while the pair's relative
         // pose drifts less than its window; with a kinematic finger moving against a resting
         // object the pair stayed stale and the finger passed through a mug's handle (insertion
-        // seed 40003; test `a_moving_finger_drags_a_resting_ring`).
+        // seed 40003; test `a_finger_moving_into_a_resting_ring_drags_it`).
         world.integration_parameters.contact_recycling = false;
         let vertices: Vec<Vector> = object
             .0
@@ -253,6 +275,21 @@ impl HookWorld {
         best
     }
 
+    /// The smallest distance between the object and kinematic body `i`'s shapes, metres.
+    pub fn gap_to_body_m(&self, i: usize) -> Real {
+        let oc = &self.world.colliders[self.object_collider];
+        self.kinematic[i]
+            .1
+            .iter()
+            .filter_map(|&c| {
+                let k = &self.world.colliders[c];
+                parry3d_f64::query::distance(oc.position(), oc.shape(), k.position(), k.shape())
+                    .ok()
+                    .map(|d| d.distance)
+            })
+            .fold(Real::MAX, Real::min)
+    }
+
     /// Whether the object touches any kinematic body.
     pub fn object_on_kinematic(&self) -> bool {
         self.kinematic.iter().any(|(_, cs)| {
@@ -319,7 +356,198 @@ fn joints_at(plan: &Plan, t_s: Real) -> Vec<Real> {
         .collect()
 }
 
-/// Replays `plan` on `scene` (its target `objects[0]`) and judges whether the object is hooked.
+/// The gripper of a plan's arm as the replay moves it: the arm's joints in the model, the
+/// gripper's links (one kinematic body each), and which of them are each finger.
+struct Rig<'a> {
+    planner: &'a Planner,
+    plan: &'a Plan,
+    arm_joints: Vec<usize>,
+    /// The whole joint vector, the arm's joints and fingers rewritten at each pose.
+    q_full: Vec<Real>,
+    moving: Vec<usize>,
+    /// Each finger's bodies (the finger and its tip): `_l_finger*` and `_r_finger*`.
+    finger_sides: [Vec<usize>; 2],
+}
+
+impl<'a> Rig<'a> {
+    fn new(planner: &'a Planner, plan: &'a Plan) -> Result<Self, String> {
+        let model = &*planner.model;
+        let arm_joints: Vec<usize> = plan
+            .trajectory
+            .joint_names
+            .iter()
+            .map(|n| {
+                model
+                    .joint(n)
+                    .ok_or_else(|| format!("joint {n} not in the model"))
+            })
+            .collect::<Result<_, _>>()?;
+        let first = *arm_joints.first().ok_or("the plan has no joints")?;
+        let moving = gripper_links(model, first);
+        let side = |name: &str| -> Vec<usize> {
+            (0..moving.len())
+                .filter(|&i| model.links[moving[i]].name.contains(name))
+                .collect()
+        };
+        let finger_sides = [side("_l_finger"), side("_r_finger")];
+        Ok(Rig {
+            planner,
+            plan,
+            q_full: resting_joints(model, &plan.arm, plan.gripper.opening_m),
+            arm_joints,
+            moving,
+            finger_sides,
+        })
+    }
+
+    /// The gripper bodies' poses at `t_s` along the trajectory with the fingers at `opening_m`.
+    fn poses(&mut self, t_s: Real, opening_m: Real) -> Vec<Iso3> {
+        let model = &*self.planner.model;
+        for (&j, v) in self.arm_joints.iter().zip(joints_at(self.plan, t_s)) {
+            self.q_full[j] = v;
+        }
+        if let Ok(fv) = gripper::finger_joint_values(model, &self.plan.arm, opening_m) {
+            for (j, v) in fv {
+                self.q_full[j] = v;
+            }
+        }
+        let all = self.planner.collision.link_poses(model, &self.q_full);
+        self.moving.iter().map(|&l| all[l]).collect()
+    }
+
+    /// Each gripper body's collision shapes in its frame.
+    fn shapes(&self) -> Vec<Vec<(Iso3, SharedShape)>> {
+        self.moving
+            .iter()
+            .map(|&l| {
+                self.planner
+                    .collision
+                    .link_shapes(l)
+                    .into_iter()
+                    .map(|(p, s, _)| (p, s))
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Whether both fingers touch the object (within half a millimetre).
+    fn both_fingers_touch(&self, w: &HookWorld) -> bool {
+        self.finger_sides
+            .iter()
+            .all(|side| side.iter().any(|&i| w.gap_to_body_m(i) < 5e-4))
+    }
+}
+
+/// The start and end times of a plan's segment, seconds.
+fn segment_times(plan: &Plan, name: &str) -> Option<(Real, Real)> {
+    plan.segments.iter().find(|s| s.name == name).map(|s| {
+        (
+            plan.trajectory.points[s.first_point].time_from_start_s,
+            plan.trajectory.points[s.last_point].time_from_start_s,
+        )
+    })
+}
+
+/// Steps the world with the gripper at `poses`, and samples the trace every 0.1 s.
+struct Tracer {
+    every: usize,
+    support_z: Real,
+    k: usize,
+    samples: Vec<TraceSample>,
+}
+
+impl Tracer {
+    fn step(&mut self, w: &mut HookWorld, poses: &[Iso3], t_s: Real, phase: &'static str) {
+        w.step(poses);
+        self.k += 1;
+        if self.k.is_multiple_of(self.every) {
+            let c = w.object_centre();
+            self.samples.push(TraceSample {
+                t_s,
+                phase,
+                object_centre: [c.x, c.y, c.z],
+                above_support_m: w.object_bottom_z() - self.support_z,
+                gap_m: w.object_gap_m(),
+            });
+        }
+    }
+}
+
+/// The trajectory from `t0` to its end: the insertion, for a cage the gripper's guarded close
+/// (until both fingers touch, then a squeeze), the lift; a held ring let go when the lifting
+/// finger reaches it. Returns the fingers' final opening.
+fn run_trajectory(
+    rig: &mut Rig<'_>,
+    w: &mut HookWorld,
+    tr: &mut Tracer,
+    t0: Real,
+    held_ring: bool,
+    opts: &PhysicsOptions,
+) -> Real {
+    let plan = rig.plan;
+    let t1 = plan
+        .trajectory
+        .points
+        .last()
+        .map_or(t0, |p| p.time_from_start_s);
+    let lift_from_s = segment_times(plan, "lift").map_or(t1, |s| s.0);
+    let close = segment_times(plan, "close");
+    let mut opening_m = plan.gripper.opening_m;
+    let mut closing = close.is_some();
+    let mut held = held_ring;
+    let mut t = t0;
+    while t < t1 {
+        t = (t + opts.dt_s).min(t1);
+        if closing && close.is_some_and(|c| t >= c.0) {
+            if rig.both_fingers_touch(w) || opening_m <= 0.0 {
+                opening_m = (opening_m - opts.squeeze_m).max(0.0);
+                closing = false;
+            } else {
+                opening_m = (opening_m - opts.close_speed_m_s * opts.dt_s).max(0.0);
+            }
+        }
+        let poses = rig.poses(t, opening_m);
+        let phase = if t >= lift_from_s {
+            "lift"
+        } else if close.is_some_and(|c| t >= c.0) {
+            "close"
+        } else {
+            "insert"
+        };
+        tr.step(w, &poses, t - t0, phase);
+        if held && t >= lift_from_s && w.object_gap_m() < RELEASE_GAP_M {
+            held = false;
+            w.hold_object(false);
+        }
+    }
+    opening_m
+}
+
+/// The shake: the gripper at `end` moved sinusoidally along x, y and z in turn, then a rest of
+/// `settle_s`; the trace's time goes on from `t_s`.
+fn shake(w: &mut HookWorld, tr: &mut Tracer, end: &[Iso3], mut t_s: Real, opts: &PhysicsOptions) {
+    let period_steps = (1.0 / (opts.shake_hz * opts.dt_s)).round().max(1.0) as usize;
+    for axis in 0..3 {
+        for i in 1..=period_steps * opts.shake_cycles {
+            let phase = std::f64::consts::TAU * i as Real / period_steps as Real;
+            let mut d = [0.0; 3];
+            d[axis] = opts.shake_amplitude_m * phase.sin();
+            let shaken: Vec<Iso3> = end
+                .iter()
+                .map(|p| Iso3::translation(d[0], d[1], d[2]) * p)
+                .collect();
+            t_s += opts.dt_s;
+            tr.step(w, &shaken, t_s, "shake");
+        }
+    }
+    for _ in 0..(opts.settle_s / opts.dt_s).round() as usize {
+        t_s += opts.dt_s;
+        tr.step(w, end, t_s, "after shake");
+    }
+}
+
+/// Replays `plan` on `scene` (its target `objects[0]`) and judges whether the object is hooked,
+/// held through the shake, and for a cage plan caged.
 ///
 /// # Errors
 /// The plan's arm or gripper is not in the planner's model, or the plan has no insertion.
@@ -330,33 +558,8 @@ pub fn replay_hook(
     opts: &PhysicsOptions,
 ) -> Result<HookOutcome, String> {
     let started = Instant::now();
-    let model = &*planner.model;
-    let cm = &*planner.collision;
-    let arm_joints: Vec<usize> = plan
-        .trajectory
-        .joint_names
-        .iter()
-        .map(|n| {
-            model
-                .joint(n)
-                .ok_or_else(|| format!("joint {n} not in the model"))
-        })
-        .collect::<Result<_, _>>()?;
-    let mut q_full = resting_joints(model, &plan.arm, plan.gripper.opening_m);
-    let moving = gripper_links(model, arm_joints[0]);
-    let poses_at = |t_s: Real, q_full: &mut Vec<Real>| -> Vec<Iso3> {
-        for (&j, v) in arm_joints.iter().zip(joints_at(plan, t_s)) {
-            q_full[j] = v;
-        }
-        let all = cm.link_poses(model, q_full);
-        moving.iter().map(|&l| all[l]).collect()
-    };
-    let insert = plan
-        .segments
-        .iter()
-        .find(|s| s.name == "insert")
-        .ok_or("the plan has no insertion")?;
-    let t0 = plan.trajectory.points[insert.first_point].time_from_start_s;
+    let mut rig = Rig::new(planner, plan)?;
+    let (t0, _) = segment_times(plan, "insert").ok_or("the plan has no insertion")?;
     let t1 = plan
         .trajectory
         .points
@@ -367,87 +570,57 @@ pub fn replay_hook(
     let support_z = scene
         .support_box
         .map_or(scene.table_z_m, |(p, size)| p[2] + size[2]);
-    let fixed = fixed_shapes(scene);
-    let kinematic: Vec<Vec<(Iso3, SharedShape)>> = moving
-        .iter()
-        .map(|&l| {
-            cm.link_shapes(l)
-                .into_iter()
-                .map(|(p, s, _)| (p, s))
-                .collect()
-        })
-        .collect();
-    let start = poses_at(t0, &mut q_full);
+    let start = rig.poses(t0, plan.gripper.opening_m);
     let (mut w, parts) = HookWorld::new(
         (&points, &triangles),
         mass_kg(target.kind),
-        fixed,
-        kinematic,
+        fixed_shapes(scene),
+        rig.shapes(),
         &start,
         opts,
     );
     // A ring stands on its edge, tilted, as no real ring does unsupported: it is held where
     // it stands (as on a stand) until, in the lift, the finger reaches it.
-    let lift_from_s = plan
-        .segments
-        .iter()
-        .find(|s| s.name == "lift")
-        .map_or(t1, |s| {
-            plan.trajectory.points[s.first_point].time_from_start_s
-        });
-    let mut held = target.kind == ObjectKind::Ring;
-    w.hold_object(held);
-    let settle_steps = (opts.settle_s / opts.dt_s).round() as usize;
-    for _ in 0..settle_steps {
+    let held_ring = target.kind == ObjectKind::Ring;
+    w.hold_object(held_ring);
+    for _ in 0..(opts.settle_s / opts.dt_s).round() as usize {
         w.step(&start);
     }
     let rest_z = w.object_bottom_z();
-    let mut trace = Vec::new();
-    let sample_every = (0.1 / opts.dt_s).round().max(1.0) as usize;
-    let mut sample = |w: &HookWorld, k: usize, t_s: Real, phase: &'static str| {
-        if k % sample_every == 0 {
-            let c = w.object_centre();
-            trace.push(TraceSample {
-                t_s,
-                phase,
-                object_centre: [c.x, c.y, c.z],
-                above_support_m: w.object_bottom_z() - support_z,
-                gap_m: w.object_gap_m(),
-            });
-        }
+    let mut tr = Tracer {
+        every: (0.1 / opts.dt_s).round().max(1.0) as usize,
+        support_z,
+        k: 0,
+        samples: Vec::new(),
     };
-    let mut t = t0;
-    let mut k = 0;
-    while t < t1 {
-        t = (t + opts.dt_s).min(t1);
-        let poses = poses_at(t, &mut q_full);
-        w.step(&poses);
-        if held && t >= lift_from_s && w.object_gap_m() < RELEASE_GAP_M {
-            held = false;
-            w.hold_object(false);
-        }
-        k += 1;
-        sample(&w, k, t - t0, if t < lift_from_s { "insert" } else { "lift" });
-    }
-    let end = poses_at(t1, &mut q_full);
-    let hold_steps = (opts.hold_s / opts.dt_s).round() as usize;
-    for i in 0..hold_steps {
-        w.step(&end);
-        k += 1;
-        sample(&w, k, t1 - t0 + (i + 1) as Real * opts.dt_s, "hold");
+    let opening_m = run_trajectory(&mut rig, &mut w, &mut tr, t0, held_ring, opts);
+    let end = rig.poses(t1, opening_m);
+    let mut t_s = t1 - t0;
+    for _ in 0..(opts.hold_s / opts.dt_s).round() as usize {
+        t_s += opts.dt_s;
+        tr.step(&mut w, &end, t_s, "hold");
     }
     let bottom = w.object_bottom_z();
     let on_finger = w.object_on_kinematic();
     let above_support_m = bottom - support_z;
+    shake(&mut w, &mut tr, &end, t_s, opts);
+    let above_after = w.object_bottom_z() - support_z;
+    let held_after_shake = w.object_on_kinematic() && above_after > opts.off_support_m;
+    let hooked = on_finger && above_support_m > opts.off_support_m;
+    let cage = segment_times(plan, "close").is_some();
     Ok(HookOutcome {
-        hooked: on_finger && above_support_m > opts.off_support_m,
+        hooked,
         lifted_m: bottom - rest_z,
         above_support_m,
         on_finger,
         convex_parts: parts,
         steps: w.steps,
         sim_ms: started.elapsed().as_secs_f64() * 1e3,
-        trace,
+        closed_opening_m: cage.then_some(opening_m),
+        held_after_shake,
+        above_support_after_shake_m: above_after,
+        caged: cage.then_some(hooked && held_after_shake),
+        trace: tr.samples,
     })
 }
 
@@ -551,11 +724,13 @@ mod tests {
         assert!(!w.object_on_kinematic());
     }
 
-    /// A ring lying flat on a fixed floor, a kinematic peg standing in its hole and then moved
-    /// sideways 10 cm in 1 s: the peg meets the inner rim and drags the ring along (with rapier's
-    /// contact recycling on, the pair's contacts stayed stale and the peg passed through).
+    /// A ring lying flat on a fixed floor, a kinematic peg standing in its hole 1 mm from the
+    /// inner rim and then moved 3 cm into it in 0.5 s: the peg drags the ring along. With
+    /// rapier's contact recycling on, a pair with a contact within the prediction distance keeps
+    /// its contacts until the pose drifts 5 cm, and the peg passes through the rim (as a finger
+    /// passed through a mug's handle, insertion seed 40003).
     #[test]
-    fn a_moving_finger_drags_a_resting_ring() {
+    fn a_finger_moving_into_a_resting_ring_drags_it() {
         let ring = crate::synth::mesh::torus(0.04, 0.006, None, 48, 16)
             .transformed(&Iso3::translation(0.0, 0.0, 0.0061));
         let floor = (
@@ -563,26 +738,28 @@ mod tests {
             SharedShape::cuboid(0.5, 0.5, 0.01),
         );
         let peg = vec![(Iso3::identity(), SharedShape::cuboid(0.0075, 0.0075, 0.03))];
+        // The inner rim at x = 0.034; the peg's face 1 mm short of it.
+        let x_start = 0.034 - 0.0075 - 0.001;
         let peg_at = |x: Real| Iso3::translation(x, 0.0, 0.035);
         let (mut w, _) = HookWorld::new(
             (&ring.vertices, &ring.triangles),
             0.08,
             vec![floor],
             vec![peg],
-            &[peg_at(0.0)],
+            &[peg_at(x_start)],
             &PhysicsOptions::default(),
         );
         for _ in 0..60 {
-            w.step(&[peg_at(0.0)]);
+            w.step(&[peg_at(x_start)]);
         }
         let x0 = w.object_centre().x;
-        for i in 1..=240 {
-            w.step(&[peg_at(0.1 * i as Real / 240.0)]);
+        for i in 1..=120 {
+            w.step(&[peg_at(x_start + 0.03 * i as Real / 120.0)]);
         }
         let moved = w.object_centre().x - x0;
         assert!(
-            moved > 0.05,
-            "the ring moved {moved:.3} m with a peg moved 0.1 m through its hole"
+            moved > 0.02,
+            "the ring moved {moved:.3} m with a peg moved 0.03 m into its rim"
         );
     }
 

@@ -65,6 +65,11 @@ pub(crate) struct PlanArgs {
     /// One of: closed, one-finger, auto.
     #[arg(long, default_value = "auto")]
     opening: holeplan::planning::plan::Opening,
+    /// What follows the insertion: hook (the lift) or cage (after a one-finger insertion, close
+    /// the gripper round the rim, then lift; the plan carries the caging certificate).
+    /// One of: hook, cage.
+    #[arg(long, default_value = "hook")]
+    grasp: holeplan::planning::plan::Grasp,
     /// One of: pole, cuboid.
     #[arg(long, default_value = "pole")]
     reaching_point: holeplan::planning::plan::ReachingPoint,
@@ -193,6 +198,7 @@ pub(crate) fn plan(a: PlanArgs) -> Result<()> {
     let opts = PlanOptions {
         arm: a.arm,
         opening: a.opening,
+        grasp: a.grasp,
         reaching_point: a.reaching_point,
         hole: a.hole.map_or(HoleChoice::Best, HoleChoice::Index),
         seed: a.seed,

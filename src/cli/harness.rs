@@ -66,6 +66,11 @@ pub(crate) struct EvalArgs {
     /// One of: closed, one-finger, auto.
     #[arg(long, default_value = "auto")]
     opening: holeplan::planning::plan::Opening,
+    /// What follows the insertion: hook (the lift) or cage (after a one-finger insertion, close
+    /// the gripper round the rim, then lift; the plan carries the caging certificate).
+    /// One of: hook, cage.
+    #[arg(long, default_value = "hook")]
+    grasp: holeplan::planning::plan::Grasp,
     /// Write the insertion rows as JSON.
     #[arg(long)]
     insertion_json: Option<PathBuf>,
@@ -211,6 +216,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
     if a.insertion > 0 {
         let opts = holeplan::planning::plan::PlanOptions {
             opening: a.opening,
+            grasp: a.grasp,
             ..Default::default()
         };
         let rows = holeplan::eval_insertion::evaluate_explained(

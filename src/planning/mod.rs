@@ -9,9 +9,11 @@
 //! - `timing`: time parameterisation of joint paths into that trajectory.
 //! - `check`: the checker every plan passes.
 //! - `cone`: the admissible insertion directions through a hole's rim.
+//! - `cage`: closing the gripper round the rim after a one-finger insertion, and its certificate.
 //! - `plan`: goal frames, roll, approach, insertion, lift: the whole plan.
 
 pub mod arm_problem;
+pub mod cage;
 pub mod check;
 pub mod cone;
 pub mod plan;

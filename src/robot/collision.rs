@@ -664,6 +664,11 @@ impl Environment {
             .push((base_from_box, Cuboid::new(Vector::new(h[0], h[1], h[2])), r));
     }
 
+    /// The points (the target's, base frame).
+    pub fn points(&self) -> &[Point] {
+        &self.points
+    }
+
     /// Sets the padded points (replacing earlier ones).
     pub fn set_points(&mut self, points: Vec<Point>, padding_m: Real) {
         self.grid = PointGrid::new(&points);

@@ -186,6 +186,20 @@ pub fn tool_in_tip(
     Ok(base_from_tip.inverse() * base_from_tool)
 }
 
+/// `{arm}_gripper_from_gripper_base`: the gripper base relative to the IK tip link.
+///
+/// # Errors
+/// No `{arm}_gripper_base` to `{arm}_gripper` chain.
+pub fn gripper_base_in_tip(model: &RobotModel, arm: &str) -> Result<Iso3, RobotError> {
+    let tip = format!("{arm}_gripper");
+    let chain = model.chain(&format!("{arm}_gripper_base"), &tip)?;
+    let mut base_from_tip = Iso3::identity();
+    for &j in &chain.joints {
+        base_from_tip *= model.joints[j].parent_from_joint;
+    }
+    Ok(base_from_tip.inverse())
+}
+
 /// The finger joints (model joint index, value) that give the opening: each finger's travel,
 /// clamped to its range.
 ///
@@ -236,6 +250,92 @@ pub fn finger_length_m(model: &RobotModel, arm: &str) -> Result<Real, RobotError
         }
     }
     Ok(tip_z - root_z)
+}
+
+/// The fingers' inner faces and the loop that fingers and palm make, for caging: in the
+/// gripper-base frame, for an opening.
+#[derive(Debug, Clone, Serialize)]
+pub struct FingerPair {
+    /// Each finger's centre line: (x, y) of its main box and its root and tip heights (z),
+    /// the inserted (`*_l_finger`) first.
+    pub centre_xy_m: [[Real; 2]; 2],
+    pub root_z_m: Real,
+    pub tip_z_m: Real,
+    /// The y of each finger's face towards the other (the closing direction is y).
+    pub inner_face_y_m: [Real; 2],
+    /// The x range both fingers cover.
+    pub x_range_m: [Real; 2],
+}
+
+impl FingerPair {
+    /// The clear gap between the inner faces, metres.
+    pub fn gap_m(&self) -> Real {
+        (self.inner_face_y_m[1] - self.inner_face_y_m[0]).abs()
+    }
+
+    /// The closed curve of fingers and palm: the first finger's centre line from root to tip,
+    /// across to the second's tip (the one part of the loop that is not material: the escape
+    /// gap), down the second finger, and back across the palm.
+    pub fn loop_points(&self) -> [[Real; 3]; 4] {
+        let [a, b] = self.centre_xy_m;
+        [
+            [a[0], a[1], self.root_z_m],
+            [a[0], a[1], self.tip_z_m],
+            [b[0], b[1], self.tip_z_m],
+            [b[0], b[1], self.root_z_m],
+        ]
+    }
+}
+
+/// The finger pair at an opening (see [`FingerPair`]).
+///
+/// # Errors
+/// No gripper on that arm.
+pub fn finger_pair(
+    model: &RobotModel,
+    arm: &str,
+    opening_m: Real,
+) -> Result<FingerPair, RobotError> {
+    let (_, fs) = fingers(model, arm)?;
+    let frames = finger_frames(model, &fs, opening_m);
+    let root_z = frames[0].translation.z.min(frames[1].translation.z);
+    // The fingers' faces are those of their shapes beyond the tool point (the knuckles
+    // between it and the palm reach towards each other, as `cross_section` leaves them out).
+    let tool_z = root_z + DEFAULT_TOOL_DISTANCE_M;
+    let mut tip_z = root_z;
+    let mut rects = Vec::new();
+    for (k, f) in fs.iter().enumerate() {
+        let mut r = [Real::MAX, Real::MIN, Real::MAX, Real::MIN];
+        for (p, s) in &f.shapes {
+            if let Some((fr, z)) = footprint(&(frames[k] * p), s) {
+                tip_z = tip_z.max(z[1]);
+                if z[1] > tool_z {
+                    r = [
+                        r[0].min(fr[0]),
+                        r[1].max(fr[1]),
+                        r[2].min(fr[2]),
+                        r[3].max(fr[3]),
+                    ];
+                }
+            }
+        }
+        rects.push(r);
+    }
+    let centre = |r: &[Real; 4]| [0.5 * (r[0] + r[1]), 0.5 * (r[2] + r[3])];
+    let (a, b) = (rects[0], rects[1]);
+    // The faces that look at each other along y.
+    let inner = if centre(&a)[1] < centre(&b)[1] {
+        [a[3], b[2]]
+    } else {
+        [a[2], b[3]]
+    };
+    Ok(FingerPair {
+        centre_xy_m: [centre(&a), centre(&b)],
+        root_z_m: root_z,
+        tip_z_m: tip_z,
+        inner_face_y_m: inner,
+        x_range_m: [a[0].max(b[0]), a[1].min(b[1])],
+    })
 }
 
 /// The passable cross-section for an opening: closed, both fingers; open, one finger.
@@ -329,5 +429,35 @@ mod tests {
         );
         let tt = tool_in_tip(&m, "left", 0.0, 0.025).unwrap();
         assert!((tt.translation.z - (0.045 - 0.1327)).abs() < 1e-9, "{tt}");
+    }
+}
+
+#[cfg(test)]
+mod pair_tests {
+    use super::*;
+
+    /// The pair's inner-face gap is the cross-section's finger gap at every opening, it grows
+    /// by twice the opening, and the inserted finger's centre line is the first of the loop.
+    #[test]
+    fn the_finger_pairs_gap_is_the_cross_sections_and_grows_with_the_opening() {
+        let m = crate::robot::urdf::baxter().unwrap();
+        for arm in ["left", "right"] {
+            let max = max_opening_m(&m, arm).unwrap();
+            let g0 = finger_pair(&m, arm, 0.0).unwrap().gap_m();
+            for o in [0.0, 0.005, 0.01, max] {
+                let p = finger_pair(&m, arm, o).unwrap();
+                let c = cross_section(&m, arm, o).unwrap();
+                assert!(
+                    (p.gap_m() - c.finger_gap_m).abs() < 1e-9,
+                    "{arm} {o}: {p:?} {c:?}"
+                );
+                assert!(
+                    (p.gap_m() - (g0 + 2.0 * o)).abs() < 1e-9,
+                    "{arm} {o}: {p:?}"
+                );
+                let l = p.loop_points();
+                assert!(l[1][2] > l[0][2] + 0.05 && l[0][2] == l[3][2]);
+            }
+        }
     }
 }

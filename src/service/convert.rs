@@ -341,6 +341,16 @@ pub fn plan_options(o: Option<&proto::PlanOptions>) -> Result<PlanOptions, Servi
             ));
         }
     };
+    p.grasp = match proto::Grasp::try_from(o.grasp) {
+        Ok(proto::Grasp::Hook) => crate::planning::plan::Grasp::Hook,
+        Ok(proto::Grasp::Cage) => crate::planning::plan::Grasp::Cage,
+        Err(_) => {
+            return Err(ServiceError::invalid(
+                "options.grasp",
+                format!("unknown value {}", o.grasp),
+            ));
+        }
+    };
     p.reaching_point = match proto::ReachingPointRule::try_from(o.reaching_point) {
         Ok(proto::ReachingPointRule::ReachingPointPole) => ReachingPoint::Pole,
         Ok(proto::ReachingPointRule::ReachingPointCuboid) => ReachingPoint::Cuboid,
@@ -616,6 +626,21 @@ pub fn trajectory(p: &Plan, chosen: bool) -> proto::Trajectory {
             crate::robot::gripper::Inserted::Pair => proto::Opening::Closed,
             crate::robot::gripper::Inserted::OneFinger => proto::Opening::OneFinger,
         } as i32,
+        grasp: grasp_code(p.grasp.done) as i32,
+        not_caged_because: p.grasp.not_caged_because.clone().unwrap_or_default(),
+        close_command: p
+            .grasp
+            .close_position_percent
+            .map(|pc| proto::GripperCommand {
+                arm: p.gripper.arm.clone(),
+                opening_m: p
+                    .grasp
+                    .certificate
+                    .as_ref()
+                    .map_or(0.0, |c| c.closed_opening_m),
+                position_percent: pc,
+            }),
+        cage: p.grasp.certificate.as_ref().map(cage_certificate),
         check: p
             .check
             .items
@@ -626,6 +651,29 @@ pub fn trajectory(p: &Plan, chosen: bool) -> proto::Trajectory {
                 detail: i.detail.clone(),
             })
             .collect(),
+    }
+}
+
+/// The proto enum of a grasp.
+fn grasp_code(g: crate::planning::plan::Grasp) -> proto::Grasp {
+    match g {
+        crate::planning::plan::Grasp::Hook => proto::Grasp::Hook,
+        crate::planning::plan::Grasp::Cage => proto::Grasp::Cage,
+    }
+}
+
+fn cage_certificate(c: &crate::planning::cage::CageCertificate) -> proto::CageCertificate {
+    proto::CageCertificate {
+        linking_number: c.linking_number,
+        linking_raw: c.linking_raw,
+        closed_opening_m: c.closed_opening_m,
+        escape_gap_m: c.escape_gap_m,
+        rim_thickness_m: c.rim_thickness_m,
+        points_between: c.points_between as u32,
+        caged: c.caged,
+        pinched: c.pinched,
+        escape_slide_m: c.escape_slide_m,
+        verdict: c.verdict.clone(),
     }
 }
 
@@ -694,6 +742,7 @@ pub fn summary_event(
             ms: v,
         });
     }
+    let cert = outcome.plan.grasp.certificate.as_ref();
     let summary = proto::Summary {
         timings,
         chosen_arm: outcome.plan.arm.clone(),
@@ -710,6 +759,12 @@ pub fn summary_event(
             })
             .collect(),
         request_id: request_id.to_string(),
+        grasp: grasp_code(outcome.plan.grasp.done) as i32,
+        linking_number: cert.map_or(0, |c| c.linking_number),
+        escape_gap_m: cert.map_or(0.0, |c| c.escape_gap_m),
+        caged: cert.is_some_and(|c| c.caged),
+        pinched: cert.is_some_and(|c| c.pinched),
+        cage_verdict: cert.map(|c| c.verdict.clone()).unwrap_or_default(),
     };
     proto::PlanEvent {
         event: Some(proto::plan_event::Event::Summary(summary)),

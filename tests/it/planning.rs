@@ -116,3 +116,27 @@ fn a_handle_meshed_with_its_body_keeps_the_body_off_its_own_opening() {
     assert_eq!(env(&hole.object_cluster_ids).boxes_containing(&centre), 0);
     assert!(env(&[hole.cluster_id]).boxes_containing(&centre) > 0);
 }
+
+/// Insertion seed 40003: a procedural mug on a box, its handle entered by the left arm's open
+/// finger. Replayed in physics, the lift raises the mug off the box and it hangs on the finger.
+/// (With rapier's contact recycling on, the finger kept the pair's stale contacts and passed
+/// through the handle: the mug stayed on the box.)
+#[test]
+fn a_mug_entered_by_one_finger_is_lifted_off_its_box_in_physics() {
+    let rows = holeplan::eval_insertion::evaluate_explained(
+        1,
+        40003,
+        &PlanOptions::default(),
+        None,
+        Some(&holeplan::physics::PhysicsOptions::default()),
+    )
+    .unwrap();
+    let row = &rows[0];
+    assert!(row.success, "{row:?}");
+    let p = row.physics.as_ref().expect("a verified plan is replayed");
+    assert!(
+        p.hooked,
+        "not hooked: {:.3} m above the box, on the finger {}",
+        p.above_support_m, p.on_finger
+    );
+}

@@ -5,18 +5,20 @@
 use std::time::Instant;
 
 use crate::geometry::{Iso3, PoseJson, Real, Vec3};
+use crate::planning::cage;
 use crate::planning::check::{CheckArm, CheckSegment, check};
 use crate::planning::plan::goal::{Goal, hole_depth_m};
 use crate::planning::plan::refusal::Refusal;
 use crate::planning::plan::search::{RollPlan, SearchStats};
 use crate::planning::plan::{
-    Entry, Envs, GripperCommand, InsertionReport, Plan, PlanTimings, PlannedHole, Search,
-    SegmentInfo,
+    Entry, Envs, Grasp, GraspReport, GripperCommand, InsertionReport, Plan, PlanTimings,
+    PlannedHole, Search, SegmentInfo,
 };
 use crate::planning::state::Clamped;
 use crate::planning::timing::{self, Limits};
 use crate::planning::trajectory::{Header, JointTrajectory, TrajectoryPoint};
 use crate::robot::gripper;
+use crate::robot::gripper::Inserted;
 
 /// What the search and the approach found, for [`assemble`].
 pub(super) struct Found {
@@ -70,8 +72,23 @@ pub(super) fn assemble(
         velocity_scaling: opts.velocity_scaling,
         acceleration_scaling: opts.acceleration_scaling,
     };
-    let (points, starts) = timing::parameterize(&runs, &limits, 0.1);
+    let (mut points, mut starts) = timing::parameterize(&runs, &limits, 0.1);
     timings.timing_ms = t_time.elapsed().as_secs_f64() * 1e3;
+    let grasp = grasp_report(ctx, hole, envs, &roll, opts);
+    // A cage waits at the end of the insertion (at rest there) while the gripper closes.
+    let close_at = (grasp.done == Grasp::Cage).then(|| {
+        let at = starts[n_approach_runs + 1] - 1;
+        let mut hold = points[at].clone();
+        hold.time_from_start_s += opts.close_s;
+        for p in &mut points[at + 1..] {
+            p.time_from_start_s += opts.close_s;
+        }
+        points.insert(at + 1, hold);
+        for s in &mut starts[n_approach_runs + 1..] {
+            *s += 1;
+        }
+        at
+    });
     let segs = check_segments(
         envs,
         &roll,
@@ -79,6 +96,7 @@ pub(super) fn assemble(
         &starts,
         n_approach_runs,
         opts.lift_height_m,
+        close_at,
     );
     let t_check = Instant::now();
     let arm_check = CheckArm {
@@ -149,6 +167,7 @@ pub(super) fn assemble(
             position_percent: 100.0 * arm.opening_m / max_open,
             inserted: arm.cross.inserted,
         },
+        grasp,
         trajectory: JointTrajectory {
             header: Header {
                 frame_id: "base".into(),
@@ -177,8 +196,78 @@ pub(super) fn assemble(
     })
 }
 
+/// What follows the insertion: a cage where one finger went through and a lift follows (the
+/// gripper closed on the target's points at the insertion's end, certified against the hole's
+/// outline), else the hook.
+fn grasp_report(
+    ctx: &Search<'_>,
+    hole: &Goal,
+    envs: &Envs,
+    roll: &RollPlan,
+    opts: &crate::planning::plan::PlanOptions,
+) -> GraspReport {
+    let (planner, arm) = (ctx.planner, ctx.arm);
+    let hook = |why: &str| GraspReport {
+        requested: opts.grasp,
+        done: Grasp::Hook,
+        not_caged_because: (opts.grasp == Grasp::Cage).then(|| why.to_string()),
+        close_position_percent: None,
+        certificate: None,
+    };
+    if opts.grasp == Grasp::Hook {
+        return hook("");
+    }
+    if arm.cross.inserted != Inserted::OneFinger {
+        return hook("both fingers went through the hole together: closing them cages nothing");
+    }
+    if roll.lift.is_none() {
+        return hook("no lift (the hole's axis is too near vertical)");
+    }
+    let model = &*planner.model;
+    let Ok(gb_in_tip) = gripper::gripper_base_in_tip(model, &arm.name) else {
+        return hook("the model has no gripper base");
+    };
+    let q_end = roll.insert.last().map_or(&roll.q_w, |q| q);
+    let base_from_gb = arm.kin.tip_pose_unchecked(q_end) * gb_in_tip;
+    let rim: Vec<Vec3> = if hole.outline_m.len() >= 3 {
+        hole.outline_m
+            .iter()
+            .map(|p| Vec3::new(p[0], p[1], p[2]))
+            .collect()
+    } else {
+        cage::ellipse_loop(
+            &Vec3::from(hole.reaching_point),
+            &Vec3::from(hole.normal),
+            &Vec3::from(hole.long_axis),
+            hole.width_m,
+            hole.length_m.max(hole.width_m),
+            48,
+        )
+    };
+    let pair_at = |o: Real| gripper::finger_pair(model, &arm.name, o).ok();
+    let cert = cage::certify(
+        &pair_at,
+        arm.opening_m,
+        &base_from_gb,
+        envs.insert.points(),
+        &rim,
+        hole_depth_m(hole, opts),
+    );
+    match cert {
+        Some(c) => GraspReport {
+            requested: opts.grasp,
+            done: Grasp::Cage,
+            not_caged_because: None,
+            close_position_percent: Some(0.0),
+            certificate: Some(c),
+        },
+        None => hook("the gripper's fingers could not be placed"),
+    }
+}
+
 /// The plan's labelled segments for the checker: the approach ends where the insertion's run
-/// starts (`starts[n_approach_runs]`), the insertion where the lift's does; each with its
+/// starts (`starts[n_approach_runs]`), the insertion where the lift's does (or, for a cage,
+/// where the gripper's closing begins: `close_at`, one point held for the close); each with its
 /// obstacles and the tool pose it must end at.
 fn check_segments<'e>(
     envs: &'e Envs,
@@ -187,11 +276,15 @@ fn check_segments<'e>(
     starts: &[usize],
     n_approach_runs: usize,
     lift_height_m: Real,
+    close_at: Option<usize>,
 ) -> Vec<CheckSegment<'e>> {
     let insert_first = starts[n_approach_runs].saturating_sub(1);
     let (insert_last, lift_range) = if roll.lift.is_some() {
         let lift_first = starts[n_approach_runs + 1].saturating_sub(1);
-        (lift_first, Some((lift_first, points.len() - 1)))
+        (
+            close_at.unwrap_or(lift_first),
+            Some((lift_first, points.len() - 1)),
+        )
     } else {
         (points.len() - 1, None)
     };
@@ -212,6 +305,15 @@ fn check_segments<'e>(
             tool_target: at(roll.p_e),
         },
     ];
+    if let Some(c) = close_at {
+        segs.push(CheckSegment {
+            name: "close",
+            first: c,
+            last: c + 1,
+            env: &envs.lift,
+            tool_target: at(roll.p_e),
+        });
+    }
     if let (Some((f, l)), Some(d)) = (lift_range, roll.lift_dir) {
         segs.push(CheckSegment {
             name: "lift",

@@ -76,6 +76,18 @@ pub enum Opening {
     Auto,
 }
 
+/// What follows the insertion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Grasp {
+    /// The hooking lift (the paper's).
+    #[default]
+    Hook,
+    /// After a one-finger insertion, close the gripper round the rim, then lift; the plan
+    /// carries the caging certificate. A plan whose fingers went through together hooks.
+    Cage,
+}
+
 /// Which reaching point of the hole.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -109,6 +121,7 @@ macro_rules! by_name {
 by_name!(ArmChoice { Left => "left", Right => "right", Auto => "auto" });
 by_name!(Opening { Closed => "closed", OneFinger => "one_finger", Auto => "auto" });
 by_name!(ReachingPoint { Pole => "pole", Cuboid => "cuboid" });
+by_name!(Grasp { Hook => "hook", Cage => "cage" });
 
 /// Which hole is tried first.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
@@ -128,6 +141,10 @@ pub enum HoleChoice {
 pub struct PlanOptions {
     pub arm: ArmChoice,
     pub opening: Opening,
+    pub grasp: Grasp,
+    /// How long the arm waits at the end of the insertion while the gripper closes (caging),
+    /// seconds (Baxter's electric gripper closes its full travel in about half a second).
+    pub close_s: Real,
     pub reaching_point: ReachingPoint,
     pub hole: HoleChoice,
     /// Holes tried at most.
@@ -198,6 +215,8 @@ impl Default for PlanOptions {
         PlanOptions {
             arm: ArmChoice::Auto,
             opening: Opening::Auto,
+            grasp: Grasp::Hook,
+            close_s: 0.6,
             reaching_point: ReachingPoint::Pole,
             hole: HoleChoice::Best,
             max_holes: 3,
@@ -329,6 +348,21 @@ pub struct GripperCommand {
     pub inserted: Inserted,
 }
 
+/// What the plan does after the insertion: the grasp asked for, the one done, and for a cage
+/// the gripper's closing command and its certificate.
+#[derive(Debug, Clone, Serialize)]
+pub struct GraspReport {
+    pub requested: Grasp,
+    /// `cage` only after a one-finger insertion; otherwise `hook`.
+    pub done: Grasp,
+    /// Why a requested cage was not done.
+    pub not_caged_because: Option<String>,
+    /// The command sent at the start of the `close` segment: Baxter's position 0 (close until
+    /// the rim stops the fingers).
+    pub close_position_percent: Option<Real>,
+    pub certificate: Option<crate::planning::cage::CageCertificate>,
+}
+
 /// The insertion's numbers.
 #[derive(Debug, Clone, Serialize)]
 pub struct InsertionReport {
@@ -375,6 +409,7 @@ pub struct Plan {
     pub arm: String,
     pub hole: PlannedHole,
     pub gripper: GripperCommand,
+    pub grasp: GraspReport,
     pub trajectory: JointTrajectory,
     pub segments: Vec<SegmentInfo>,
     pub insertion: InsertionReport,
@@ -548,6 +583,7 @@ pub const OPTION_RANGES: &[(&str, Real, Real)] = &[
     ("collision_resolution_rad", 0.002, 0.5),
     ("roll_step_deg", 1.0, 180.0),
     ("lift_height_m", 0.0, 0.5),
+    ("close_s", 0.0, 5.0),
     ("width_margin_m", 0.0, 0.05),
     ("table_padding_m", 0.0, 0.1),
     ("insert_table_padding_m", 0.0, 0.1),
@@ -637,6 +673,7 @@ pub fn validate_options(o: &PlanOptions) -> Result<(), OptionsError> {
         ("collision_resolution_rad", o.collision_resolution_rad),
         ("roll_step_deg", o.roll_step_deg),
         ("lift_height_m", o.lift_height_m),
+        ("close_s", o.close_s),
         ("width_margin_m", o.width_margin_m),
         ("table_padding_m", o.table_padding_m),
         ("insert_table_padding_m", o.insert_table_padding_m),
