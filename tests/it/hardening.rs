@@ -96,6 +96,13 @@ async fn plan_options_that_would_run_unbounded_are_refused_by_name() {
             },
             "approach_time_s",
         ),
+        (
+            proto::PlanOptions {
+                grasp: 7,
+                ..Default::default()
+            },
+            "options.grasp",
+        ),
     ];
     for (o, name) in cases {
         let mut req = demo_plan_request();
@@ -132,6 +139,56 @@ async fn plan_options_that_would_run_unbounded_are_refused_by_name() {
     assert_eq!(busy(), 0, "a worker stayed busy after refused plans");
     let d = c.detect_holes(demo_detect_request()).await.unwrap();
     assert!(!d.into_inner().holes.is_empty());
+    r.shutdown.cancel();
+    r.done.await.unwrap().unwrap();
+}
+
+/// A cage asked for with one open finger: the chosen trajectory holds still for a `close`
+/// segment between the insertion and the lift, commands the gripper closed, and carries the
+/// certificate (the demo ring threads the gripper: linking number +-1); the summary repeats it.
+#[tokio::test]
+async fn a_cage_request_gets_a_close_segment_and_its_certificate() {
+    let r = start(config()).await.unwrap();
+    let mut c = client(&r).await;
+    let mut req = demo_plan_request();
+    req.options = Some(proto::PlanOptions {
+        grasp: proto::Grasp::Cage as i32,
+        opening: proto::Opening::OneFinger as i32,
+        ..Default::default()
+    });
+    let mut s = c.plan_insertion(req).await.unwrap().into_inner();
+    let (mut chosen, mut summary) = (None, None);
+    while let Some(ev) = s.message().await.unwrap() {
+        match ev.event {
+            Some(proto::plan_event::Event::Trajectory(t)) if t.chosen => chosen = Some(t),
+            Some(proto::plan_event::Event::Summary(x)) => summary = Some(x),
+            _ => {}
+        }
+    }
+    let t = chosen.expect("a chosen trajectory");
+    let names: Vec<&str> = t.segments.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["approach", "insert", "close", "lift"], "{names:?}");
+    let close = &t.segments[2];
+    let (a, b) = (
+        &t.points[close.first_point as usize],
+        &t.points[close.last_point as usize],
+    );
+    assert_eq!(
+        a.positions, b.positions,
+        "the arm moves while the gripper closes"
+    );
+    assert_eq!(t.grasp, proto::Grasp::Cage as i32);
+    assert_eq!(t.close_command.as_ref().unwrap().position_percent, 0.0);
+    let cert = t.cage.as_ref().expect("a certificate");
+    assert_eq!(cert.linking_number.abs(), 1, "{cert:?}");
+    assert!(
+        cert.points_between > 0 && cert.escape_gap_m > 0.0,
+        "{cert:?}"
+    );
+    let sm = summary.expect("a summary");
+    assert_eq!(sm.grasp, proto::Grasp::Cage as i32);
+    assert_eq!(sm.linking_number, cert.linking_number);
+    assert_eq!(sm.cage_verdict, cert.verdict);
     r.shutdown.cancel();
     r.done.await.unwrap().unwrap();
 }

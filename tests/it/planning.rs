@@ -120,13 +120,17 @@ fn a_handle_meshed_with_its_body_keeps_the_body_off_its_own_opening() {
 /// Insertion seed 40003: a procedural mug on a box, its handle entered by the left arm's open
 /// finger. Replayed in physics, the lift raises the mug off the box and it hangs on the finger.
 /// (With rapier's contact recycling on, the finger kept the pair's stale contacts and passed
-/// through the handle: the mug stayed on the box.)
+/// through the handle: the mug stayed on the box.) Asked to cage, the plan closes the gripper
+/// on the handle first, certified linked.
 #[test]
 fn a_mug_entered_by_one_finger_is_lifted_off_its_box_in_physics() {
     let rows = holeplan::eval_insertion::evaluate_explained(
         1,
         40003,
-        &PlanOptions::default(),
+        &PlanOptions {
+            grasp: holeplan::planning::plan::Grasp::Cage,
+            ..Default::default()
+        },
         None,
         Some(&holeplan::physics::PhysicsOptions::default()),
     )
