@@ -287,6 +287,33 @@ impl FingerPair {
     }
 }
 
+/// Each finger's x-y rectangle over its shapes that reach beyond `tool_z` (the parts that go
+/// through a hole; the knuckles between the tool point and the palm stay out), and the tips'
+/// height, in the gripper-base frame.
+fn rects_beyond(fs: &[Finger], frames: &[Iso3], tool_z: Real) -> (Vec<[Real; 4]>, Real) {
+    let mut tip_z = Real::MIN;
+    let mut rects = Vec::new();
+    for (k, f) in fs.iter().enumerate() {
+        let mut r = [Real::MAX, Real::MIN, Real::MAX, Real::MIN];
+        for (p, s) in &f.shapes {
+            let Some((fr, z)) = footprint(&(frames[k] * p), s) else {
+                continue;
+            };
+            tip_z = tip_z.max(z[1]);
+            if z[1] > tool_z {
+                r = [
+                    r[0].min(fr[0]),
+                    r[1].max(fr[1]),
+                    r[2].min(fr[2]),
+                    r[3].max(fr[3]),
+                ];
+            }
+        }
+        rects.push(r);
+    }
+    (rects, tip_z)
+}
+
 /// The finger pair at an opening (see [`FingerPair`]).
 ///
 /// # Errors
@@ -302,25 +329,7 @@ pub fn finger_pair(
     // The fingers' faces are those of their shapes beyond the tool point (the knuckles
     // between it and the palm reach towards each other, as `cross_section` leaves them out).
     let tool_z = root_z + DEFAULT_TOOL_DISTANCE_M;
-    let mut tip_z = root_z;
-    let mut rects = Vec::new();
-    for (k, f) in fs.iter().enumerate() {
-        let mut r = [Real::MAX, Real::MIN, Real::MAX, Real::MIN];
-        for (p, s) in &f.shapes {
-            if let Some((fr, z)) = footprint(&(frames[k] * p), s) {
-                tip_z = tip_z.max(z[1]);
-                if z[1] > tool_z {
-                    r = [
-                        r[0].min(fr[0]),
-                        r[1].max(fr[1]),
-                        r[2].min(fr[2]),
-                        r[3].max(fr[3]),
-                    ];
-                }
-            }
-        }
-        rects.push(r);
-    }
+    let (rects, tip_z) = rects_beyond(&fs, &frames, tool_z);
     let centre = |r: &[Real; 4]| [0.5 * (r[0] + r[1]), 0.5 * (r[2] + r[3])];
     let (a, b) = (rects[0], rects[1]);
     // The faces that look at each other along y.
@@ -357,25 +366,9 @@ pub fn cross_section(
     } else {
         Inserted::OneFinger
     };
+    let (per_finger, _) = rects_beyond(&fs, &frames, tool_z);
     let mut b = [Real::MAX, Real::MIN, Real::MAX, Real::MIN];
-    let mut per_finger = Vec::new();
-    for (k, f) in fs.iter().enumerate() {
-        let mut fb = [Real::MAX, Real::MIN, Real::MAX, Real::MIN];
-        for (p, s) in &f.shapes {
-            let Some((r, z)) = footprint(&(frames[k] * p), s) else {
-                continue;
-            };
-            if z[1] <= tool_z {
-                continue; // entirely between the palm and the tool point: stays out of the hole
-            }
-            fb = [
-                fb[0].min(r[0]),
-                fb[1].max(r[1]),
-                fb[2].min(r[2]),
-                fb[3].max(r[3]),
-            ];
-        }
-        per_finger.push(fb);
+    for (k, fb) in per_finger.iter().enumerate() {
         if inserted == Inserted::Pair || k == 0 {
             b = [
                 b[0].min(fb[0]),
