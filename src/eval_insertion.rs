@@ -1037,6 +1037,15 @@ fn failure_counts(pop: &[&InsertionRow]) -> String {
 /// and floor / no floor, the upper bound, the failure codes, and who is not in the population.
 pub fn markdown(rows: &[InsertionRow]) -> String {
     let pop: Vec<&InsertionRow> = rows.iter().filter(|r| r.ineligible.is_none()).collect();
+    let mut out = group_table(rows, &pop);
+    out += &failure_counts(&pop);
+    out += &population_notes(rows, &pop);
+    out
+}
+
+/// The table of success per group (kind, on the table or raised, floor, what the opening
+/// shows), with the physics columns when the rows were replayed.
+fn group_table(rows: &[InsertionRow], pop: &[&InsertionRow]) -> String {
     let pct = |a: usize, b: usize| {
         if b == 0 {
             0.0
@@ -1130,7 +1139,13 @@ pub fn markdown(rows: &[InsertionRow]) -> String {
     out += &line("the object's own body behind the opening", &|r| {
         r.clear_past_object.is_some_and(|f| f < 0.5)
     });
-    out += &failure_counts(&pop);
+    out
+}
+
+/// What follows the table: the upper bound's failures, who is not in the population and why,
+/// the holes seen edge-on or blind to the sensor, and the medians.
+fn population_notes(rows: &[InsertionRow], pop: &[&InsertionRow]) -> String {
+    let mut out = String::new();
     let ub_fail: Vec<String> = pop
         .iter()
         .filter(|r| r.upper_bound_success == Some(false))

@@ -75,20 +75,8 @@ pub(super) fn assemble(
     let (mut points, mut starts) = timing::parameterize(&runs, &limits, 0.1);
     timings.timing_ms = t_time.elapsed().as_secs_f64() * 1e3;
     let grasp = grasp_report(ctx, hole, envs, &roll, opts);
-    // A cage waits at the end of the insertion (at rest there) while the gripper closes.
-    let close_at = (grasp.done == Grasp::Cage).then(|| {
-        let at = starts[n_approach_runs + 1] - 1;
-        let mut hold = points[at].clone();
-        hold.time_from_start_s += opts.close_s;
-        for p in &mut points[at + 1..] {
-            p.time_from_start_s += opts.close_s;
-        }
-        points.insert(at + 1, hold);
-        for s in &mut starts[n_approach_runs + 1..] {
-            *s += 1;
-        }
-        at
-    });
+    let close_at = (grasp.done == Grasp::Cage)
+        .then(|| hold_for_close(&mut points, &mut starts, n_approach_runs, opts.close_s));
     let segs = check_segments(
         envs,
         &roll,
@@ -194,6 +182,28 @@ pub(super) fn assemble(
         approach_checks: checks,
         timings_ms: timings,
     })
+}
+
+/// A cage waits at the end of the insertion (at rest there) while the gripper closes: the
+/// insertion's last point is held for `close_s`, the later points and runs move on by one point
+/// and that time. Returns the index of the held point (where the close begins).
+fn hold_for_close(
+    points: &mut Vec<TrajectoryPoint>,
+    starts: &mut [usize],
+    n_approach_runs: usize,
+    close_s: Real,
+) -> usize {
+    let at = starts[n_approach_runs + 1] - 1;
+    let mut hold = points[at].clone();
+    hold.time_from_start_s += close_s;
+    for p in &mut points[at + 1..] {
+        p.time_from_start_s += close_s;
+    }
+    points.insert(at + 1, hold);
+    for s in &mut starts[n_approach_runs + 1..] {
+        *s += 1;
+    }
+    at
 }
 
 /// What follows the insertion: a cage where one finger went through and a lift follows (the
