@@ -260,19 +260,9 @@ impl HookWorld {
     /// from the shapes, so that it holds for a held object too, whose contacts with kinematic
     /// bodies the engine does not track).
     pub fn object_gap_m(&self) -> Real {
-        let oc = &self.world.colliders[self.object_collider];
-        let mut best = Real::MAX;
-        for (_, cs) in &self.kinematic {
-            for &c in cs {
-                let k = &self.world.colliders[c];
-                if let Ok(d) =
-                    parry3d_f64::query::distance(oc.position(), oc.shape(), k.position(), k.shape())
-                {
-                    best = best.min(d.distance);
-                }
-            }
-        }
-        best
+        (0..self.kinematic.len())
+            .map(|i| self.gap_to_body_m(i))
+            .fold(Real::MAX, Real::min)
     }
 
     /// The smallest distance between the object and kinematic body `i`'s shapes, metres.
@@ -367,6 +357,8 @@ struct Rig<'a> {
     moving: Vec<usize>,
     /// Each finger's bodies (the finger and its tip): `_l_finger*` and `_r_finger*`.
     finger_sides: [Vec<usize>; 2],
+    /// The opening the finger joints of `q_full` were last set to.
+    fingers_at_m: Option<Real>,
 }
 
 impl<'a> Rig<'a> {
@@ -397,6 +389,7 @@ impl<'a> Rig<'a> {
             arm_joints,
             moving,
             finger_sides,
+            fingers_at_m: None,
         })
     }
 
@@ -406,10 +399,13 @@ impl<'a> Rig<'a> {
         for (&j, v) in self.arm_joints.iter().zip(joints_at(self.plan, t_s)) {
             self.q_full[j] = v;
         }
-        if let Ok(fv) = gripper::finger_joint_values(model, &self.plan.arm, opening_m) {
-            for (j, v) in fv {
-                self.q_full[j] = v;
+        if self.fingers_at_m != Some(opening_m) {
+            if let Ok(fv) = gripper::finger_joint_values(model, &self.plan.arm, opening_m) {
+                for (j, v) in fv {
+                    self.q_full[j] = v;
+                }
             }
+            self.fingers_at_m = Some(opening_m);
         }
         let all = self.planner.collision.link_poses(model, &self.q_full);
         self.moving.iter().map(|&l| all[l]).collect()
@@ -473,23 +469,18 @@ impl Tracer {
     }
 }
 
-/// The trajectory from `t0` to its end: the insertion, for a cage the gripper's guarded close
+/// The trajectory from `t0` to its end `t1`: the insertion, for a cage the gripper's guarded close
 /// (until both fingers touch, then a squeeze), the lift; a held ring let go when the lifting
 /// finger reaches it. Returns the fingers' final opening.
 fn run_trajectory(
     rig: &mut Rig<'_>,
     w: &mut HookWorld,
     tr: &mut Tracer,
-    t0: Real,
+    (t0, t1): (Real, Real),
     held_ring: bool,
     opts: &PhysicsOptions,
 ) -> Real {
     let plan = rig.plan;
-    let t1 = plan
-        .trajectory
-        .points
-        .last()
-        .map_or(t0, |p| p.time_from_start_s);
     let lift_from_s = segment_times(plan, "lift").map_or(t1, |s| s.0);
     let close = segment_times(plan, "close");
     let mut opening_m = plan.gripper.opening_m;
@@ -593,7 +584,7 @@ pub fn replay_hook(
         k: 0,
         samples: Vec::new(),
     };
-    let opening_m = run_trajectory(&mut rig, &mut w, &mut tr, t0, held_ring, opts);
+    let opening_m = run_trajectory(&mut rig, &mut w, &mut tr, (t0, t1), held_ring, opts);
     let end = rig.poses(t1, opening_m);
     let mut t_s = t1 - t0;
     for _ in 0..(opts.hold_s / opts.dt_s).round() as usize {

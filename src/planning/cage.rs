@@ -143,23 +143,18 @@ pub fn certify(
     // The fingers close symmetrically; the first to touch pushes the rim until the other
     // touches, so at the end the material is centred between them and its extent across them is
     // the gap. In the gripper's frame that is the loop moved by the material's offset.
-    let (closed_opening_m, gap_m, offset_y, slide_m, n) = match found {
+    let (closed, closed_opening_m, offset_y, slide_m, n) = match found {
         Some((lo, hi, z_lo, n)) => {
             let extent = hi - lo;
             let o = (0.5 * (extent - closed0.gap_m())).clamp(0.0, opening_m);
             let c = pair_at(o)?;
             let mid_fingers = 0.5 * (c.inner_face_y_m[0] + c.inner_face_y_m[1]);
-            (
-                o,
-                c.gap_m(),
-                0.5 * (lo + hi) - mid_fingers,
-                c.tip_z_m - z_lo,
-                n,
-            )
+            let slide_m = c.tip_z_m - z_lo;
+            (c, o, 0.5 * (lo + hi) - mid_fingers, slide_m, n)
         }
-        None => (0.0, closed0.gap_m(), 0.0, 0.0, 0),
+        None => (closed0, 0.0, 0.0, 0.0, 0),
     };
-    let closed = pair_at(closed_opening_m)?;
+    let gap_m = closed.gap_m();
     let curve: Vec<Vec3> = closed
         .loop_points()
         .iter()

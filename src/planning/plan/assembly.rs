@@ -7,7 +7,7 @@ use std::time::Instant;
 use crate::geometry::{Iso3, PoseJson, Real, Vec3};
 use crate::planning::cage;
 use crate::planning::check::{CheckArm, CheckSegment, check};
-use crate::planning::plan::goal::{Goal, hole_depth_m};
+use crate::planning::plan::goal::{Goal, hole_depth_m, v3};
 use crate::planning::plan::refusal::Refusal;
 use crate::planning::plan::search::{RollPlan, SearchStats};
 use crate::planning::plan::{
@@ -240,15 +240,12 @@ fn grasp_report(
     let q_end = roll.insert.last().map_or(&roll.q_w, |q| q);
     let base_from_gb = arm.kin.tip_pose_unchecked(q_end) * gb_in_tip;
     let rim: Vec<Vec3> = if hole.outline_m.len() >= 3 {
-        hole.outline_m
-            .iter()
-            .map(|p| Vec3::new(p[0], p[1], p[2]))
-            .collect()
+        hole.outline_m.iter().map(|p| v3(*p)).collect()
     } else {
         cage::ellipse_loop(
-            &Vec3::from(hole.reaching_point),
-            &Vec3::from(hole.normal),
-            &Vec3::from(hole.long_axis),
+            &v3(hole.reaching_point),
+            &v3(hole.normal),
+            &v3(hole.long_axis),
             hole.width_m,
             hole.length_m.max(hole.width_m),
             48,
