@@ -105,6 +105,9 @@ pub struct TraceSample {
     pub above_support_m: Real,
     /// The smallest distance from the object to the gripper, metres.
     pub gap_m: Real,
+    /// The same from the object's true mesh: where `gap_m` is 0 and this is not, the
+    /// decomposition's convex parts reach past the surface and the gripper touches them there.
+    pub true_gap_m: Real,
 }
 
 /// The mass of an object, kilograms: the YCB objects' stated masses (mug 118 g, pitcher base
@@ -125,6 +128,8 @@ pub struct HookWorld {
     object_collider: ColliderHandle,
     /// Object vertices in its body frame (for its lowest point).
     object_points: Vec<Vector>,
+    /// The object's true mesh in its body frame (for the gap to the true surface).
+    object_mesh: Option<SharedShape>,
     kinematic: Vec<(RigidBodyHandle, Vec<ColliderHandle>)>,
     steps: usize,
 }
@@ -210,6 +215,7 @@ impl HookWorld {
                 world,
                 object: object_body,
                 object_collider: oc,
+                object_mesh: SharedShape::trimesh(local.clone(), object.1.to_vec()).ok(),
                 object_points: local,
                 kinematic: moving,
                 steps: 0,
@@ -268,12 +274,28 @@ impl HookWorld {
     /// The smallest distance between the object and kinematic body `i`'s shapes, metres.
     pub fn gap_to_body_m(&self, i: usize) -> Real {
         let oc = &self.world.colliders[self.object_collider];
+        self.gap_from_shape_m(oc.position(), oc.shape(), i)
+    }
+
+    /// The smallest distance between the object's true mesh (at the object's pose) and a
+    /// kinematic body's shape, metres; `object_gap_m` when the mesh could not be built.
+    pub fn object_true_gap_m(&self) -> Real {
+        let Some(mesh) = &self.object_mesh else {
+            return self.object_gap_m();
+        };
+        let pose = self.world.bodies[self.object].position();
+        (0..self.kinematic.len())
+            .map(|i| self.gap_from_shape_m(pose, mesh.as_ref(), i))
+            .fold(Real::MAX, Real::min)
+    }
+
+    fn gap_from_shape_m(&self, pose: &Pose, shape: &dyn Shape, i: usize) -> Real {
         self.kinematic[i]
             .1
             .iter()
             .filter_map(|&c| {
                 let k = &self.world.colliders[c];
-                parry3d_f64::query::distance(oc.position(), oc.shape(), k.position(), k.shape())
+                parry3d_f64::query::distance(pose, shape, k.position(), k.shape())
                     .ok()
                     .map(|d| d.distance)
             })
@@ -464,6 +486,7 @@ impl Tracer {
                 object_centre: [c.x, c.y, c.z],
                 above_support_m: w.object_bottom_z() - self.support_z,
                 gap_m: w.object_gap_m(),
+                true_gap_m: w.object_true_gap_m(),
             });
         }
     }
@@ -752,6 +775,27 @@ mod tests {
             moved > 0.02,
             "the ring moved {moved:.3} m with a peg moved 0.03 m into its rim"
         );
+    }
+
+    /// The true mesh is posed with the object: hanging on the bar, both gaps are about 0; with
+    /// the bar lowered 2 cm inside the held ring's hole, both are 1.5-2 cm (the bar's corners
+    /// nearest the inner rim), the decomposition's within its voxels (resolution 48 over the
+    /// 9 cm ring: 2 mm) of the mesh's.
+    #[test]
+    fn the_gap_to_the_true_mesh_follows_the_object() {
+        let (mut w, bar) = ring_on_bar();
+        for _ in 0..240 {
+            w.step(&[bar]);
+        }
+        assert!(w.object_gap_m() < 1e-3, "{}", w.object_gap_m());
+        assert!(w.object_true_gap_m() < 2e-3, "{}", w.object_true_gap_m());
+        w.hold_object(true);
+        for i in 1..=24 {
+            w.step(&[Iso3::translation(0.0, 0.0, -0.02 * i as Real / 24.0) * bar]);
+        }
+        let (gap, true_gap) = (w.object_gap_m(), w.object_true_gap_m());
+        assert!((0.012..0.022).contains(&gap), "{gap}");
+        assert!((true_gap - gap).abs() < 2e-3, "{true_gap} against {gap}");
     }
 
     #[test]

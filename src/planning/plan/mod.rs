@@ -188,9 +188,14 @@ pub struct PlanOptions {
     /// Depth of a hole's rim along its axis where it is not measured, metres (a mug or kettle
     /// handle's bar is 8-15 mm thick).
     pub rim_depth_m: Real,
-    /// How far the fingertip goes past the rim's far face, metres (the tool point stops
-    /// there, at most at the reaching point).
+    /// How far the fingertip goes past the rim's far face at least, metres (the tool point
+    /// stops there, at most at the reaching point).
     pub tip_past_rim_m: Real,
+    /// How far past the rim's far face the insertion aims first, metres: where the line is
+    /// blocked before that depth but after `tip_past_rim_m`, the insertion stops one step
+    /// short of the block; where it is blocked before `tip_past_rim_m`, it is blocked. A
+    /// deeper finger keeps a ring or handle on it when the object swings or tips on the lift.
+    pub tip_past_rim_deep_m: Real,
     /// The insertion cone searched: tilts from the hole's axis up to this, in steps of
     /// `tilt_step_deg`, at azimuths every `azimuth_step_deg`.
     pub max_tilt_deg: Real,
@@ -243,6 +248,7 @@ impl Default for PlanOptions {
             collision_resolution_rad: 0.02,
             rim_depth_m: 0.02,
             tip_past_rim_m: 0.04,
+            tip_past_rim_deep_m: 0.07,
             max_tilt_deg: 50.0,
             tilt_step_deg: 10.0,
             azimuth_step_deg: 45.0,
@@ -598,6 +604,7 @@ pub const OPTION_RANGES: &[(&str, Real, Real)] = &[
     ("acceleration_limits", 0.01, 100.0),
     ("rim_depth_m", 0.0, 0.1),
     ("tip_past_rim_m", 0.0, 0.5),
+    ("tip_past_rim_deep_m", 0.0, 0.5),
     ("max_tilt_deg", 0.0, 80.0),
     ("tilt_step_deg", 1.0, 80.0),
     ("azimuth_step_deg", 5.0, 360.0),
@@ -686,6 +693,7 @@ pub fn validate_options(o: &PlanOptions) -> Result<(), OptionsError> {
         ("acceleration_scaling", o.acceleration_scaling),
         ("rim_depth_m", o.rim_depth_m),
         ("tip_past_rim_m", o.tip_past_rim_m),
+        ("tip_past_rim_deep_m", o.tip_past_rim_deep_m),
         ("max_tilt_deg", o.max_tilt_deg),
         ("tilt_step_deg", o.tilt_step_deg),
         ("azimuth_step_deg", o.azimuth_step_deg),
@@ -752,9 +760,10 @@ pub(super) struct Entry {
     pub(super) long_axis: Vec3,
     /// p_w = p_l - a u: the standoff a of the pre-insertion pose along the line, metres.
     pub(super) standoff_m: Real,
-    /// Where the tool point stops past p_l along the line (at most 0: never past the reaching
-    /// point), metres.
+    /// Where the tool point stops past p_l along the line at least, and where the insertion
+    /// aims first (at most 0: never past the reaching point), metres.
     pub(super) insert_past_centre_m: Real,
+    pub(super) deep_insert_past_centre_m: Real,
     /// The cross-section's centre in the tool frame (x, y), metres: the cone is taken by the
     /// section centred on the line, and the tool point is offset so.
     pub(super) section_centre: [Real; 2],
@@ -795,11 +804,16 @@ impl Entry {
             });
         }
         // The finger need not bury its whole length: the tool point stops where the
-        // fingertip is `tip_past_rim_m` beyond the rim's far face (never past the reaching
-        // point), so a tilted finger does not reach down into the table behind a low hole.
+        // fingertip is `tip_past_rim_deep_m` beyond the rim's far face where the line is free,
+        // and at least `tip_past_rim_m` (never past the reaching point), so a tilted finger
+        // does not reach down into the table behind a low hole.
         let tip_beyond_tool = arm.finger_length_m - gripper::DEFAULT_TOOL_DISTANCE_M;
-        let insert_past_centre_m =
-            (0.5 * hole_depth_m(hole, opts) + opts.tip_past_rim_m - tip_beyond_tool).min(0.0);
+        let past_centre = |tip_past_rim_m: Real| {
+            (0.5 * hole_depth_m(hole, opts) + tip_past_rim_m - tip_beyond_tool).min(0.0)
+        };
+        let insert_past_centre_m = past_centre(opts.tip_past_rim_m);
+        let deep_insert_past_centre_m =
+            past_centre(opts.tip_past_rim_deep_m).max(insert_past_centre_m);
         let b = arm.section_in_tool;
         Ok(Entry {
             q0,
@@ -809,6 +823,7 @@ impl Entry {
             long_axis: v3(hole.long_axis),
             standoff_m,
             insert_past_centre_m,
+            deep_insert_past_centre_m,
             section_centre: [0.5 * (b[0] + b[1]), 0.5 * (b[2] + b[3])],
             axis_from_vertical_deg,
             lift_wanted,

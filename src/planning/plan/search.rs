@@ -39,8 +39,8 @@ pub(super) struct RollPlan {
     pub(super) candidate: Candidate,
     pub(super) rot: UnitQuaternion<Real>,
     pub(super) p_w: Vec3,
-    /// Where the tool point stops: on the line, with the fingertip `tip_past_rim_m` beyond the
-    /// rim's far face.
+    /// Where the tool point stops: on the line, with the fingertip `tip_past_rim_deep_m`
+    /// beyond the rim's far face where the line is free, at least `tip_past_rim_m`.
     pub(super) p_e: Vec3,
     pub(super) lift_dir: Option<Vec3>,
     pub(super) q_w: Vec<Real>,
@@ -380,8 +380,7 @@ impl GoalSearch<'_, '_> {
             .then(|| lift_direction(&c.u, &self.entry.n_r))
             .flatten();
         for q_w in sols.iter().take(if wider { 4 } else { 2 }) {
-            let (insert, frac, why) =
-                self.straight(q_w, &line.rot, &line.p_w, &line.p_e, &self.envs.insert);
+            let (insert, p_e, frac, why) = self.insert(q_w, &line);
             if frac < 1.0 {
                 self.record(&line, LineOutcome::InsertionBlocked, Some(frac), Some(q_w));
                 self.stats.insertion_blocked += 1;
@@ -405,9 +404,8 @@ impl GoalSearch<'_, '_> {
                 None => None,
                 Some(d) => {
                     let q_l = insert.last().expect("insertion has points").clone();
-                    let to = line.p_e + d * opts.lift_height_m;
-                    let (lp, lf, lwhy) =
-                        self.straight(&q_l, &line.rot, &line.p_e, &to, &self.envs.lift);
+                    let to = p_e + d * opts.lift_height_m;
+                    let (lp, lf, lwhy) = self.straight(&q_l, &line.rot, &p_e, &to, &self.envs.lift);
                     if lf < 1.0 {
                         self.record(&line, LineOutcome::LiftBlocked, Some(lf), Some(q_w));
                         self.stats.lift_blocked += 1;
@@ -427,7 +425,7 @@ impl GoalSearch<'_, '_> {
                 candidate: *c,
                 rot: line.rot,
                 p_w: line.p_w,
-                p_e: line.p_e,
+                p_e,
                 lift_dir,
                 q_w: q_w.clone(),
                 insert,
@@ -435,6 +433,46 @@ impl GoalSearch<'_, '_> {
             });
         }
         None
+    }
+
+    /// The insertion from `q_w` along the line: to the deep end where the line is free; where
+    /// it is blocked past the standard end, up to one step short of the block. Returns the
+    /// path, where it ends, the fraction of the standard insertion achieved (1 when it is
+    /// reached) and why it stopped short.
+    fn insert(
+        &self,
+        q_w: &[Real],
+        line: &Line,
+    ) -> (Vec<Vec<Real>>, Vec3, Real, Option<StraightStop>) {
+        let (mut path, frac, why) =
+            self.straight(q_w, &line.rot, &line.p_w, &line.p_e_deep, &self.envs.insert);
+        let deep_m = (line.p_e_deep - line.p_w).norm();
+        let standard_m = (line.p_e - line.p_w).norm();
+        if frac >= 1.0 {
+            return (path, line.p_e_deep, 1.0, None);
+        }
+        // How far along the line each path point's tool point is. Past the standard end, the
+        // last point before the block is dropped where that keeps the standard depth, to keep
+        // a step's margin from the block.
+        let arm = self.ctx.arm;
+        let u = (line.p_e_deep - line.p_w) / deep_m.max(1e-12);
+        let along_m = |q: &[Real]| {
+            let p = (arm.kin.tip_pose_unchecked(q) * arm.tool)
+                .translation
+                .vector;
+            ((p - line.p_w).dot(&u), p)
+        };
+        let past_standard = |q: &[Real]| along_m(q).0 >= standard_m - 1e-6;
+        let last = path.len() - 1;
+        if last > 0 && past_standard(&path[last]) {
+            if last > 1 && past_standard(&path[last - 1]) {
+                path.truncate(last);
+            }
+            let (_, p_e) = along_m(path.last().expect("path starts with q_w"));
+            return (path, p_e, 1.0, None);
+        }
+        let achieved = along_m(&path[last]).0 / standard_m.max(1e-9);
+        (path, line.p_e, achieved.clamp(0.0, 1.0 - 1e-9), why)
     }
 
     /// A straight motion from `q` at `from` to `to`, each step checked against `env`.
@@ -465,13 +503,14 @@ impl GoalSearch<'_, '_> {
 }
 
 /// One candidate's line: the tool's orientation, the tool point at the pre-insertion pose
-/// (the section's centre, not the tool point, travels along the line through p_l) and where
-/// the insertion stops.
+/// (the section's centre, not the tool point, travels along the line through p_l), where the
+/// insertion stops at least and where it aims first.
 struct Line {
     candidate: Candidate,
     rot: UnitQuaternion<Real>,
     p_w: Vec3,
     p_e: Vec3,
+    p_e_deep: Vec3,
 }
 
 impl Line {
@@ -483,6 +522,7 @@ impl Line {
             rot,
             p_w: entry.p_l - c.u * entry.standoff_m - centre_off,
             p_e: entry.p_l + c.u * entry.insert_past_centre_m - centre_off,
+            p_e_deep: entry.p_l + c.u * entry.deep_insert_past_centre_m - centre_off,
         }
     }
 }

@@ -437,3 +437,45 @@ fn option_names_parse_as_the_json_and_the_cli_spell_them() {
         vec![Opening::Closed, Opening::OneFinger, Opening::Auto]
     );
 }
+
+#[test]
+fn the_insertion_goes_deep_where_the_line_is_free_and_stops_short_of_a_block() {
+    // How far past the reaching point, along the finger, the insertion ends (<= 0).
+    let past_m = |o: &PlanOutcome| {
+        let h = &o.plan.hole;
+        (Vec3::from(h.insertion_end_base) - Vec3::from(h.reaching_point_base))
+            .dot(&Vec3::from(h.direction_base))
+    };
+    let with_deep = |tip_past_rim_deep_m: Real| {
+        demo_plan(&PlanOptions {
+            tip_past_rim_deep_m,
+            ..Default::default()
+        })
+        .unwrap()
+    };
+    let standard = with_deep(0.04);
+    // 4 mm deeper the demo's line is free: the insertion ends there.
+    let free = with_deep(0.044);
+    assert_eq!(
+        standard.plan.hole.direction_base,
+        free.plan.hole.direction_base
+    );
+    let extra_m = past_m(&free) - past_m(&standard);
+    assert!((extra_m - 0.004).abs() < 1e-3, "{extra_m}");
+    // 3 cm deeper (the default) the line is blocked: the insertion stops a step short of the
+    // block, deeper than the standard end and not as deep as aimed.
+    let deep = with_deep(PlanOptions::default().tip_past_rim_deep_m);
+    assert_eq!(
+        standard.plan.hole.direction_base,
+        deep.plan.hole.direction_base
+    );
+    let extra_m = past_m(&deep) - past_m(&standard);
+    assert!(extra_m > 0.004 && extra_m < 0.025, "{extra_m}");
+    // Aimed past the reaching point, the tool point stops at it at most.
+    let far = with_deep(0.5);
+    let e = past_m(&far);
+    assert!(e <= 1e-3 && e >= past_m(&standard) - 1e-3, "{e}");
+    for o in [&free, &deep, &far] {
+        assert!(o.plan.check.passed, "{}", o.plan.check.failures());
+    }
+}
