@@ -191,9 +191,9 @@ pub struct PlanOptions {
     /// How far the fingertip goes past the rim's far face at least, metres (the tool point
     /// stops there, at most at the reaching point).
     pub tip_past_rim_m: Real,
-    /// How far past the rim's far face the insertion aims first, metres: where the line is
-    /// blocked before that depth but after `tip_past_rim_m`, the insertion stops one step
-    /// short of the block; where it is blocked before `tip_past_rim_m`, it is blocked. A
+    /// How far past the rim's far face the insertion goes on from `tip_past_rim_m` where the
+    /// line is free, metres (the gripper's base and the arm kept at the approach's clearance on
+    /// that part); where it is blocked, the insertion stops one step short of the block. A
     /// deeper finger keeps a ring or handle on it when the object swings or tips on the lift.
     pub tip_past_rim_deep_m: Real,
     /// The insertion cone searched: tilts from the hole's axis up to this, in steps of

@@ -435,44 +435,66 @@ impl GoalSearch<'_, '_> {
         None
     }
 
-    /// The insertion from `q_w` along the line: to the deep end where the line is free; where
-    /// it is blocked past the standard end, up to one step short of the block. Returns the
-    /// path, where it ends, the fraction of the standard insertion achieved (1 when it is
-    /// reached) and why it stopped short.
+    /// The insertion from `q_w` along the line: to the standard end, checked against the
+    /// insertion's environment; then on towards the deep end where the fingers keep the
+    /// insertion's clearance and the gripper's base and the arm the approach's (the target
+    /// padded 1 cm, not 3 mm: the palm nears the rim only on this part, and the perceived rim
+    /// is off the true one by a few millimetres), stopping a step short of whatever blocks it.
+    /// Returns the path, where it ends, the fraction of the standard insertion achieved (1
+    /// when it is reached) and why it stopped short of that.
     fn insert(
         &self,
         q_w: &[Real],
         line: &Line,
     ) -> (Vec<Vec<Real>>, Vec3, Real, Option<StraightStop>) {
         let (mut path, frac, why) =
-            self.straight(q_w, &line.rot, &line.p_w, &line.p_e_deep, &self.envs.insert);
-        let deep_m = (line.p_e_deep - line.p_w).norm();
-        let standard_m = (line.p_e - line.p_w).norm();
-        if frac >= 1.0 {
+            self.straight(q_w, &line.rot, &line.p_w, &line.p_e, &self.envs.insert);
+        if frac < 1.0 {
+            return (path, line.p_e, frac, why);
+        }
+        if (line.p_e_deep - line.p_e).norm() < 1e-6 {
+            return (path, line.p_e, 1.0, None);
+        }
+        let (planner, arm) = (self.ctx.planner, self.ctx.arm);
+        let model = &planner.model;
+        let (fingers, others): (Vec<usize>, Vec<usize>) = arm
+            .links
+            .iter()
+            .partition(|&&l| model.links[l].name.contains("finger"));
+        let mut valid = |a: &[Real], b: &[Real]| {
+            let (fa, fb) = (self.full(a), self.full(b));
+            let free = |links: &[usize], env: &Environment| {
+                planner
+                    .collision
+                    .segment_free(&planner.model, &fa, &fb, 0.01, links, env)
+                    .map_err(|e| e.1)
+            };
+            free(&fingers, &self.envs.insert)?;
+            free(&others, &self.envs.approach)
+        };
+        let q_e = path.last().expect("path starts with q_w").clone();
+        let (deeper, deep_frac, _) = cartesian(
+            arm,
+            &q_e,
+            &line.rot,
+            &line.p_e,
+            &line.p_e_deep,
+            self.ctx.opts,
+            &mut valid,
+        );
+        if deep_frac >= 1.0 {
+            path.extend(deeper.into_iter().skip(1));
             return (path, line.p_e_deep, 1.0, None);
         }
-        // How far along the line each path point's tool point is. Past the standard end, the
-        // last point before the block is dropped where that keeps the standard depth, to keep
-        // a step's margin from the block.
-        let arm = self.ctx.arm;
-        let u = (line.p_e_deep - line.p_w) / deep_m.max(1e-12);
-        let along_m = |q: &[Real]| {
-            let p = (arm.kin.tip_pose_unchecked(q) * arm.tool)
-                .translation
-                .vector;
-            ((p - line.p_w).dot(&u), p)
-        };
-        let past_standard = |q: &[Real]| along_m(q).0 >= standard_m - 1e-6;
-        let last = path.len() - 1;
-        if last > 0 && past_standard(&path[last]) {
-            if last > 1 && past_standard(&path[last - 1]) {
-                path.truncate(last);
-            }
-            let (_, p_e) = along_m(path.last().expect("path starts with q_w"));
-            return (path, p_e, 1.0, None);
-        }
-        let achieved = along_m(&path[last]).0 / standard_m.max(1e-9);
-        (path, line.p_e, achieved.clamp(0.0, 1.0 - 1e-9), why)
+        // Blocked: the last point before the block is dropped, for a step's margin.
+        let beyond = deeper.len().saturating_sub(2);
+        path.extend(deeper.into_iter().skip(1).take(beyond));
+        let q_end = path.last().expect("path starts with q_w");
+        let p_e = (arm.kin.tip_pose_unchecked(q_end) * arm.tool)
+            .translation
+            .vector;
+        let p_e = if beyond == 0 { line.p_e } else { p_e };
+        (path, p_e, 1.0, None)
     }
 
     /// A straight motion from `q` at `from` to `to`, each step checked against `env`.
