@@ -347,6 +347,36 @@ pub fn finger_pair(
     })
 }
 
+/// The links that go through the hole (each finger and its tips): both fingers' for the
+/// closed pair, the first finger's for one open finger.
+///
+/// # Errors
+/// No gripper on that arm.
+pub fn inserted_links(
+    model: &RobotModel,
+    arm: &str,
+    inserted: Inserted,
+) -> Result<Vec<usize>, RobotError> {
+    let (_, fs) = fingers(model, arm)?;
+    let count = match inserted {
+        Inserted::Pair => 2,
+        Inserted::OneFinger => 1,
+    };
+    let mut out = Vec::new();
+    for f in fs.iter().take(count) {
+        let link = model.joints[f.joint].child;
+        out.push(link);
+        out.extend(
+            model
+                .joints
+                .iter()
+                .filter(|t| t.parent == link && t.kind == JointKind::Fixed)
+                .map(|t| t.child),
+        );
+    }
+    Ok(out)
+}
+
 /// The passable cross-section for an opening: closed, both fingers; open, one finger.
 ///
 /// # Errors
@@ -397,6 +427,33 @@ pub fn cross_section(
 mod tests {
     use super::*;
     use crate::robot::urdf::baxter;
+
+    #[test]
+    fn the_inserted_links_are_the_first_finger_alone_or_both() {
+        let m = baxter().unwrap();
+        let names = |inserted| -> Vec<String> {
+            let mut v: Vec<String> = inserted_links(&m, "right", inserted)
+                .unwrap()
+                .into_iter()
+                .map(|l| m.links[l].name.clone())
+                .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(
+            names(Inserted::OneFinger),
+            ["r_gripper_l_finger", "r_gripper_l_finger_tip"]
+        );
+        assert_eq!(
+            names(Inserted::Pair),
+            [
+                "r_gripper_l_finger",
+                "r_gripper_l_finger_tip",
+                "r_gripper_r_finger",
+                "r_gripper_r_finger_tip"
+            ]
+        );
+    }
 
     #[test]
     fn baxter_finger_cross_sections_differ_per_arm() {

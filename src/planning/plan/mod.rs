@@ -490,6 +490,8 @@ struct ArmSetup {
     links: Vec<usize>,
     /// Finger links (clearance).
     finger_links: Vec<usize>,
+    /// What goes through the hole: both fingers' links closed, the first finger's open.
+    inserted_links: Vec<usize>,
     finger_length_m: Real,
     velocity: Vec<Real>,
     acceleration: Vec<Real>,
@@ -563,6 +565,7 @@ fn arm_setup(
         .translation;
     let b = cross.bounds_m;
     let section_in_tool = [b[0] - t.x, b[1] - t.x, b[2] - t.y, b[3] - t.y];
+    let inserted_links = gripper::inserted_links(model, arm, cross.inserted).map_err(e)?;
     Ok(ArmSetup {
         name: arm.to_string(),
         finger_length_m: gripper::finger_length_m(model, arm).map_err(e)?,
@@ -572,6 +575,7 @@ fn arm_setup(
         section_in_tool,
         opening_m,
         joint_index,
+        inserted_links,
         links,
         finger_links,
         velocity,

@@ -436,10 +436,11 @@ impl GoalSearch<'_, '_> {
     }
 
     /// The insertion from `q_w` along the line: to the standard end, checked against the
-    /// insertion's environment; then on towards the deep end where the fingers keep the
-    /// insertion's clearance and the gripper's base and the arm the approach's (the target
-    /// padded 1 cm, not 3 mm: the palm nears the rim only on this part, and the perceived rim
-    /// is off the true one by a few millimetres), stopping a step short of whatever blocks it.
+    /// insertion's environment; then on towards the deep end where what goes through the hole
+    /// (the inserted finger or fingers) keeps the insertion's clearance and the rest (the other
+    /// finger, the gripper's base, the arm) the approach's (the target padded 1 cm, not 3 mm:
+    /// they near the rim only on this part, and the perceived rim is off the true one by a few
+    /// millimetres), stopping a step short of whatever blocks it.
     /// Returns the path, where it ends, the fraction of the standard insertion achieved (1
     /// when it is reached) and why it stopped short of that.
     fn insert(
@@ -456,11 +457,10 @@ impl GoalSearch<'_, '_> {
             return (path, line.p_e, 1.0, None);
         }
         let (planner, arm) = (self.ctx.planner, self.ctx.arm);
-        let model = &planner.model;
         let (fingers, others): (Vec<usize>, Vec<usize>) = arm
             .links
             .iter()
-            .partition(|&&l| model.links[l].name.contains("finger"));
+            .partition(|l| arm.inserted_links.contains(l));
         let mut valid = |a: &[Real], b: &[Real]| {
             let (fa, fb) = (self.full(a), self.full(b));
             let free = |links: &[usize], env: &Environment| {
