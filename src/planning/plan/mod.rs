@@ -192,8 +192,8 @@ pub struct PlanOptions {
     /// stops there, at most at the reaching point).
     pub tip_past_rim_m: Real,
     /// How far past the rim's far face the insertion goes on from `tip_past_rim_m` where the
-    /// line is free, metres (the gripper's base and the arm kept at the approach's clearance on
-    /// that part); where it is blocked, the insertion stops one step short of the block. A
+    /// line is free, metres (all but the inserted finger or fingers kept at the approach's
+    /// clearance on that part); where it is blocked, it stops one step short of the block. A
     /// deeper finger keeps a ring or handle on it when the object swings or tips on the lift.
     pub tip_past_rim_deep_m: Real,
     /// The insertion cone searched: tilts from the hole's axis up to this, in steps of
@@ -764,8 +764,8 @@ pub(super) struct Entry {
     pub(super) long_axis: Vec3,
     /// p_w = p_l - a u: the standoff a of the pre-insertion pose along the line, metres.
     pub(super) standoff_m: Real,
-    /// Where the tool point stops past p_l along the line at least, and where the insertion
-    /// aims first (at most 0: never past the reaching point), metres.
+    /// Where the tool point stops past p_l along the line at least, and how far it may go on
+    /// where the line is free (at most 0: never past the reaching point), metres.
     pub(super) insert_past_centre_m: Real,
     pub(super) deep_insert_past_centre_m: Real,
     /// The cross-section's centre in the tool frame (x, y), metres: the cone is taken by the

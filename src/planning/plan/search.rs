@@ -526,7 +526,7 @@ impl GoalSearch<'_, '_> {
 
 /// One candidate's line: the tool's orientation, the tool point at the pre-insertion pose
 /// (the section's centre, not the tool point, travels along the line through p_l), where the
-/// insertion stops at least and where it aims first.
+/// insertion stops at least, and how far it may go on where the line is free.
 struct Line {
     candidate: Candidate,
     rot: UnitQuaternion<Real>,
