@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use crate::geometry::{Iso3, Real};
 use crate::robot::error::RobotError;
-use crate::robot::model::{JointKind, RobotModel, Shape};
+use crate::robot::model::{Joint, JointKind, RobotModel, Shape};
 
 /// Default distance of the tool point from the finger root, metres.
 pub const DEFAULT_TOOL_DISTANCE_M: Real = 0.025;
@@ -49,6 +49,14 @@ struct Finger {
     shapes: Vec<(Iso3, Shape)>,
 }
 
+/// A finger's tips: the fixed joints to its link's children.
+fn tip_joints(model: &RobotModel, finger_link: usize) -> impl Iterator<Item = &Joint> {
+    model
+        .joints
+        .iter()
+        .filter(move |t| t.parent == finger_link && t.kind == JointKind::Fixed)
+}
+
 fn fingers(model: &RobotModel, arm: &str) -> Result<(usize, Vec<Finger>), RobotError> {
     let base_name = format!("{arm}_gripper_base");
     let base = model
@@ -64,12 +72,7 @@ fn fingers(model: &RobotModel, arm: &str) -> Result<(usize, Vec<Finger>), RobotE
             .iter()
             .map(|c| (c.link_from_shape, c.shape.clone()))
             .collect();
-        // Tips: fixed children of the finger.
-        for t in model
-            .joints
-            .iter()
-            .filter(|t| t.parent == j.child && t.kind == JointKind::Fixed)
-        {
+        for t in tip_joints(model, j.child) {
             for c in &model.links[t.child].collisions {
                 shapes.push((t.parent_from_joint * c.link_from_shape, c.shape.clone()));
             }
@@ -366,13 +369,7 @@ pub fn inserted_links(
     for f in fs.iter().take(count) {
         let link = model.joints[f.joint].child;
         out.push(link);
-        out.extend(
-            model
-                .joints
-                .iter()
-                .filter(|t| t.parent == link && t.kind == JointKind::Fixed)
-                .map(|t| t.child),
-        );
+        out.extend(tip_joints(model, link).map(|t| t.child));
     }
     Ok(out)
 }

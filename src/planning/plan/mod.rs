@@ -490,8 +490,10 @@ struct ArmSetup {
     links: Vec<usize>,
     /// Finger links (clearance).
     finger_links: Vec<usize>,
-    /// What goes through the hole: both fingers' links closed, the first finger's open.
+    /// `links` split into what goes through the hole (both fingers' links closed, the first
+    /// finger's open) and the rest, for the deeper part of the insertion.
     inserted_links: Vec<usize>,
+    other_links: Vec<usize>,
     finger_length_m: Real,
     velocity: Vec<Real>,
     acceleration: Vec<Real>,
@@ -565,7 +567,9 @@ fn arm_setup(
         .translation;
     let b = cross.bounds_m;
     let section_in_tool = [b[0] - t.x, b[1] - t.x, b[2] - t.y, b[3] - t.y];
-    let inserted_links = gripper::inserted_links(model, arm, cross.inserted).map_err(e)?;
+    let inserted = gripper::inserted_links(model, arm, cross.inserted).map_err(e)?;
+    let (inserted_links, other_links): (Vec<usize>, Vec<usize>) =
+        links.iter().partition(|l| inserted.contains(l));
     Ok(ArmSetup {
         name: arm.to_string(),
         finger_length_m: gripper::finger_length_m(model, arm).map_err(e)?,
@@ -576,6 +580,7 @@ fn arm_setup(
         opening_m,
         joint_index,
         inserted_links,
+        other_links,
         links,
         finger_links,
         velocity,

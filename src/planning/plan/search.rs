@@ -457,10 +457,6 @@ impl GoalSearch<'_, '_> {
             return (path, line.p_e, 1.0, None);
         }
         let (planner, arm) = (self.ctx.planner, self.ctx.arm);
-        let (fingers, others): (Vec<usize>, Vec<usize>) = arm
-            .links
-            .iter()
-            .partition(|l| arm.inserted_links.contains(l));
         let mut valid = |a: &[Real], b: &[Real]| {
             let (fa, fb) = (self.full(a), self.full(b));
             let free = |links: &[usize], env: &Environment| {
@@ -469,8 +465,8 @@ impl GoalSearch<'_, '_> {
                     .segment_free(&planner.model, &fa, &fb, 0.01, links, env)
                     .map_err(|e| e.1)
             };
-            free(&fingers, &self.envs.insert)?;
-            free(&others, &self.envs.approach)
+            free(&arm.inserted_links, &self.envs.insert)?;
+            free(&arm.other_links, &self.envs.approach)
         };
         let q_e = path.last().expect("path starts with q_w").clone();
         let (deeper, deep_frac, _) = cartesian(
