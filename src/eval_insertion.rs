@@ -1442,6 +1442,26 @@ mod tests {
     }
 
     #[test]
+    fn a_raised_mug_whose_handle_pulls_the_body_fit_off_is_measured_on_its_own_body() {
+        // Benchmark seed 44022: a raised mug's 40 mm handle seen 41 degrees off its axis, the
+        // inside of the mug seen over its rim. The far part of the handle pulled the
+        // least-squares circle of the body 23 mm toward the handle, the band's axis then gave
+        // a body axis 63 degrees off the true one, and the opening was measured 31 mm wide: too
+        // narrow for any finger. The consensus circle holds the mug's wall.
+        assert_found_and_planned(44022, 0.006, 0.003);
+    }
+
+    #[test]
+    fn a_mug_wall_in_front_of_its_handles_opening_does_not_close_it() {
+        // Benchmark seed 43032: a raised mug's 44 mm handle seen 44 degrees off its axis. The
+        // handle and the body enclose the whole opening, but the mug's own wall, nearer than
+        // the handle's plane, hides half of it (57 of the 110 pixels through it), which once
+        // counted as something in front and refused the whole opening (0.48 seen through):
+        // the 24 mm seen part was too narrow for a finger. Now 42 mm, its centre 9.5 mm off.
+        assert_found_and_planned(43032, 0.012, 0.005);
+    }
+
+    #[test]
     fn a_handle_seen_steeply_with_nothing_inside_its_loop_is_found_by_its_whole_opening() {
         // Benchmark seed 46155: a 44 mm mug handle seen 72 degrees off its axis with the mug's
         // own body behind it. Every loop round it is a fold with no pixel inside; the handle's

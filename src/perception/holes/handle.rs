@@ -30,14 +30,19 @@ pub(super) struct BodyCylinder {
 /// surface normals, [`axis_from_surface_normals`], or the band's principal axis); the body is
 /// the rest of the loop's mesh component (at least `min_offset_m` from the line through the
 /// band's centroid along `axis`); projected along the axis it is an arc of a circle, whose
-/// centre (algebraic circle fit, refitted twice without the points far off the circle) is the
-/// axis line. `None` when too little body is seen, or when the fit does not put the band outside
-/// a body of plausible radius (1.5-25 cm, the band within 10 cm of it): a ring has no body.
+/// centre is the axis line. The circle is an algebraic (least-squares) fit refitted twice
+/// without the points far off it; with `consensus`, the points are first cut to those near
+/// [`body_circle`], the circle through three of them that the most others lie on, which must
+/// hold at least that share of them: the rest of a handle lying far out, or the inside of a
+/// cup seen over its rim, pulls a least-squares fit of all the points off the body. `None`
+/// when too little body is seen, or when the fit does not put the band outside a body of
+/// plausible radius (1.5-25 cm, the band within 10 cm of it): a ring has no body.
 pub(super) fn body_beside_bar(
     band: &[Point],
     body: &[Point],
     axis: &Vec3,
     min_offset_m: Real,
+    consensus: Option<Real>,
 ) -> Option<BodyCylinder> {
     if band.len() < 30 {
         return None;
@@ -55,6 +60,16 @@ pub(super) fn body_beside_bar(
         .collect();
     if pts.len() < 100 {
         return None;
+    }
+    if let Some(least_share) = consensus {
+        let (c0, r0, share) = body_circle(&pts, bar_2d)?;
+        if share < least_share {
+            return None;
+        }
+        pts.retain(|q| ((q - c0).norm() - r0).abs() <= BODY_CIRCLE_TOLERANCE_M);
+        if pts.len() < 100 {
+            return None;
+        }
     }
     let mut circle = None;
     for _ in 0..3 {
@@ -99,6 +114,72 @@ pub(super) fn body_beside_bar(
         toward_band,
         hole_normal: bar.cross(&toward_band).normalize(),
     })
+}
+
+/// How far from a candidate body circle a point still counts for it (metres): about the
+/// surface's spread where a Kinect sees it obliquely at a metre.
+pub(super) const BODY_CIRCLE_TOLERANCE_M: Real = 0.003;
+
+/// The least share of a body's points that its consensus circle ([`body_circle`]) must hold
+/// for [`body_beside_bar`] to take it: 0.81-0.85 on the mugs of insertion seeds 43030, 43074
+/// and 44022, 0.30-0.37 on the other loops of those scenes.
+pub(super) const BODY_CIRCLE_LEAST_SHARE: Real = 0.5;
+
+/// The circle of a body seen beside a handle's bar (at `bar_2d`), in the plane perpendicular
+/// to the body's axis: of the circles through three of `pts` (96 triples, drawn from a fixed
+/// seed, so the result depends on the points only) whose radius is 1.5-25 cm and which leave
+/// the bar outside them by at most 10 cm, the one that the most points lie within
+/// [`BODY_CIRCLE_TOLERANCE_M`] of (counted on at most 512 of them, evenly spaced). `None`
+/// when no triple gives such a circle.
+pub(super) fn body_circle(
+    pts: &[nalgebra::Vector2<Real>],
+    bar_2d: nalgebra::Vector2<Real>,
+) -> Option<(nalgebra::Vector2<Real>, Real, Real)> {
+    use rand::{Rng, SeedableRng};
+    const TRIPLES: usize = 96;
+    const SCORED: usize = 512;
+    if pts.len() < 3 {
+        return None;
+    }
+    let stride = pts.len().div_ceil(SCORED);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0x0b0d_c1c1e);
+    let mut best: Option<(usize, nalgebra::Vector2<Real>, Real)> = None;
+    for _ in 0..TRIPLES {
+        let [i, j, k] = [0; 3].map(|_| rng.random_range(0..pts.len()));
+        let Some((c, r)) = circle_through(pts[i], pts[j], pts[k]) else {
+            continue;
+        };
+        let reach = (bar_2d - c).norm();
+        if !(0.015..=0.25).contains(&r) || reach <= r || reach > r + 0.1 {
+            continue;
+        }
+        let support = pts
+            .iter()
+            .step_by(stride)
+            .filter(|q| ((*q - c).norm() - r).abs() <= BODY_CIRCLE_TOLERANCE_M)
+            .count();
+        if best.is_none_or(|b| support > b.0) {
+            best = Some((support, c, r));
+        }
+    }
+    let scored = pts.len().div_ceil(stride);
+    best.map(|(support, c, r)| (c, r, support as Real / scored as Real))
+}
+
+/// The circle through three points (centre, radius); `None` when they are nearly collinear.
+pub(super) fn circle_through(
+    a: nalgebra::Vector2<Real>,
+    b: nalgebra::Vector2<Real>,
+    c: nalgebra::Vector2<Real>,
+) -> Option<(nalgebra::Vector2<Real>, Real)> {
+    let (ab, ac) = (b - a, c - a);
+    let den = 2.0 * (ab.x * ac.y - ab.y * ac.x);
+    if den.abs() < 1e-12 {
+        return None;
+    }
+    let (ab2, ac2) = (ab.norm_squared(), ac.norm_squared());
+    let off = nalgebra::Vector2::new(ac.y * ab2 - ab.y * ac2, ab.x * ac2 - ac.x * ab2) / den;
+    Some((a + off, off.norm()))
 }
 
 /// The opening of a handle's hole on its plane where the contour runs along the body: a body
@@ -260,7 +341,8 @@ pub(super) fn handle_points(
 /// the plane inside it, other than the handle's own material, how many end more than the
 /// behind margin past the crossing on the body's outside (its outer wall or the background
 /// seen through), and how many do not: before the crossing (something in front of the
-/// opening), or past it inside the body's radius (the inside of a cup seen over its rim:
+/// opening; not the body's own wall, which a body seen obliquely puts in front of part of its
+/// handle's opening), or past it inside the body's radius (the inside of a cup seen over its rim:
 /// real scan `mosd_test62.pcd`, where a fold on a mug's rim next to its handle once gave a
 /// 44 mm "opening" into the mug).
 pub(super) fn seen_through_outline(
@@ -298,6 +380,14 @@ pub(super) fn seen_through_outline(
                 continue;
             }
             let beyond_m = p.coords.norm() - t;
+            if beyond_m < -ctx.opts.behind_margin_m
+                && mesh.component_of(x, y) == Some(component)
+                && body.off_surface(&p).abs() <= off_body_m
+            {
+                // The body's own wall in front of the plane: a body seen obliquely hides part
+                // of its handle's opening, which says nothing of what lies behind it.
+                continue;
+            }
             if beyond_m > ctx.opts.behind_margin_m && body.off_surface(&p) < -off_body_m {
                 // Inside the body: the opening looks into a cup, not through a handle.
                 inside += 1;

@@ -720,16 +720,89 @@ mod tests {
         let mut all = body.clone();
         all.extend_from_slice(&bar);
         let along = principal_axes(&bar).unwrap().2[2];
-        let n = body_beside_bar(&bar, &all, &along, 0.015)
+        let n = body_beside_bar(&bar, &all, &along, 0.015, None)
             .map(|c| c.hole_normal)
             .expect("a bar on a body");
         let err = n.angle(&side).min(std::f64::consts::PI - n.angle(&side));
         assert!(err.to_degrees() < 2.0, "{}", err.to_degrees());
         // A ring's band has no body beside it: no answer.
-        assert!(body_beside_bar(&bar, &bar, &along, 0.015).is_none());
+        assert!(body_beside_bar(&bar, &bar, &along, 0.015, None).is_none());
         // The bar inside the body's circle is not a handle on that body.
         let inner: Vec<Point> = bar.iter().map(|p| p - radial * 0.045).collect();
-        assert!(body_beside_bar(&inner, &body, &along, 0.015).is_none());
+        assert!(body_beside_bar(&inner, &body, &along, 0.015, None).is_none());
+    }
+
+    #[test]
+    fn the_body_circle_holds_against_the_rest_of_the_handle_far_out() {
+        // An upright mug seen from above (axis along y, camera along +z): the outer wall's
+        // camera half (radius 4 cm), the inner wall's far half seen over the rim (3.7 cm), a
+        // handle bar 6 cm out and the rest of the handle 8.5 cm out on the bar's side, which
+        // the body's points take in because it lies more than 1.5 cm from the bar's line
+        // (benchmark seeds 43030 and 44022 of the insertion benchmark). A least-squares
+        // circle through all of them is pulled toward the handle; the consensus circle is the
+        // outer wall's.
+        let axis = Vec3::y();
+        let radial = Vec3::new(-0.6, 0.0, 0.8);
+        let side = axis.cross(&radial);
+        let centre = Point::new(0.0, 0.0, 1.0);
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        let mut noise = || Vec3::from_fn(|_, _| rng.random_range(-0.001..0.001));
+        let ring_point = |a: Real, r: Real, h: Real| {
+            centre + axis * h + (Vec3::x() * a.cos() + Vec3::z() * a.sin()) * r
+        };
+        let mut body = Vec::new();
+        for i in 0..60 {
+            let a = std::f64::consts::PI * (1.0 + i as Real / 59.0);
+            for j in 0..40 {
+                body.push(ring_point(a, 0.04, 0.002 * j as Real - 0.04) + noise());
+            }
+            for j in 0..20 {
+                body.push(ring_point(a + std::f64::consts::PI, 0.037, 0.002 * j as Real) + noise());
+            }
+        }
+        for k in 0..700 {
+            let h = 0.0001 * k as Real - 0.035;
+            body.push(
+                centre + radial * 0.085 + side * (0.004 * (k % 5) as Real) + axis * h + noise(),
+            );
+        }
+        let bar: Vec<Point> = (0..80)
+            .map(|k| centre + radial * 0.06 + axis * (0.0006 * k as Real - 0.024) + noise())
+            .collect();
+        let off_axis_m = |c: &BodyCylinder| {
+            let d = centre - c.centre;
+            (d - c.axis * d.dot(&c.axis)).norm()
+        };
+        let pulled = body_beside_bar(&bar, &body, &axis, 0.015, None);
+        assert!(
+            pulled.is_none_or(|c| off_axis_m(&c) > 0.005),
+            "the least-squares circle was expected off the body: {:?}",
+            pulled.map(|c| (off_axis_m(&c), c.radius_m))
+        );
+        let held = body_beside_bar(&bar, &body, &axis, 0.015, Some(BODY_CIRCLE_LEAST_SHARE))
+            .expect("the outer wall");
+        assert!(off_axis_m(&held) < 0.002, "{}", off_axis_m(&held));
+        assert!((held.radius_m - 0.04).abs() < 0.002, "{}", held.radius_m);
+        let err = held.hole_normal.angle(&side);
+        assert!(err.min(std::f64::consts::PI - err).to_degrees() < 2.0);
+        let (c3, r3) = circle_through(
+            nalgebra::Vector2::new(0.05, 0.0),
+            nalgebra::Vector2::new(0.0, 0.05),
+            nalgebra::Vector2::new(-0.03, -0.04),
+        )
+        .expect("three points of a circle");
+        assert!(c3.norm() < 1e-12 && (r3 - 0.05).abs() < 1e-12);
+        // Points a third each on three circles (3, 4 and 5 cm) are no one body.
+        let spread: Vec<Point> = (0..1800)
+            .map(|k| {
+                let a = std::f64::consts::PI * (1.0 + (k / 3) as Real / 599.0);
+                ring_point(a, 0.03 + 0.01 * (k % 3) as Real, 0.0001 * (k % 400) as Real)
+            })
+            .collect();
+        assert!(
+            body_beside_bar(&bar, &spread, &axis, 0.015, Some(BODY_CIRCLE_LEAST_SHARE)).is_none()
+        );
+        assert!(body_beside_bar(&bar, &spread, &axis, 0.015, Some(0.3)).is_some());
     }
 
     #[test]

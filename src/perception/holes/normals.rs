@@ -442,11 +442,21 @@ pub(super) fn estimate_normals(
             .iter()
             .map(|&(x, y)| p3(ctx.cloud.point(y * w + x)))
             .collect();
-        axis_from_surface_normals(ctx.cloud, mesh, lp.component, &body_px, 3)
-            .and_then(|axis| body_beside_bar(&band, &body, &axis, 0.015))
+        // The body's axis from its surface normals, with the least-squares circle, then with
+        // the consensus circle where that fails (the rest of the handle pulled it off the
+        // body: insertion seeds 43030 and 44022, whose band axis then gave a body axis 45
+        // and 63 degrees off the true one), and last the band's principal axis.
+        let normals_axis = axis_from_surface_normals(ctx.cloud, mesh, lp.component, &body_px, 3);
+        normals_axis
+            .and_then(|axis| body_beside_bar(&band, &body, &axis, 0.015, None))
+            .or_else(|| {
+                normals_axis.and_then(|axis| {
+                    body_beside_bar(&band, &body, &axis, 0.015, Some(BODY_CIRCLE_LEAST_SHARE))
+                })
+            })
             .or_else(|| {
                 let (_, _, axes) = principal_axes(&band)?;
-                body_beside_bar(&band, &body, &axes[2], 0.015)
+                body_beside_bar(&band, &body, &axes[2], 0.015, None)
             })
     };
     let body_n = body_cylinder.map(|c| orient(c.hole_normal));
