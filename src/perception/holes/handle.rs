@@ -129,8 +129,9 @@ pub(super) const BODY_CIRCLE_LEAST_SHARE: Real = 0.5;
 /// to the body's axis: of the circles through three of `pts` (96 triples, drawn from a fixed
 /// seed, so the result depends on the points only) whose radius is 1.5-25 cm and which leave
 /// the bar outside them by at most 10 cm, the one that the most points lie within
-/// [`BODY_CIRCLE_TOLERANCE_M`] of (counted on at most 512 of them, evenly spaced). `None`
-/// when no triple gives such a circle.
+/// [`BODY_CIRCLE_TOLERANCE_M`] of (counted on at most 512 of them, evenly spaced), as
+/// (centre, radius, the share of the counted points that lie on it). `None` when no triple
+/// gives such a circle.
 pub(super) fn body_circle(
     pts: &[nalgebra::Vector2<Real>],
     bar_2d: nalgebra::Vector2<Real>,
