@@ -101,11 +101,10 @@ pub(super) fn body_beside_bar(
         }
     }
     let (c, r) = circle?;
-    let out = bar_2d - c;
-    let reach = out.norm();
-    if !(0.015..=0.25).contains(&r) || reach <= r || reach > r + 0.1 {
+    if !holds_bar_outside(c, r, bar_2d) {
         return None;
     }
+    let out = bar_2d - c;
     let toward_band = (a * out.x + b * out.y).normalize();
     Some(BodyCylinder {
         axis: bar,
@@ -114,6 +113,13 @@ pub(super) fn body_beside_bar(
         toward_band,
         hole_normal: bar.cross(&toward_band).normalize(),
     })
+}
+
+/// Whether a circle (centre `c`, radius `r`) is a body of plausible radius (1.5-25 cm) with the
+/// bar at `bar_2d` outside it by at most 10 cm.
+fn holds_bar_outside(c: nalgebra::Vector2<Real>, r: Real, bar_2d: nalgebra::Vector2<Real>) -> bool {
+    let reach = (bar_2d - c).norm();
+    (0.015..=0.25).contains(&r) && reach > r && reach <= r + 0.1
 }
 
 /// How far from a candidate body circle a point still counts for it (metres): about the
@@ -150,8 +156,7 @@ pub(super) fn body_circle(
         let Some((c, r)) = circle_through(pts[i], pts[j], pts[k]) else {
             continue;
         };
-        let reach = (bar_2d - c).norm();
-        if !(0.015..=0.25).contains(&r) || reach <= r || reach > r + 0.1 {
+        if !holds_bar_outside(c, r, bar_2d) {
             continue;
         }
         let support = pts
