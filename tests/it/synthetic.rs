@@ -263,10 +263,25 @@ fn no_false_hole_inside_a_cup_whose_rim_is_nearer_than_the_range() {
     // Scene 90032: an open cup whose rim and outer wall are nearer than 0.8 m; the near-range
     // fill makes them material, and a sliver between that guessed rim and the measured inner
     // wall was taken as seen through, since every measured depth lies behind a guessed one.
-    let (scene, camera, det) = detect_benchmark_scene(90032);
+    assert_no_hole_inside_a_cup(90032);
+}
+
+#[test]
+fn a_cups_rim_seen_steeply_is_no_handles_whole_opening() {
+    // Scenes 40255, 90278 and 90281: a cup seen steeply, its body found, and a scatter of its
+    // rim beside it drawn as a handle whose "whole opening" is 12-17 mm wide with 6-14 pixels
+    // seen through it. Whole openings narrower than 18 mm are not taken.
+    for seed in [40255, 90278, 90281] {
+        assert_no_hole_inside_a_cup(seed);
+    }
+}
+
+/// No accepted hole of benchmark scene `seed` (which must have an open cup) lies inside a cup.
+fn assert_no_hole_inside_a_cup(seed: u64) {
+    let (scene, camera, det) = detect_benchmark_scene(seed);
     let cam_from_base = camera.inverse();
     let cups: Vec<_> = scene.objects.iter().filter_map(|o| o.cavity).collect();
-    assert!(!cups.is_empty(), "the scene has an open cup");
+    assert!(!cups.is_empty(), "seed {seed}: the scene has an open cup");
     for hole in &det.holes {
         let p = Point::from(Vec3::from(hole.base.as_ref().unwrap().reaching_point_pole));
         for (bottom, axis, r, h) in &cups {
@@ -275,7 +290,7 @@ fn no_false_hole_inside_a_cup_whose_rim_is_nearer_than_the_range() {
             let along = d.dot(&a);
             assert!(
                 (d - a * along).norm() >= *r || along <= 0.0 || along >= *h,
-                "false hole inside the cup at {:?} (camera {:?})",
+                "seed {seed}: false hole inside the cup at {:?} (camera {:?})",
                 p,
                 cam_from_base * p
             );

@@ -224,6 +224,13 @@ pub(super) fn body_bounded_opening(
 /// Cell size of the raster [`handle_opening`] draws a handle on (metres).
 pub(super) const HANDLE_CELL_M: Real = 0.002;
 
+/// The narrowest whole opening (measured across, in its plane) that is taken
+/// for a handle's. A cup seen steeply shows a scatter of its rim beside the
+/// body that the handle test draws as a 12-17 mm "whole opening" with a few
+/// pixels seen through it; the handles of the scanned mugs and the generator's
+/// are found whole at 20 mm and more (Baxter's narrowest finger is 16 mm across).
+pub(super) const WHOLE_OPENING_LEAST_WIDTH_M: Real = 0.018;
+
 /// How far from the handle's plane its material is looked for (metres).
 pub(super) const HANDLE_SLAB_M: Real = 0.025;
 
@@ -598,7 +605,7 @@ pub(super) fn whole_opening(
     let long = (axes[2] - n_hat * axes[2].dot(&n_hat)).normalize();
     let short = n_hat.cross(&long);
     let (area_m2, pole, width_m) = measure_outline(&outline, long, short, 0.0, plateau_m);
-    if width_m <= seen.width_m {
+    if width_m <= seen.width_m || width_m < WHOLE_OPENING_LEAST_WIDTH_M {
         return None;
     }
     let mean = centroid(&outline);
