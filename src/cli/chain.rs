@@ -21,6 +21,10 @@ pub(crate) struct DetectArgs {
     /// meshes on two threads, so 1 is fastest on 2 cores).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Count missing pixels inside a loop that the projector's shadow puts behind it as seen
+    /// through (`HoleOptions::depth_from_shadows`; off by default).
+    #[arg(long)]
+    depth_from_shadows: bool,
     /// Pinhole intrinsics fx,fy,cx,cy in pixels.
     #[arg(long)]
     intrinsics: Option<String>,
@@ -121,12 +125,16 @@ pub(crate) fn detect_command(a: DetectArgs) -> Result<()> {
         if a.svg.is_some() {
             anyhow::bail!("--svg draws one detection; for a bag, plan or detect one frame's PCD");
         }
+        if a.depth_from_shadows {
+            anyhow::bail!("--depth-from-shadows is for one cloud; a bag's frames use the defaults");
+        }
         return super::bag::detect_bag(&a.cloud, &a.bag, k, b, a.threads);
     }
-    let opts = DetectOptions {
+    let mut opts = DetectOptions {
         keep_outlines: a.svg.is_some(),
         ..Default::default()
     };
+    opts.hole.depth_from_shadows = a.depth_from_shadows;
     let cloud = read_cloud(&a.cloud, k, opts.max_points.0)
         .with_context(|| format!("reading {}", a.cloud.display()))?;
     let det = detect(

@@ -87,6 +87,11 @@ pub(crate) struct EvalArgs {
     /// platform, the holed object stacked on a box) and print one line per variation.
     #[arg(long)]
     variations: bool,
+    /// Perceive with `HoleOptions::depth_from_shadows` on: missing pixels inside a loop that
+    /// the projector's shadow puts behind it count as seen through (off by default; the
+    /// insertion benchmark always runs with the defaults).
+    #[arg(long)]
+    depth_from_shadows: bool,
 }
 
 pub(crate) fn demo(a: DemoArgs) -> Result<()> {
@@ -169,7 +174,8 @@ pub(crate) fn synth(a: SynthArgs) -> Result<()> {
 }
 
 pub(crate) fn eval(a: EvalArgs) -> Result<()> {
-    let opts = DetectOptions::default();
+    let mut opts = DetectOptions::default();
+    opts.hole.depth_from_shadows = a.depth_from_shadows;
     let rooms = if a.variations {
         holeplan::synth::scene::Variation::ALL.len()
     } else {

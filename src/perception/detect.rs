@@ -236,6 +236,11 @@ fn detect_on_threads(
         hand_camera,
         base_from_camera: view.base_from_camera,
         opts: &opts.hole,
+        projector_fb_px_m: if opts.hole.depth_from_shadows {
+            k.fx * opts.gaps.projector_baseline_m
+        } else {
+            0.0
+        },
     };
     let t = Instant::now();
     let results = analyse_groups(&ctx, &groups, &label, opts, mesh_threads);

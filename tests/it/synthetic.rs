@@ -412,6 +412,73 @@ fn a_box_top_half_hidden_by_its_ring_takes_in_the_strip_seen_past_it() {
     assert_ring_found(&scene, &det);
 }
 
+#[test]
+fn a_handle_wholly_in_its_projectors_shadow_is_seen_through_by_the_shadows_length() {
+    // Stacked seed 1074: a YCB mug on its box, its handle's opening seen against the table far
+    // below. The projector's shadow of the handle covers all 64 pixels inside the loop, so
+    // none has depth; each row's run of missing pixels is longer than the handle's shadow on
+    // anything within 5 mm of it, which puts what lies behind deeper than the loop.
+    use holeplan::perception::holes::RejectReason;
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let seed = 1074;
+    let scene = generate_varied(seed, Variation::Stacked);
+    assert_eq!(scene.objects[0].kind, ObjectKind::YcbMug);
+    let truth = Point::from(Vec3::from(scene.objects[0].holes[0].center_base));
+    assert_a_hole_within_1cm(&detect_rendered_with_shadow_depth(&scene, seed), truth);
+    // Without the shadow's depth (the default), nothing inside the loop has depth: the hole
+    // is refused.
+    let det = detect_rendered(&scene, seed);
+    let truth_camera = scene.camera().inverse() * truth;
+    assert!(det.holes.iter().all(|h| {
+        (Point::from(Vec3::from(h.camera.reaching_point_pole)) - truth_camera).norm() > 0.01
+    }));
+    assert!(det.candidates.iter().any(|c| {
+        c.reason == RejectReason::InteriorUnmeasured
+            && c.center_camera
+                .is_some_and(|p| (Point::from(Vec3::from(p)) - truth_camera).norm() < 0.02)
+    }));
+}
+
+#[test]
+fn a_loop_seen_through_only_by_shadows_must_be_as_wide_as_a_finger() {
+    // Scenes 40236, 50157 and 70015: the shadows' depth opened 8-10 mm loops on a box's edge
+    // (grazing dropout on its steep side) and inside a mug. Every hole found lies within
+    // 25 mm of a true one.
+    for seed in [40236, 50157, 70015] {
+        let scene = generate(seed);
+        let det = detect_rendered_with_shadow_depth(&scene, seed);
+        for hole in &det.holes {
+            let p = Point::from(Vec3::from(hole.base.as_ref().unwrap().reaching_point_pole));
+            let near_truth = scene
+                .objects
+                .iter()
+                .flat_map(|o| &o.holes)
+                .any(|h| (Point::from(Vec3::from(h.center_base)) - p).norm() < 0.025);
+            assert!(
+                near_truth,
+                "seed {seed}: a {:.1} mm hole at {p:?} is no true hole",
+                hole.width_m * 1e3
+            );
+        }
+    }
+}
+
+/// Detection on a scene rendered by the Kinect model (noise seed `seed`), from its camera,
+/// with `depth_from_shadows` on.
+fn detect_rendered_with_shadow_depth(
+    scene: &Scene,
+    seed: u64,
+) -> holeplan::perception::detect::Detection {
+    let mut opts = DetectOptions::default();
+    opts.hole.depth_from_shadows = true;
+    detect(
+        &scene.render(seed),
+        &opts,
+        &Viewpoint::from_camera(scene.camera()),
+    )
+    .unwrap()
+}
+
 /// Stacked scene `seed` (a ring on its box) and its detection.
 fn stacked_ring_detected(seed: u64) -> (Scene, holeplan::perception::detect::Detection) {
     use holeplan::synth::scene::{Variation, generate_varied};

@@ -4,6 +4,7 @@
 
 use crate::geometry::Real;
 use crate::perception::cloud::is_finite;
+use crate::perception::grid::Grid;
 use crate::perception::mesh2d::{ClusterMesh, Loop};
 
 use super::*;
@@ -115,6 +116,20 @@ pub(super) struct InteriorView {
     pub(super) total: usize,
     pub(super) behind: usize,
     pub(super) front: usize,
+    /// Of `behind`, the missing pixels that the projector's shadow puts behind the loop
+    /// (see `MissingRun::least_shadowed_depth_m`).
+    pub(super) shadowed: usize,
+}
+
+impl InteriorView {
+    /// The view without the pixels only the projector's shadow puts behind the loop.
+    pub(super) fn measured_only(&self) -> Self {
+        InteriorView {
+            behind: self.behind - self.shadowed,
+            shadowed: 0,
+            ..*self
+        }
+    }
 }
 
 /// Classifies the pixels inside a loop against the depth of the contour near each of them
@@ -178,6 +193,8 @@ pub(super) fn view_inside(
         ((hi[0] - lo[0]) as usize + 1) * ((hi[1] - lo[1]) as usize + 1)
     };
     let stride = ((span as Real / 400.0).sqrt().floor() as usize).max(1);
+    let mut run = MissingRun::default();
+    let mut shadowed = 0usize;
     interior_pixels(&poly_px, |u, v| {
         if u >= w || v >= ctx.cloud.height {
             return;
@@ -190,19 +207,32 @@ pub(super) fn view_inside(
             return;
         }
         let p = &ctx.cloud.point(v * w + u);
-        if is_finite(p) {
-            let z = p[2] as Real;
-            let is_behind = if z > z_far + o.behind_margin_m + hair {
+        let is_behind = |z: Real| {
+            if z > z_far + o.behind_margin_m + hair {
                 true
             } else if z < z_near + o.behind_margin_m - hair {
                 false
             } else {
                 z > local_depth(u, v) + o.behind_margin_m
-            };
-            if is_behind {
+            }
+        };
+        if is_finite(p) {
+            if is_behind(p[2] as Real) {
                 behind += 1;
             } else {
                 front += 1;
+            }
+        } else if ctx.projector_fb_px_m > 0.0 {
+            if run.v != v || u < run.a || u >= run.b {
+                run = MissingRun::around(ctx.cloud, u, v);
+            }
+            // A lower bound only: behind when even it is, else unknown.
+            if run
+                .least_shadowed_depth_m(ctx.projector_fb_px_m)
+                .is_some_and(is_behind)
+            {
+                behind += 1;
+                shadowed += 1;
             }
         }
     });
@@ -210,6 +240,65 @@ pub(super) fn view_inside(
         total,
         behind,
         front,
+        shadowed,
+    }
+}
+
+/// A row's run of missing pixels `a..b` on row `v`, with the depths (camera z, metres) of the
+/// measured pixels either side of it (`None` at the image's edge).
+#[derive(Debug, Clone, Copy, Default)]
+struct MissingRun {
+    v: usize,
+    a: usize,
+    b: usize,
+    z_minus_u: Option<Real>,
+    z_plus_u: Option<Real>,
+}
+
+impl MissingRun {
+    /// The run of missing pixels that (`u`, `v`), itself missing, lies in.
+    fn around(cloud: &Grid<'_>, u: usize, v: usize) -> Self {
+        let w = cloud.width;
+        let depth = |i: usize| {
+            let p = cloud.point(v * w + i);
+            is_finite(&p).then_some(p[2] as Real)
+        };
+        let (mut a, mut b) = (u, u + 1);
+        while a > 0 && depth(a - 1).is_none() {
+            a -= 1;
+        }
+        while b < w && depth(b).is_none() {
+            b += 1;
+        }
+        MissingRun {
+            v,
+            a,
+            b,
+            z_minus_u: a.checked_sub(1).and_then(depth),
+            z_plus_u: (b < w).then(|| depth(b)).flatten(),
+        }
+    }
+
+    /// The least depth (camera z, metres) of what the run's pixels see, if the projector's
+    /// shadow explains the run (`fb_px_m`, focal length in pixels times the projector's
+    /// baseline along +u in metres): the measured pixel on its +u side, at depth z, casts a
+    /// shadow fb (1 / z - 1 / z_behind) pixels long on a surface at z_behind, and the run is at
+    /// most that long (shorter where nearer material ends it on its -u side), less one pixel
+    /// for the occluder's grazing edge. `None` when the run is not bounded by measured pixels
+    /// on both sides, when that depth is not beyond its -u side (the shadow may then fall on
+    /// the -u surface itself: a box's edge on the table, a handle's on its body), or when the
+    /// run is longer than the shadow its +u side casts at infinity (then the shadow does not
+    /// explain it: dropout, a dark surface). These are the runs that bridging leaves open as
+    /// deep shadows (`gaps::shadow::deep_shadows`).
+    ///
+    /// A handle seen against a background far behind it (a mug on a box, the table below) can
+    /// lie wholly in its own shadow: no pixel inside the loop has depth, yet the length of each
+    /// row's run says how far behind the loop the unlit surface is.
+    fn least_shadowed_depth_m(&self, fb_px_m: Real) -> Option<Real> {
+        let (z_minus_u, z_plus_u) = (self.z_minus_u?, self.z_plus_u?);
+        let len_px = (self.b - self.a) as Real;
+        let inverse = 1.0 / z_plus_u - (len_px - 1.0).max(0.0) / fb_px_m;
+        (inverse > 0.0 && 1.0 / inverse > z_minus_u).then(|| 1.0 / inverse)
     }
 }
 
@@ -223,7 +312,7 @@ pub(super) fn seen_through_verdict(
         total,
         behind,
         front,
-        ..
+        shadowed,
     } = *view;
     let measured = behind + front;
     let lower = wilson_lower_bound(behind, measured);
@@ -261,10 +350,88 @@ pub(super) fn seen_through_verdict(
         return Err((
             RejectReason::NotSeenThrough,
             format!(
-                "{behind} of {measured} measured pixels inside are behind the loop (fraction {seen:.2} < {:.2}, lower bound {:.2} < {:.2})",
-                o.min_seen_through_fraction, lower, o.min_seen_through_lower_bound
+                "{behind} of {measured} measured pixels inside are behind the loop{} (fraction {seen:.2} < {:.2}, lower bound {:.2} < {:.2})",
+                if shadowed > 0 {
+                    format!(" ({shadowed} of them missing, put behind by the projector's shadow)")
+                } else {
+                    String::new()
+                },
+                o.min_seen_through_fraction,
+                lower,
+                o.min_seen_through_lower_bound
             ),
         ));
     }
     Ok(seen)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::cloud::PointCloud;
+
+    /// The run around pixel `at` of one row: `left` depths, `gap` missing pixels, `right`.
+    fn run_in_row(left: &[f32], gap: usize, right: &[f32], at: usize) -> MissingRun {
+        let mut pts: Vec<[f32; 3]> = left.iter().map(|&z| [0.0, 0.0, z]).collect();
+        pts.extend(std::iter::repeat_n([f32::NAN; 3], gap));
+        pts.extend(right.iter().map(|&z| [0.0, 0.0, z]));
+        let cloud = PointCloud {
+            width: pts.len(),
+            points: pts,
+            height: 1,
+            intrinsics: None,
+        };
+        MissingRun::around(&Grid::new(&cloud), at, 0)
+    }
+
+    #[test]
+    fn a_shadows_length_bounds_the_depth_of_what_lies_in_it() {
+        // f = 525, baseline 7.5 cm: fb = 39.375 pixel metres.
+        let fb = 525.0 * 0.075;
+        // A handle's two sides at 0.94 (-u) and 0.90 m (+u), 10 missing pixels between them:
+        // the +u side's shadow is 9 pixels or more long on what lies behind, so that is at
+        // least 1 / (1 / 0.90 - 9 / fb) = 1.133 m deep.
+        let r = run_in_row(&[0.94, 0.94], 10, &[0.90, 0.90], 5);
+        assert_eq!((r.a, r.b), (2, 12));
+        let z = r.least_shadowed_depth_m(fb).expect("bounded");
+        assert!((z - 1.0 / (1.0 / 0.90 - 9.0 / fb)).abs() < 1e-6, "{z}");
+        // The same run found from its last pixel.
+        let r = run_in_row(&[0.94, 0.94], 10, &[0.90, 0.90], 11);
+        assert_eq!((r.a, r.b), (2, 12));
+        // One pixel says nothing beyond the +u side itself (the grazing edge).
+        assert!(
+            run_in_row(&[0.94], 1, &[0.90], 1)
+                .least_shadowed_depth_m(fb)
+                .is_none()
+        );
+        // A box's edge at 0.90 m on the table at 1.00 m: its 4.4-pixel shadow falls on the
+        // table (-u) and says nothing deeper than that: no bound.
+        assert!(
+            run_in_row(&[1.0], 4, &[0.90], 1)
+                .least_shadowed_depth_m(fb)
+                .is_none()
+        );
+        // Longer than that shadow: something behind the table's edge lies in it.
+        let z = run_in_row(&[1.0], 7, &[0.90], 1)
+            .least_shadowed_depth_m(fb)
+            .unwrap();
+        assert!(z > 1.0, "{z}");
+        // Open at the image's edge: no bound.
+        assert!(
+            run_in_row(&[], 10, &[0.90], 3)
+                .least_shadowed_depth_m(fb)
+                .is_none()
+        );
+        assert!(
+            run_in_row(&[0.9], 10, &[], 3)
+                .least_shadowed_depth_m(fb)
+                .is_none()
+        );
+        // Longer than the shadow at infinity (fb / 0.90 = 43.75 pixels): not the shadow.
+        assert!(
+            run_in_row(&[0.94], 50, &[0.90], 3)
+                .least_shadowed_depth_m(fb)
+                .is_none()
+        );
+    }
 }

@@ -85,6 +85,13 @@ pub struct HoleOptions {
     /// Accept loops whose inside has no depth at all, or too little to tell (fewer measured
     /// pixels than `min_interior_pixels`, and those not seen through).
     pub accept_unmeasured: bool,
+    /// A missing pixel inside a loop counts as behind it when its row's run of missing pixels
+    /// is the projector's shadow of something at least that deep (the run's length bounds the
+    /// depth: see `GapOptions::projector_baseline_m`); off, such pixels are unmeasured. Off by
+    /// default: on the synthetic scenes it finds handles wholly in their own shadow, but on the
+    /// real scans it also takes islands of missing depth on an object's face (a label, a
+    /// reflection) for holes, which the simulated sensor never makes.
+    pub depth_from_shadows: bool,
     /// Narrowest accepted hole (inscribed circle diameter seen along the normal, metres).
     pub min_width_m: Real,
     /// Narrowest accepted hole as the camera sees it (inscribed circle in the image, converted
@@ -110,6 +117,7 @@ impl Default for HoleOptions {
             min_seen_through_fraction: 0.8,
             min_seen_through_lower_bound: 0.65,
             accept_unmeasured: false,
+            depth_from_shadows: false,
             min_width_m: 0.008,
             min_apparent_width_m: 0.006,
             max_tilt_rad: 75f64.to_radians(),
@@ -119,6 +127,14 @@ impl Default for HoleOptions {
         }
     }
 }
+
+/// The narrowest hole taken when only the depth its projector's shadow implies shows it seen
+/// through (see `HoleOptions::depth_from_shadows`; metres): Baxter's narrowest finger, 16 mm
+/// across. That evidence is weaker than measured depth (grazing dropout on a steep surface
+/// or a shadow at an object's foot can look the same): the spurious loops it opened that we
+/// looked at (seeds 40236, 50157, 60273, 70015, 80114, 100131) were 8-10 mm wide, the real
+/// handles it found 20 mm and more.
+pub const SHADOW_SEEN_LEAST_WIDTH_M: Real = 0.016;
 
 /// A hole's plane and position are estimated from its measured contour points; with fewer,
 /// the loop is a candidate (`contour_unmeasured`).
@@ -249,6 +265,10 @@ pub struct HoleContext<'a> {
     pub hand_camera: Point,
     pub base_from_camera: Option<Iso3>,
     pub opts: &'a HoleOptions,
+    /// Focal length in pixels times the projector's baseline along +u (metres; 0 when
+    /// unknown): the length of a row's missing run in the projector's shadow bounds how far
+    /// behind the loop the unlit surface is (see `view_inside`).
+    pub projector_fb_px_m: Real,
 }
 
 fn arr(v: &Vec3) -> [Real; 3] {
@@ -312,6 +332,11 @@ pub fn analyse_loop(
     // the handle's whole opening is looked for (see `handle_opening`), and stands rejected
     // unless that opening is found and seen through.
     let verdict = seen_through_verdict(&view, o);
+    // Seen through only by the shadows' depth (without them the verdict would refuse it).
+    let only_by_shadows = match &verdict {
+        Ok(_) if view.shadowed > 0 => seen_through_verdict(&view.measured_only(), o).err(),
+        _ => None,
+    };
     let in_body_plane = matches!(o.normal_method, NormalMethod::Auto | NormalMethod::BodyAxis);
     if let Err((reason, detail)) = &verdict
         && !(*reason == RejectReason::TooSmall && in_body_plane && !few_measured)
@@ -367,6 +392,21 @@ pub fn analyse_loop(
             return Err(reject(reason, detail, None, contour_centre));
         }
     };
+    if let Some((reason, detail)) = only_by_shadows
+        && whole_seen.is_none()
+        && width_m < SHADOW_SEEN_LEAST_WIDTH_M
+    {
+        return Err(reject(
+            reason,
+            format!(
+                "{detail}; seen through only by the projector's shadow, which is not taken for a hole {:.1} mm wide (< {:.0} mm)",
+                width_m * 1e3,
+                SHADOW_SEEN_LEAST_WIDTH_M * 1e3
+            ),
+            Some(width_m),
+            contour_centre,
+        ));
+    }
     let pixel_m = z_ref * ctx.pitch;
     let ray = pole - Point::origin();
     let tilt = angle_between(&n_hat, &ray);
