@@ -132,8 +132,8 @@ impl Default for HoleOptions {
 /// through (see `HoleOptions::depth_from_shadows`; metres): Baxter's narrowest finger, 16 mm
 /// across. That evidence is weaker than measured depth (grazing dropout on a steep surface
 /// or a shadow at an object's foot can look the same): the spurious loops it opened that we
-/// looked at (seeds 40236, 50157, 60273, 70015, 80114, 100131) were 8-10 mm wide, the real
-/// handles it found 20 mm and more.
+/// looked at (seeds 40236, 50157, 60273, 70015, 80114, 100131) were 8-10 mm wide, while the
+/// handles it found are 20.5 mm wide and more (their true widths).
 pub const SHADOW_SEEN_LEAST_WIDTH_M: Real = 0.016;
 
 /// A hole's plane and position are estimated from its measured contour points; with fewer,
