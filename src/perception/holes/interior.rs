@@ -398,40 +398,22 @@ mod tests {
         // The same run found from its last pixel.
         let r = run_in_row(&[0.94, 0.94], 10, &[0.90, 0.90], 11);
         assert_eq!((r.a, r.b), (2, 12));
+        // The bound of a run, found from its first missing pixel.
+        let bound = |left: &[f32], gap: usize, right: &[f32]| {
+            run_in_row(left, gap, right, left.len()).least_shadowed_depth_m(fb)
+        };
         // One pixel says nothing beyond the +u side itself (the grazing edge).
-        assert!(
-            run_in_row(&[0.94], 1, &[0.90], 1)
-                .least_shadowed_depth_m(fb)
-                .is_none()
-        );
+        assert!(bound(&[0.94], 1, &[0.90]).is_none());
         // A box's edge at 0.90 m on the table at 1.00 m: its 4.4-pixel shadow falls on the
         // table (-u) and says nothing deeper than that: no bound.
-        assert!(
-            run_in_row(&[1.0], 4, &[0.90], 1)
-                .least_shadowed_depth_m(fb)
-                .is_none()
-        );
+        assert!(bound(&[1.0], 4, &[0.90]).is_none());
         // Longer than that shadow: something behind the table's edge lies in it.
-        let z = run_in_row(&[1.0], 7, &[0.90], 1)
-            .least_shadowed_depth_m(fb)
-            .unwrap();
+        let z = bound(&[1.0], 7, &[0.90]).unwrap();
         assert!(z > 1.0, "{z}");
         // Open at the image's edge: no bound.
-        assert!(
-            run_in_row(&[], 10, &[0.90], 3)
-                .least_shadowed_depth_m(fb)
-                .is_none()
-        );
-        assert!(
-            run_in_row(&[0.9], 10, &[], 3)
-                .least_shadowed_depth_m(fb)
-                .is_none()
-        );
+        assert!(bound(&[], 10, &[0.90]).is_none());
+        assert!(bound(&[0.9], 10, &[]).is_none());
         // Longer than the shadow at infinity (fb / 0.90 = 43.75 pixels): not the shadow.
-        assert!(
-            run_in_row(&[0.94], 50, &[0.90], 3)
-                .least_shadowed_depth_m(fb)
-                .is_none()
-        );
+        assert!(bound(&[0.94], 50, &[0.90]).is_none());
     }
 }
