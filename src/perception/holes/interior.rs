@@ -288,8 +288,9 @@ impl MissingRun {
     /// on both sides, when that depth is not beyond its -u side (the shadow may then fall on
     /// the -u surface itself: a box's edge on the table, a handle's on its body), or when the
     /// run is longer than the shadow its +u side casts at infinity (then the shadow does not
-    /// explain it: dropout, a dark surface). These are the runs that bridging leaves open as
-    /// deep shadows (`gaps::shadow::deep_shadows`).
+    /// explain it: dropout, a dark surface). The first test is that of the deep shadows which
+    /// bridging leaves open (`gaps::shadow::deep_shadows`); the longest run kept here is one
+    /// pixel longer than there (L - 1 < fb / z against L <= fb / z).
     ///
     /// A handle seen against a background far behind it (a mug on a box, the table below) can
     /// lie wholly in its own shadow: no pixel inside the loop has depth, yet the length of each
