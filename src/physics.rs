@@ -689,17 +689,28 @@ mod tests {
     /// A ring (4 cm centre-line radius, 6 mm tube) hung on a horizontal 1.5 x 2 cm bar through
     /// its hole.
     fn ring_on_bar() -> (HookWorld, Iso3) {
+        ring_on_pitched_bar(0.0)
+    }
+
+    /// [`ring_on_bar`] with the bar and the ring turned together about the bar's centre, the
+    /// bar's +x end `pitch_down_rad` below the horizontal (negative: above).
+    fn ring_on_pitched_bar(pitch_down_rad: Real) -> (HookWorld, Iso3) {
         let ring = crate::synth::mesh::torus(0.04, 0.006, None, 48, 16);
+        let bar_z = 0.30 + 0.04 - 0.006 - 0.0101;
+        let pitch = Iso3::translation(0.0, 0.0, bar_z)
+            * Iso3::rotation(nalgebra::Vector3::y() * pitch_down_rad)
+            * Iso3::translation(0.0, 0.0, -bar_z);
         // The ring's axis along x (the bar's), its centre 4 cm below the bar's top.
-        let pose = Iso3::from_parts(
-            nalgebra::Translation3::new(0.0, 0.0, 0.30),
-            nalgebra::UnitQuaternion::from_axis_angle(
-                &nalgebra::Vector3::y_axis(),
-                std::f64::consts::FRAC_PI_2,
-            ),
-        );
+        let pose = pitch
+            * Iso3::from_parts(
+                nalgebra::Translation3::new(0.0, 0.0, 0.30),
+                nalgebra::UnitQuaternion::from_axis_angle(
+                    &nalgebra::Vector3::y_axis(),
+                    std::f64::consts::FRAC_PI_2,
+                ),
+            );
         let placed = ring.transformed(&pose);
-        let bar_pose = Iso3::translation(0.0, 0.0, 0.30 + 0.04 - 0.006 - 0.0101);
+        let bar_pose = pitch * Iso3::translation(0.0, 0.0, bar_z);
         let bar = vec![(Iso3::identity(), SharedShape::cuboid(0.10, 0.0075, 0.01))];
         let (w, parts) = HookWorld::new(
             (&placed.vertices, &placed.triangles),
@@ -711,6 +722,31 @@ mod tests {
         );
         assert!(parts > 4, "a torus needs several convex parts, got {parts}");
         (w, bar_pose)
+    }
+
+    /// Why the lift turns the finger tip up: a ring hung on a fixed bar that points 30 degrees
+    /// down (steeper than friction 0.5 holds, 26.6 degrees) slides off its tip within 2 s;
+    /// on the same bar pointing 20 degrees up it stays on, no nearer the tip than it started
+    /// (it settles from the turned pose it is placed in towards the bar's root).
+    #[test]
+    fn a_ring_slides_off_a_finger_pointing_down_and_stays_on_one_pointing_up() {
+        let hang = |pitch_down_deg: Real| {
+            let (mut w, bar) = ring_on_pitched_bar(pitch_down_deg.to_radians());
+            let start = w.object_centre();
+            for _ in 0..480 {
+                w.step(&[bar]);
+            }
+            (start, w.object_centre(), w.object_on_kinematic())
+        };
+        let (start, end, on) = hang(30.0);
+        assert!(
+            !on && end.z < start.z - 0.2,
+            "down: from {start:?} to {end:?}"
+        );
+        let (start, end, on) = hang(-20.0);
+        assert!(on, "up: the ring left the bar");
+        assert!(end.x < start.x + 0.005, "up: from {start:?} to {end:?}");
+        assert!(end.z > start.z - 0.02, "up: from {start:?} to {end:?}");
     }
 
     #[test]

@@ -88,6 +88,10 @@ pub(crate) struct PlanArgs {
     acceleration_scaling: f64,
     #[arg(long, default_value_t = 0.10)]
     lift_height_m: f64,
+    /// The finger's least pitch above the horizontal at the end of the lift, degrees (a lower
+    /// finger turns tip up about the rim as it lifts; 0: a straight lift).
+    #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().lift_tip_up_deg)]
+    lift_tip_up_deg: f64,
     /// Write the detection picture.
     #[arg(long)]
     svg: Option<PathBuf>,
@@ -213,6 +217,7 @@ pub(crate) fn plan(a: PlanArgs) -> Result<()> {
         velocity_scaling: a.velocity_scaling,
         acceleration_scaling: a.acceleration_scaling,
         lift_height_m: a.lift_height_m,
+        lift_tip_up_deg: a.lift_tip_up_deg,
         ..Default::default()
     };
     let (det, result) = holeplan::pipeline::detect_and_plan(

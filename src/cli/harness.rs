@@ -71,6 +71,10 @@ pub(crate) struct EvalArgs {
     /// One of: hook, cage.
     #[arg(long, default_value = "hook")]
     grasp: holeplan::planning::plan::Grasp,
+    /// The finger's least pitch above the horizontal at the end of the lift, degrees (a lower
+    /// finger turns tip up about the rim as it lifts; 0: a straight lift).
+    #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().lift_tip_up_deg)]
+    lift_tip_up_deg: f64,
     /// Write the insertion rows as JSON.
     #[arg(long)]
     insertion_json: Option<PathBuf>,
@@ -223,6 +227,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
         let opts = holeplan::planning::plan::PlanOptions {
             opening: a.opening,
             grasp: a.grasp,
+            lift_tip_up_deg: a.lift_tip_up_deg,
             ..Default::default()
         };
         let rows = holeplan::eval_insertion::evaluate_explained(

@@ -77,15 +77,7 @@ pub(super) fn assemble(
     let grasp = grasp_report(ctx, hole, envs, &roll, opts);
     let close_at = (grasp.done == Grasp::Cage)
         .then(|| hold_for_close(&mut points, &mut starts, n_approach_runs, opts.close_s));
-    let segs = check_segments(
-        envs,
-        &roll,
-        &points,
-        &starts,
-        n_approach_runs,
-        opts.lift_height_m,
-        close_at,
-    );
+    let segs = check_segments(envs, &roll, &points, &starts, n_approach_runs, close_at);
     let t_check = Instant::now();
     let arm_check = CheckArm {
         model,
@@ -282,7 +274,6 @@ fn check_segments<'e>(
     points: &[TrajectoryPoint],
     starts: &[usize],
     n_approach_runs: usize,
-    lift_height_m: Real,
     close_at: Option<usize>,
 ) -> Vec<CheckSegment<'e>> {
     let insert_first = starts[n_approach_runs].saturating_sub(1);
@@ -321,13 +312,13 @@ fn check_segments<'e>(
             tool_target: at(roll.p_e),
         });
     }
-    if let (Some((f, l)), Some(d)) = (lift_range, roll.lift_dir) {
+    if let (Some((f, l)), Some(end)) = (lift_range, roll.lift_end) {
         segs.push(CheckSegment {
             name: "lift",
             first: f,
             last: l,
             env: &envs.lift,
-            tool_target: at(roll.p_e + d * lift_height_m),
+            tool_target: Some(end),
         });
     }
     segs

@@ -1,5 +1,6 @@
-//! The straight Cartesian motions of a plan (the insertion and the lift): constant
-//! orientation, small steps, each solved by IK from the previous one and checked.
+//! The Cartesian motions of a plan (the insertion and the lift): a tool pose path (a straight
+//! line at constant orientation, or the lift's line with the finger turning tip up), small
+//! steps, each solved by IK from the previous one and checked.
 
 use nalgebra::UnitQuaternion;
 
@@ -46,6 +47,23 @@ pub(super) fn cartesian(
 ) -> (Vec<Vec<Real>>, Real, Option<StraightStop>) {
     let dist = (to - from).norm();
     let steps = ((dist / opts.cartesian_step_m).ceil() as usize).max(1);
+    let pose_at =
+        |t: Real| Iso3::from_parts(nalgebra::Translation3::from(from + (to - from) * t), *rot);
+    tool_path(arm, q0, steps, &pose_at, opts, valid)
+}
+
+/// The tool pose path `pose_at(t)`, t in \[0, 1\], followed from the pose of `q0` in `steps`
+/// equal steps of t, each by IK from the previous solution. Returns the joint path (starting
+/// at q0), the fraction achieved, and why it stopped short.
+pub(super) fn tool_path(
+    arm: &ArmSetup,
+    q0: &[Real],
+    steps: usize,
+    pose_at: &dyn Fn(Real) -> Iso3,
+    opts: &PlanOptions,
+    valid: &mut StepCheck,
+) -> (Vec<Vec<Real>>, Real, Option<StraightStop>) {
+    let steps = steps.max(1);
     let mut path = vec![q0.to_vec()];
     let ik_opts = IkOptions {
         timeout_s: 0.02,
@@ -56,8 +74,7 @@ pub(super) fn cartesian(
     };
     for k in 1..=steps {
         let t = k as Real / steps as Real;
-        let p = from + (to - from) * t;
-        let target = Iso3::from_parts(nalgebra::Translation3::from(p), *rot);
+        let target = pose_at(t);
         let prev = path.last().expect("path starts with q0").clone();
         let done = (k - 1) as Real / steps as Real;
         let sol = match ik::solve(&arm.kin, &target, &prev, &ik_opts) {

@@ -171,9 +171,58 @@ pub(super) fn lift_direction(u: &Vec3, axis: &Vec3) -> Option<Vec3> {
     Some(d)
 }
 
+/// Most the hooking lift turns the finger tip up, degrees.
+pub(super) const MAX_LIFT_TURN_DEG: Real = 45.0;
+
+/// The hooking lift's turn: about the horizontal axis across the finger (u x up), by what
+/// raises the finger from its pitch to `tip_up_deg` above the horizontal, at most
+/// [`MAX_LIFT_TURN_DEG`], so that what the lift takes on the finger slides towards the palm,
+/// not off the tip. `None` when the finger already points that high, when `tip_up_deg` is 0,
+/// or when the finger is within a degree of vertical (no axis across it is horizontal).
+pub(super) fn lift_turn(u: &Vec3, tip_up_deg: Real) -> Option<UnitQuaternion<Real>> {
+    if tip_up_deg <= 0.0 {
+        return None;
+    }
+    let across = u.cross(&Vec3::z());
+    if across.norm() < 1f64.to_radians().sin() {
+        return None;
+    }
+    let pitch_deg = u.z.clamp(-1.0, 1.0).asin().to_degrees();
+    let turn_deg = (tip_up_deg - pitch_deg).min(MAX_LIFT_TURN_DEG);
+    (turn_deg > 0.5).then(|| {
+        UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(across),
+            turn_deg.to_radians(),
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A level finger turns tip up by the asked pitch; one pointing down 30 degrees by at most
+    /// the cap; one already pointing up, or vertical, does not turn.
+    #[test]
+    fn the_lift_turns_a_level_or_lowered_finger_tip_up() {
+        let level = Vec3::new(0.6, 0.8, 0.0);
+        let t = lift_turn(&level, 20.0).expect("a level finger turns");
+        let turned = t * level;
+        assert!(
+            (turned.z.asin().to_degrees() - 20.0).abs() < 1e-9,
+            "{turned:?}"
+        );
+        // The turn keeps the finger's heading (it is about a horizontal axis across it).
+        assert!((turned.x.atan2(turned.y) - level.x.atan2(level.y)).abs() < 1e-9);
+        let a = 30f64.to_radians();
+        let down = Vec3::new(a.cos(), 0.0, -a.sin());
+        let t = lift_turn(&down, 20.0).expect("a lowered finger turns");
+        assert!(((t * down).z.asin().to_degrees() - (MAX_LIFT_TURN_DEG - 30.0)).abs() < 1e-9);
+        let up = Vec3::new(0.0, a.cos(), a.sin());
+        assert!(lift_turn(&up, 20.0).is_none());
+        assert!(lift_turn(&Vec3::z(), 20.0).is_none());
+        assert!(lift_turn(&level, 0.0).is_none());
+    }
 
     /// A 90 mm round hole whose axis rises 20 degrees towards the robot: entering along the
     /// axis points the finger 20 degrees down, and the cheapest candidate is a tilted entry

@@ -172,6 +172,11 @@ pub struct PlanOptions {
     pub roll_step_deg: Real,
     /// A hole axis within this of vertical is not lifted.
     pub min_lift_axis_angle_deg: Real,
+    /// The finger's least pitch above the horizontal at the end of the lift, degrees: a finger
+    /// pointing lower turns tip up by the difference (at most 45 degrees) about where it
+    /// crosses the rim as it lifts, so that what it takes slides towards the palm, not off the
+    /// tip; where that turned lift is blocked the lift is straight. 0: always straight.
+    pub lift_tip_up_deg: Real,
     /// Make a hole too vertical to lift a failure instead of an insertion-only plan.
     pub require_lift: bool,
     pub velocity_scaling: Real,
@@ -238,6 +243,7 @@ impl Default for PlanOptions {
             roll_samples_each_side: 4,
             roll_step_deg: 20.0,
             min_lift_axis_angle_deg: 30.0,
+            lift_tip_up_deg: 20.0,
             require_lift: false,
             velocity_scaling: 0.5,
             acceleration_scaling: 0.5,
@@ -480,6 +486,8 @@ struct ArmSetup {
     name: String,
     kin: Kinematics,
     tool: Iso3,
+    /// The tool point in the gripper base's frame (where the gripper mounts on the wrist).
+    tool_in_gripper_base: Vec3,
     cross: CrossSection,
     /// The cross-section's bounds in the tool frame (x from, x to, y from, y to), metres.
     section_in_tool: [Real; 4],
@@ -575,6 +583,7 @@ fn arm_setup(
         finger_length_m: gripper::finger_length_m(model, arm).map_err(e)?,
         kin,
         tool,
+        tool_in_gripper_base: t.vector,
         cross,
         section_in_tool,
         opening_m,
@@ -608,6 +617,7 @@ pub const OPTION_RANGES: &[(&str, Real, Real)] = &[
     ("joint_tolerance_rad", 0.0, 0.2),
     ("approach_distance_m", 0.01, 1.0),
     ("min_lift_axis_angle_deg", 0.0, 90.0),
+    ("lift_tip_up_deg", 0.0, 60.0),
     ("velocity_scaling", 0.01, 1.0),
     ("acceleration_scaling", 0.01, 1.0),
     ("acceleration_limits", 0.01, 100.0),
@@ -698,6 +708,7 @@ pub fn validate_options(o: &PlanOptions) -> Result<(), OptionsError> {
         ("insert_target_padding_m", o.insert_target_padding_m),
         ("joint_tolerance_rad", o.joint_tolerance_rad),
         ("min_lift_axis_angle_deg", o.min_lift_axis_angle_deg),
+        ("lift_tip_up_deg", o.lift_tip_up_deg),
         ("velocity_scaling", o.velocity_scaling),
         ("acceleration_scaling", o.acceleration_scaling),
         ("rim_depth_m", o.rim_depth_m),

@@ -11,8 +11,8 @@ use nalgebra::UnitQuaternion;
 use serde::Serialize;
 
 use crate::geometry::{Iso3, Real, Vec3};
-use crate::planning::plan::cartesian::{StraightStop, cartesian};
-use crate::planning::plan::direction::{Candidate, lift_direction, tool_rotation};
+use crate::planning::plan::cartesian::{StraightStop, cartesian, tool_path};
+use crate::planning::plan::direction::{Candidate, lift_direction, lift_turn, tool_rotation};
 use crate::planning::plan::refusal::{Refusal, SearchSummary};
 use crate::planning::plan::{ArmSetup, Entry, Envs, LineOutcome, Search, TriedLine, is_cancelled};
 use crate::robot::collision::Environment;
@@ -43,6 +43,8 @@ pub(super) struct RollPlan {
     /// beyond the rim's far face where the line is free, at least `tip_past_rim_m`.
     pub(super) p_e: Vec3,
     pub(super) lift_dir: Option<Vec3>,
+    /// The tool pose at the end of the lift (turned tip up when the turn was free).
+    pub(super) lift_end: Option<Iso3>,
     pub(super) q_w: Vec<Real>,
     pub(super) insert: Vec<Vec<Real>>,
     pub(super) lift: Option<Vec<Vec<Real>>>,
@@ -404,9 +406,23 @@ impl GoalSearch<'_, '_> {
                 None => None,
                 Some(d) => {
                     let q_l = insert.last().expect("insertion has points").clone();
-                    let to = p_e + d * opts.lift_height_m;
-                    let (lp, lf, lwhy) = self.straight(&q_l, &line.rot, &p_e, &to, &self.envs.lift);
-                    if lf < 1.0 {
+                    // Turned tip up first; straight when the turned lift is blocked.
+                    let turn = lift_turn(&c.u, opts.lift_tip_up_deg);
+                    let mut done = None;
+                    let turns: Vec<Option<UnitQuaternion<Real>>> = match turn {
+                        Some(t) => vec![
+                            Some(t),
+                            Some(UnitQuaternion::identity().slerp(&t, 0.5)),
+                            None,
+                        ],
+                        None => vec![None],
+                    };
+                    for turn in turns {
+                        let (lp, lf, lwhy, end) = self.lift(&q_l, &line, &p_e, &d, turn);
+                        if lf >= 1.0 {
+                            done = Some((lp, end));
+                            break;
+                        }
                         self.record(&line, LineOutcome::LiftBlocked, Some(lf), Some(q_w));
                         self.stats.lift_blocked += 1;
                         if !matches!(self.best_partial, Some(Partial::Lift { .. })) {
@@ -415,10 +431,16 @@ impl GoalSearch<'_, '_> {
                                 why: lwhy,
                             });
                         }
-                        continue;
                     }
-                    Some(lp)
+                    match done {
+                        Some(l) => Some(l),
+                        None => continue,
+                    }
                 }
+            };
+            let (lift, lift_end) = match lift {
+                Some((l, e)) => (Some(l), Some(e)),
+                None => (None, None),
             };
             self.record(&line, LineOutcome::Planned, None, Some(q_w));
             return Some(RollPlan {
@@ -427,6 +449,7 @@ impl GoalSearch<'_, '_> {
                 p_w: line.p_w,
                 p_e,
                 lift_dir,
+                lift_end,
                 q_w: q_w.clone(),
                 insert,
                 lift,
@@ -491,6 +514,52 @@ impl GoalSearch<'_, '_> {
             .vector;
         let p_e = if beyond == 0 { line.p_e } else { p_e };
         (path, p_e, 1.0, None)
+    }
+
+    /// The hooking lift from the insertion's end (`q_l`, the tool at `p_e`): the tool point
+    /// rises `lift_height_m` along `d` while the finger turns by `turn` (tip up) about the
+    /// gripper's base (carried along by the lift: where the gripper mounts on the wrist, so that
+    /// the forearm does not swing down into the table as it would about the rim, and what hangs
+    /// at the finger's root rises the whole lift), both in proportion; steps of at most `cartesian_step_m` and 2 degrees, each checked against
+    /// the lift's environment. Returns the path, the fraction achieved, why it stopped short
+    /// and the tool pose it ends at.
+    fn lift(
+        &self,
+        q_l: &[Real],
+        line: &Line,
+        p_e: &Vec3,
+        d: &Vec3,
+        turn: Option<UnitQuaternion<Real>>,
+    ) -> (Vec<Vec<Real>>, Real, Option<StraightStop>, Iso3) {
+        let (planner, arm, opts) = (self.ctx.planner, self.ctx.arm, self.ctx.opts);
+        let turn = turn.unwrap_or_else(UnitQuaternion::identity);
+        // The gripper base (where the gripper mounts on the wrist) at the insertion's end.
+        let pivot = p_e - line.rot * arm.tool_in_gripper_base;
+        let rise = d * opts.lift_height_m;
+        let (rot, arm_m) = (line.rot, p_e - pivot);
+        let pose_at = move |t: Real| {
+            let r = UnitQuaternion::identity().slerp(&turn, t);
+            let p = pivot + rise * t + r * arm_m;
+            Iso3::from_parts(nalgebra::Translation3::from(p), r * rot)
+        };
+        let steps = ((opts.lift_height_m / opts.cartesian_step_m).ceil() as usize)
+            .max((turn.angle().to_degrees() / 2.0).ceil() as usize)
+            .max(1);
+        let mut valid = |a: &[Real], b: &[Real]| {
+            planner
+                .collision
+                .segment_free(
+                    &planner.model,
+                    &self.full(a),
+                    &self.full(b),
+                    0.01,
+                    &arm.links,
+                    &self.envs.lift,
+                )
+                .map_err(|e| e.1)
+        };
+        let (path, frac, why) = tool_path(arm, q_l, steps, &pose_at, opts, &mut valid);
+        (path, frac, why, pose_at(1.0))
     }
 
     /// A straight motion from `q` at `from` to `to`, each step checked against `env`.

@@ -479,3 +479,44 @@ fn the_insertion_goes_deep_where_the_line_is_free_and_stops_short_of_a_block() {
         assert!(o.plan.check.passed, "{}", o.plan.check.failures());
     }
 }
+
+#[test]
+fn the_lift_turns_the_finger_tip_up_unless_asked_not_to() {
+    // The finger's pitch above the horizontal (degrees) at the trajectory's last point.
+    let end_pitch_deg = |o: &PlanOutcome| {
+        let p = &o.plan;
+        let f = fixture();
+        let arm = arm_setup(
+            &f.planner.model,
+            &p.arm,
+            p.gripper.inserted == Inserted::OneFinger,
+            &PlanOptions::default(),
+        )
+        .unwrap();
+        let last = p.trajectory.points.last().unwrap();
+        let end = arm.kin.tip_pose_unchecked(&last.positions) * arm.tool;
+        (end.rotation * Vec3::z()).z.asin().to_degrees()
+    };
+    let entry_pitch_deg = |o: &PlanOutcome| o.plan.hole.direction_base[2].asin().to_degrees();
+    let straight = demo_plan(&PlanOptions {
+        lift_tip_up_deg: 0.0,
+        ..Default::default()
+    })
+    .unwrap();
+    assert!(
+        (end_pitch_deg(&straight) - entry_pitch_deg(&straight)).abs() < 0.1,
+        "a straight lift keeps the orientation: {} against {}",
+        end_pitch_deg(&straight),
+        entry_pitch_deg(&straight)
+    );
+    let turned = demo_plan(&PlanOptions::default()).unwrap();
+    let (entry, end) = (entry_pitch_deg(&turned), end_pitch_deg(&turned));
+    assert!(entry < 19.0, "the demo's finger enters at {entry} deg");
+    // The full turn or half of it (when the full one is blocked).
+    let full = 20.0f64.min(entry + direction::MAX_LIFT_TURN_DEG);
+    assert!(
+        (end - full).abs() < 0.1 || (end - 0.5 * (entry + full)).abs() < 0.1,
+        "entered at {entry} deg, ends at {end} deg"
+    );
+    assert!(turned.plan.check.passed, "{}", turned.plan.check.failures());
+}
