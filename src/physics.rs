@@ -1,8 +1,8 @@
 //! The physics check of a planned insertion (harness; `holeplan eval --insertion --physics`):
 //! the planned trajectory replayed in a rigid-body simulator (rapier, on the same parry as the
 //! collision model) on the true scene. The target object is dynamic (its mesh decomposed into
-//! convex parts, a stated mass, friction); the table, the support box and the other objects are
-//! fixed; the gripper's fingers and base follow the trajectory kinematically. The object counts
+//! convex parts, a stated mass, friction; optionally its true mesh is what the gripper
+//! touches); the table, the support box and the other objects are fixed; the gripper's fingers and base follow the trajectory kinematically. The object counts
 //! as **hooked** when, at the end of the lift and a hold, it is off its support and hanging on
 //! the finger.
 //!
@@ -47,6 +47,13 @@ pub struct PhysicsOptions {
     /// touch of both fingers it squeezes (each finger), metres.
     pub close_speed_m_s: Real,
     pub squeeze_m: Real,
+    /// The gripper touches the object's true mesh (a massless triangle-mesh collider on the
+    /// object's body that collides with the gripper only); the convex decomposition, which
+    /// carries the mass, touches the table and the fixed objects only. Off (the default): the
+    /// gripper touches the decomposition, whose parts bulge past the surface by up to a voxel
+    /// (about 2.5 mm on a 12 cm mug) and shove objects the finger does not reach; on, the
+    /// replay costs much more (not yet measured on a whole seed set).
+    pub gripper_touches_true_mesh: bool,
 }
 
 impl Default for PhysicsOptions {
@@ -62,6 +69,7 @@ impl Default for PhysicsOptions {
             shake_cycles: 2,
             close_speed_m_s: 0.05,
             squeeze_m: 0.0005,
+            gripper_touches_true_mesh: false,
         }
     }
 }
@@ -103,10 +111,13 @@ pub struct TraceSample {
     pub object_centre: [Real; 3],
     /// Its lowest point's height above its support, metres.
     pub above_support_m: Real,
-    /// The smallest distance from the object to the gripper, metres.
+    /// The smallest distance from what of the object the gripper touches (its decomposition by
+    /// default, its true mesh with `PhysicsOptions::gripper_touches_true_mesh`) to the gripper,
+    /// metres.
     pub gap_m: Real,
     /// The same from the object's true mesh: where `gap_m` is 0 and this is not, the
-    /// decomposition's convex parts reach past the surface and the gripper touches them there.
+    /// decomposition's convex parts reach past the surface and the gripper touches them there
+    /// (equal to `gap_m` when the gripper touches the true mesh).
     pub true_gap_m: Real,
 }
 
@@ -125,7 +136,8 @@ pub fn mass_kg(kind: ObjectKind) -> Real {
 pub struct HookWorld {
     world: PhysicsWorld,
     object: RigidBodyHandle,
-    object_collider: ColliderHandle,
+    /// What the gripper touches: the true mesh's collider, or the decomposition.
+    touch_collider: ColliderHandle,
     /// Object vertices in its body frame (for its lowest point).
     object_points: Vec<Vector>,
     /// The object's true mesh in its body frame (for the gap to the true surface).
@@ -178,18 +190,49 @@ impl HookWorld {
                 .can_sleep(false)
                 .ccd_enabled(true),
         );
+        // Collision groups: the fixed world, the decomposition, the true mesh, the gripper.
+        let (g_world, g_hulls, g_mesh, g_gripper) = (
+            Group::GROUP_1,
+            Group::GROUP_2,
+            Group::GROUP_3,
+            Group::GROUP_4,
+        );
+        let groups = |member: Group, filter: Group| {
+            InteractionGroups::new(member, filter, InteractionTestMode::And)
+        };
+        let true_mesh = opts
+            .gripper_touches_true_mesh
+            .then(|| SharedShape::trimesh(local.clone(), object.1.to_vec()).ok())
+            .flatten();
+        let hull_filter = if true_mesh.is_some() {
+            g_world
+        } else {
+            g_world | g_gripper
+        };
         let oc = world.insert_collider(
             ColliderBuilder::new(shape)
                 .mass(mass_kg)
-                .friction(opts.friction),
+                .friction(opts.friction)
+                .collision_groups(groups(g_hulls, hull_filter)),
             Some(object_body),
         );
+        let touch = match true_mesh {
+            Some(mesh) => world.insert_collider(
+                ColliderBuilder::new(mesh)
+                    .density(0.0)
+                    .friction(opts.friction)
+                    .collision_groups(groups(g_mesh, g_gripper)),
+                Some(object_body),
+            ),
+            None => oc,
+        };
         let ground = world.insert_body(RigidBodyBuilder::fixed());
         for (pose, shape) in fixed {
             world.insert_collider(
                 ColliderBuilder::new(shape)
                     .position(to_pose(&pose))
-                    .friction(opts.friction),
+                    .friction(opts.friction)
+                    .collision_groups(groups(g_world, g_hulls)),
                 Some(ground),
             );
         }
@@ -203,7 +246,8 @@ impl HookWorld {
                     world.insert_collider(
                         ColliderBuilder::new(s)
                             .position(to_pose(&p))
-                            .friction(opts.friction),
+                            .friction(opts.friction)
+                            .collision_groups(groups(g_gripper, g_hulls | g_mesh)),
                         Some(b),
                     )
                 })
@@ -214,7 +258,7 @@ impl HookWorld {
             HookWorld {
                 world,
                 object: object_body,
-                object_collider: oc,
+                touch_collider: touch,
                 object_mesh: SharedShape::trimesh(local.clone(), object.1.to_vec()).ok(),
                 object_points: local,
                 kinematic: moving,
@@ -271,9 +315,10 @@ impl HookWorld {
             .fold(Real::MAX, Real::min)
     }
 
-    /// The smallest distance between the object and kinematic body `i`'s shapes, metres.
+    /// The smallest distance between what of the object the gripper touches (its true mesh,
+    /// or its decomposition) and kinematic body `i`'s shapes, metres.
     pub fn gap_to_body_m(&self, i: usize) -> Real {
-        let oc = &self.world.colliders[self.object_collider];
+        let oc = &self.world.colliders[self.touch_collider];
         self.gap_from_shape_m(oc.position(), oc.shape(), i)
     }
 
@@ -308,7 +353,7 @@ impl HookWorld {
             cs.iter().any(|&c| {
                 self.world
                     .narrow_phase
-                    .contact_pair(self.object_collider, c)
+                    .contact_pair(self.touch_collider, c)
                     .is_some_and(|p| p.has_any_active_contact())
             })
         })
@@ -689,12 +734,12 @@ mod tests {
     /// A ring (4 cm centre-line radius, 6 mm tube) hung on a horizontal 1.5 x 2 cm bar through
     /// its hole.
     fn ring_on_bar() -> (HookWorld, Iso3) {
-        ring_on_pitched_bar(0.0)
+        ring_on_pitched_bar(0.0, &PhysicsOptions::default())
     }
 
     /// [`ring_on_bar`] with the bar and the ring turned together about the bar's centre, the
     /// bar's +x end `pitch_down_rad` below the horizontal (negative: above).
-    fn ring_on_pitched_bar(pitch_down_rad: Real) -> (HookWorld, Iso3) {
+    fn ring_on_pitched_bar(pitch_down_rad: Real, opts: &PhysicsOptions) -> (HookWorld, Iso3) {
         let ring = crate::synth::mesh::torus(0.04, 0.006, None, 48, 16);
         let bar_z = 0.30 + 0.04 - 0.006 - 0.0101;
         let pitch = Iso3::translation(0.0, 0.0, bar_z)
@@ -718,7 +763,7 @@ mod tests {
             vec![],
             vec![bar],
             &[bar_pose],
-            &PhysicsOptions::default(),
+            opts,
         );
         assert!(parts > 4, "a torus needs several convex parts, got {parts}");
         (w, bar_pose)
@@ -731,7 +776,8 @@ mod tests {
     #[test]
     fn a_ring_slides_off_a_finger_pointing_down_and_stays_on_one_pointing_up() {
         let hang = |pitch_down_deg: Real| {
-            let (mut w, bar) = ring_on_pitched_bar(pitch_down_deg.to_radians());
+            let (mut w, bar) =
+                ring_on_pitched_bar(pitch_down_deg.to_radians(), &PhysicsOptions::default());
             let start = w.object_centre();
             for _ in 0..480 {
                 w.step(&[bar]);
@@ -813,13 +859,17 @@ mod tests {
         );
     }
 
-    /// The true mesh is posed with the object: hanging on the bar, both gaps are about 0; with
-    /// the bar lowered 2 cm inside the held ring's hole, both are 1.5-2 cm (the bar's corners
-    /// nearest the inner rim), the decomposition's within its voxels (resolution 48 over the
-    /// 9 cm ring: 2 mm) of the mesh's.
+    /// The true mesh is posed with the object: with the bar touching the decomposition and
+    /// the ring hanging on it, both gaps are about 0; with the bar lowered 2 cm inside the held
+    /// ring's hole, both are 1.5-2 cm (the bar's corners nearest the inner rim), the
+    /// decomposition's within its voxels (resolution 48 over the 9 cm ring: 2 mm) of the mesh's.
     #[test]
     fn the_gap_to_the_true_mesh_follows_the_object() {
-        let (mut w, bar) = ring_on_bar();
+        let touch_hulls = PhysicsOptions {
+            gripper_touches_true_mesh: false,
+            ..Default::default()
+        };
+        let (mut w, bar) = ring_on_pitched_bar(0.0, &touch_hulls);
         for _ in 0..240 {
             w.step(&[bar]);
         }
@@ -832,6 +882,75 @@ mod tests {
         let (gap, true_gap) = (w.object_gap_m(), w.object_true_gap_m());
         assert!((0.012..0.022).contains(&gap), "{gap}");
         assert!((true_gap - gap).abs() < 2e-3, "{true_gap} against {gap}");
+    }
+
+    /// A thin peg held in a resting ring's hole, 0.5 mm from its true inner rim, at 8 places
+    /// round it: touching the decomposition, the peg overlaps a convex part, which spans the
+    /// concave inner rim by a chord, at some of them (gap 0); touching the true mesh, the gap
+    /// is the half millimetre and the ring does not move across the floor at any of them.
+    #[test]
+    fn the_gripper_touches_the_true_surface_not_the_decompositions_bulge() {
+        let ring = crate::synth::mesh::torus(0.04, 0.006, None, 48, 16)
+            .transformed(&Iso3::translation(0.0, 0.0, 0.0061));
+        let floor = (
+            Iso3::translation(0.0, 0.0, -0.01),
+            SharedShape::cuboid(0.5, 0.5, 0.01),
+        );
+        // Radial, across and vertical half extents: 2 mm across, so that its face's corners
+        // keep the half millimetre from the curved rim too.
+        let half_m = [0.0075, 0.002, 0.005];
+        let inner_m = 0.034;
+        let run = |azimuth_rad: Real, opts: &PhysicsOptions| {
+            // The peg's face 0.5 mm inside the inner rim, facing it.
+            let r = inner_m - 0.0005 - half_m[0];
+            let peg_pose = Iso3::from_parts(
+                nalgebra::Translation3::new(r * azimuth_rad.cos(), r * azimuth_rad.sin(), 0.0061),
+                nalgebra::UnitQuaternion::from_axis_angle(
+                    &nalgebra::Vector3::z_axis(),
+                    azimuth_rad,
+                ),
+            );
+            let peg = vec![(
+                Iso3::identity(),
+                SharedShape::cuboid(half_m[0], half_m[1], half_m[2]),
+            )];
+            let (mut w, _) = HookWorld::new(
+                (&ring.vertices, &ring.triangles),
+                0.08,
+                vec![floor.clone()],
+                vec![peg],
+                &[peg_pose],
+                opts,
+            );
+            let gap = w.object_gap_m();
+            let start = w.object_centre();
+            for _ in 0..120 {
+                w.step(&[peg_pose]);
+            }
+            let d = w.object_centre() - start;
+            (gap, d.x.hypot(d.y))
+        };
+        let touch_hulls = PhysicsOptions {
+            gripper_touches_true_mesh: false,
+            ..Default::default()
+        };
+        let azimuths: Vec<Real> = (0..8)
+            .map(|k| k as Real * std::f64::consts::TAU / 8.0 + 0.1)
+            .collect();
+        let overlapped = azimuths
+            .iter()
+            .filter(|&&a| run(a, &touch_hulls).0 < 1e-4)
+            .count();
+        assert!(overlapped > 0, "no part of the decomposition bulges 0.5 mm");
+        let touch_mesh = PhysicsOptions {
+            gripper_touches_true_mesh: true,
+            ..Default::default()
+        };
+        for &a in &azimuths {
+            let (gap, moved) = run(a, &touch_mesh);
+            assert!((gap - 0.0005).abs() < 3e-4, "gap {gap} at {a}");
+            assert!(moved < 1e-4, "the ring moved {moved} m at {a}");
+        }
     }
 
     #[test]

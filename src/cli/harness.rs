@@ -87,6 +87,10 @@ pub(crate) struct EvalArgs {
     /// true scene and report whether the object is hooked (a few seconds per plan).
     #[arg(long)]
     physics: bool,
+    /// With --physics: the gripper touches the object's true mesh instead of its convex
+    /// decomposition (which bulges past the surface by up to a voxel); the replay costs more.
+    #[arg(long)]
+    physics_touch_true_mesh: bool,
     /// Also run the synthetic scenes in every room variation (floor, wall, higher table,
     /// platform, the holed object stacked on a box) and print one line per variation.
     #[arg(long)]
@@ -236,7 +240,10 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
             &opts,
             a.insertion_why.as_deref(),
             a.physics
-                .then(holeplan::physics::PhysicsOptions::default)
+                .then(|| holeplan::physics::PhysicsOptions {
+                    gripper_touches_true_mesh: a.physics_touch_true_mesh,
+                    ..Default::default()
+                })
                 .as_ref(),
         )?;
         out!("{}", holeplan::eval_insertion::markdown(&rows));
