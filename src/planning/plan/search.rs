@@ -531,7 +531,7 @@ impl GoalSearch<'_, '_> {
         d: &Vec3,
         turn: Option<UnitQuaternion<Real>>,
     ) -> (Vec<Vec<Real>>, Real, Option<StraightStop>, Iso3) {
-        let (planner, arm, opts) = (self.ctx.planner, self.ctx.arm, self.ctx.opts);
+        let (arm, opts) = (self.ctx.arm, self.ctx.opts);
         let turn = turn.unwrap_or_else(UnitQuaternion::identity);
         // The gripper base (where the gripper mounts on the wrist) at the insertion's end.
         let pivot = p_e - line.rot * arm.tool_in_gripper_base;
@@ -545,19 +545,7 @@ impl GoalSearch<'_, '_> {
         let steps = ((opts.lift_height_m / opts.cartesian_step_m).ceil() as usize)
             .max((turn.angle().to_degrees() / 2.0).ceil() as usize)
             .max(1);
-        let mut valid = |a: &[Real], b: &[Real]| {
-            planner
-                .collision
-                .segment_free(
-                    &planner.model,
-                    &self.full(a),
-                    &self.full(b),
-                    0.01,
-                    &arm.links,
-                    &self.envs.lift,
-                )
-                .map_err(|e| e.1)
-        };
+        let mut valid = self.step_check(&self.envs.lift);
         let (path, frac, why) = tool_path(arm, q_l, steps, &pose_at, opts, &mut valid);
         (path, frac, why, pose_at(1.0))
     }
@@ -571,8 +559,17 @@ impl GoalSearch<'_, '_> {
         to: &Vec3,
         env: &Environment,
     ) -> (Vec<Vec<Real>>, Real, Option<StraightStop>) {
+        let mut valid = self.step_check(env);
+        cartesian(self.ctx.arm, q, rot, from, to, self.ctx.opts, &mut valid)
+    }
+
+    /// Checks one Cartesian step of the arm's links against `env`: what collides, if anything.
+    fn step_check<'s>(
+        &'s self,
+        env: &'s Environment,
+    ) -> impl FnMut(&[Real], &[Real]) -> Result<(), Vec<String>> + 's {
         let (planner, arm) = (self.ctx.planner, self.ctx.arm);
-        let mut valid = |a: &[Real], b: &[Real]| {
+        move |a: &[Real], b: &[Real]| {
             planner
                 .collision
                 .segment_free(
@@ -584,8 +581,7 @@ impl GoalSearch<'_, '_> {
                     env,
                 )
                 .map_err(|e| e.1)
-        };
-        cartesian(arm, q, rot, from, to, self.ctx.opts, &mut valid)
+        }
     }
 }
 

@@ -207,14 +207,21 @@ fn demo_plan_is_checked_labelled_and_deterministic() {
         p.segments.last().unwrap().last_point,
         p.trajectory.points.len() - 1
     );
-    // The lift pulls up across the hole's axis (or, where that would draw the finger back
-    // out, perpendicular to the finger), never back along the finger.
-    let lift = &p.segments[2];
-    let ins = &p.segments[1];
+    // The straight lift pulls up across the hole's axis (or, where that would draw the finger
+    // back out, perpendicular to the finger), never back along the finger. (The turned lift's
+    // tool point also swings forward with the turn: test
+    // `the_lift_turns_the_finger_tip_up_unless_asked_not_to`.)
+    let straight = demo_plan(&PlanOptions {
+        lift_tip_up_deg: 0.0,
+        ..Default::default()
+    })
+    .unwrap();
+    let lift = &straight.plan.segments[2];
+    let ins = &straight.plan.segments[1];
     let a = Vec3::from(ins.tool_pose_end.translation_m);
     let b = Vec3::from(lift.tool_pose_end.translation_m);
-    let n = Vec3::from(p.hole.normal_base);
-    let u = Vec3::from(p.hole.direction_base);
+    let n = Vec3::from(straight.plan.hole.normal_base);
+    let u = Vec3::from(straight.plan.hole.direction_base);
     let d = b - a;
     assert!(d.z > 0.05, "{d}");
     assert!(d.dot(&u) > -1e-3, "{d} against the finger {u}");
