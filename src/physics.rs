@@ -2,7 +2,8 @@
 //! the planned trajectory replayed in a rigid-body simulator (rapier, on the same parry as the
 //! collision model) on the true scene. The target object is dynamic (its mesh decomposed into
 //! convex parts, a stated mass, friction; optionally its true mesh is what the gripper
-//! touches); the table, the support box and the other objects are fixed; the gripper's fingers and base follow the trajectory kinematically. The object counts
+//! touches); the table, the support box and the other objects are fixed; the gripper's fingers
+//! and base follow the trajectory kinematically. The object counts
 //! as **hooked** when, at the end of the lift and a hold, it is off its support and hanging on
 //! the finger.
 //!
@@ -52,7 +53,7 @@ pub struct PhysicsOptions {
     /// carries the mass, touches the table and the fixed objects only. Off (the default): the
     /// gripper touches the decomposition, whose parts bulge past the surface by up to a voxel
     /// (about 2.5 mm on a 12 cm mug) and shove objects the finger does not reach; on, the
-    /// replay costs much more (not yet measured on a whole seed set).
+    /// replay costs about seven times as much (median 12 s a plan on seeds 40000 and 43000).
     pub gripper_touches_true_mesh: bool,
 }
 

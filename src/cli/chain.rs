@@ -89,7 +89,7 @@ pub(crate) struct PlanArgs {
     #[arg(long, default_value_t = 0.10)]
     lift_height_m: f64,
     /// The finger's least pitch above the horizontal at the end of the lift, degrees (a lower
-    /// finger turns tip up about the rim as it lifts; 0: a straight lift).
+    /// finger turns tip up about the gripper's base as it lifts; 0: a straight lift).
     #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().lift_tip_up_deg)]
     lift_tip_up_deg: f64,
     /// Write the detection picture.

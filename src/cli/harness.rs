@@ -72,7 +72,7 @@ pub(crate) struct EvalArgs {
     #[arg(long, default_value = "hook")]
     grasp: holeplan::planning::plan::Grasp,
     /// The finger's least pitch above the horizontal at the end of the lift, degrees (a lower
-    /// finger turns tip up about the rim as it lifts; 0: a straight lift).
+    /// finger turns tip up about the gripper's base as it lifts; 0: a straight lift).
     #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().lift_tip_up_deg)]
     lift_tip_up_deg: f64,
     /// Write the insertion rows as JSON.
