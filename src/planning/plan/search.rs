@@ -343,7 +343,7 @@ impl GoalSearch<'_, '_> {
     /// Tries one candidate line and roll: its pre-insertion solutions (the best two, four in
     /// the wider pass), each with the insertion and then the lift.
     fn try_candidate(&mut self, c: &Candidate) -> Option<RollPlan> {
-        let (arm, opts, wider) = (self.ctx.arm, self.ctx.opts, self.ctx.wider);
+        let (arm, wider) = (self.ctx.arm, self.ctx.wider);
         let key = (
             c.flipped,
             c.tilt_deg.round() as i64,
@@ -402,45 +402,12 @@ impl GoalSearch<'_, '_> {
                 }
                 continue;
             }
-            let lift = match lift_dir {
-                None => None,
-                Some(d) => {
-                    let q_l = insert.last().expect("insertion has points").clone();
-                    // Turned tip up first; straight when the turned lift is blocked.
-                    let turn = lift_turn(&c.u, opts.lift_tip_up_deg);
-                    let mut done = None;
-                    let turns: Vec<Option<UnitQuaternion<Real>>> = match turn {
-                        Some(t) => vec![
-                            Some(t),
-                            Some(UnitQuaternion::identity().slerp(&t, 0.5)),
-                            None,
-                        ],
-                        None => vec![None],
-                    };
-                    for turn in turns {
-                        let (lp, lf, lwhy, end) = self.lift(&q_l, &line, &p_e, &d, turn);
-                        if lf >= 1.0 {
-                            done = Some((lp, end));
-                            break;
-                        }
-                        self.record(&line, LineOutcome::LiftBlocked, Some(lf), Some(q_w));
-                        self.stats.lift_blocked += 1;
-                        if !matches!(self.best_partial, Some(Partial::Lift { .. })) {
-                            self.best_partial = Some(Partial::Lift {
-                                fraction: lf,
-                                why: lwhy,
-                            });
-                        }
-                    }
-                    match done {
-                        Some(l) => Some(l),
-                        None => continue,
-                    }
-                }
-            };
-            let (lift, lift_end) = match lift {
-                Some((l, e)) => (Some(l), Some(e)),
+            let (lift, lift_end) = match lift_dir {
                 None => (None, None),
+                Some(d) => match self.hooking_lift(&insert, &line, &p_e, &d, q_w) {
+                    Some((l, e)) => (Some(l), Some(e)),
+                    None => continue,
+                },
             };
             self.record(&line, LineOutcome::Planned, None, Some(q_w));
             return Some(RollPlan {
@@ -514,6 +481,43 @@ impl GoalSearch<'_, '_> {
             .vector;
         let p_e = if beyond == 0 { line.p_e } else { p_e };
         (path, p_e, 1.0, None)
+    }
+
+    /// The hooking lift after `insert`: turned tip up ([`lift_turn`]), then half that turn,
+    /// then straight, the first that is free. When none is, the line is recorded as
+    /// lift-blocked once, with the straight lift's fraction.
+    fn hooking_lift(
+        &mut self,
+        insert: &[Vec<Real>],
+        line: &Line,
+        p_e: &Vec3,
+        d: &Vec3,
+        q_w: &[Real],
+    ) -> Option<(Vec<Vec<Real>>, Iso3)> {
+        let q_l = insert.last().expect("insertion has points");
+        let turns = match lift_turn(&line.candidate.u, self.ctx.opts.lift_tip_up_deg) {
+            Some(t) => vec![
+                Some(t),
+                Some(UnitQuaternion::identity().slerp(&t, 0.5)),
+                None,
+            ],
+            None => vec![None],
+        };
+        let mut blocked = (0.0, None);
+        for turn in turns {
+            let (path, frac, why, end) = self.lift(q_l, line, p_e, d, turn);
+            if frac >= 1.0 {
+                return Some((path, end));
+            }
+            blocked = (frac, why);
+        }
+        let (fraction, why) = blocked;
+        self.record(line, LineOutcome::LiftBlocked, Some(fraction), Some(q_w));
+        self.stats.lift_blocked += 1;
+        if !matches!(self.best_partial, Some(Partial::Lift { .. })) {
+            self.best_partial = Some(Partial::Lift { fraction, why });
+        }
+        None
     }
 
     /// The hooking lift from the insertion's end (`q_l`, the tool at `p_e`): the tool point
