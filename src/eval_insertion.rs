@@ -791,6 +791,7 @@ pub fn evaluate_explained(
     ));
     let state = RobotState::baxter_untucked();
     let mut rows = Vec::new();
+    let mut to_replay = Vec::new();
     for seed in first_seed..first_seed + count as u64 {
         crate::eval::scene_done();
         let scene = generate_insertion(seed);
@@ -914,14 +915,60 @@ pub fn evaluate_explained(
                 row.lift_into_handle = j.verdict.lift_into_handle;
                 row.success = j.ok;
                 row.cage = o.plan.grasp.certificate.clone();
-                if let Some(p) = physics {
-                    row.physics = crate::physics::replay_hook(&planner, &scene, &o.plan, p).ok();
+                if physics.is_some() {
+                    to_replay.push((rows.len(), seed, o.plan));
                 }
             }
         }
         rows.push(row);
     }
+    if let Some(p) = physics {
+        for (k, outcome) in replay_all(&planner, &to_replay, p) {
+            rows[k].physics = outcome;
+        }
+    }
     Ok(rows)
+}
+
+/// Replays each `(row, seed, plan)` in physics on its seed's scene, on every core (after the
+/// planning, so that the replays take no time from the planner's search budget; each replay
+/// is single-threaded and deterministic for its seed). Returns each row's outcome.
+fn replay_all(
+    planner: &Planner,
+    jobs: &[(usize, u64, crate::planning::plan::Plan)],
+    opts: &crate::physics::PhysicsOptions,
+) -> Vec<(usize, Option<crate::physics::HookOutcome>)> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = std::thread::available_parallelism()
+        .map_or(2, |n| n.get())
+        .min(jobs.len().max(1));
+    let mut out: Vec<(usize, Option<crate::physics::HookOutcome>)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                s.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some((k, seed, plan)) = jobs.get(i) else {
+                            break;
+                        };
+                        let scene = generate_insertion(*seed);
+                        done.push((
+                            *k,
+                            crate::physics::replay_hook(planner, &scene, plan, opts).ok(),
+                        ));
+                    }
+                    done
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    out.sort_by_key(|(k, _)| *k);
+    out
 }
 
 /// The picture of why the upper bound found no insertion (see [`evaluate_explained`]).

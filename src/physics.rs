@@ -1,11 +1,11 @@
 //! The physics check of a planned insertion (harness; `holeplan eval --insertion --physics`):
 //! the planned trajectory replayed in a rigid-body simulator (rapier, on the same parry as the
 //! collision model) on the true scene. The target object is dynamic (its mesh decomposed into
-//! convex parts, a stated mass, friction; optionally its true mesh is what the gripper
-//! touches); the table, the support box and the other objects are fixed; the gripper's fingers
-//! and base follow the trajectory kinematically. The object counts
-//! as **hooked** when, at the end of the lift and a hold, it is off its support and hanging on
-//! the finger.
+//! convex parts, a stated mass, friction; by default the gripper touches its true mesh,
+//! simplified to a stated tolerance, instead of the parts); the table, the support box and
+//! the other objects are fixed; the gripper's fingers and base follow the trajectory
+//! kinematically. The object counts as **hooked** when, at the end of the lift and a hold, it
+//! is off its support and hanging on the finger.
 //!
 //! The replay starts where the insertion starts (the approach keeps clear of the scene, checked
 //! by the planner and by the geometric judge), after the object has settled on its support. A
@@ -49,12 +49,16 @@ pub struct PhysicsOptions {
     pub close_speed_m_s: Real,
     pub squeeze_m: Real,
     /// The gripper touches the object's true mesh (a massless triangle-mesh collider on the
-    /// object's body that collides with the gripper only); the convex decomposition, which
-    /// carries the mass, touches the table and the fixed objects only. Off (the default): the
-    /// gripper touches the decomposition, whose parts bulge past the surface by up to a voxel
-    /// (about 2.5 mm on a 12 cm mug) and shove objects the finger does not reach; on, the
-    /// replay costs about seven times as much (median 12 s a plan on seeds 40000 and 43000).
+    /// object's body that collides with the gripper only, simplified to within
+    /// `true_mesh_tolerance_m`); the convex decomposition, which carries the mass, touches the
+    /// table and the fixed objects only. On by default. Off, the gripper touches the
+    /// decomposition, whose parts bulge past the surface by up to a voxel (about 2.5 mm on a
+    /// 12 cm mug) and shove objects the finger does not reach.
     pub gripper_touches_true_mesh: bool,
+    /// With `gripper_touches_true_mesh`: the true mesh is simplified to within this distance
+    /// of its faces' planes (`synth::simplify`; 0 keeps every triangle, and the replay costs
+    /// about six times as much), metres.
+    pub true_mesh_tolerance_m: Real,
 }
 
 impl Default for PhysicsOptions {
@@ -70,10 +74,17 @@ impl Default for PhysicsOptions {
             shake_cycles: 2,
             close_speed_m_s: 0.05,
             squeeze_m: 0.0005,
-            gripper_touches_true_mesh: false,
+            gripper_touches_true_mesh: true,
+            true_mesh_tolerance_m: TRUE_MESH_TOLERANCE_M,
         }
     }
 }
+
+/// The default [`PhysicsOptions::true_mesh_tolerance_m`], metres: an eighth of the
+/// decomposition's bulge; it keeps about a quarter of a ring's or a procedural mug's
+/// triangles and half of the scanned YCB mug's, and the replay costs about twice the
+/// decomposition's (at 0 it costs about six times).
+pub const TRUE_MESH_TOLERANCE_M: Real = 3e-4;
 
 /// What the replay found.
 #[derive(Debug, Clone, Serialize)]
@@ -139,6 +150,8 @@ pub struct HookWorld {
     object: RigidBodyHandle,
     /// What the gripper touches: the true mesh's collider, or the decomposition.
     touch_collider: ColliderHandle,
+    /// Whether `touch_collider` is the true mesh.
+    touches_true_mesh: bool,
     /// Object vertices in its body frame (for its lowest point).
     object_points: Vec<Vector>,
     /// The object's true mesh in its body frame (for the gap to the true surface).
@@ -203,7 +216,21 @@ impl HookWorld {
         };
         let true_mesh = opts
             .gripper_touches_true_mesh
-            .then(|| SharedShape::trimesh(local.clone(), object.1.to_vec()).ok())
+            .then(|| {
+                let (v, t) = if opts.true_mesh_tolerance_m > 0.0 {
+                    let points: Vec<Point> =
+                        local.iter().map(|v| Point::new(v.x, v.y, v.z)).collect();
+                    let (v, t) = crate::synth::simplify::simplify(
+                        &points,
+                        object.1,
+                        opts.true_mesh_tolerance_m,
+                    );
+                    (v.iter().map(|p| Vector::new(p.x, p.y, p.z)).collect(), t)
+                } else {
+                    (local.clone(), object.1.to_vec())
+                };
+                SharedShape::trimesh(v, t).ok()
+            })
             .flatten();
         let hull_filter = if true_mesh.is_some() {
             g_world
@@ -260,6 +287,7 @@ impl HookWorld {
                 world,
                 object: object_body,
                 touch_collider: touch,
+                touches_true_mesh: touch != oc,
                 object_mesh: SharedShape::trimesh(local.clone(), object.1.to_vec()).ok(),
                 object_points: local,
                 kinematic: moving,
@@ -346,6 +374,36 @@ impl HookWorld {
                     .map(|d| d.distance)
             })
             .fold(Real::MAX, Real::min)
+    }
+
+    /// Whether what of the object the gripper touches lies within `max_m` of any kinematic
+    /// body's shape.
+    pub fn gripper_within(&self, max_m: Real) -> bool {
+        (0..self.kinematic.len()).any(|i| self.body_within(i, max_m))
+    }
+
+    /// Whether what of the object the gripper touches lies within `max_m` of kinematic body
+    /// `i`'s shapes: a query that stops at `max_m`, much cheaper on a mesh than
+    /// [`Self::gap_to_body_m`].
+    pub fn body_within(&self, i: usize, max_m: Real) -> bool {
+        let oc = &self.world.colliders[self.touch_collider];
+        self.kinematic[i].1.iter().any(|&c| {
+            let k = &self.world.colliders[c];
+            match parry3d_f64::query::closest_points(
+                oc.position(),
+                oc.shape(),
+                k.position(),
+                k.shape(),
+                max_m,
+            ) {
+                Ok(parry3d_f64::query::ClosestPoints::Disjoint) => false,
+                Ok(_) => true,
+                Err(_) => {
+                    parry3d_f64::query::distance(oc.position(), oc.shape(), k.position(), k.shape())
+                        .is_ok_and(|d| d.distance <= max_m)
+                }
+            }
+        })
     }
 
     /// Whether the object touches any kinematic body.
@@ -498,7 +556,7 @@ impl<'a> Rig<'a> {
     fn both_fingers_touch(&self, w: &HookWorld) -> bool {
         self.finger_sides
             .iter()
-            .all(|side| side.iter().any(|&i| w.gap_to_body_m(i) < 5e-4))
+            .all(|side| side.iter().any(|&i| w.body_within(i, 5e-4)))
     }
 }
 
@@ -526,13 +584,18 @@ impl Tracer {
         self.k += 1;
         if self.k.is_multiple_of(self.every) {
             let c = w.object_centre();
+            let gap_m = w.object_gap_m();
             self.samples.push(TraceSample {
                 t_s,
                 phase,
                 object_centre: [c.x, c.y, c.z],
                 above_support_m: w.object_bottom_z() - self.support_z,
-                gap_m: w.object_gap_m(),
-                true_gap_m: w.object_true_gap_m(),
+                gap_m,
+                true_gap_m: if w.touches_true_mesh {
+                    gap_m
+                } else {
+                    w.object_true_gap_m()
+                },
             });
         }
     }
@@ -575,7 +638,7 @@ fn run_trajectory(
             "insert"
         };
         tr.step(w, &poses, t - t0, phase);
-        if held && t >= lift_from_s && w.object_gap_m() < RELEASE_GAP_M {
+        if held && t >= lift_from_s && w.gripper_within(RELEASE_GAP_M) {
             held = false;
             w.hold_object(false);
         }
@@ -687,23 +750,10 @@ pub fn replay_hook(
 /// Object `k`'s triangles of the scene mesh, its vertices welded (the generator's parts each
 /// have their own).
 fn object_mesh(scene: &Scene, k: usize) -> (Vec<Point>, Vec<[u32; 3]>) {
-    let mut index: std::collections::HashMap<[i64; 3], u32> = Default::default();
-    let mut points = Vec::new();
-    let mut triangles = Vec::new();
-    for t in &scene.mesh.triangles[scene.objects[k].triangles.clone()] {
-        let tri = t.map(|i| {
-            let p = scene.mesh.vertices[i as usize];
-            let key = [p.x, p.y, p.z].map(|c| (c * 1e7).round() as i64);
-            *index.entry(key).or_insert_with(|| {
-                points.push(p);
-                (points.len() - 1) as u32
-            })
-        });
-        if tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2] {
-            triangles.push(tri);
-        }
-    }
-    (points, triangles)
+    crate::synth::mesh::weld(
+        &scene.mesh.vertices,
+        &scene.mesh.triangles[scene.objects[k].triangles.clone()],
+    )
 }
 
 /// The fixed world: the table top (2 cm thick, over its extent) and every object but the
@@ -888,7 +938,8 @@ mod tests {
     /// A thin peg held in a resting ring's hole, 0.5 mm from its true inner rim, at 8 places
     /// round it: touching the decomposition, the peg overlaps a convex part, which spans the
     /// concave inner rim by a chord, at some of them (gap 0); touching the true mesh, the gap
-    /// is the half millimetre and the ring does not move across the floor at any of them.
+    /// is the half millimetre and the ring does not move across the floor at any of them (the
+    /// mesh kept whole: simplified, the rim may come up to the tolerance nearer).
     #[test]
     fn the_gripper_touches_the_true_surface_not_the_decompositions_bulge() {
         let ring = crate::synth::mesh::torus(0.04, 0.006, None, 48, 16)
@@ -943,8 +994,11 @@ mod tests {
             .filter(|&&a| run(a, &touch_hulls).0 < 1e-4)
             .count();
         assert!(overlapped > 0, "no part of the decomposition bulges 0.5 mm");
+        // Every triangle: the default simplification may move the rim up to its tolerance
+        // (0.3 mm) towards the peg.
         let touch_mesh = PhysicsOptions {
             gripper_touches_true_mesh: true,
+            true_mesh_tolerance_m: 0.0,
             ..Default::default()
         };
         for &a in &azimuths {

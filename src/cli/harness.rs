@@ -87,10 +87,15 @@ pub(crate) struct EvalArgs {
     /// true scene and report whether the object is hooked (a few seconds per plan).
     #[arg(long)]
     physics: bool,
-    /// With --physics: the gripper touches the object's true mesh instead of its convex
-    /// decomposition (which bulges past the surface by up to a voxel); the replay costs more.
+    /// With --physics: the gripper touches the object's convex decomposition (which bulges
+    /// past the surface by up to a voxel) instead of its true mesh.
     #[arg(long)]
-    physics_touch_true_mesh: bool,
+    physics_touch_decomposition: bool,
+    /// With --physics: the true mesh the gripper touches is simplified to within this distance
+    /// of its faces' planes before the replay, millimetres (0: every triangle kept, at several
+    /// times the cost).
+    #[arg(long, default_value_t = holeplan::physics::TRUE_MESH_TOLERANCE_M * 1e3)]
+    physics_mesh_tolerance_mm: f64,
     /// Also run the synthetic scenes in every room variation (floor, wall, higher table,
     /// platform, the holed object stacked on a box) and print one line per variation.
     #[arg(long)]
@@ -241,7 +246,8 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
             a.insertion_why.as_deref(),
             a.physics
                 .then(|| holeplan::physics::PhysicsOptions {
-                    gripper_touches_true_mesh: a.physics_touch_true_mesh,
+                    gripper_touches_true_mesh: !a.physics_touch_decomposition,
+                    true_mesh_tolerance_m: a.physics_mesh_tolerance_mm.max(0.0) * 1e-3,
                     ..Default::default()
                 })
                 .as_ref(),

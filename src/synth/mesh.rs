@@ -65,6 +65,30 @@ impl TriMesh {
     }
 }
 
+/// `triangles` over `vertices` with coincident vertices (to 0.1 micrometre) merged and the
+/// triangles that merging squashes dropped: the generator's parts each have their own
+/// vertices, and what needs a mesh's connectivity (simplification, the engine's contacts)
+/// needs them shared.
+pub fn weld(vertices: &[Point], triangles: &[[u32; 3]]) -> (Vec<Point>, Vec<[u32; 3]>) {
+    let mut index: std::collections::HashMap<[i64; 3], u32> = Default::default();
+    let mut points = Vec::new();
+    let mut out = Vec::with_capacity(triangles.len());
+    for t in triangles {
+        let tri = t.map(|i| {
+            let p = vertices[i as usize];
+            let key = [p.x, p.y, p.z].map(|c| (c * 1e7).round() as i64);
+            *index.entry(key).or_insert_with(|| {
+                points.push(p);
+                (points.len() - 1) as u32
+            })
+        });
+        if tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2] {
+            out.push(tri);
+        }
+    }
+    (points, out)
+}
+
 /// A torus (or an arc of one) with axis z, major radius `big_r`, tube radius `small_r`.
 /// `arc` = (start, end) angles in radians around z; a full ring when `None`. Arcs get end caps.
 pub fn torus(

@@ -6,8 +6,10 @@
 //! - `bvh`: ray casting.
 //! - `kinect`: the sensor model.
 //! - `scene`: seeded scene generation and ground truth.
+//! - `simplify`: mesh simplification within a stated error (for the physics check).
 
 pub mod bvh;
 pub mod kinect;
 pub mod mesh;
 pub mod scene;
+pub mod simplify;
