@@ -57,7 +57,7 @@ pub struct PhysicsOptions {
     pub gripper_touches_true_mesh: bool,
     /// With `gripper_touches_true_mesh`: the true mesh is simplified to within this distance
     /// of its faces' planes (`synth::simplify`; 0 keeps every triangle, and the replay costs
-    /// about six times as much), metres.
+    /// about five times as much), metres.
     pub true_mesh_tolerance_m: Real,
 }
 
@@ -83,7 +83,7 @@ impl Default for PhysicsOptions {
 /// The default [`PhysicsOptions::true_mesh_tolerance_m`], metres: an eighth of the
 /// decomposition's bulge; it keeps about a quarter of a ring's or a procedural mug's
 /// triangles and half of the scanned YCB mug's, and the replay costs about twice the
-/// decomposition's (at 0 it costs about six times).
+/// decomposition's (at 0, about seven times).
 pub const TRUE_MESH_TOLERANCE_M: Real = 3e-4;
 
 /// What the replay found.

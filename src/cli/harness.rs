@@ -233,6 +233,12 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
         std::fs::write(p, serde_json::to_string_pretty(&r)?)?;
     }
     if a.insertion > 0 {
+        let tolerance_mm = a.physics_mesh_tolerance_mm;
+        if !(tolerance_mm.is_finite() && tolerance_mm >= 0.0) {
+            anyhow::bail!(
+                "--physics-mesh-tolerance-mm {tolerance_mm}: expected a distance of 0 or more, millimetres"
+            );
+        }
         let opts = holeplan::planning::plan::PlanOptions {
             opening: a.opening,
             grasp: a.grasp,
@@ -247,7 +253,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
             a.physics
                 .then(|| holeplan::physics::PhysicsOptions {
                     gripper_touches_true_mesh: !a.physics_touch_decomposition,
-                    true_mesh_tolerance_m: a.physics_mesh_tolerance_mm.max(0.0) * 1e-3,
+                    true_mesh_tolerance_m: tolerance_mm * 1e-3,
                     ..Default::default()
                 })
                 .as_ref(),
