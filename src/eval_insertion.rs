@@ -952,6 +952,8 @@ fn replay_all(
                         let Some((k, seed, plan)) = jobs.get(i) else {
                             break;
                         };
+                        // Generated again from its seed (deterministic) rather than every
+                        // scene's mesh kept through the planning loop for the replays.
                         let scene = generate_insertion(*seed);
                         done.push((
                             *k,
