@@ -1032,6 +1032,7 @@ fn write_why(
                 LineOutcome::InsertionBlocked => [200, 0, 200],
                 LineOutcome::LiftBlocked => [120, 0, 200],
                 LineOutcome::Planned => [0, 90, 255],
+                LineOutcome::PlannedLiftDroops => [0, 170, 200],
             };
             segment(l.pre_insertion_base, l.insertion_end_base, colour, 0.005);
             for w in l.arm_base.windows(2) {

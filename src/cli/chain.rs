@@ -92,6 +92,10 @@ pub(crate) struct PlanArgs {
     /// finger turns tip up about the gripper's base as it lifts; 0: a straight lift).
     #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().lift_tip_up_deg)]
     lift_tip_up_deg: f64,
+    /// The finger's steepest downward pitch at the end of the lift, degrees: the goal search
+    /// goes on past a plan whose lift ends lower for one that does not (90: the first plan).
+    #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().max_lift_droop_deg)]
+    max_lift_droop_deg: f64,
     /// Write the detection picture.
     #[arg(long)]
     svg: Option<PathBuf>,
@@ -218,6 +222,7 @@ pub(crate) fn plan(a: PlanArgs) -> Result<()> {
         acceleration_scaling: a.acceleration_scaling,
         lift_height_m: a.lift_height_m,
         lift_tip_up_deg: a.lift_tip_up_deg,
+        max_lift_droop_deg: a.max_lift_droop_deg,
         ..Default::default()
     };
     let (det, result) = holeplan::pipeline::detect_and_plan(

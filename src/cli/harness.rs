@@ -75,6 +75,10 @@ pub(crate) struct EvalArgs {
     /// finger turns tip up about the gripper's base as it lifts; 0: a straight lift).
     #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().lift_tip_up_deg)]
     lift_tip_up_deg: f64,
+    /// The finger's steepest downward pitch at the end of the lift, degrees: the goal search
+    /// goes on past a plan whose lift ends lower for one that does not (90: the first plan).
+    #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().max_lift_droop_deg)]
+    max_lift_droop_deg: f64,
     /// Write the insertion rows as JSON.
     #[arg(long)]
     insertion_json: Option<PathBuf>,
@@ -243,6 +247,7 @@ pub(crate) fn eval(a: EvalArgs) -> Result<()> {
             opening: a.opening,
             grasp: a.grasp,
             lift_tip_up_deg: a.lift_tip_up_deg,
+            max_lift_droop_deg: a.max_lift_droop_deg,
             ..Default::default()
         };
         let rows = holeplan::eval_insertion::evaluate_explained(

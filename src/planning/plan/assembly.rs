@@ -161,6 +161,7 @@ pub(super) fn assemble(
             min_clearance_m: min_clear,
             steps: roll.insert.len() - 1,
         },
+        lift_lowest_pitch_deg: roll.lift_lowest_pitch_deg(),
         lift_skipped: lift_dir.is_none().then(|| {
             format!(
                 "hole axis {axis_from_vertical:.1} deg from vertical (< {} deg): cannot be hooked by a lift",

@@ -177,6 +177,15 @@ pub struct PlanOptions {
     /// crosses the rim as it lifts, so that what it takes slides towards the palm, not off the
     /// tip; where that turned lift is blocked the lift is straight. 0: always straight.
     pub lift_tip_up_deg: Real,
+    /// The finger's steepest downward pitch over the lift, degrees (its entry pitch or its pitch
+    /// at the lift's end, whichever is lower). A plan whose finger points lower (where
+    /// friction 0.5 lets a hooked ring slide off the tip beyond 26.6 degrees) does not end the
+    /// goal search: it goes on, over at most [`DROOP_SEARCH_CANDIDATES`] more candidates
+    /// within its budget, for one that stays higher, and keeps the first only when none does;
+    /// between arms, a plan that stays higher is preferred to a shorter one that does not.
+    /// 90: the first plan found, as before; negative: the finger must point at least that far
+    /// up.
+    pub max_lift_droop_deg: Real,
     /// Make a hole too vertical to lift a failure instead of an insertion-only plan.
     pub require_lift: bool,
     pub velocity_scaling: Real,
@@ -244,6 +253,7 @@ impl Default for PlanOptions {
             roll_step_deg: 20.0,
             min_lift_axis_angle_deg: 30.0,
             lift_tip_up_deg: 20.0,
+            max_lift_droop_deg: 20.0,
             require_lift: false,
             velocity_scaling: 0.5,
             acceleration_scaling: 0.5,
@@ -308,6 +318,28 @@ pub enum LineOutcome {
     InsertionBlocked,
     LiftBlocked,
     Planned,
+    /// Planned, but the lift ends with the finger pointing down more than
+    /// `PlanOptions::max_lift_droop_deg`: kept in case no other candidate plans (then recorded
+    /// as `Planned`).
+    PlannedLiftDroops,
+}
+
+/// The goal search goes on past a plan whose lift droops ([`PlanOptions::max_lift_droop_deg`])
+/// for at most this many more candidates.
+pub const DROOP_SEARCH_CANDIDATES: usize = 32;
+
+/// The pitch above the horizontal of a tool pose's z axis (the finger's direction), degrees.
+pub fn tool_pitch_deg(tool: &Iso3) -> Real {
+    (tool.rotation * Vec3::z())
+        .z
+        .clamp(-1.0, 1.0)
+        .asin()
+        .to_degrees()
+}
+
+/// Whether a plan's lift ends with the finger pointing down more than `max_droop_deg`.
+pub fn lift_droops(lift_lowest_pitch_deg: Option<Real>, max_droop_deg: Real) -> bool {
+    lift_lowest_pitch_deg.is_some_and(|p| p < -max_droop_deg)
 }
 
 /// One candidate line of the goal search: where the tool point starts and stops, and what
@@ -427,6 +459,10 @@ pub struct Plan {
     pub insertion: InsertionReport,
     /// Why the lift is missing, when it is.
     pub lift_skipped: Option<String>,
+    /// The finger's lowest pitch above the horizontal over the lift (as it enters, or at the
+    /// lift's end, whichever is lower), degrees (negative: pointing down); `None` without a
+    /// lift.
+    pub lift_lowest_pitch_deg: Option<Real>,
     pub check: CheckReport,
     pub clamped: Vec<Clamped>,
     pub duration_s: Real,
@@ -618,6 +654,7 @@ pub const OPTION_RANGES: &[(&str, Real, Real)] = &[
     ("approach_distance_m", 0.01, 1.0),
     ("min_lift_axis_angle_deg", 0.0, 90.0),
     ("lift_tip_up_deg", 0.0, 60.0),
+    ("max_lift_droop_deg", -90.0, 90.0),
     ("velocity_scaling", 0.01, 1.0),
     ("acceleration_scaling", 0.01, 1.0),
     ("acceleration_limits", 0.01, 100.0),
@@ -709,6 +746,7 @@ pub fn validate_options(o: &PlanOptions) -> Result<(), OptionsError> {
         ("joint_tolerance_rad", o.joint_tolerance_rad),
         ("min_lift_axis_angle_deg", o.min_lift_axis_angle_deg),
         ("lift_tip_up_deg", o.lift_tip_up_deg),
+        ("max_lift_droop_deg", o.max_lift_droop_deg),
         ("velocity_scaling", o.velocity_scaling),
         ("acceleration_scaling", o.acceleration_scaling),
         ("rim_depth_m", o.rim_depth_m),
@@ -1028,9 +1066,37 @@ pub fn plan_goals(
                 }
             }
             if !plans.is_empty() {
-                plans.sort_by(|a, b| a.duration_s.total_cmp(&b.duration_s));
+                // Certified caged first (a cage asked for), then not drooping, then shorter.
+                let rank = |p: &Plan| {
+                    let caged = p.grasp.certificate.as_ref().is_some_and(|c| c.caged);
+                    (
+                        !caged,
+                        lift_droops(p.lift_lowest_pitch_deg, opts.max_lift_droop_deg),
+                    )
+                };
+                plans.sort_by(|a, b| {
+                    rank(a)
+                        .cmp(&rank(b))
+                        .then(a.duration_s.total_cmp(&b.duration_s))
+                });
                 let best = plans.remove(0);
                 let arm_reason = match (opts.arm, plans.first()) {
+                    (ArmChoice::Auto, Some(other)) if rank(&best).0 != rank(other).0 => format!(
+                        "both arms planned; only the {} arm's cage is certified (the other's: {})",
+                        best.arm,
+                        other
+                            .grasp
+                            .certificate
+                            .as_ref()
+                            .map_or("none".to_string(), |c| c.verdict.clone())
+                    ),
+                    (ArmChoice::Auto, Some(other)) if rank(&best).1 != rank(other).1 => format!(
+                        "both arms planned; the {} arm's finger points at most {:.0} deg down over \
+                         the lift, the other's {:.0} deg down",
+                        best.arm,
+                        opts.max_lift_droop_deg,
+                        -other.lift_lowest_pitch_deg.unwrap_or(0.0)
+                    ),
                     (ArmChoice::Auto, Some(other)) => format!(
                         "both arms planned; the {} arm's plan is shorter ({:.2} s against {:.2} s)",
                         best.arm, best.duration_s, other.duration_s

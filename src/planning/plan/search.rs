@@ -14,7 +14,10 @@ use crate::geometry::{Iso3, Real, Vec3};
 use crate::planning::plan::cartesian::{StraightStop, cartesian, tool_path};
 use crate::planning::plan::direction::{Candidate, lift_direction, lift_turn, tool_rotation};
 use crate::planning::plan::refusal::{Refusal, SearchSummary};
-use crate::planning::plan::{ArmSetup, Entry, Envs, LineOutcome, Search, TriedLine, is_cancelled};
+use crate::planning::plan::{
+    ArmSetup, DROOP_SEARCH_CANDIDATES, Entry, Envs, LineOutcome, Search, TriedLine, is_cancelled,
+    lift_droops, tool_pitch_deg,
+};
 use crate::robot::collision::Environment;
 use crate::robot::fk::Kinematics;
 use crate::robot::ik::{self, IkOptions};
@@ -48,6 +51,18 @@ pub(super) struct RollPlan {
     pub(super) q_w: Vec<Real>,
     pub(super) insert: Vec<Vec<Real>>,
     pub(super) lift: Option<Vec<Vec<Real>>>,
+}
+
+impl RollPlan {
+    /// The finger's lowest pitch above the horizontal over the lift, degrees: where it enters
+    /// or where the lift ends, whichever is lower (the lift's turn only raises the tip; the
+    /// finger takes the load early in the lift); `None` without a lift.
+    pub(super) fn lift_lowest_pitch_deg(&self) -> Option<Real> {
+        let entry_deg = self.candidate.u.z.clamp(-1.0, 1.0).asin().to_degrees();
+        self.lift_end
+            .as_ref()
+            .map(|e| tool_pitch_deg(e).min(entry_deg))
+    }
 }
 
 /// The IK search from the current joints for a pre-insertion pose: 10 restarts within 5 ms.
@@ -206,6 +221,9 @@ struct GoalSearch<'a, 'c> {
     stats: SearchStats,
     collision_example: String,
     best_partial: Option<Partial>,
+    /// The first plan whose lift droops (`PlanOptions::max_lift_droop_deg`), and its line's
+    /// index in `lines` when lines are recorded.
+    droop_fallback: Option<(RollPlan, Option<usize>)>,
     hopeless: Vec<DirectionKey>,
     unreachable_of: HashMap<DirectionKey, usize>,
     blocked_of: HashMap<DirectionKey, usize>,
@@ -239,11 +257,13 @@ pub(super) fn search_goal(
         },
         collision_example: String::new(),
         best_partial: None,
+        droop_fallback: None,
         hopeless: Vec::new(),
         unreachable_of: HashMap::new(),
         blocked_of: HashMap::new(),
     };
     let mut budget_spent = false;
+    let mut past_fallback = 0;
     for c in candidates {
         if is_cancelled(ctx.cancel) {
             return Err(Refusal::Cancelled {
@@ -254,9 +274,21 @@ pub(super) fn search_goal(
             budget_spent = true;
             break;
         }
+        if s.droop_fallback.is_some() {
+            past_fallback += 1;
+            if past_fallback > DROOP_SEARCH_CANDIDATES {
+                break;
+            }
+        }
         if let Some(roll) = s.try_candidate(c) {
             return Ok((roll, s.stats));
         }
+    }
+    if let Some((roll, line)) = s.droop_fallback.take() {
+        if let Some(l) = line.and_then(|i| s.lines.get_mut(i)) {
+            l.outcome = LineOutcome::Planned;
+        }
+        return Ok((roll, s.stats));
     }
     let search = Box::new(SearchSummary {
         stats: s.stats,
@@ -409,8 +441,7 @@ impl GoalSearch<'_, '_> {
                     None => continue,
                 },
             };
-            self.record(&line, LineOutcome::Planned, None, Some(q_w));
-            return Some(RollPlan {
+            let roll = RollPlan {
                 candidate: *c,
                 rot: line.rot,
                 p_w: line.p_w,
@@ -420,7 +451,21 @@ impl GoalSearch<'_, '_> {
                 q_w: q_w.clone(),
                 insert,
                 lift,
-            });
+            };
+            if lift_droops(
+                roll.lift_lowest_pitch_deg(),
+                self.ctx.opts.max_lift_droop_deg,
+            ) {
+                // Another solution of this line may turn where this one could not.
+                self.record(&line, LineOutcome::PlannedLiftDroops, None, Some(q_w));
+                if self.droop_fallback.is_none() {
+                    let at = self.ctx.opts.record_lines.then(|| self.lines.len() - 1);
+                    self.droop_fallback = Some((roll, at));
+                }
+                continue;
+            }
+            self.record(&line, LineOutcome::Planned, None, Some(q_w));
+            return Some(roll);
         }
         None
     }

@@ -527,3 +527,50 @@ fn the_lift_turns_the_finger_tip_up_unless_asked_not_to() {
     );
     assert!(turned.plan.check.passed, "{}", turned.plan.check.failures());
 }
+
+/// The plan reports the finger's lowest pitch over the lift (its entry or the lift's end), and
+/// a lift that droops below `max_lift_droop_deg` does not end the search: asked for a finger a
+/// degree higher than the first plan's, the search records that plan's line as drooping and
+/// returns either a plan that stays higher or, found none, that same line.
+#[test]
+fn a_drooping_lift_goes_on_searching_and_is_kept_only_when_nothing_else_plans() {
+    let with = |max_droop_deg: Real| {
+        demo_plan(&PlanOptions {
+            arm: ArmChoice::Left,
+            max_lift_droop_deg: max_droop_deg,
+            record_lines: true,
+            ..Default::default()
+        })
+        .unwrap()
+    };
+    let planned = |o: &PlanOutcome, outcome: LineOutcome| -> Vec<(Real, Real, Real)> {
+        o.attempts
+            .iter()
+            .flat_map(|a| &a.lines)
+            .filter(|l| l.outcome == outcome)
+            .map(|l| (l.tilt_deg, l.azimuth_deg, l.roll_offset_deg))
+            .collect()
+    };
+    let first = with(90.0);
+    let p = &first.plan;
+    let lowest = p.lift_lowest_pitch_deg.expect("the demo's plan lifts");
+    let entry = p.hole.direction_base[2].asin().to_degrees();
+    assert!(lowest <= entry + 1e-9, "{lowest} above the entry's {entry}");
+    assert!(planned(&first, LineOutcome::PlannedLiftDroops).is_empty());
+    let first_line = (p.hole.tilt_deg, p.hole.azimuth_deg, p.hole.roll_offset_deg);
+    assert_eq!(planned(&first, LineOutcome::Planned), vec![first_line]);
+
+    let strict = with(-(lowest + 1.0));
+    let drooping = planned(&strict, LineOutcome::PlannedLiftDroops);
+    let kept = planned(&strict, LineOutcome::Planned);
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    let s = &strict.plan;
+    let s_lowest = s.lift_lowest_pitch_deg.unwrap();
+    if s_lowest >= lowest + 1.0 {
+        assert!(drooping.contains(&first_line), "{drooping:?}");
+    } else {
+        assert_eq!(kept, vec![first_line], "the fallback is the first plan");
+        assert!((s_lowest - lowest).abs() < 1e-9);
+    }
+    assert!(s.check.passed, "{}", s.check.failures());
+}
