@@ -92,8 +92,9 @@ pub(crate) struct PlanArgs {
     /// finger turns tip up about the gripper's base as it lifts; 0: a straight lift).
     #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().lift_tip_up_deg)]
     lift_tip_up_deg: f64,
-    /// The finger's steepest downward pitch at the end of the lift, degrees: the goal search
-    /// goes on past a plan whose lift ends lower for one that does not (90: the first plan).
+    /// The finger's steepest downward pitch over the lift (its entry or the lift's end), degrees:
+    /// the goal search goes on past a plan whose finger points lower for one that does not (90:
+    /// the first plan).
     #[arg(long, default_value_t = holeplan::planning::plan::PlanOptions::default().max_lift_droop_deg)]
     max_lift_droop_deg: f64,
     /// Write the detection picture.

@@ -318,7 +318,7 @@ pub enum LineOutcome {
     InsertionBlocked,
     LiftBlocked,
     Planned,
-    /// Planned, but the lift ends with the finger pointing down more than
+    /// Planned, but over the lift the finger points down more than
     /// `PlanOptions::max_lift_droop_deg`: kept in case no other candidate plans (then recorded
     /// as `Planned`).
     PlannedLiftDroops,
@@ -337,7 +337,8 @@ pub fn tool_pitch_deg(tool: &Iso3) -> Real {
         .to_degrees()
 }
 
-/// Whether a plan's lift ends with the finger pointing down more than `max_droop_deg`.
+/// Whether a plan's finger points down more than `max_droop_deg` over the lift, from its
+/// lowest pitch there.
 pub fn lift_droops(lift_lowest_pitch_deg: Option<Real>, max_droop_deg: Real) -> bool {
     lift_lowest_pitch_deg.is_some_and(|p| p < -max_droop_deg)
 }
