@@ -171,6 +171,11 @@ pub(super) fn lift_direction(u: &Vec3, axis: &Vec3) -> Option<Vec3> {
     Some(d)
 }
 
+/// The pitch of a unit direction above the horizontal, degrees (negative: pointing down).
+pub(super) fn pitch_deg(dir: &Vec3) -> Real {
+    dir.z.clamp(-1.0, 1.0).asin().to_degrees()
+}
+
 /// Most the hooking lift turns the finger tip up, degrees.
 pub(super) const MAX_LIFT_TURN_DEG: Real = 45.0;
 
@@ -187,8 +192,7 @@ pub(super) fn lift_turn(u: &Vec3, tip_up_deg: Real) -> Option<UnitQuaternion<Rea
     if across.norm() < 1f64.to_radians().sin() {
         return None;
     }
-    let pitch_deg = u.z.clamp(-1.0, 1.0).asin().to_degrees();
-    let turn_deg = (tip_up_deg - pitch_deg).min(MAX_LIFT_TURN_DEG);
+    let turn_deg = (tip_up_deg - pitch_deg(u)).min(MAX_LIFT_TURN_DEG);
     (turn_deg > 0.5).then(|| {
         UnitQuaternion::from_axis_angle(
             &nalgebra::Unit::new_normalize(across),

@@ -329,17 +329,13 @@ pub enum LineOutcome {
 pub const DROOP_SEARCH_CANDIDATES: usize = 32;
 
 /// The pitch above the horizontal of a tool pose's z axis (the finger's direction), degrees.
-pub fn tool_pitch_deg(tool: &Iso3) -> Real {
-    (tool.rotation * Vec3::z())
-        .z
-        .clamp(-1.0, 1.0)
-        .asin()
-        .to_degrees()
+fn tool_pitch_deg(tool: &Iso3) -> Real {
+    direction::pitch_deg(&(tool.rotation * Vec3::z()))
 }
 
 /// Whether a plan's finger points down more than `max_droop_deg` over the lift, from its
 /// lowest pitch there.
-pub fn lift_droops(lift_lowest_pitch_deg: Option<Real>, max_droop_deg: Real) -> bool {
+fn lift_droops(lift_lowest_pitch_deg: Option<Real>, max_droop_deg: Real) -> bool {
     lift_lowest_pitch_deg.is_some_and(|p| p < -max_droop_deg)
 }
 

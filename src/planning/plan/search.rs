@@ -12,7 +12,9 @@ use serde::Serialize;
 
 use crate::geometry::{Iso3, Real, Vec3};
 use crate::planning::plan::cartesian::{StraightStop, cartesian, tool_path};
-use crate::planning::plan::direction::{Candidate, lift_direction, lift_turn, tool_rotation};
+use crate::planning::plan::direction::{
+    Candidate, lift_direction, lift_turn, pitch_deg, tool_rotation,
+};
 use crate::planning::plan::refusal::{Refusal, SearchSummary};
 use crate::planning::plan::{
     ArmSetup, DROOP_SEARCH_CANDIDATES, Entry, Envs, LineOutcome, Search, TriedLine, is_cancelled,
@@ -58,7 +60,7 @@ impl RollPlan {
     /// or where the lift ends, whichever is lower (the lift's turn only raises the tip; the
     /// finger takes the load early in the lift); `None` without a lift.
     pub(super) fn lift_lowest_pitch_deg(&self) -> Option<Real> {
-        let entry_deg = self.candidate.u.z.clamp(-1.0, 1.0).asin().to_degrees();
+        let entry_deg = pitch_deg(&self.candidate.u);
         self.lift_end
             .as_ref()
             .map(|e| tool_pitch_deg(e).min(entry_deg))
