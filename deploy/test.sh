@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Containerized tests with podman (no registry needed): a base image imported from a root
 # filesystem built here (busybox-static and the glibc libraries the binary links), the image
-# built from deploy/Dockerfile (target `prebuilt`) on that base, two replicas on loopback ports,
+# built from deploy/Dockerfile (target `prebuilt`) on that base, two replicas on loopback ports
+# (below the kernel's ephemeral range, 32768-60999, where a client socket once held one),
 # and the checks of deploy/README.md: health, /readyz, DetectHoles and PlanInsertion from the
 # host on each replica; 200 requests spread over both while one replica gets SIGTERM (it must
 # finish what it accepted and exit 0; the client retries refusals on the survivor: nothing
@@ -66,9 +67,9 @@ USER_ID=$(podman image inspect "localhost/$NAME-image" --format '{{.Config.User}
 [ "${USER_ID%%:*}" = "10001" ] || { echo "image user is $USER_ID, not 10001"; exit 1; }
 
 echo "-- two replicas"
-podman run -d --name "$NAME-a" -p 127.0.0.1:50591:50051 -p 127.0.0.1:8611:8080 \
+podman run -d --name "$NAME-a" -p 127.0.0.1:25091:50051 -p 127.0.0.1:8611:8080 \
   -e HOLEPLAN_DRAIN_TIMEOUT_S=20 "localhost/$NAME-image" > /dev/null
-podman run -d --name "$NAME-b" -p 127.0.0.1:50592:50051 -p 127.0.0.1:8612:8080 \
+podman run -d --name "$NAME-b" -p 127.0.0.1:25092:50051 -p 127.0.0.1:8612:8080 \
   "localhost/$NAME-image" > /dev/null
 for port in 8611 8612; do
   for _ in $(seq 100); do curl -sf "http://127.0.0.1:$port/healthz" > /dev/null && break; sleep 0.2; done
@@ -79,7 +80,7 @@ RUN_UID=$(podman exec "$NAME-a" /bin/id -u)
 [ "$RUN_UID" = "10001" ] || { echo "running as uid $RUN_UID"; exit 1; }
 echo "running as uid $RUN_UID"
 "$BIN" synth --demo --out "$WORK" > /dev/null 2>&1
-for port in 50591 50592; do
+for port in 25091 25092; do
   "$BIN" client detect data/scans/mosd_test64.pcd --server "http://127.0.0.1:$port" > "$WORK/d.json"
   python3 -c "import json,sys; d=json.load(open('$WORK/d.json')); sys.exit(0 if d['holes'] else 1)"
   "$BIN" client plan "$WORK/demo.pcd" --server "http://127.0.0.1:$port" > "$WORK/p.jsonl"
@@ -89,7 +90,7 @@ done
 
 echo "-- 200 requests over both replicas, SIGTERM to one in the middle"
 "$BIN" client spread data/scans/mosd_test64.pcd --requests 200 --concurrency 4 \
-  --servers http://127.0.0.1:50591,http://127.0.0.1:50592 > "$WORK/spread.json" &
+  --servers http://127.0.0.1:25091,http://127.0.0.1:25092 > "$WORK/spread.json" &
 SPREAD=$!
 sleep 2
 podman stop -t 30 "$NAME-a" > /dev/null
