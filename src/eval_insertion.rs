@@ -129,18 +129,8 @@ fn true_envs(scene: &Scene, opts: &PlanOptions) -> Envs {
             [e[1] - e[0], e[3] - e[2], 0.02],
             table_pad,
         );
-        if let Some((pose, size)) = scene.support_box {
-            let p = crate::geometry::pose_from_xyz_quat(
-                [pose[0], pose[1], pose[2]],
-                [pose[3], pose[4], pose[5], pose[6]],
-            )
-            .unwrap_or_else(|_| Iso3::identity());
-            // The box's pose is its bottom centre.
-            env.add_box(
-                p * Iso3::translation(0.0, 0.0, 0.5 * size[2]),
-                size,
-                table_pad,
-            );
+        if let Some((centre, size)) = scene.support_box_centred() {
+            env.add_box(centre, size, table_pad);
         }
         let skip_support = usize::from(scene.support_box.is_some());
         for o in scene.objects.iter().skip(1).skip(skip_support) {

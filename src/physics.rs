@@ -2,8 +2,9 @@
 //! the planned trajectory replayed in a rigid-body simulator (rapier, on the same parry as the
 //! collision model) on the true scene. The target object is dynamic (its mesh decomposed into
 //! convex parts, a stated mass, friction; by default the gripper touches its true mesh,
-//! simplified to a stated tolerance, instead of the parts); the table, the support box and
-//! the other objects are fixed; the gripper's fingers and base follow the trajectory
+//! simplified to a stated tolerance, instead of the parts; the table and the support box
+//! touch small balls at its convex hull's vertices); the table, the support box and the other
+//! objects are fixed; the gripper's fingers and base follow the trajectory
 //! kinematically. The object counts as **hooked** when, at the end of the lift and a hold, it
 //! is off its support and hanging on the finger.
 //!
@@ -161,12 +162,24 @@ pub struct HookWorld {
 }
 
 impl HookWorld {
-    /// `object` is the object's mesh in the world frame (vertices, triangles); `fixed` are the
-    /// obstacles' shapes with their poses; `kinematic` the moving bodies' shapes (each body its
-    /// shapes with their poses in the body's frame), placed at `kinematic_poses`.
+    /// `object` is the object's mesh in the world frame (vertices, triangles); `supports` are
+    /// the convex surfaces it can stand on (the table top, a box) and `fixed` the other
+    /// obstacles, with their poses; `kinematic` the moving bodies' shapes (each body its shapes
+    /// with their poses in the body's frame), placed at `kinematic_poses`.
+    ///
+    /// The object touches a support through small balls at its convex hull's vertices
+    /// ([`FOOT_BALL_RADIUS_M`]), the obstacles through its convex decomposition. A rigid body
+    /// touches a plane only at its hull's vertices, so this is exact for a support below the
+    /// object (up to the balls' radius). Through a convex polyhedron with a many-sided base
+    /// (one of the decomposition's parts, or the hull itself), a cylinder or a cup standing on
+    /// a cuboid rocked at up to 2 rad/s and walked 15-24 mm in 3 s untouched (test
+    /// `an_object_standing_on_its_support_stays_put`); in the replays, procedural mugs walked
+    /// 2-9 mm before the finger arrived and met it out of place (insertion seeds 40111,
+    /// 43111).
     pub fn new(
         object: (&[Point], &[[u32; 3]]),
         mass_kg: Real,
+        supports: Vec<(Iso3, SharedShape)>,
         fixed: Vec<(Iso3, SharedShape)>,
         kinematic: Vec<Vec<(Iso3, SharedShape)>>,
         kinematic_poses: &[Iso3],
@@ -204,12 +217,15 @@ impl HookWorld {
                 .can_sleep(false)
                 .ccd_enabled(true),
         );
-        // Collision groups: the fixed world, the decomposition, the true mesh, the gripper.
-        let (g_world, g_hulls, g_mesh, g_gripper) = (
+        // Collision groups: the fixed obstacles, the decomposition, the true mesh, the gripper,
+        // the supports and the object's feet (balls at its convex hull's vertices).
+        let (g_world, g_hulls, g_mesh, g_gripper, g_support, g_feet) = (
             Group::GROUP_1,
             Group::GROUP_2,
             Group::GROUP_3,
             Group::GROUP_4,
+            Group::GROUP_5,
+            Group::GROUP_6,
         );
         let groups = |member: Group, filter: Group| {
             InteractionGroups::new(member, filter, InteractionTestMode::And)
@@ -254,7 +270,32 @@ impl HookWorld {
             ),
             None => oc,
         };
+        // The feet are massless, like the true mesh: the decomposition carries the mass.
+        let (hull_vertices, _) = parry3d_f64::transformation::convex_hull(&local);
+        if !hull_vertices.is_empty() {
+            let r = FOOT_BALL_RADIUS_M;
+            let balls: Vec<(Pose, SharedShape)> = hull_vertices
+                .iter()
+                .map(|v| (Pose::translation(v.x, v.y, v.z), SharedShape::ball(r)))
+                .collect();
+            world.insert_collider(
+                ColliderBuilder::new(SharedShape::compound(balls))
+                    .density(0.0)
+                    .friction(opts.friction)
+                    .collision_groups(groups(g_feet, g_support)),
+                Some(object_body),
+            );
+        }
         let ground = world.insert_body(RigidBodyBuilder::fixed());
+        for (pose, shape) in supports {
+            world.insert_collider(
+                ColliderBuilder::new(shape)
+                    .position(to_pose(&pose))
+                    .friction(opts.friction)
+                    .collision_groups(groups(g_support, g_feet)),
+                Some(ground),
+            );
+        }
         for (pose, shape) in fixed {
             world.insert_collider(
                 ColliderBuilder::new(shape)
@@ -418,6 +459,10 @@ impl HookWorld {
         })
     }
 }
+
+/// The radius of the balls at the object's convex hull's vertices that touch its supports
+/// (the table, the support box), metres: the object stands this much higher than its mesh.
+const FOOT_BALL_RADIUS_M: Real = 2e-4;
 
 /// A held ring is let go when the lifting finger comes this near it, metres.
 const RELEASE_GAP_M: Real = 0.001;
@@ -697,7 +742,8 @@ pub fn replay_hook(
     let (mut w, parts) = HookWorld::new(
         (&points, &triangles),
         mass_kg(target.kind),
-        fixed_shapes(scene),
+        support_shapes(scene),
+        obstacle_shapes(scene),
         rig.shapes(),
         &start,
         opts,
@@ -756,9 +802,9 @@ fn object_mesh(scene: &Scene, k: usize) -> (Vec<Point>, Vec<[u32; 3]>) {
     )
 }
 
-/// The fixed world: the table top (2 cm thick, over its extent) and every object but the
-/// target as its triangle mesh.
-fn fixed_shapes(scene: &Scene) -> Vec<(Iso3, SharedShape)> {
+/// What the target can stand on: the table top (2 cm thick, over its extent), and the box it
+/// is raised on (the scene's `objects[1]` then) as a cuboid.
+fn support_shapes(scene: &Scene) -> Vec<(Iso3, SharedShape)> {
     let e = scene.table_extent_m;
     let mut out = vec![(
         Iso3::translation(
@@ -768,7 +814,21 @@ fn fixed_shapes(scene: &Scene) -> Vec<(Iso3, SharedShape)> {
         ),
         SharedShape::cuboid(0.5 * (e[1] - e[0]), 0.5 * (e[3] - e[2]), 0.01),
     )];
-    for k in 1..scene.objects.len() {
+    if let Some((centre, size)) = scene.support_box_centred() {
+        out.push((
+            centre,
+            SharedShape::cuboid(0.5 * size[0], 0.5 * size[1], 0.5 * size[2]),
+        ));
+    }
+    out
+}
+
+/// Every other object but the target, as its triangle mesh (the support box is in
+/// [`support_shapes`]).
+fn obstacle_shapes(scene: &Scene) -> Vec<(Iso3, SharedShape)> {
+    let first = 1 + usize::from(scene.support_box.is_some());
+    let mut out = Vec::new();
+    for k in first..scene.objects.len() {
         let (points, triangles) = object_mesh(scene, k);
         let v: Vec<Vector> = points.iter().map(|p| Vector::new(p.x, p.y, p.z)).collect();
         if let Ok(m) = SharedShape::trimesh(v, triangles) {
@@ -811,6 +871,7 @@ mod tests {
         let (w, parts) = HookWorld::new(
             (&placed.vertices, &placed.triangles),
             0.08,
+            vec![],
             vec![],
             vec![bar],
             &[bar_pose],
@@ -871,6 +932,41 @@ mod tests {
         assert!(!w.object_on_kinematic());
     }
 
+    /// A cylinder (one convex part) and a cup (20-odd parts) standing on a floor, nothing
+    /// touching them, stay where they stand for 3 s. Touching the floor through a convex
+    /// polyhedron (a 24- or 48-sided base), they rocked at up to 2 rad/s and walked 15-24 mm.
+    #[test]
+    fn an_object_standing_on_its_support_stays_put() {
+        let floor = (
+            Iso3::translation(0.0, 0.0, -0.01),
+            SharedShape::cuboid(0.5, 0.5, 0.01),
+        );
+        let far = Iso3::translation(5.0, 0.0, 0.0);
+        for (name, m) in [
+            ("cylinder", crate::synth::mesh::cylinder(0.042, 0.1, 48)),
+            ("cup", crate::synth::mesh::cup(0.045, 0.1, 0.004, 0.006, 48)),
+        ] {
+            let (mut w, _) = HookWorld::new(
+                (&m.vertices, &m.triangles),
+                0.3,
+                vec![floor.clone()],
+                vec![],
+                vec![vec![(
+                    Iso3::identity(),
+                    SharedShape::cuboid(0.01, 0.01, 0.01),
+                )]],
+                &[far],
+                &PhysicsOptions::default(),
+            );
+            let start = w.object_centre();
+            for _ in 0..720 {
+                w.step(&[far]);
+            }
+            let moved_m = (w.object_centre() - start).norm();
+            assert!(moved_m < 1e-3, "the {name} moved {:.1} mm", moved_m * 1e3);
+        }
+    }
+
     /// A ring lying flat on a fixed floor, a kinematic peg standing in its hole 1 mm from the
     /// inner rim and then moved 3 cm into it in 0.5 s: the peg drags the ring along. With
     /// rapier's contact recycling on, a pair with a contact within the prediction distance keeps
@@ -892,6 +988,7 @@ mod tests {
             (&ring.vertices, &ring.triangles),
             0.08,
             vec![floor],
+            vec![],
             vec![peg],
             &[peg_at(x_start)],
             &PhysicsOptions::default(),
@@ -970,6 +1067,7 @@ mod tests {
                 (&ring.vertices, &ring.triangles),
                 0.08,
                 vec![floor.clone()],
+                vec![],
                 vec![peg],
                 &[peg_pose],
                 opts,

@@ -153,6 +153,17 @@ fn pose7(p: &Iso3) -> [Real; 7] {
 }
 
 impl Scene {
+    /// The box the target stands on, when it is raised: its centre's pose and its size,
+    /// metres (`support_box` keeps its bottom centre).
+    pub fn support_box_centred(&self) -> Option<(Iso3, [Real; 3])> {
+        self.support_box.map(|(b, size)| {
+            let bottom =
+                crate::geometry::pose_from_xyz_quat([b[0], b[1], b[2]], [b[3], b[4], b[5], b[6]])
+                    .unwrap_or_else(|_| Iso3::identity());
+            (bottom * Iso3::translation(0.0, 0.0, 0.5 * size[2]), size)
+        })
+    }
+
     /// The camera pose.
     pub fn camera(&self) -> Iso3 {
         let b = self.base_from_camera;
