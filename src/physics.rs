@@ -168,14 +168,21 @@ impl HookWorld {
     /// with their poses in the body's frame), placed at `kinematic_poses`.
     ///
     /// The object touches a support through small balls at its convex hull's vertices
-    /// ([`FOOT_BALL_RADIUS_M`]), the obstacles through its convex decomposition. A rigid body
-    /// touches a plane only at its hull's vertices, so this is exact for a support below the
-    /// object (up to the balls' radius). Through a convex polyhedron with a many-sided base
-    /// (one of the decomposition's parts, or the hull itself), a cylinder or a cup standing on
-    /// a cuboid rocked at up to 2 rad/s and walked 15-24 mm in 3 s untouched (test
-    /// `an_object_standing_on_its_support_stays_put`); in the replays, procedural mugs walked
-    /// 2-9 mm before the finger arrived and met it out of place (insertion seeds 40111,
-    /// 43111).
+    /// ([`FOOT_BALL_RADIUS_M`], thinned to one per [`FOOT_SPACING_M`]), each its own
+    /// collider, and the obstacles through its convex decomposition. A rigid body touches a
+    /// plane only at its hull's vertices, so this is exact for a support below the object, up
+    /// to the balls' radius and the thinning (a 45 mm circle sampled every 5 mm sags 0.07 mm
+    /// between samples).
+    ///
+    /// Why not the decomposition, or one compound of balls: through a convex polyhedron with a
+    /// many-sided base (one of the decomposition's parts, or the hull itself), a cylinder or a
+    /// cup standing on a cuboid rocked at up to 2 rad/s and walked 15-24 mm in 3 s untouched
+    /// (test `an_object_standing_on_its_support_stays_put`), and in the replays procedural
+    /// mugs walked 2-9 mm before the finger arrived and met it out of place (insertion seeds
+    /// 40111, 43111). Through one compound of balls, rapier's contact clustering solved at
+    /// most 4 of its manifolds' points per contact plane, picked afresh each step, and a mug
+    /// crept at about 1.5 mm/s (40063, 40069). A collider per ball is a pair per ball, one
+    /// point each, and nothing to cluster.
     pub fn new(
         object: (&[Point], &[[u32; 3]]),
         mass_kg: Real,
@@ -272,14 +279,16 @@ impl HookWorld {
         };
         // The feet are massless, like the true mesh: the decomposition carries the mass.
         let (hull_vertices, _) = parry3d_f64::transformation::convex_hull(&local);
-        if !hull_vertices.is_empty() {
-            let r = FOOT_BALL_RADIUS_M;
-            let balls: Vec<(Pose, SharedShape)> = hull_vertices
-                .iter()
-                .map(|v| (Pose::translation(v.x, v.y, v.z), SharedShape::ball(r)))
-                .collect();
+        let mut feet: Vec<Vector> = Vec::new();
+        for v in &hull_vertices {
+            if feet.iter().all(|f| (*f - *v).length() >= FOOT_SPACING_M) {
+                feet.push(*v);
+            }
+        }
+        for v in &feet {
             world.insert_collider(
-                ColliderBuilder::new(SharedShape::compound(balls))
+                ColliderBuilder::ball(FOOT_BALL_RADIUS_M)
+                    .translation(*v)
                     .density(0.0)
                     .friction(opts.friction)
                     .collision_groups(groups(g_feet, g_support)),
@@ -463,6 +472,10 @@ impl HookWorld {
 /// The radius of the balls at the object's convex hull's vertices that touch its supports
 /// (the table, the support box), metres: the object stands this much higher than its mesh.
 const FOOT_BALL_RADIUS_M: Real = 2e-4;
+
+/// The hull's vertices are thinned to one ball per this distance (each kept vertex at least
+/// this far from those kept before it), metres: a procedural mug has a few hundred.
+const FOOT_SPACING_M: Real = 0.005;
 
 /// A held ring is let go when the lifting finger comes this near it, metres.
 const RELEASE_GAP_M: Real = 0.001;
