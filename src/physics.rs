@@ -474,7 +474,7 @@ impl HookWorld {
 const FOOT_BALL_RADIUS_M: Real = 2e-4;
 
 /// The hull's vertices are thinned to one ball per this distance (each kept vertex at least
-/// this far from those kept before it), metres: a procedural mug has a few hundred.
+/// this far from those kept before it), metres.
 const FOOT_SPACING_M: Real = 0.005;
 
 /// A held ring is let go when the lifting finger comes this near it, metres.
