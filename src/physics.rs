@@ -296,21 +296,17 @@ impl HookWorld {
             );
         }
         let ground = world.insert_body(RigidBodyBuilder::fixed());
-        for (pose, shape) in supports {
+        // The supports touch the feet; the other obstacles, the decomposition.
+        let fixed_groups = supports
+            .into_iter()
+            .map(|f| (f, groups(g_support, g_feet)))
+            .chain(fixed.into_iter().map(|f| (f, groups(g_world, g_hulls))));
+        for ((pose, shape), touches) in fixed_groups {
             world.insert_collider(
                 ColliderBuilder::new(shape)
                     .position(to_pose(&pose))
                     .friction(opts.friction)
-                    .collision_groups(groups(g_support, g_feet)),
-                Some(ground),
-            );
-        }
-        for (pose, shape) in fixed {
-            world.insert_collider(
-                ColliderBuilder::new(shape)
-                    .position(to_pose(&pose))
-                    .friction(opts.friction)
-                    .collision_groups(groups(g_world, g_hulls)),
+                    .collision_groups(touches),
                 Some(ground),
             );
         }
