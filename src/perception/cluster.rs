@@ -100,17 +100,150 @@ pub fn clusters_labels_counts(
 }
 
 /// [`clusters_labels_counts`] without the points that belong to raised supports (see
-/// [`crate::perception::support`]).
+/// [`crate::perception::support`]), from a pass of its own over every point.
+/// [`Clustering::without_supports`] gives the same from a first clustering's groups.
 pub fn clusters_labels_counts_excluding(
     cloud: &PointCloud,
     plane: &Plane,
     opts: &ClusterOptions,
     supports: &[Support],
 ) -> (Vec<Cluster>, Vec<u32>, ValueCounts) {
-    let plane_from_camera = plane.camera_from_plane.inverse();
     let mut id = vec![u32::MAX; cloud.points.len()];
     let (pixels, finite, infinite) = candidate_pixels(cloud, plane, opts, supports, &mut id);
     let groups = connected(cloud, &pixels, &id, opts.tolerance_m);
+    for &p in &pixels {
+        id[p as usize] = u32::MAX;
+    }
+    let out = clusters_of_groups(cloud, plane, opts, supports, groups, &mut id);
+    let counts = ValueCounts {
+        finite,
+        any_infinite: infinite,
+    };
+    (out, id, counts)
+}
+
+/// One clustering pass (no raised supports) with what it found before the clusters were chosen:
+/// every connected group of candidate pixels, so that the clustering without the supports'
+/// points ([`Clustering::without_supports`]) regroups only the groups those points are in.
+pub struct Clustering {
+    pub clusters: Vec<Cluster>,
+    /// The cluster id of every pixel, `u32::MAX` elsewhere.
+    pub label: Vec<u32>,
+    pub counts: ValueCounts,
+    /// Every connected group of candidate pixels, each in increasing pixel order.
+    groups: Vec<Vec<u32>>,
+}
+
+impl Clustering {
+    /// The objects above `plane`: [`clusters_labels_counts`], keeping the groups.
+    pub fn of(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) -> Self {
+        let mut id = vec![u32::MAX; cloud.points.len()];
+        let (pixels, finite, infinite) = candidate_pixels(cloud, plane, opts, &[], &mut id);
+        let groups = connected(cloud, &pixels, &id, opts.tolerance_m);
+        for &p in &pixels {
+            id[p as usize] = u32::MAX;
+        }
+        let clusters = clusters_of_groups(cloud, plane, opts, &[], groups.clone(), &mut id);
+        Clustering {
+            clusters,
+            label: id,
+            counts: ValueCounts {
+                finite,
+                any_infinite: infinite,
+            },
+            groups,
+        }
+    }
+
+    /// The clusters and label image without the points of `supports`: the same as
+    /// [`clusters_labels_counts_excluding`] (test
+    /// `regrouping_without_supports_is_clustering_without_them`), without a second pass over
+    /// every point. Taking points out of a group can only split it (no pair of pixels in two
+    /// groups was joined), so a group with none of them stays whole and only the others are
+    /// connected again, over what is left of them.
+    pub fn without_supports(
+        self,
+        cloud: &PointCloud,
+        plane: &Plane,
+        opts: &ClusterOptions,
+        supports: &[Support],
+    ) -> (Vec<Cluster>, Vec<u32>) {
+        let mut label = self.label;
+        for c in &self.clusters {
+            for &p in &c.indices {
+                label[p as usize] = u32::MAX;
+            }
+        }
+        let excluded = support_exclusion(plane, supports);
+        let mut groups = Vec::with_capacity(self.groups.len());
+        for g in self.groups {
+            if !g.iter().any(|&i| excluded(&cloud.points[i as usize])) {
+                groups.push(g);
+                continue;
+            }
+            let rest: Vec<u32> = g
+                .into_iter()
+                .filter(|&i| !excluded(&cloud.points[i as usize]))
+                .collect();
+            // The label image is all `u32::MAX` here: it serves as the compact ids of `rest`.
+            for (k, &i) in rest.iter().enumerate() {
+                label[i as usize] = k as u32;
+            }
+            let split = connected(cloud, &rest, &label, opts.tolerance_m);
+            for &i in &rest {
+                label[i as usize] = u32::MAX;
+            }
+            groups.extend(split);
+        }
+        let clusters = clusters_of_groups(cloud, plane, opts, supports, groups, &mut label);
+        (clusters, label)
+    }
+}
+
+/// Whether a candidate point (its height above `plane` in range) belongs to one of `supports`,
+/// decided as the candidate pass decides it (the height in `f32`, as that pass computes it).
+fn support_exclusion<'a>(
+    plane: &'a Plane,
+    supports: &'a [Support],
+) -> impl Fn(&[f32; 3]) -> bool + 'a {
+    let plane_from_camera = plane.camera_from_plane.inverse();
+    let (nx, ny, nz, d) = plane_coefficients_f32(plane);
+    move |p: &[f32; 3]| {
+        if supports.is_empty() {
+            return false;
+        }
+        let ht = (nx * p[0] + ny * p[1] + nz * p[2] + d) as Real;
+        // The height first: most points are in no support's band, and need no transform.
+        if !supports.iter().any(|s| s.in_band(ht)) {
+            return false;
+        }
+        let q = plane_from_camera * crate::geometry::p3(*p);
+        supports.iter().any(|s| s.excludes(ht, [q.x, q.y]))
+    }
+}
+
+/// The plane's normal and offset in `f32`, as the candidate pass computes heights.
+fn plane_coefficients_f32(plane: &Plane) -> (f32, f32, f32, f32) {
+    (
+        plane.normal[0] as f32,
+        plane.normal[1] as f32,
+        plane.normal[2] as f32,
+        plane.offset_m as f32,
+    )
+}
+
+/// The clusters of a pass's connected groups: those large enough, over the table (or a
+/// support), and not a strip of a support's face, by decreasing size; `id` (all `u32::MAX`)
+/// becomes the label image.
+fn clusters_of_groups(
+    cloud: &PointCloud,
+    plane: &Plane,
+    opts: &ClusterOptions,
+    supports: &[Support],
+    groups: Vec<Vec<u32>>,
+    id: &mut [u32],
+) -> Vec<Cluster> {
+    let plane_from_camera = plane.camera_from_plane.inverse();
     let mut out: Vec<Cluster> = groups
         .into_iter()
         .filter(|g| g.len() >= opts.min_points)
@@ -144,21 +277,13 @@ pub fn clusters_labels_counts_excluding(
         .map(|indices| cluster_of(cloud, plane, indices))
         .collect();
     out.sort_by(|a, b| b.size.cmp(&a.size).then(a.indices[0].cmp(&b.indices[0])));
-    // Reuse the id image as the label image.
-    for &p in &pixels {
-        id[p as usize] = u32::MAX;
-    }
     for (k, c) in out.iter_mut().enumerate() {
         c.id = k;
         for &p in &c.indices {
             id[p as usize] = k as u32;
         }
     }
-    let counts = ValueCounts {
-        finite,
-        any_infinite: infinite,
-    };
-    (out, id, counts)
+    out
 }
 
 /// The pass over every point: the pixels whose height above the plane is in range (outside the
@@ -171,15 +296,10 @@ fn candidate_pixels(
     supports: &[Support],
     id: &mut [u32],
 ) -> (Vec<u32>, usize, bool) {
-    let plane_from_camera = plane.camera_from_plane.inverse();
+    let excluded = support_exclusion(plane, supports);
     let n = cloud.points.len();
     // One pass: candidate pixels get compact ids (the union-find runs over them only).
-    let (nx, ny, nz, d) = (
-        plane.normal[0] as f32,
-        plane.normal[1] as f32,
-        plane.normal[2] as f32,
-        plane.offset_m as f32,
-    );
+    let (nx, ny, nz, d) = plane_coefficients_f32(plane);
     let (lo, hi) = (opts.min_height_m as f32, opts.max_height_m as f32);
     const EXP: u32 = 0x7F80_0000;
     // The pass over every point, on two threads for large clouds (one half each: the pass is
@@ -219,12 +339,8 @@ fn candidate_pixels(
                 for (j, (&flag, slot)) in in_range[..m].iter().zip(block_ids.iter_mut()).enumerate()
                 {
                     if flag != 0 {
-                        if !supports.is_empty() {
-                            let q = plane_from_camera * crate::geometry::p3(block[j]);
-                            let ht = heights[j] as Real;
-                            if supports.iter().any(|s| s.excludes(ht, [q.x, q.y])) {
-                                continue;
-                            }
+                        if !supports.is_empty() && excluded(&block[j]) {
+                            continue;
                         }
                         *slot = pixels.len() as u32;
                         pixels.push((offset + b * BLOCK + j) as u32);
@@ -259,9 +375,14 @@ fn connected(cloud: &PointCloud, pixels: &[u32], id: &[u32], tolerance_m: Real) 
     // Forward neighbours: right, down, down-right, down-left, and two-pixel steps that bridge a
     // single missing pixel.
     let offsets: [(isize, isize); 6] = [(1, 0), (0, 1), (1, 1), (-1, 1), (2, 0), (0, 2)];
+    // The row is divided out only where it changes (the pixels come in increasing order).
+    let mut v = 0usize;
     for (k, &pi) in pixels.iter().enumerate() {
         let i = pi as usize;
-        let (u, v) = pixel_uv(i, w);
+        if i < v * w || i >= (v + 1) * w {
+            v = i / w;
+        }
+        let u = i - v * w;
         for &(du, dv) in &offsets {
             let (uu, vv) = (u as isize + du, v as isize + dv);
             if uu < 0 || uu >= w as isize || vv >= h as isize {

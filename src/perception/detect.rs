@@ -7,14 +7,12 @@ use serde::Serialize;
 
 use crate::geometry::{Iso3, Point, Real, Vec3};
 use crate::perception::cloud::{DEFAULT_MAX_POINTS, Intrinsics, PointCloud};
-use crate::perception::cluster::{
-    Cluster, ClusterOptions, clusters_labels_counts, clusters_labels_counts_excluding,
-};
+use crate::perception::cluster::{Cluster, ClusterOptions, Clustering};
 use crate::perception::error::DetectError;
 use crate::perception::gaps::{GapOptions, ObjectGroup, fill_near_range, group_and_bridge};
 use crate::perception::grid::Grid;
 use crate::perception::holes::{
-    Candidate, Hole, HoleContext, HoleOptions, RejectReason, analyse_loop,
+    Candidate, ComponentBodies, Hole, HoleContext, HoleOptions, RejectReason, analyse_loop,
 };
 use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
 use crate::perception::plane::{Plane, PlaneOptions, find_table};
@@ -195,22 +193,24 @@ fn detect_on_threads(
     let plane_ms = ms(t);
 
     let t = Instant::now();
-    let (mut clusters, mut label, counts) = clusters_labels_counts(grid, &plane, &opts.cluster);
+    let first = Clustering::of(grid, &plane, &opts.cluster);
+    let counts = first.counts;
     if counts.any_infinite {
         grid.validate_values()?;
     }
     let supports = find_raised_supports(
         grid,
         &plane,
-        &clusters,
+        &first.clusters,
         pitch,
         opts.cluster.min_height_m,
         &opts.support,
     );
-    if !supports.is_empty() {
-        (clusters, label, _) =
-            clusters_labels_counts_excluding(grid, &plane, &opts.cluster, &supports);
-    }
+    let (clusters, mut label) = if supports.is_empty() {
+        (first.clusters, first.label)
+    } else {
+        first.without_supports(grid, &plane, &opts.cluster, &supports)
+    };
     let finite_points = counts.finite;
     let clusters_ms = ms(t);
 
@@ -377,6 +377,7 @@ fn analyse_group(
         outer: Vec::new(),
     };
     let (mut holes, mut candidates) = (Vec::new(), Vec::new());
+    let bodies = ComponentBodies::new(&mesh);
     for lp in &mesh.loops {
         if lp.signed_area_px > 0.0 {
             if opts.keep_outlines && lp.vertices.len() >= opts.hole.min_loop_edges {
@@ -397,7 +398,7 @@ fn analyse_group(
             .max_by_key(|(_, n)| **n)
             .map(|(l, _)| *l as usize)
             .unwrap_or(g.cluster_ids[0]);
-        match analyse_loop(ctx, &mesh, lp, owner) {
+        match analyse_loop(ctx, &bodies, lp, owner) {
             Ok(mut h) => {
                 h.object_cluster_ids.clone_from(&g.cluster_ids);
                 holes.push(h)
@@ -537,6 +538,61 @@ pub fn validate_options(o: &DetectOptions) -> Result<(), DetectError> {
 mod tests {
     use super::*;
     use crate::synth::scene::{Variation, generate_varied};
+
+    /// Regrouping the first clustering without the raised supports' points gives what a
+    /// clustering pass of its own without them gives, cluster for cluster and pixel for
+    /// pixel: on the real scan whose short box is a support and on box and platform scenes.
+    #[test]
+    fn regrouping_without_supports_is_clustering_without_them() {
+        use crate::perception::cluster::clusters_labels_counts_excluding;
+        use crate::perception::support::find_raised_supports;
+        let scan = concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_test64.pcd");
+        let mut clouds = vec![
+            crate::perception::io::read_cloud(std::path::Path::new(scan), None, 1 << 23).unwrap(),
+        ];
+        for (seed, variation) in [
+            (1000, Variation::Stacked),
+            (1001, Variation::Stacked),
+            (1002, Variation::Platform),
+        ] {
+            clouds.push(generate_varied(seed, variation).render(seed));
+        }
+        let opts = DetectOptions::default();
+        let mut with_supports = 0;
+        for (k, cloud) in clouds.iter().enumerate() {
+            let plane = find_table(cloud, &opts.plane).unwrap().table;
+            let pitch = 1.0 / (Intrinsics::KINECT_V1.fx * Intrinsics::KINECT_V1.fy).sqrt();
+            let first = Clustering::of(cloud, &plane, &opts.cluster);
+            let supports = find_raised_supports(
+                cloud,
+                &plane,
+                &first.clusters,
+                pitch,
+                opts.cluster.min_height_m,
+                &opts.support,
+            );
+            if supports.is_empty() {
+                continue;
+            }
+            with_supports += 1;
+            let (regrouped, label) =
+                first.without_supports(cloud, &plane, &opts.cluster, &supports);
+            let (fresh, fresh_label, _) =
+                clusters_labels_counts_excluding(cloud, &plane, &opts.cluster, &supports);
+            let text = |c: &[Cluster]| {
+                format!(
+                    "{:?}",
+                    c.iter().map(|c| (c.id, &c.indices)).collect::<Vec<_>>()
+                )
+            };
+            assert_eq!(text(&regrouped), text(&fresh), "cloud {k}");
+            assert!(label == fresh_label, "cloud {k}: the label images differ");
+        }
+        assert!(
+            with_supports >= 2,
+            "only {with_supports} clouds have a support"
+        );
+    }
 
     /// The groups shared between two threads give what one thread gives, hole for hole and
     /// loop for loop: on a real scan with a dozen objects and on scenes with a wall behind

@@ -107,9 +107,12 @@ impl Support {
     /// True when a point at `height_m` above the table, at `xy` in the table's plane frame,
     /// belongs to this support (and not to an object).
     pub fn excludes(&self, height_m: Real, xy: [Real; 2]) -> bool {
-        height_m >= self.excluded_heights_m[0]
-            && height_m <= self.excluded_heights_m[1]
-            && self.covers(xy)
+        self.in_band(height_m) && self.covers(xy)
+    }
+
+    /// True when `height_m` above the table is in the face's band (`excluded_heights_m`).
+    pub fn in_band(&self, height_m: Real) -> bool {
+        height_m >= self.excluded_heights_m[0] && height_m <= self.excluded_heights_m[1]
     }
 
     /// True when `xy` (the table's plane frame) lies over the face: inside its hull grown by

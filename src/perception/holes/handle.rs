@@ -9,6 +9,93 @@ use crate::perception::plane::convex_contains;
 
 use super::*;
 
+/// What every loop of one mesh component sees of the same object, worked out once for the
+/// first loop that asks for it: a component's many small loops (folds of a real scan's noisy
+/// surface, which are still searched for a handle's whole opening) would otherwise each sample
+/// the same body and scan the same pixels.
+pub struct ComponentBodies<'m> {
+    pub(super) mesh: &'m ClusterMesh,
+    bodies: Vec<std::cell::OnceCell<ComponentBody>>,
+    material: Vec<std::cell::OnceCell<Vec<Point>>>,
+}
+
+/// A mesh component's body as the body-axis normal samples it (see [`ComponentBodies::body`]).
+pub(super) struct ComponentBody {
+    /// Pixels of the component on a grid of about 6000 over the mesh's box, measured (not
+    /// guessed), in raster order.
+    pub(super) pixels: Vec<(usize, usize)>,
+    /// Their points.
+    pub(super) points: Vec<Point>,
+    /// The body's axis from the surface normals at those pixels
+    /// ([`axis_from_surface_normals`], 3 pixels either side).
+    pub(super) normals_axis: Option<Vec3>,
+}
+
+impl<'m> ComponentBodies<'m> {
+    /// An empty cache over `mesh`'s components.
+    pub fn new(mesh: &'m ClusterMesh) -> Self {
+        let n = mesh.component_sizes.len();
+        Self {
+            mesh,
+            bodies: (0..n).map(|_| std::cell::OnceCell::new()).collect(),
+            material: (0..n).map(|_| std::cell::OnceCell::new()).collect(),
+        }
+    }
+
+    /// The sampled body of `component` (computed on the first call).
+    pub(super) fn body(&self, cloud: &Grid<'_>, component: u32) -> &ComponentBody {
+        self.bodies[component as usize].get_or_init(|| {
+            let mesh = self.mesh;
+            let w = cloud.width;
+            let step = ((mesh.lw * mesh.lh) as Real / 6000.0)
+                .sqrt()
+                .ceil()
+                .max(1.0) as usize;
+            let mut pixels = Vec::new();
+            for y in (mesh.v0..mesh.v0 + mesh.lh).step_by(step) {
+                for x in (mesh.u0..mesh.u0 + mesh.lw).step_by(step) {
+                    if mesh.component_of(x, y) == Some(component) && !cloud.is_guessed(y * w + x) {
+                        pixels.push((x, y));
+                    }
+                }
+            }
+            let points = pixels
+                .iter()
+                .map(|&(x, y)| p3(cloud.point(y * w + x)))
+                .collect();
+            let normals_axis = if pixels.is_empty() {
+                None
+            } else {
+                axis_from_surface_normals(cloud, mesh, component, &pixels, 3)
+            };
+            ComponentBody {
+                pixels,
+                points,
+                normals_axis,
+            }
+        })
+    }
+
+    /// The measured material of `component` (every pixel of it that is not a bridge), in
+    /// raster order (computed on the first call).
+    pub(super) fn material(&self, cloud: &Grid<'_>, component: u32) -> &[Point] {
+        self.material[component as usize].get_or_init(|| {
+            let mesh = self.mesh;
+            let w = cloud.width;
+            let mut pts = Vec::new();
+            for y in mesh.v0..mesh.v0 + mesh.lh {
+                for x in mesh.u0..mesh.u0 + mesh.lw {
+                    let g = y * w + x;
+                    if mesh.component_of(x, y) == Some(component) && !cloud.is_bridge(g) {
+                        pts.push(p3(cloud.point(g)));
+                    }
+                }
+            }
+            pts
+        })
+    }
+}
+
 /// The body of revolution a handle's band stands out from, as [`body_beside_bar`] fits it.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct BodyCylinder {
@@ -251,14 +338,14 @@ pub(super) const HANDLE_CLOSE_CELLS: usize = 2;
 /// 15 cm tall or 8 cm deep.
 pub(super) fn handle_opening(
     ctx: &HoleContext<'_>,
-    mesh: &ClusterMesh,
+    bodies: &ComponentBodies<'_>,
     component: u32,
     body: &BodyCylinder,
     plane_point: &Point,
     seed: &Point,
     off_body_m: Real,
 ) -> Option<WholeOpening> {
-    let handle = handle_points(ctx, mesh, component, body, plane_point, off_body_m);
+    let handle = handle_points(ctx, bodies, component, body, plane_point, off_body_m);
     if handle.len() < 30 {
         return None;
     }
@@ -305,8 +392,15 @@ pub(super) fn handle_opening(
     if material_inside > 2 {
         return None;
     }
-    let (behind, front) =
-        seen_through_outline(ctx, mesh, component, body, plane_point, &hull, off_body_m);
+    let (behind, front) = seen_through_outline(
+        ctx,
+        bodies.mesh,
+        component,
+        body,
+        plane_point,
+        &hull,
+        off_body_m,
+    );
     let lift = body.hole_normal * body.hole_normal.dot(&(plane_point - body.centre));
     Some(WholeOpening {
         outline: hull
@@ -319,34 +413,26 @@ pub(super) fn handle_opening(
 }
 
 /// A handle's material in (height along the body's axis, distance from it along the handle's
-/// side): the mesh component's measured points (bridges left out) farther from the axis than
-/// the body's surface by `off_body_m`, on the handle's side and within [`HANDLE_SLAB_M`] of
-/// the plane through `plane_point`.
+/// side): the mesh component's measured points (bridges left out, [`ComponentBodies::material`])
+/// farther from the axis than the body's surface by `off_body_m`, on the handle's side and
+/// within [`HANDLE_SLAB_M`] of the plane through `plane_point`.
 pub(super) fn handle_points(
     ctx: &HoleContext<'_>,
-    mesh: &ClusterMesh,
+    bodies: &ComponentBodies<'_>,
     component: u32,
     body: &BodyCylinder,
     plane_point: &Point,
     off_body_m: Real,
 ) -> Vec<(Real, Real)> {
-    let w = ctx.cloud.width;
-    let mut handle = Vec::new();
-    for y in mesh.v0..mesh.v0 + mesh.lh {
-        for x in mesh.u0..mesh.u0 + mesh.lw {
-            let g = y * w + x;
-            if mesh.component_of(x, y) != Some(component) || ctx.cloud.is_bridge(g) {
-                continue;
-            }
-            let p = p3(ctx.cloud.point(g));
-            if body.holds_as_handle(&p, plane_point, off_body_m)
-                && (p - body.centre).dot(&body.toward_band) > 0.0
-            {
-                handle.push(body.coords(&p));
-            }
-        }
-    }
-    handle
+    bodies
+        .material(ctx.cloud, component)
+        .iter()
+        .filter(|p| {
+            body.holds_as_handle(p, plane_point, off_body_m)
+                && (*p - body.centre).dot(&body.toward_band) > 0.0
+        })
+        .map(|p| body.coords(p))
+        .collect()
 }
 
 /// What the camera sees through a handle's opening (`hull`, in the body's coordinates, on the

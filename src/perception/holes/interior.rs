@@ -54,58 +54,60 @@ pub fn interior_pixels(poly_px: &[[i64; 2]], mut visit: impl FnMut(usize, usize)
     }
 }
 
-/// Chamfer (3-4) distance transform in pixels from `seeds` on a `w` x `h` grid.
+/// Chamfer distance transform in pixels from `seeds` on a `w` x `h` grid: steps of 1 along a
+/// row or column and sqrt(2) across, `f32::MAX` where no seed is reached.
+///
+/// Two raster passes over a grid padded by one pixel of `f32::MAX` on every side (the sum of
+/// `f32::MAX` and a step rounds to `f32::MAX`, so the border changes no minimum): each row's
+/// terms from the row already swept are taken for the whole row first, in a loop without
+/// branches, and only the step from the pixel before is carried along the row.
 pub(super) fn distance_transform(
     w: usize,
     h: usize,
     seeds: impl Iterator<Item = (usize, usize)>,
 ) -> Vec<f32> {
-    let mut d = vec![f32::MAX; w * h];
+    let pw = w + 2;
+    let mut d = vec![f32::MAX; pw * (h + 2)];
     for (u, v) in seeds {
         if u < w && v < h {
-            d[v * w + u] = 0.0;
+            d[(v + 1) * pw + u + 1] = 0.0;
         }
     }
     let (a, b) = (1.0f32, std::f32::consts::SQRT_2);
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            let mut m = d[i];
-            if u > 0 {
-                m = m.min(d[i - 1] + a);
-            }
-            if v > 0 {
-                m = m.min(d[i - w] + a);
-                if u > 0 {
-                    m = m.min(d[i - w - 1] + b);
-                }
-                if u + 1 < w {
-                    m = m.min(d[i - w + 1] + b);
-                }
-            }
-            d[i] = m;
+    let mut across = vec![0.0f32; w];
+    // Forward: from the row above and the pixel to the left.
+    for v in 1..=h {
+        let (done, rest) = d.split_at_mut(v * pw);
+        let above = &done[(v - 1) * pw..];
+        let row = &mut rest[..pw];
+        for (u, t) in across.iter_mut().enumerate() {
+            *t = (above[u + 1] + a).min(above[u] + b).min(above[u + 2] + b);
+        }
+        let mut prev = f32::MAX;
+        for (x, t) in row[1..=w].iter_mut().zip(&across) {
+            prev = x.min(*t).min(prev + a);
+            *x = prev;
         }
     }
-    for v in (0..h).rev() {
-        for u in (0..w).rev() {
-            let i = v * w + u;
-            let mut m = d[i];
-            if u + 1 < w {
-                m = m.min(d[i + 1] + a);
-            }
-            if v + 1 < h {
-                m = m.min(d[i + w] + a);
-                if u + 1 < w {
-                    m = m.min(d[i + w + 1] + b);
-                }
-                if u > 0 {
-                    m = m.min(d[i + w - 1] + b);
-                }
-            }
-            d[i] = m;
+    // Backward: from the row below and the pixel to the right.
+    for v in (1..=h).rev() {
+        let (head, done) = d.split_at_mut((v + 1) * pw);
+        let below = &done[..pw];
+        let row = &mut head[v * pw..];
+        for (u, t) in across.iter_mut().enumerate() {
+            *t = (below[u + 1] + a).min(below[u] + b).min(below[u + 2] + b);
+        }
+        let mut prev = f32::MAX;
+        for (x, t) in row[1..=w].iter_mut().zip(&across).rev() {
+            prev = x.min(*t).min(prev + a);
+            *x = prev;
         }
     }
-    d
+    let mut out = Vec::with_capacity(w * h);
+    for v in 1..=h {
+        out.extend_from_slice(&d[v * pw + 1..v * pw + 1 + w]);
+    }
+    out
 }
 
 /// What the camera sees inside a loop: every pixel inside it that is not the loop's own
@@ -383,6 +385,43 @@ mod tests {
             intrinsics: None,
         };
         MissingRun::around(&Grid::new(&cloud), at, 0)
+    }
+
+    #[test]
+    fn the_distance_transform_is_the_octile_distance_to_the_nearest_seed() {
+        // On a grid without obstacles the two passes give the shortest 8-connected path with
+        // steps 1 and sqrt(2): max(du, dv) + (sqrt(2) - 1) min(du, dv) to the nearest seed.
+        let (w, h) = (37, 23);
+        let seeds = [(0, 0), (36, 22), (12, 7), (30, 3), (5, 20)];
+        let d = distance_transform(w, h, seeds.iter().copied());
+        for v in 0..h {
+            for u in 0..w {
+                let want = seeds
+                    .iter()
+                    .map(|&(su, sv): &(usize, usize)| {
+                        let (du, dv) = (u.abs_diff(su) as f32, v.abs_diff(sv) as f32);
+                        du.max(dv) + (std::f32::consts::SQRT_2 - 1.0) * du.min(dv)
+                    })
+                    .fold(f32::MAX, f32::min);
+                assert!(
+                    (d[v * w + u] - want).abs() < 1e-4,
+                    "({u}, {v}): {} != {want}",
+                    d[v * w + u]
+                );
+            }
+        }
+        // No seed (or only seeds outside the grid): nothing is reached.
+        let none = distance_transform(4, 3, [(4, 0), (0, 3)].into_iter());
+        assert!(none.iter().all(|&x| x == f32::MAX));
+        // One row and one column.
+        assert_eq!(
+            distance_transform(5, 1, [(2, 0)].into_iter()),
+            vec![2.0, 1.0, 0.0, 1.0, 2.0]
+        );
+        assert_eq!(
+            distance_transform(1, 3, [(0, 2)].into_iter()),
+            vec![2.0, 1.0, 0.0]
+        );
     }
 
     #[test]

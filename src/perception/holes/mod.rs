@@ -26,7 +26,9 @@ use serde::Serialize;
 
 use crate::geometry::{Iso3, Point, Real, Vec3, angle_between, centroid, p3};
 use crate::perception::grid::Grid;
-use crate::perception::mesh2d::{ClusterMesh, Loop};
+use crate::perception::mesh2d::Loop;
+
+pub use handle::ComponentBodies;
 
 mod handle;
 mod interior;
@@ -281,10 +283,11 @@ fn arr(v: &Vec3) -> [Real; 3] {
 /// The candidate with its reject reason when the loop is not an accepted hole.
 pub fn analyse_loop(
     ctx: &HoleContext<'_>,
-    mesh: &ClusterMesh,
+    bodies: &ComponentBodies<'_>,
     lp: &Loop,
     cluster_id: usize,
 ) -> Result<Hole, Box<Candidate>> {
+    let mesh = bodies.mesh;
     let o = ctx.opts;
     let w = ctx.cloud.width;
     let contour_px: Vec<[u32; 2]> = lp
@@ -357,7 +360,7 @@ pub fn analyse_loop(
             contour_centre,
         ));
     }
-    let est = estimate_normals(ctx, mesh, lp, &contour_px, pts, geo_pts, contour_mean);
+    let est = estimate_normals(ctx, bodies, lp, &contour_px, pts, geo_pts, contour_mean);
     let n_hat = match o.normal_method {
         NormalMethod::CornerSum => est.corner,
         NormalMethod::Newell => est.newell,
@@ -384,7 +387,7 @@ pub fn analyse_loop(
         pole,
         width_m,
         whole_seen,
-    } = measure_opening(ctx, (mesh, lp.component), n_hat, &est, &contour);
+    } = measure_opening(ctx, (bodies, lp.component), n_hat, &est, &contour);
     let seen = match (verdict, whole_seen) {
         (Ok(seen), _) => seen,
         (Err(_), Some(seen)) => seen,
@@ -618,6 +621,7 @@ mod tests {
     use super::*;
     use crate::geometry::principal_axes;
     use crate::perception::cloud::PointCloud;
+    use crate::perception::mesh2d::ClusterMesh;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64Mcg;
 

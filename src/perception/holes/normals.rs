@@ -375,14 +375,14 @@ pub(super) struct NormalEstimates {
 /// Estimates the loop's normals from its contour, its thin band and the body beside it.
 pub(super) fn estimate_normals(
     ctx: &HoleContext<'_>,
-    mesh: &ClusterMesh,
+    bodies: &ComponentBodies<'_>,
     lp: &Loop,
     contour_px: &[[u32; 2]],
     pts: &[Point],
     geo_pts: &[Point],
     contour_mean: Point,
 ) -> NormalEstimates {
-    let w = ctx.cloud.width;
+    let mesh = bodies.mesh;
     let (corner, newell, fit) = contour_normals(geo_pts);
     let p_h = ctx.hand_camera;
     let orient = |n: Vec3| -> Vec3 {
@@ -417,47 +417,29 @@ pub(super) fn estimate_normals(
     });
     // The rest of the object, for the body-axis normal (only where there is a band to use it):
     // its axis from the body's surface normals, else along the band's principal axis.
-    let body_px: Vec<(usize, usize)> = if !band_ok {
-        Vec::new()
-    } else {
-        let step = ((mesh.lw * mesh.lh) as Real / 6000.0)
-            .sqrt()
-            .ceil()
-            .max(1.0) as usize;
-        let mut v = Vec::new();
-        for y in (mesh.v0..mesh.v0 + mesh.lh).step_by(step) {
-            for x in (mesh.u0..mesh.u0 + mesh.lw).step_by(step) {
-                if mesh.component_of(x, y) == Some(lp.component) && !ctx.cloud.is_guessed(y * w + x)
-                {
-                    v.push((x, y));
-                }
-            }
-        }
-        v
-    };
-    let body_cylinder = if body_px.is_empty() {
-        None
-    } else {
-        let body: Vec<Point> = body_px
-            .iter()
-            .map(|&(x, y)| p3(ctx.cloud.point(y * w + x)))
-            .collect();
-        // The body's axis from its surface normals, with the least-squares circle, then with
-        // the consensus circle where that fails (the rest of the handle pulled it off the
-        // body: insertion seeds 43030 and 44022, whose band axis then gave a body axis 45
-        // and 63 degrees off the true one), and last the band's principal axis.
-        let normals_axis = axis_from_surface_normals(ctx.cloud, mesh, lp.component, &body_px, 3);
-        normals_axis
-            .and_then(|axis| body_beside_bar(&band, &body, &axis, 0.015, None))
-            .or_else(|| {
-                normals_axis.and_then(|axis| {
-                    body_beside_bar(&band, &body, &axis, 0.015, Some(BODY_CIRCLE_LEAST_SHARE))
+    let sampled = band_ok.then(|| bodies.body(ctx.cloud, lp.component));
+    let body_cylinder = match sampled {
+        None => None,
+        Some(b) if b.pixels.is_empty() => None,
+        Some(b) => {
+            let body = &b.points;
+            // The body's axis from its surface normals, with the least-squares circle, then
+            // with the consensus circle where that fails (the rest of the handle pulled it off
+            // the body: insertion seeds 43030 and 44022, whose band axis then gave a body axis
+            // 45 and 63 degrees off the true one), and last the band's principal axis.
+            let normals_axis = b.normals_axis;
+            normals_axis
+                .and_then(|axis| body_beside_bar(&band, body, &axis, 0.015, None))
+                .or_else(|| {
+                    normals_axis.and_then(|axis| {
+                        body_beside_bar(&band, body, &axis, 0.015, Some(BODY_CIRCLE_LEAST_SHARE))
+                    })
                 })
-            })
-            .or_else(|| {
-                let (_, _, axes) = principal_axes(&band)?;
-                body_beside_bar(&band, &body, &axes[2], 0.015, None)
-            })
+                .or_else(|| {
+                    let (_, _, axes) = principal_axes(&band)?;
+                    body_beside_bar(&band, body, &axes[2], 0.015, None)
+                })
+        }
     };
     let body_n = body_cylinder.map(|c| orient(c.hole_normal));
     let band_centroid = band_ok.then(|| centroid(&band));

@@ -5,7 +5,6 @@
 use nalgebra::Matrix2;
 
 use crate::geometry::{Point, Real, Vec3, any_perpendicular, centroid};
-use crate::perception::mesh2d::ClusterMesh;
 
 use super::*;
 
@@ -39,7 +38,7 @@ pub(super) struct Opening {
 /// Measures the opening of a loop on the plane of normal `n_hat` (see [`Opening`]).
 pub(super) fn measure_opening(
     ctx: &HoleContext<'_>,
-    (handle_mesh, component): (&ClusterMesh, u32),
+    (bodies, component): (&ComponentBodies<'_>, u32),
     n_hat: Vec3,
     est: &NormalEstimates,
     c: &ContourPoints<'_>,
@@ -139,7 +138,7 @@ pub(super) fn measure_opening(
     let widened = seen(&body_bounded_opening(c.pts, &on_plane, &body));
     let whole = handle_opening(
         ctx,
-        handle_mesh,
+        bodies,
         component,
         &body,
         &plane_point,
