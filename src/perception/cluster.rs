@@ -208,6 +208,7 @@ fn support_exclusion<'a>(
 ) -> impl Fn(&[f32; 3]) -> bool + 'a {
     let plane_from_camera = plane.camera_from_plane.inverse();
     let (nx, ny, nz, d) = plane_coefficients_f32(plane);
+    let covers: Vec<_> = supports.iter().map(|s| (s, s.cover())).collect();
     move |p: &[f32; 3]| {
         if supports.is_empty() {
             return false;
@@ -218,7 +219,10 @@ fn support_exclusion<'a>(
             return false;
         }
         let q = plane_from_camera * crate::geometry::p3(*p);
-        supports.iter().any(|s| s.excludes(ht, [q.x, q.y]))
+        // `Support::excludes`, with each face's grown hull worked out once.
+        covers
+            .iter()
+            .any(|(s, cover)| s.in_band(ht) && cover.contains([q.x, q.y]))
     }
 }
 

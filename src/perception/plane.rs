@@ -526,18 +526,48 @@ pub fn convex_contains(hull: &[[Real; 2]], p: [Real; 2]) -> bool {
 /// True when `p` is inside the counter-clockwise convex polygon `hull` grown by `margin_m`
 /// (each edge moved out by it; the corners stay sharp).
 pub fn convex_contains_within(hull: &[[Real; 2]], p: [Real; 2], margin_m: Real) -> bool {
-    if hull.len() < 3 {
-        return false;
+    GrownConvex::new(hull, margin_m).contains(p)
+}
+
+/// A counter-clockwise convex polygon grown by a margin (see [`convex_contains_within`]), with
+/// each edge's bound worked out once, for testing many points against it.
+#[derive(Debug, Clone)]
+pub struct GrownConvex<'a> {
+    hull: &'a [[Real; 2]],
+    /// Per edge i (hull[i] to hull[i + 1]): the least cross product of a point inside,
+    /// `-margin_m` times the edge's length.
+    least_cross: Vec<Real>,
+}
+
+impl<'a> GrownConvex<'a> {
+    /// `hull` grown by `margin_m`.
+    pub fn new(hull: &'a [[Real; 2]], margin_m: Real) -> Self {
+        let m = hull.len();
+        let least_cross = (0..m)
+            .map(|i| {
+                let (a, b) = (hull[i], hull[(i + 1) % m]);
+                -margin_m * (b[0] - a[0]).hypot(b[1] - a[1])
+            })
+            .collect();
+        GrownConvex { hull, least_cross }
     }
-    for i in 0..hull.len() {
-        let a = hull[i];
-        let b = hull[(i + 1) % hull.len()];
-        let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
-        if cross < -margin_m * (b[0] - a[0]).hypot(b[1] - a[1]) {
+
+    /// True when `p` is inside (false for a hull of fewer than 3 vertices).
+    pub fn contains(&self, p: [Real; 2]) -> bool {
+        let hull = self.hull;
+        if hull.len() < 3 {
             return false;
         }
+        for (i, &least) in self.least_cross.iter().enumerate() {
+            let a = hull[i];
+            let b = hull[(i + 1) % hull.len()];
+            let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+            if cross < least {
+                return false;
+            }
+        }
+        true
     }
-    true
 }
 
 #[cfg(test)]

@@ -20,7 +20,9 @@ use serde::Serialize;
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
 use crate::perception::cluster::Cluster;
-use crate::perception::plane::{Plane, convex_contains, convex_contains_within, convex_hull};
+use crate::perception::plane::{
+    GrownConvex, Plane, convex_contains, convex_contains_within, convex_hull,
+};
 
 /// Options of the raised-support stage.
 #[derive(Debug, Clone, Serialize)]
@@ -118,7 +120,12 @@ impl Support {
     /// True when `xy` (the table's plane frame) lies over the face: inside its hull grown by
     /// `hull_margin_m`.
     pub fn covers(&self, xy: [Real; 2]) -> bool {
-        convex_contains_within(&self.hull_in_plane, xy, self.hull_margin_m)
+        self.cover().contains(xy)
+    }
+
+    /// The face's hull grown by `hull_margin_m`, for testing many points ([`Support::covers`]).
+    pub fn cover(&self) -> GrownConvex<'_> {
+        GrownConvex::new(&self.hull_in_plane, self.hull_margin_m)
     }
 
     /// True when a cluster, given as its points' heights above the table and positions in
@@ -174,8 +181,9 @@ fn face_height(heights: &[Real], top_m: Real, opts: &SupportOptions) -> Option<R
         .copied()
         .filter(|h| (h - rough).abs() <= opts.band_m + BIN_M)
         .collect();
-    band.sort_by(Real::total_cmp);
-    Some(band[band.len() / 2])
+    // The median: the element a sort would put in the middle, without sorting them all.
+    let mid = band.len() / 2;
+    Some(*band.select_nth_unstable_by(mid, Real::total_cmp).1)
 }
 
 /// Finds the raised supports in the clusters of a first clustering: at most one per cluster
