@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::geometry::Real;
 use crate::perception::cloud::PointCloud;
 use crate::perception::plane::Plane;
-use crate::perception::raster::{PixelBox, UnionFind, on_two_threads, pixel_uv};
+use crate::perception::raster::{PixelBox, UnionFind, UnionFindPart, on_two_threads, pixel_uv};
 use crate::perception::support::Support;
 
 /// Options of the object and cluster stages (metres).
@@ -371,35 +371,96 @@ fn candidate_pixels(
 }
 
 /// The candidate pixels joined into groups of neighbours closer than `tolerance_m`, each group
-/// its pixel indices, in the order of the first pixel.
+/// its pixel indices, in the order of the first pixel. `pixels` is in increasing order and
+/// `id` gives each its place in it (`u32::MAX` for other pixels).
+///
+/// Large lists are joined on two threads, the rows above and below a row near the middle,
+/// each over its part of the forest; the joins across that row are made after, through the
+/// whole forest. The groups are the connected sets whatever the order of the joins, and are
+/// read out in pixel order, so the result is the same on one thread or two (test
+/// `connected_groups_do_not_depend_on_the_split`).
 fn connected(cloud: &PointCloud, pixels: &[u32], id: &[u32], tolerance_m: Real) -> Vec<Vec<u32>> {
+    connected_split(cloud, pixels, id, tolerance_m, CONNECTED_TWO_THREADS_MIN)
+}
+
+/// The fewest candidate pixels that [`connected`] joins on two threads (below it the second
+/// thread's start costs about what it saves).
+const CONNECTED_TWO_THREADS_MIN: usize = 40_000;
+
+/// [`connected`], on two threads from `two_threads_min` pixels.
+fn connected_split(
+    cloud: &PointCloud,
+    pixels: &[u32],
+    id: &[u32],
+    tolerance_m: Real,
+    two_threads_min: usize,
+) -> Vec<Vec<u32>> {
     let (w, h) = (cloud.width, cloud.height);
     let tol2 = (tolerance_m * tolerance_m) as f32;
-    let mut uf = UnionFind::new(pixels.len());
+    let n = pixels.len();
+    let mut uf = UnionFind::new(n);
+    // The split: the first pixel of the row of the middle one (0 on one thread).
+    let split = if n >= two_threads_min && w > 0 {
+        let row_start = (pixels[n / 2] as usize / w * w) as u32;
+        pixels.partition_point(|&p| p < row_start)
+    } else {
+        0
+    };
     // Forward neighbours: right, down, down-right, down-left, and two-pixel steps that bridge a
-    // single missing pixel.
+    // single missing pixel. Each joins the pixel with one later in `pixels`: a pixel above the
+    // split may join one below it (deferred), one below it only ones below it.
     let offsets: [(isize, isize); 6] = [(1, 0), (0, 1), (1, 1), (-1, 1), (2, 0), (0, 2)];
-    // The row is divided out only where it changes (the pixels come in increasing order).
-    let mut v = 0usize;
-    for (k, &pi) in pixels.iter().enumerate() {
-        let i = pi as usize;
-        if i < v * w || i >= (v + 1) * w {
-            v = i / w;
-        }
-        let u = i - v * w;
-        for &(du, dv) in &offsets {
-            let (uu, vv) = (u as isize + du, v as isize + dv);
-            if uu < 0 || uu >= w as isize || vv >= h as isize {
-                continue;
+    let join =
+        |ks: std::ops::Range<usize>, part: &mut UnionFindPart<'_>, across: &mut Vec<(u32, u32)>| {
+            // The row is divided out only where it changes (the pixels come in increasing order).
+            let mut v = 0usize;
+            for k in ks {
+                let i = pixels[k] as usize;
+                if i < v * w || i >= (v + 1) * w {
+                    v = i / w;
+                }
+                let u = i - v * w;
+                // The pixel's root, found once for its six joins.
+                let mut root = None;
+                for &(du, dv) in &offsets {
+                    let (uu, vv) = (u as isize + du, v as isize + dv);
+                    if uu < 0 || uu >= w as isize || vv >= h as isize {
+                        continue;
+                    }
+                    let j = vv as usize * w + uu as usize;
+                    if id[j] != u32::MAX && dist2(&cloud.points[i], &cloud.points[j]) <= tol2 {
+                        if split > 0 && k < split && id[j] as usize >= split {
+                            across.push((k as u32, id[j]));
+                        } else {
+                            let r = *root.get_or_insert_with(|| part.find(k as u32));
+                            root = Some(part.union_root(r, id[j]));
+                        }
+                    }
+                }
             }
-            let j = vv as usize * w + uu as usize;
-            if id[j] != u32::MAX && dist2(&cloud.points[i], &cloud.points[j]) <= tol2 {
-                uf.union(k as u32, id[j]);
-            }
+        };
+    let mut across = Vec::new();
+    {
+        let (mut top, mut bottom) = uf.split_at(split);
+        if split == 0 {
+            join(0..n, &mut bottom, &mut across);
+        } else {
+            let (a, _) = on_two_threads(
+                || {
+                    let mut a = Vec::new();
+                    join(0..split, &mut top, &mut a);
+                    a
+                },
+                || join(split..n, &mut bottom, &mut Vec::new()),
+            );
+            across = a;
         }
     }
+    for (a, b) in across {
+        uf.union(a, b);
+    }
     // Group by root.
-    let mut slot = vec![u32::MAX; pixels.len()];
+    let mut slot = vec![u32::MAX; n];
     let mut groups: Vec<Vec<u32>> = Vec::new();
     for (k, &pi) in pixels.iter().enumerate() {
         let r = uf.find(k as u32) as usize;
@@ -412,7 +473,6 @@ fn connected(cloud: &PointCloud, pixels: &[u32], id: &[u32], tolerance_m: Real) 
     groups
 }
 
-/// A group of pixels as a cluster: its camera-frame box, height range and pixel box.
 fn cluster_of(cloud: &PointCloud, plane: &Plane, indices: Vec<u32>) -> Cluster {
     let mut bmin = [Real::MAX; 3];
     let mut bmax = [Real::MIN; 3];
@@ -444,6 +504,8 @@ fn cluster_of(cloud: &PointCloud, plane: &Plane, indices: Vec<u32>) -> Cluster {
 mod tests {
     use super::*;
     use crate::geometry::Iso3;
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
 
     fn flat_plane() -> Plane {
         // Plane z = 2 facing the camera: normal (0,0,-1), offset 2.
@@ -475,6 +537,41 @@ mod tests {
     }
 
     /// Default options, keeping clusters of 10 points or more.
+    /// The groups are the same joined on one thread or two, wherever the split falls: on a
+    /// scene of boxes, a ring and a wall of noise crossing every row, split at the middle row
+    /// and forced onto two threads at any size.
+    #[test]
+    fn connected_groups_do_not_depend_on_the_split() {
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        let noise: Vec<f32> = (0..240 * 160)
+            .map(|_| rng.random_range(-0.01..0.01))
+            .collect();
+        let c = grid_cloud(240, 160, |u, v| {
+            let (x, y) = (u as f32 - 120.0, v as f32 - 80.0);
+            let r = (x * x + y * y).sqrt();
+            let raised = (20..60).contains(&u) && (10..150).contains(&v)
+                || (40.0..48.0).contains(&r)
+                || (200..230).contains(&u) && v % 7 != 0;
+            if raised {
+                1.9 + noise[v * 240 + u]
+            } else {
+                2.0
+            }
+        });
+        let plane = flat_plane();
+        let opts = small_clusters();
+        let mut id = vec![u32::MAX; c.points.len()];
+        let (pixels, _, _) = candidate_pixels(&c, &plane, &opts, &[], &mut id);
+        assert!(pixels.len() > 5000);
+        let one = connected_split(&c, &pixels, &id, opts.tolerance_m, usize::MAX);
+        let two = connected_split(&c, &pixels, &id, opts.tolerance_m, 0);
+        assert!(one.len() >= 3, "{} groups", one.len());
+        assert_eq!(one, two);
+        // The pixels of a group come in increasing order, the groups by their first pixel.
+        assert!(one.iter().all(|g| g.windows(2).all(|p| p[0] < p[1])));
+        assert!(one.windows(2).all(|g| g[0][0] < g[1][0]));
+    }
+
     fn small_clusters() -> ClusterOptions {
         ClusterOptions {
             min_points: 10,

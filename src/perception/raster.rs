@@ -45,13 +45,73 @@ impl UnionFind {
     /// Joins the sets of `a` and `b`; true when they were apart.
     #[inline]
     pub fn union(&mut self, a: u32, b: u32) -> bool {
+        UnionFindPart {
+            parent: &mut self.parent,
+            base: 0,
+        }
+        .union(a, b)
+    }
+
+    /// The forest split at `k` into the parts over `0..k` and `k..n`, to be joined within each
+    /// on its own thread; sets that span both are joined afterwards through the whole forest.
+    pub fn split_at(&mut self, k: usize) -> (UnionFindPart<'_>, UnionFindPart<'_>) {
+        let (a, b) = self.parent.split_at_mut(k);
+        (
+            UnionFindPart { parent: a, base: 0 },
+            UnionFindPart {
+                parent: b,
+                base: k as u32,
+            },
+        )
+    }
+}
+
+/// The part of a [`UnionFind`] over `base..base + len`, whose sets stay within it
+/// ([`UnionFind::split_at`]).
+#[derive(Debug)]
+pub struct UnionFindPart<'a> {
+    parent: &'a mut [u32],
+    base: u32,
+}
+
+impl UnionFindPart<'_> {
+    /// The root of `x`'s set (`x` in the part).
+    #[inline]
+    pub fn find(&mut self, mut x: u32) -> u32 {
+        let b = self.base;
+        while self.parent[(x - b) as usize] != x {
+            let p = self.parent[(x - b) as usize];
+            self.parent[(x - b) as usize] = self.parent[(p - b) as usize];
+            x = p;
+        }
+        x
+    }
+
+    /// Joins the sets of `a` and `b` (both in the part); true when they were apart.
+    #[inline]
+    pub fn union(&mut self, a: u32, b: u32) -> bool {
         let (ra, rb) = (self.find(a), self.find(b));
         if ra == rb {
             return false;
         }
-        let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
-        self.parent[hi as usize] = lo;
+        self.link(ra, rb);
         true
+    }
+
+    /// Joins the set whose root is `ra` with the set of `b` (both in the part), and returns
+    /// the root of the joined set: for joining one member to many, its root found once.
+    #[inline]
+    pub fn union_root(&mut self, ra: u32, b: u32) -> u32 {
+        let rb = self.find(b);
+        if ra == rb { ra } else { self.link(ra, rb) }
+    }
+
+    /// Joins two roots under the smaller, which is returned.
+    #[inline]
+    fn link(&mut self, ra: u32, rb: u32) -> u32 {
+        let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+        self.parent[(hi - self.base) as usize] = lo;
+        lo
     }
 }
 
