@@ -400,7 +400,7 @@ fn connected_split(
     let n = pixels.len();
     let mut uf = UnionFind::new(n);
     // The split: the first pixel of the row of the middle one (0 on one thread).
-    let split = if n >= two_threads_min && w > 0 {
+    let split = if n > 0 && n >= two_threads_min && w > 0 {
         let row_start = (pixels[n / 2] as usize / w * w) as u32;
         pixels.partition_point(|&p| p < row_start)
     } else {
@@ -473,6 +473,7 @@ fn connected_split(
     groups
 }
 
+/// A group of pixels as a cluster: its camera-frame box, height range and pixel box.
 fn cluster_of(cloud: &PointCloud, plane: &Plane, indices: Vec<u32>) -> Cluster {
     let mut bmin = [Real::MAX; 3];
     let mut bmax = [Real::MIN; 3];
@@ -536,10 +537,9 @@ mod tests {
         }
     }
 
-    /// Default options, keeping clusters of 10 points or more.
-    /// The groups are the same joined on one thread or two, wherever the split falls: on a
-    /// scene of boxes, a ring and a wall of noise crossing every row, split at the middle row
-    /// and forced onto two threads at any size.
+    /// The groups are the same joined on one thread or two: on a noisy scene of a box and a
+    /// ring that cross the middle row (where the list is split) and a strip broken every
+    /// seventh row, forced onto two threads.
     #[test]
     fn connected_groups_do_not_depend_on_the_split() {
         let mut rng = Pcg64Mcg::seed_from_u64(7);
@@ -572,6 +572,7 @@ mod tests {
         assert!(one.windows(2).all(|g| g[0][0] < g[1][0]));
     }
 
+    /// Default options, keeping clusters of 10 points or more.
     fn small_clusters() -> ClusterOptions {
         ClusterOptions {
             min_points: 10,
