@@ -526,7 +526,28 @@ pub fn convex_contains(hull: &[[Real; 2]], p: [Real; 2]) -> bool {
 /// True when `p` is inside the counter-clockwise convex polygon `hull` grown by `margin_m`
 /// (each edge moved out by it; the corners stay sharp).
 pub fn convex_contains_within(hull: &[[Real; 2]], p: [Real; 2], margin_m: Real) -> bool {
-    GrownConvex::new(hull, margin_m).contains(p)
+    hull.len() >= 3
+        && (0..hull.len()).all(|i| within_edge(hull, i, p, edge_bound(hull, i, margin_m)))
+}
+
+/// The least cross product of a point inside edge `i` of `hull` (`hull[i]` to the next vertex)
+/// moved out by `margin_m`: `-margin_m` times the edge's length (no length needed for none).
+#[inline]
+fn edge_bound(hull: &[[Real; 2]], i: usize, margin_m: Real) -> Real {
+    if margin_m == 0.0 {
+        return -0.0;
+    }
+    let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
+    -margin_m * (b[0] - a[0]).hypot(b[1] - a[1])
+}
+
+/// Whether `p` lies on the inner side of edge `i` of `hull`, moved out to `least` (see
+/// [`edge_bound`]).
+#[inline]
+fn within_edge(hull: &[[Real; 2]], i: usize, p: [Real; 2], least: Real) -> bool {
+    let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
+    let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+    !(cross < least)
 }
 
 /// A counter-clockwise convex polygon grown by a margin (see [`convex_contains_within`]), with
@@ -534,39 +555,27 @@ pub fn convex_contains_within(hull: &[[Real; 2]], p: [Real; 2], margin_m: Real) 
 #[derive(Debug, Clone)]
 pub struct GrownConvex<'a> {
     hull: &'a [[Real; 2]],
-    /// Per edge i (hull[i] to hull[i + 1]): the least cross product of a point inside,
-    /// `-margin_m` times the edge's length.
+    /// Per edge, [`edge_bound`].
     least_cross: Vec<Real>,
 }
 
 impl<'a> GrownConvex<'a> {
     /// `hull` grown by `margin_m`.
     pub fn new(hull: &'a [[Real; 2]], margin_m: Real) -> Self {
-        let m = hull.len();
-        let least_cross = (0..m)
-            .map(|i| {
-                let (a, b) = (hull[i], hull[(i + 1) % m]);
-                -margin_m * (b[0] - a[0]).hypot(b[1] - a[1])
-            })
+        let least_cross = (0..hull.len())
+            .map(|i| edge_bound(hull, i, margin_m))
             .collect();
         GrownConvex { hull, least_cross }
     }
 
     /// True when `p` is inside (false for a hull of fewer than 3 vertices).
     pub fn contains(&self, p: [Real; 2]) -> bool {
-        let hull = self.hull;
-        if hull.len() < 3 {
-            return false;
-        }
-        for (i, &least) in self.least_cross.iter().enumerate() {
-            let a = hull[i];
-            let b = hull[(i + 1) % hull.len()];
-            let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
-            if cross < least {
-                return false;
-            }
-        }
-        true
+        self.hull.len() >= 3
+            && self
+                .least_cross
+                .iter()
+                .enumerate()
+                .all(|(i, &least)| within_edge(self.hull, i, p, least))
     }
 }
 

@@ -516,8 +516,9 @@ impl BodyCylinder {
     /// Whether a point can be the handle's material: farther out than the body's surface by
     /// `off_body_m` and within [`HANDLE_SLAB_M`] of the handle's plane through `plane_point`.
     pub(super) fn holds_as_handle(&self, p: &Point, plane_point: &Point, off_body_m: Real) -> bool {
-        self.off_surface(p) > off_body_m
-            && (p - plane_point).dot(&self.hole_normal).abs() <= HANDLE_SLAB_M
+        // The slab first: it is cheaper (no square root) and leaves out most of a body.
+        (p - plane_point).dot(&self.hole_normal).abs() <= HANDLE_SLAB_M
+            && self.off_surface(p) > off_body_m
     }
 }
 
