@@ -547,7 +547,8 @@ fn edge_bound(hull: &[[Real; 2]], i: usize, margin_m: Real) -> Real {
 fn within_edge(hull: &[[Real; 2]], i: usize, p: [Real; 2], least: Real) -> bool {
     let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
     let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
-    !(cross < least)
+    // Not below the bound (a NaN cross product, as before, does not put the point outside).
+    cross.partial_cmp(&least) != Some(std::cmp::Ordering::Less)
 }
 
 /// A counter-clockwise convex polygon grown by a margin (see [`convex_contains_within`]), with
