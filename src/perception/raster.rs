@@ -33,23 +33,23 @@ impl UnionFind {
 
     /// The root of `x`'s set.
     #[inline]
-    pub fn find(&mut self, mut x: u32) -> u32 {
-        while self.parent[x as usize] != x {
-            let p = self.parent[x as usize];
-            self.parent[x as usize] = self.parent[p as usize];
-            x = p;
-        }
-        x
+    pub fn find(&mut self, x: u32) -> u32 {
+        self.whole().find(x)
     }
 
     /// Joins the sets of `a` and `b`; true when they were apart.
     #[inline]
     pub fn union(&mut self, a: u32, b: u32) -> bool {
+        self.whole().union(a, b)
+    }
+
+    /// The whole forest as one part.
+    #[inline]
+    fn whole(&mut self) -> UnionFindPart<'_> {
         UnionFindPart {
             parent: &mut self.parent,
             base: 0,
         }
-        .union(a, b)
     }
 
     /// The forest split at `k` into the parts over `0..k` and `k..n`, to be joined within each
