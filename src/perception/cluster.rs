@@ -108,18 +108,31 @@ pub fn clusters_labels_counts_excluding(
     opts: &ClusterOptions,
     supports: &[Support],
 ) -> (Vec<Cluster>, Vec<u32>, ValueCounts) {
+    let (groups, mut id, counts) = grouping_pass(cloud, plane, opts, supports);
+    let out = clusters_of_groups(cloud, plane, opts, supports, groups, &mut id);
+    (out, id, counts)
+}
+
+/// The pass over every point and the connected groups of its candidate pixels (outside
+/// `supports`), with an image of `u32::MAX` the size of the cloud (for the label image) and the
+/// value counts.
+fn grouping_pass(
+    cloud: &PointCloud,
+    plane: &Plane,
+    opts: &ClusterOptions,
+    supports: &[Support],
+) -> (Vec<Vec<u32>>, Vec<u32>, ValueCounts) {
     let mut id = vec![u32::MAX; cloud.points.len()];
     let (pixels, finite, infinite) = candidate_pixels(cloud, plane, opts, supports, &mut id);
     let groups = connected(cloud, &pixels, &id, opts.tolerance_m);
     for &p in &pixels {
         id[p as usize] = u32::MAX;
     }
-    let out = clusters_of_groups(cloud, plane, opts, supports, groups, &mut id);
     let counts = ValueCounts {
         finite,
         any_infinite: infinite,
     };
-    (out, id, counts)
+    (groups, id, counts)
 }
 
 /// One clustering pass (no raised supports) with what it found before the clusters were chosen:
@@ -137,20 +150,12 @@ pub struct Clustering {
 impl Clustering {
     /// The objects above `plane`: [`clusters_labels_counts`], keeping the groups.
     pub fn of(cloud: &PointCloud, plane: &Plane, opts: &ClusterOptions) -> Self {
-        let mut id = vec![u32::MAX; cloud.points.len()];
-        let (pixels, finite, infinite) = candidate_pixels(cloud, plane, opts, &[], &mut id);
-        let groups = connected(cloud, &pixels, &id, opts.tolerance_m);
-        for &p in &pixels {
-            id[p as usize] = u32::MAX;
-        }
+        let (groups, mut id, counts) = grouping_pass(cloud, plane, opts, &[]);
         let clusters = clusters_of_groups(cloud, plane, opts, &[], groups.clone(), &mut id);
         Clustering {
             clusters,
             label: id,
-            counts: ValueCounts {
-                finite,
-                any_infinite: infinite,
-            },
+            counts,
             groups,
         }
     }
@@ -210,9 +215,6 @@ fn support_exclusion<'a>(
     let (nx, ny, nz, d) = plane_coefficients_f32(plane);
     let covers: Vec<_> = supports.iter().map(|s| (s, s.cover())).collect();
     move |p: &[f32; 3]| {
-        if supports.is_empty() {
-            return false;
-        }
         let ht = (nx * p[0] + ny * p[1] + nz * p[2] + d) as Real;
         // The height first: most points are in no support's band, and need no transform.
         if !supports.iter().any(|s| s.in_band(ht)) {

@@ -120,7 +120,7 @@ impl Support {
     /// True when `xy` (the table's plane frame) lies over the face: inside its hull grown by
     /// `hull_margin_m`.
     pub fn covers(&self, xy: [Real; 2]) -> bool {
-        self.cover().contains(xy)
+        convex_contains_within(&self.hull_in_plane, xy, self.hull_margin_m)
     }
 
     /// The face's hull grown by `hull_margin_m`, for testing many points ([`Support::covers`]).
