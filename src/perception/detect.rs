@@ -14,7 +14,7 @@ use crate::perception::grid::Grid;
 use crate::perception::holes::{
     Candidate, ComponentBodies, Hole, HoleContext, HoleOptions, RejectReason, analyse_loop,
 };
-use crate::perception::mesh2d::{MeshOptions, mesh_cluster};
+use crate::perception::mesh2d::{ClusterMesh, Loop, MeshOptions, mesh_cluster};
 use crate::perception::plane::{Plane, PlaneOptions, find_table};
 use crate::perception::raster::on_two_threads;
 use crate::perception::support::{Support, SupportOptions, find_raised_supports};
@@ -242,26 +242,17 @@ fn detect_on_threads(
             0.0
         },
     };
-    let t = Instant::now();
-    let results = analyse_groups(&ctx, &groups, &label, opts, mesh_threads);
-    // The stage times are wall time, split between meshing and loops as the threads' own
-    // times were.
-    let wall_ms = ms(t);
-    let (mut mesh_busy, mut holes_busy) = (0.0, 0.0);
+    let (results, groups_mesh_ms, holes_ms) =
+        analyse_groups(&ctx, &groups, &label, opts, mesh_threads);
+    mesh_ms += groups_mesh_ms;
     let mut holes = Vec::new();
     let mut candidates = Vec::new();
     let mut loops = Vec::new();
     for r in results {
-        mesh_busy += r.mesh_ms;
-        holes_busy += r.holes_ms;
         holes.extend(r.holes);
         candidates.extend(r.candidates);
         loops.extend(r.loops);
     }
-    let busy = mesh_busy + holes_busy;
-    let mesh_share = if busy > 0.0 { mesh_busy / busy } else { 0.5 };
-    mesh_ms += wall_ms * mesh_share;
-    let holes_ms = wall_ms * (1.0 - mesh_share);
     holes.sort_by(|a, b| b.score.total_cmp(&a.score));
     for (i, h) in holes.iter_mut().enumerate() {
         h.id = i;
@@ -295,21 +286,26 @@ fn detect_on_threads(
     })
 }
 
-/// Each group meshed and its loops analysed, in group order. A group is analysed on its own,
-/// so with two threads the groups are shared between them (the larger first, each to the thread
-/// with less pixel area so far) and their results put back in group order: the output does not
-/// depend on the split.
+/// Each group meshed and its loops analysed, in group order, with the wall time of the meshing
+/// and of the loops (ms). With two threads the groups are meshed on both (the larger first, each
+/// to the thread with less pixel area so far), then the inner loops of every group are shared
+/// between them (each thread takes the next loop not yet taken, the longest first: one object
+/// often holds most of a scene's loops); each loop's outcome is put back in its group's loop
+/// order, so the output does not depend on the split.
 fn analyse_groups(
     ctx: &HoleContext,
     groups: &[ObjectGroup],
     label: &[u32],
     opts: &DetectOptions,
     mesh_threads: usize,
-) -> Vec<GroupResult> {
+) -> (Vec<GroupResult>, Real, Real) {
     let area = |g: &ObjectGroup| g.pixel_bbox.area();
     let total_area: usize = groups.iter().map(area).sum();
-    let mut results: Vec<Option<GroupResult>> = (0..groups.len()).map(|_| None).collect();
-    if mesh_threads >= 2 && groups.len() >= 2 && total_area >= PARALLEL_MESH_MIN_PX {
+    let two = mesh_threads >= 2 && total_area >= PARALLEL_MESH_MIN_PX;
+    let t = Instant::now();
+    let mesh_of =
+        |g: &ObjectGroup| mesh_cluster(ctx.cloud, &g.indices, g.pixel_bbox, ctx.pitch, &opts.mesh);
+    let meshes: Vec<ClusterMesh> = if two && groups.len() >= 2 {
         let mut order: Vec<usize> = (0..groups.len()).collect();
         order.sort_by_key(|&i| std::cmp::Reverse(area(&groups[i])));
         let (mut mine, mut theirs) = (Vec::new(), Vec::new());
@@ -323,50 +319,122 @@ fn analyse_groups(
                 theirs.push(i);
             }
         }
-        let run = |ids: &[usize]| -> Vec<(usize, GroupResult)> {
-            ids.iter()
-                .map(|&i| (i, analyse_group(ctx, &groups[i], label, opts)))
-                .collect()
+        let run = |ids: &[usize]| -> Vec<(usize, ClusterMesh)> {
+            ids.iter().map(|&i| (i, mesh_of(&groups[i]))).collect()
         };
         let (ra, rb) = on_two_threads(|| run(&mine), || run(&theirs));
-        for (i, r) in ra.into_iter().chain(rb) {
-            results[i] = Some(r);
+        let mut slots: Vec<Option<ClusterMesh>> = (0..groups.len()).map(|_| None).collect();
+        for (i, m) in ra.into_iter().chain(rb) {
+            slots[i] = Some(m);
+        }
+        slots.into_iter().flatten().collect()
+    } else {
+        groups.iter().map(mesh_of).collect()
+    };
+    let mesh_ms = ms(t);
+    let t = Instant::now();
+    let bodies: Vec<ComponentBodies> = meshes.iter().map(ComponentBodies::new).collect();
+    // Every inner loop, as (group, loop index), the longest first.
+    let mut tasks: Vec<(usize, usize)> = meshes
+        .iter()
+        .enumerate()
+        .flat_map(|(gi, m)| {
+            m.loops
+                .iter()
+                .enumerate()
+                .filter(|(_, lp)| lp.signed_area_px <= 0.0)
+                .map(move |(li, _)| (gi, li))
+        })
+        .collect();
+    tasks.sort_by_key(|&(gi, li)| std::cmp::Reverse(meshes[gi].loops[li].vertices.len()));
+    let analyse = |&(gi, li): &(usize, usize)| {
+        inner_loop(ctx, &bodies[gi], &groups[gi], &meshes[gi].loops[li], label)
+    };
+    let mut outcomes: Vec<Vec<Option<LoopOutcome>>> = meshes
+        .iter()
+        .map(|m| (0..m.loops.len()).map(|_| None).collect())
+        .collect();
+    if two && tasks.len() >= 2 {
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let pull = || {
+            let mut done = Vec::new();
+            loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(task) = tasks.get(k) else {
+                    break done;
+                };
+                done.push((*task, analyse(task)));
+            }
+        };
+        let (ra, rb) = on_two_threads(pull, pull);
+        for ((gi, li), r) in ra.into_iter().chain(rb) {
+            outcomes[gi][li] = Some(r);
         }
     } else {
-        for (slot, g) in results.iter_mut().zip(groups) {
-            *slot = Some(analyse_group(ctx, g, label, opts));
+        for task in &tasks {
+            outcomes[task.0][task.1] = Some(analyse(task));
         }
     }
-    results.into_iter().flatten().collect()
+    let results = groups
+        .iter()
+        .zip(&meshes)
+        .zip(outcomes)
+        .map(|((g, mesh), out)| group_result(ctx.cloud, g, mesh, out, opts))
+        .collect();
+    (results, mesh_ms, ms(t))
 }
 
-/// Total pixel area of the groups' bounding boxes from which they are meshed on two threads
-/// (below it a thread costs more than it saves).
+/// Total pixel area of the groups' bounding boxes from which they are meshed and their loops
+/// analysed on two threads (below it a thread costs more than it saves).
 const PARALLEL_MESH_MIN_PX: usize = 20_000;
 
-/// What one object group gave: its holes, the loops that were not, its outlines, and the time
-/// its mesh and its loops took.
+/// What one object group gave: its holes, the loops that were not, and its outlines.
 struct GroupResult {
     holes: Vec<Hole>,
     candidates: Vec<Candidate>,
     loops: Option<ClusterLoops>,
-    mesh_ms: Real,
-    holes_ms: Real,
 }
 
-/// Meshes one group and analyses each of its inner loops.
-fn analyse_group(
+/// An inner loop analysed: the hole it is, or the candidate it stays.
+type LoopOutcome = Result<Hole, Box<Candidate>>;
+
+/// Analyses one inner loop of a group's mesh; the hole belongs to the cluster that holds most
+/// of its contour.
+fn inner_loop(
     ctx: &HoleContext<'_>,
+    bodies: &ComponentBodies<'_>,
     g: &ObjectGroup,
+    lp: &Loop,
     label: &[u32],
+) -> LoopOutcome {
+    let mut votes = std::collections::BTreeMap::new();
+    for &v in &lp.vertices {
+        let l = label[v as usize];
+        if l != u32::MAX {
+            *votes.entry(l).or_insert(0usize) += 1;
+        }
+    }
+    let owner = votes
+        .iter()
+        .max_by_key(|(_, n)| **n)
+        .map(|(l, _)| *l as usize)
+        .unwrap_or(g.cluster_ids[0]);
+    analyse_loop(ctx, bodies, lp, owner).map(|mut h| {
+        h.object_cluster_ids.clone_from(&g.cluster_ids);
+        h
+    })
+}
+
+/// A group's holes and candidates from its loops' outcomes (`outcomes[k]` for inner loop `k`
+/// of `mesh`), with its outer outlines when they are kept.
+fn group_result(
+    grid: &Grid<'_>,
+    g: &ObjectGroup,
+    mesh: &ClusterMesh,
+    outcomes: Vec<Option<LoopOutcome>>,
     opts: &DetectOptions,
 ) -> GroupResult {
-    let grid = ctx.cloud;
-    let t = Instant::now();
-    let mesh = mesh_cluster(grid, &g.indices, g.pixel_bbox, ctx.pitch, &opts.mesh);
-    let mesh_ms = ms(t);
-    let t = Instant::now();
-    let to_px = |l: &crate::perception::mesh2d::Loop| -> Vec<[u32; 2]> {
+    let to_px = |l: &Loop| -> Vec<[u32; 2]> {
         l.vertices
             .iter()
             .map(|&g| [g % grid.width as u32, g / grid.width as u32])
@@ -377,38 +445,20 @@ fn analyse_group(
         outer: Vec::new(),
     };
     let (mut holes, mut candidates) = (Vec::new(), Vec::new());
-    let bodies = ComponentBodies::new(&mesh);
-    for lp in &mesh.loops {
+    for (lp, outcome) in mesh.loops.iter().zip(outcomes) {
         if lp.signed_area_px > 0.0 {
             if opts.keep_outlines && lp.vertices.len() >= opts.hole.min_loop_edges {
                 cl.outer.push(to_px(lp));
             }
             continue;
         }
-        // The hole belongs to the cluster that holds most of its contour.
-        let mut votes = std::collections::BTreeMap::new();
-        for &v in &lp.vertices {
-            let l = label[v as usize];
-            if l != u32::MAX {
-                *votes.entry(l).or_insert(0usize) += 1;
+        match outcome {
+            Some(Ok(h)) => holes.push(h),
+            // Tiny loops are everywhere on noisy surfaces; list only those with a size.
+            Some(Err(cand)) if lp.vertices.len() >= opts.hole.min_loop_edges => {
+                candidates.push(*cand)
             }
-        }
-        let owner = votes
-            .iter()
-            .max_by_key(|(_, n)| **n)
-            .map(|(l, _)| *l as usize)
-            .unwrap_or(g.cluster_ids[0]);
-        match analyse_loop(ctx, &bodies, lp, owner) {
-            Ok(mut h) => {
-                h.object_cluster_ids.clone_from(&g.cluster_ids);
-                holes.push(h)
-            }
-            Err(cand) => {
-                // Tiny loops are everywhere on noisy surfaces; list only those with a size.
-                if lp.vertices.len() >= opts.hole.min_loop_edges {
-                    candidates.push(*cand)
-                }
-            }
+            _ => {}
         }
     }
     // Two loops can give one opening (parts of a handle's opening seen through on either side
@@ -448,8 +498,6 @@ fn analyse_group(
         holes,
         candidates,
         loops: (!cl.outer.is_empty()).then_some(cl),
-        mesh_ms,
-        holes_ms: ms(t),
     }
 }
 

@@ -15,8 +15,8 @@ use super::*;
 /// the same body and scan the same pixels.
 pub struct ComponentBodies<'m> {
     pub(super) mesh: &'m ClusterMesh,
-    bodies: Vec<std::cell::OnceCell<ComponentBody>>,
-    material: Vec<std::cell::OnceCell<Vec<Point>>>,
+    bodies: Vec<std::sync::OnceLock<ComponentBody>>,
+    material: Vec<std::sync::OnceLock<Vec<Point>>>,
 }
 
 /// A mesh component's body as the body-axis normal samples it (see [`ComponentBodies::body`]).
@@ -37,8 +37,8 @@ impl<'m> ComponentBodies<'m> {
         let n = mesh.component_sizes.len();
         Self {
             mesh,
-            bodies: (0..n).map(|_| std::cell::OnceCell::new()).collect(),
-            material: (0..n).map(|_| std::cell::OnceCell::new()).collect(),
+            bodies: (0..n).map(|_| std::sync::OnceLock::new()).collect(),
+            material: (0..n).map(|_| std::sync::OnceLock::new()).collect(),
         }
     }
 
@@ -178,11 +178,17 @@ pub(super) fn body_beside_bar(
         }
         let r = r2.sqrt();
         circle = Some((c, r));
-        let mut res: Vec<Real> = pts.iter().map(|q| ((q - c).norm() - r).abs()).collect();
-        let mid = res.len() / 2;
-        let sigma = 1.4826 * *res.select_nth_unstable_by(mid, Real::total_cmp).1;
+        let res: Vec<Real> = pts.iter().map(|q| ((q - c).norm() - r).abs()).collect();
+        let mut order = res.clone();
+        let mid = order.len() / 2;
+        let sigma = 1.4826 * *order.select_nth_unstable_by(mid, Real::total_cmp).1;
         let limit = (2.5 * sigma).max(0.003);
-        pts.retain(|q| ((q - c).norm() - r).abs() <= limit);
+        // `retain` visits the points once each, in order: each keeps its residual.
+        let mut k = 0;
+        pts.retain(|_| {
+            k += 1;
+            res[k - 1] <= limit
+        });
         if pts.len() < 100 {
             return None;
         }
@@ -428,8 +434,11 @@ pub(super) fn handle_points(
         .material(ctx.cloud, component)
         .iter()
         .filter(|p| {
-            body.holds_as_handle(p, plane_point, off_body_m)
+            // The slab, the side, then the distance from the body (a square root): the
+            // cheaper tests first, each leaving out much of a body.
+            (*p - plane_point).dot(&body.hole_normal).abs() <= HANDLE_SLAB_M
                 && (*p - body.centre).dot(&body.toward_band) > 0.0
+                && body.off_surface(p) > off_body_m
         })
         .map(|p| body.coords(p))
         .collect()

@@ -361,6 +361,14 @@ pub fn analyse_loop(
         ));
     }
     let est = estimate_normals(ctx, bodies, lp, &contour_px, pts, geo_pts, contour_mean);
+    // A loop refused as it stands is only kept for the handle's whole opening, which is looked
+    // for beside a body: without a body it stays refused, as `measure_opening` would leave it
+    // (on a real scan, half of the folds with nothing inside them).
+    if let Err((reason, detail)) = &verdict
+        && est.body_cylinder.is_none()
+    {
+        return Err(reject(*reason, detail.clone(), None, contour_centre));
+    }
     let n_hat = match o.normal_method {
         NormalMethod::CornerSum => est.corner,
         NormalMethod::Newell => est.newell,
