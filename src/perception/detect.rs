@@ -149,7 +149,8 @@ pub fn detect(
     detect_on_threads(cloud, opts, view, 2)
 }
 
-/// [`detect`], with the object groups meshed on at most `mesh_threads` threads (1 or 2).
+/// [`detect`], with the object groups meshed and their loops analysed on at most `mesh_threads`
+/// threads (1 or 2).
 fn detect_on_threads(
     cloud: &PointCloud,
     opts: &DetectOptions,
@@ -354,7 +355,11 @@ fn analyse_groups(
         .iter()
         .map(|m| (0..m.loops.len()).map(|_| None).collect())
         .collect();
-    if two && tasks.len() >= 2 {
+    let sized = tasks
+        .iter()
+        .filter(|&&(gi, li)| meshes[gi].loops[li].vertices.len() >= opts.hole.min_loop_edges)
+        .count();
+    if two && sized >= LOOPS_TWO_THREADS_MIN {
         let next = std::sync::atomic::AtomicUsize::new(0);
         let pull = || {
             let mut done = Vec::new();
@@ -387,6 +392,11 @@ fn analyse_groups(
 /// Total pixel area of the groups' bounding boxes from which they are meshed and their loops
 /// analysed on two threads (below it a thread costs more than it saves).
 const PARALLEL_MESH_MIN_PX: usize = 20_000;
+
+/// The fewest loops long enough to be analysed (at least `min_loop_edges` vertices; shorter
+/// ones are refused at once) that are shared between two threads: a scene of a few objects has
+/// one or two, where the second thread's start costs about what it saves.
+const LOOPS_TWO_THREADS_MIN: usize = 4;
 
 /// What one object group gave: its holes, the loops that were not, and its outlines.
 struct GroupResult {

@@ -20,7 +20,7 @@ use crate::geometry::Real;
 use crate::perception::cloud::is_finite;
 use crate::perception::cluster::Cluster;
 use crate::perception::grid::Grid;
-use crate::perception::raster::{PixelBox, UnionFind, pixel_uv};
+use crate::perception::raster::{PixelBox, UnionFind, on_two_threads, pixel_uv};
 
 mod near_range;
 mod shadow;
@@ -130,22 +130,22 @@ fn first_step_missing(
     label[j] == u32::MAX && !is_finite(&cloud.point(j))
 }
 
-/// Groups clusters and fills bridge pixels into `points` (a working copy of the grid).
-/// `label` is the cluster label image (see `cluster::clusters_and_labels`); bridge pixels
-/// take the label of the pixel they were filled from.
-pub fn group_and_bridge(
-    cloud: &mut Grid<'_>,
+/// The fewest cluster pixels whose walks [`group_and_bridge`] makes on two threads.
+const WALKS_TWO_THREADS_MIN: usize = 40_000;
+
+/// The walks from each pixel of `clusters` along [`FORWARD`]: the pairs of cluster labels they
+/// join (pixels met directly or across missing depth, at depths within the step), and the walks
+/// whose first step is a missing pixel (pixel, direction), in the clusters' order: the only
+/// walks that bridges can change, so the only ones walked again.
+fn first_walks(
+    cloud: &Grid<'_>,
+    label: &[u32],
     clusters: &[Cluster],
-    label: &mut [u32],
-    k: &crate::perception::cloud::Intrinsics,
     opts: &GapOptions,
-) -> Vec<ObjectGroup> {
-    let mut sets = UnionFind::new(clusters.len());
+) -> FirstWalks {
     let step = opts.max_depth_step_m as f32;
     let width = cloud.width;
-    // The walks whose first step is a missing pixel: the only ones that bridges added below
-    // can change, so the only ones walked again (labels and points are only ever added).
-    let mut over_missing: Vec<(u32, u8)> = Vec::new();
+    let (mut joins, mut over_missing) = (Vec::new(), Vec::new());
     for c in clusters {
         for &i in &c.indices {
             let i = i as usize;
@@ -157,13 +157,77 @@ pub fn group_and_bridge(
                     over_missing.push((i as u32, n as u8));
                 }
                 if let Some((j, _)) = r {
-                    let (a, b) = (label[i] as usize, label[j] as usize);
+                    let (a, b) = (label[i], label[j]);
                     if a != b && (cloud.point(i)[2] - cloud.point(j)[2]).abs() < step {
-                        sets.union(a as u32, b as u32);
+                        joins.push((a, b));
                     }
                 }
             }
         }
+    }
+    FirstWalks {
+        joins,
+        over_missing,
+    }
+}
+
+/// What [`first_walks`] found: label pairs to join, and walks over missing pixels (pixel,
+/// [`FORWARD`] index).
+struct FirstWalks {
+    joins: Vec<(u32, u32)>,
+    over_missing: Vec<(u32, u8)>,
+}
+
+/// Groups clusters and fills bridge pixels into `points` (a working copy of the grid).
+/// `label` is the cluster label image (see `cluster::clusters_and_labels`); bridge pixels
+/// take the label of the pixel they were filled from.
+pub fn group_and_bridge(
+    cloud: &mut Grid<'_>,
+    clusters: &[Cluster],
+    label: &mut [u32],
+    k: &crate::perception::cloud::Intrinsics,
+    opts: &GapOptions,
+) -> Vec<ObjectGroup> {
+    group_and_bridge_split(cloud, clusters, label, k, opts, WALKS_TWO_THREADS_MIN)
+}
+
+/// [`group_and_bridge`], with the first walks on two threads from `two_threads_min` cluster
+/// pixels.
+fn group_and_bridge_split(
+    cloud: &mut Grid<'_>,
+    clusters: &[Cluster],
+    label: &mut [u32],
+    k: &crate::perception::cloud::Intrinsics,
+    opts: &GapOptions,
+    two_threads_min: usize,
+) -> Vec<ObjectGroup> {
+    let mut sets = UnionFind::new(clusters.len());
+    let width = cloud.width;
+    // The walks from every cluster pixel, on two threads for large scenes (the clusters split
+    // in two runs of about equal size; the second run's walks follow the first's, as on one
+    // thread).
+    let view: &Grid<'_> = cloud;
+    let pixels: usize = clusters.iter().map(|c| c.indices.len()).sum();
+    let walks = if pixels >= two_threads_min {
+        let mut split = 0;
+        let mut before = 0;
+        while split < clusters.len() && 2 * (before + clusters[split].indices.len()) <= pixels {
+            before += clusters[split].indices.len();
+            split += 1;
+        }
+        let (a, b) = clusters.split_at(split);
+        let (mut first, second) = on_two_threads(
+            || first_walks(view, label, a, opts),
+            || first_walks(view, label, b, opts),
+        );
+        first.joins.extend(second.joins);
+        first.over_missing.extend(second.over_missing);
+        first
+    } else {
+        first_walks(view, label, clusters, opts)
+    };
+    for &(a, b) in &walks.joins {
+        sets.union(a, b);
     }
     let mut groups: Vec<ObjectGroup> = Vec::new();
     let mut group_of = vec![usize::MAX; clusters.len()];
@@ -202,7 +266,7 @@ pub fn group_and_bridge(
         })
     };
     let mut bridge: Vec<(usize, u32)> = Vec::new();
-    for &(i, n) in &over_missing {
+    for &(i, n) in &walks.over_missing {
         let i = i as usize;
         let d = FORWARD[n as usize];
         let (u, v) = pixel_uv(i, width);
@@ -321,6 +385,47 @@ mod tests {
         );
         let seen = (0..w * h).map(|i| cloud.point(i)).collect();
         (g, seen)
+    }
+
+    /// The walks split between two threads group and bridge as one thread does, group for
+    /// group, bridge for bridge and label for label: on two scenes whose objects stand on a box
+    /// (shadows cut their handles from their bodies), forced onto two threads.
+    #[test]
+    fn grouping_does_not_depend_on_the_walks_split() {
+        use crate::perception::cluster::{ClusterOptions, Clustering};
+        use crate::perception::plane::{PlaneOptions, find_table};
+        use crate::synth::scene::{Variation, generate_varied};
+        let k = crate::perception::cloud::Intrinsics::KINECT_V1;
+        let opts = GapOptions::default();
+        let mut bridged = 0;
+        for seed in [1074, 1090] {
+            let cloud = generate_varied(seed, Variation::Stacked).render(seed);
+            let plane = find_table(&cloud, &PlaneOptions::default()).unwrap().table;
+            let first = Clustering::of(&cloud, &plane, &ClusterOptions::default());
+            assert!(first.clusters.len() >= 2, "seed {seed}");
+            let run = |two_threads_min: usize| {
+                let mut grid = Grid::new(&cloud);
+                let mut label = first.label.clone();
+                let groups = group_and_bridge_split(
+                    &mut grid,
+                    &first.clusters,
+                    &mut label,
+                    &k,
+                    &opts,
+                    two_threads_min,
+                );
+                let points: Vec<[f32; 3]> =
+                    (0..cloud.points.len()).map(|i| grid.point(i)).collect();
+                let bridges: usize = groups.iter().map(|g| g.bridges).sum();
+                (format!("{groups:?}"), format!("{points:?}"), label, bridges)
+            };
+            let (one, two) = (run(usize::MAX), run(0));
+            assert_eq!(one.0, two.0, "seed {seed}: groups");
+            assert!(one.1 == two.1, "seed {seed}: bridged points");
+            assert!(one.2 == two.2, "seed {seed}: labels");
+            bridged += one.3;
+        }
+        assert!(bridged > 0, "no bridge to compare");
     }
 
     #[test]
