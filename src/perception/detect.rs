@@ -288,11 +288,12 @@ fn detect_on_threads(
 }
 
 /// Each group meshed and its loops analysed, in group order, with the wall time of the meshing
-/// and of the loops (ms). With two threads the groups are meshed on both (the larger first, each
-/// to the thread with less pixel area so far), then the inner loops of every group are shared
-/// between them (each thread takes the next loop not yet taken, the longest first: one object
-/// often holds most of a scene's loops); each loop's outcome is put back in its group's loop
-/// order, so the output does not depend on the split.
+/// and of the loops (ms). With two threads the groups are shared between them (the larger
+/// first, each to the thread with less pixel area so far); each thread meshes its groups, then
+/// analyses their inner loops (the longest first), then takes the loops of the other thread's
+/// groups that it has not reached: one object often holds most of a scene's loops and its mesh
+/// most of the meshing, and the other thread works through the rest meanwhile. Each loop's
+/// outcome is put back in its group's loop order, so the output does not depend on the split.
 fn analyse_groups(
     ctx: &HoleContext,
     groups: &[ObjectGroup],
@@ -300,103 +301,109 @@ fn analyse_groups(
     opts: &DetectOptions,
     mesh_threads: usize,
 ) -> (Vec<GroupResult>, Real, Real) {
+    use std::sync::OnceLock;
+    use std::sync::atomic::{AtomicUsize, Ordering};
     let area = |g: &ObjectGroup| g.pixel_bbox.area();
     let total_area: usize = groups.iter().map(area).sum();
-    let two = mesh_threads >= 2 && total_area >= PARALLEL_MESH_MIN_PX;
     let t = Instant::now();
     let mesh_of =
         |g: &ObjectGroup| mesh_cluster(ctx.cloud, &g.indices, g.pixel_bbox, ctx.pitch, &opts.mesh);
-    let meshes: Vec<ClusterMesh> = if two && groups.len() >= 2 {
+    let mut lists: [Vec<usize>; 2] = [Vec::new(), Vec::new()];
+    if mesh_threads >= 2 && total_area >= PARALLEL_MESH_MIN_PX {
         let mut order: Vec<usize> = (0..groups.len()).collect();
         order.sort_by_key(|&i| std::cmp::Reverse(area(&groups[i])));
-        let (mut mine, mut theirs) = (Vec::new(), Vec::new());
-        let (mut a_mine, mut a_theirs) = (0, 0);
+        let mut areas = [0, 0];
         for i in order {
-            if a_mine <= a_theirs {
-                a_mine += area(&groups[i]);
-                mine.push(i);
-            } else {
-                a_theirs += area(&groups[i]);
-                theirs.push(i);
+            let k = usize::from(areas[0] > areas[1]);
+            areas[k] += area(&groups[i]);
+            lists[k].push(i);
+        }
+    } else {
+        lists[0] = (0..groups.len()).collect();
+    }
+    let meshes: Vec<OnceLock<ClusterMesh>> = groups.iter().map(|_| OnceLock::new()).collect();
+    let bodies: Vec<OnceLock<ComponentBodies>> = groups.iter().map(|_| OnceLock::new()).collect();
+    let shares: [OnceLock<Vec<(usize, usize)>>; 2] = [OnceLock::new(), OnceLock::new()];
+    let next = [AtomicUsize::new(0), AtomicUsize::new(0)];
+    // Thread `k`: its groups meshed, then the loops of both shares, its own first. Its share
+    // is published even if it unwinds, so that the other thread never waits for it in vain.
+    let work = |k: usize| -> (Vec<LoopDone>, Real) {
+        struct Publish<'a>(&'a OnceLock<Vec<(usize, usize)>>);
+        impl Drop for Publish<'_> {
+            fn drop(&mut self) {
+                let _ = self.0.set(Vec::new());
             }
         }
-        let run = |ids: &[usize]| -> Vec<(usize, ClusterMesh)> {
-            ids.iter().map(|&i| (i, mesh_of(&groups[i]))).collect()
-        };
-        let (ra, rb) = on_two_threads(|| run(&mine), || run(&theirs));
-        let mut slots: Vec<Option<ClusterMesh>> = (0..groups.len()).map(|_| None).collect();
-        for (i, m) in ra.into_iter().chain(rb) {
-            slots[i] = Some(m);
+        let publish = Publish(&shares[k]);
+        let t = Instant::now();
+        for &gi in &lists[k] {
+            let mesh = meshes[gi].get_or_init(|| mesh_of(&groups[gi]));
+            bodies[gi].get_or_init(|| ComponentBodies::new(mesh));
         }
-        slots.into_iter().flatten().collect()
-    } else {
-        groups.iter().map(mesh_of).collect()
+        let meshed_ms = ms(t);
+        let mut tasks: Vec<(usize, usize)> = Vec::new();
+        for &gi in &lists[k] {
+            if let Some(m) = meshes[gi].get() {
+                let inner = m.loops.iter().enumerate();
+                tasks.extend(
+                    inner
+                        .filter(|(_, l)| l.signed_area_px <= 0.0)
+                        .map(|(li, _)| (gi, li)),
+                );
+            }
+        }
+        let len =
+            |&(gi, li): &(usize, usize)| meshes[gi].get().map_or(0, |m| m.loops[li].vertices.len());
+        tasks.sort_by_key(|t| std::cmp::Reverse(len(t)));
+        let _ = publish.0.set(tasks);
+        drop(publish);
+        let mut done = Vec::new();
+        for j in [k, 1 - k] {
+            let share = shares[j].wait();
+            loop {
+                let i = next[j].fetch_add(1, Ordering::Relaxed);
+                let Some(&(gi, li)) = share.get(i) else {
+                    break;
+                };
+                let (Some(mesh), Some(b)) = (meshes[gi].get(), bodies[gi].get()) else {
+                    continue;
+                };
+                done.push((
+                    (gi, li),
+                    inner_loop(ctx, b, &groups[gi], &mesh.loops[li], label),
+                ));
+            }
+        }
+        (done, meshed_ms)
     };
-    let mesh_ms = ms(t);
-    let t = Instant::now();
-    let bodies: Vec<ComponentBodies> = meshes.iter().map(ComponentBodies::new).collect();
-    // Every inner loop, as (group, loop index), the longest first.
-    let mut tasks: Vec<(usize, usize)> = meshes
-        .iter()
-        .enumerate()
-        .flat_map(|(gi, m)| {
-            m.loops
-                .iter()
-                .enumerate()
-                .filter(|(_, lp)| lp.signed_area_px <= 0.0)
-                .map(move |(li, _)| (gi, li))
-        })
-        .collect();
-    tasks.sort_by_key(|&(gi, li)| std::cmp::Reverse(meshes[gi].loops[li].vertices.len()));
-    let analyse = |&(gi, li): &(usize, usize)| {
-        inner_loop(ctx, &bodies[gi], &groups[gi], &meshes[gi].loops[li], label)
+    let ((ra, ma), (rb, mb)) = if lists[1].is_empty() {
+        // One thread: the second share is empty.
+        let _ = shares[1].set(Vec::new());
+        (work(0), (Vec::new(), 0.0))
+    } else {
+        on_two_threads(|| work(0), || work(1))
     };
     let mut outcomes: Vec<Vec<Option<LoopOutcome>>> = meshes
         .iter()
-        .map(|m| (0..m.loops.len()).map(|_| None).collect())
+        .map(|m| m.get().map_or(0, |m| m.loops.len()))
+        .map(|n| (0..n).map(|_| None).collect())
         .collect();
-    let sized = tasks
-        .iter()
-        .filter(|&&(gi, li)| meshes[gi].loops[li].vertices.len() >= opts.hole.min_loop_edges)
-        .count();
-    if two && sized >= LOOPS_TWO_THREADS_MIN {
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let pull = || {
-            let mut done = Vec::new();
-            loop {
-                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some(task) = tasks.get(k) else {
-                    break done;
-                };
-                done.push((*task, analyse(task)));
-            }
-        };
-        let (ra, rb) = on_two_threads(pull, pull);
-        for ((gi, li), r) in ra.into_iter().chain(rb) {
-            outcomes[gi][li] = Some(r);
-        }
-    } else {
-        for task in &tasks {
-            outcomes[task.0][task.1] = Some(analyse(task));
-        }
+    for ((gi, li), r) in ra.into_iter().chain(rb) {
+        outcomes[gi][li] = Some(r);
     }
     let results = groups
         .iter()
         .zip(&meshes)
         .zip(outcomes)
-        .map(|((g, mesh), out)| group_result(ctx.cloud, g, mesh, out, opts))
+        .filter_map(|((g, mesh), out)| Some(group_result(ctx.cloud, g, mesh.get()?, out, opts)))
         .collect();
-    (results, mesh_ms, ms(t))
+    let mesh_ms = ma.max(mb);
+    (results, mesh_ms, ms(t) - mesh_ms)
 }
 
 /// Total pixel area of the groups' bounding boxes from which they are meshed and their loops
 /// analysed on two threads (below it a thread costs more than it saves).
 const PARALLEL_MESH_MIN_PX: usize = 20_000;
-
-/// The fewest loops long enough to be analysed (at least `min_loop_edges` vertices; shorter
-/// ones are refused at once) that are shared between two threads: a scene of a few objects has
-/// one or two, where the second thread's start costs about what it saves.
-const LOOPS_TWO_THREADS_MIN: usize = 4;
 
 /// What one object group gave: its holes, the loops that were not, and its outlines.
 struct GroupResult {
@@ -407,6 +414,9 @@ struct GroupResult {
 
 /// An inner loop analysed: the hole it is, or the candidate it stays.
 type LoopOutcome = Result<Hole, Box<Candidate>>;
+
+/// A loop's outcome with its place: (group, index among the group's loops).
+type LoopDone = ((usize, usize), LoopOutcome);
 
 /// Analyses one inner loop of a group's mesh; the hole belongs to the cluster that holds most
 /// of its contour.
