@@ -558,19 +558,39 @@ pub struct GrownConvex<'a> {
     hull: &'a [[Real; 2]],
     /// Per edge, [`edge_bound`].
     least_cross: Vec<Real>,
+    /// An axis-aligned box `[x0, y0, x1, y1]` inside the grown polygon by
+    /// [`INNER_BOX_CLEARANCE_M`] on every edge: a point in it is inside without a test per edge
+    /// (most of a face's own points, on a platform's 120,000).
+    inner: Option<[Real; 4]>,
 }
+
+/// How far inside every grown edge the corners of [`GrownConvex`]'s inner box lie: far more than
+/// the rounding of an edge test (about 1e-16 of the coordinates), so that every point of the box
+/// passes the edge tests as computed, and the box changes no answer.
+const INNER_BOX_CLEARANCE_M: Real = 1e-6;
 
 impl<'a> GrownConvex<'a> {
     /// `hull` grown by `margin_m`.
     pub fn new(hull: &'a [[Real; 2]], margin_m: Real) -> Self {
-        let least_cross = (0..hull.len())
+        let least_cross: Vec<Real> = (0..hull.len())
             .map(|i| edge_bound(hull, i, margin_m))
             .collect();
-        GrownConvex { hull, least_cross }
+        let inner = inner_box(hull, &least_cross);
+        GrownConvex {
+            hull,
+            least_cross,
+            inner,
+        }
     }
 
     /// True when `p` is inside (false for a hull of fewer than 3 vertices).
     pub fn contains(&self, p: [Real; 2]) -> bool {
+        if let Some([x0, y0, x1, y1]) = self.inner
+            && (x0..=x1).contains(&p[0])
+            && (y0..=y1).contains(&p[1])
+        {
+            return true;
+        }
         self.hull.len() >= 3
             && self
                 .least_cross
@@ -578,6 +598,61 @@ impl<'a> GrownConvex<'a> {
                 .enumerate()
                 .all(|(i, &least)| within_edge(self.hull, i, p, least))
     }
+}
+
+/// The largest box about the mean of `hull`'s vertices, with the proportions of the hull's
+/// bounding box, whose corners all lie [`INNER_BOX_CLEARANCE_M`] inside every edge moved out to
+/// its bound (`least_cross`, see [`edge_bound`]); found by bisection on its scale. A box whose
+/// corners are inside a convex polygon lies wholly inside it. `None` for fewer than 3 vertices,
+/// or when even the mean is not that far inside.
+fn inner_box(hull: &[[Real; 2]], least_cross: &[Real]) -> Option<[Real; 4]> {
+    if hull.len() < 3 {
+        return None;
+    }
+    let n = hull.len() as Real;
+    let c = hull
+        .iter()
+        .fold([0.0, 0.0], |s, q| [s[0] + q[0] / n, s[1] + q[1] / n]);
+    let (lo, hi) = hull
+        .iter()
+        .fold(([Real::MAX; 2], [Real::MIN; 2]), |(lo, hi), q| {
+            (
+                [lo[0].min(q[0]), lo[1].min(q[1])],
+                [hi[0].max(q[0]), hi[1].max(q[1])],
+            )
+        });
+    let half = [0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])];
+    let clear = |p: [Real; 2]| {
+        (0..hull.len()).all(|i| {
+            let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
+            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+            let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+            cross >= least_cross[i] + INNER_BOX_CLEARANCE_M * len
+        })
+    };
+    let corners = |s: Real| {
+        let (dx, dy) = (s * half[0], s * half[1]);
+        [c[0] - dx, c[1] - dy, c[0] + dx, c[1] + dy]
+    };
+    let fits = |s: Real| {
+        let [x0, y0, x1, y1] = corners(s);
+        [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]
+            .into_iter()
+            .all(clear)
+    };
+    if !(half[0].is_finite() && half[1].is_finite() && fits(0.0)) {
+        return None;
+    }
+    let (mut inside, mut outside) = (0.0, 2.0);
+    for _ in 0..30 {
+        let mid = 0.5 * (inside + outside);
+        if fits(mid) {
+            inside = mid;
+        } else {
+            outside = mid;
+        }
+    }
+    Some(corners(inside))
 }
 
 #[cfg(test)]
@@ -674,5 +749,55 @@ mod tests {
         assert!(!convex_contains_within(&h, [1.02, 0.2], 0.015));
         assert!(convex_contains_within(&h, [0.5, -0.014], 0.015));
         assert!(!convex_contains_within(&h, [0.5, 0.2], -0.4));
+    }
+
+    /// The grown hull's inner box changes no answer: on a rotated, irregular hull grown by 0,
+    /// 1.5 cm and -1 cm, points on a fine grid over it, on its edges and a hair either side of
+    /// them, and NaN, are inside exactly when every edge test says so; and the box takes in over
+    /// a third of the grid's inside points (about half on this rounded hull).
+    #[test]
+    fn the_inner_box_of_a_grown_hull_changes_no_answer() {
+        let mut pts: Vec<[Real; 2]> = (0..9)
+            .map(|k| {
+                let a = k as Real * 0.7 + 0.3;
+                let r = 0.3 + 0.05 * (k % 3) as Real;
+                [0.2 + r * a.cos(), -0.1 + 0.6 * r * a.sin()]
+            })
+            .collect();
+        let h = convex_hull(&mut pts);
+        assert!(h.len() >= 5);
+        let mut probes = vec![[Real::NAN, 0.0], [0.0, Real::NAN]];
+        for i in 0..=120 {
+            for j in 0..=120 {
+                probes.push([-0.3 + i as Real * 0.01, -0.4 + j as Real * 0.0075]);
+            }
+        }
+        for i in 0..h.len() {
+            let (a, b) = (h[i], h[(i + 1) % h.len()]);
+            for t in [0.0, 0.25, 0.5, 1.0] {
+                let q = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+                for e in [-1e-12, 0.0, 1e-12] {
+                    probes.push([q[0] + e, q[1] - e]);
+                }
+            }
+        }
+        for margin_m in [0.0, 0.015, -0.01] {
+            let grown = GrownConvex::new(&h, margin_m);
+            assert!(grown.inner.is_some(), "margin {margin_m}");
+            let (mut inside, mut by_box) = (0, 0);
+            for &p in &probes {
+                let edges = convex_contains_within(&h, p, margin_m);
+                assert_eq!(grown.contains(p), edges, "margin {margin_m}, point {p:?}");
+                if edges {
+                    inside += 1;
+                    let [x0, y0, x1, y1] = grown.inner.unwrap();
+                    by_box += usize::from((x0..=x1).contains(&p[0]) && (y0..=y1).contains(&p[1]));
+                }
+            }
+            assert!(
+                3 * by_box > inside,
+                "margin {margin_m}: {by_box} of {inside} in the box"
+            );
+        }
     }
 }
