@@ -71,7 +71,10 @@ pub struct Timings {
     pub organize_ms: Real,
     pub plane_ms: Real,
     pub clusters_ms: Real,
+    /// Bridging, the near-range fill and the meshing (wall time; on two threads, the longer
+    /// thread's meshing).
     pub mesh_ms: Real,
+    /// The loops' analysis (on two threads, the rest of the wall time of meshing and loops).
     pub holes_ms: Real,
     pub total_ms: Real,
 }
@@ -354,7 +357,7 @@ fn analyse_groups(
         }
         let len =
             |&(gi, li): &(usize, usize)| meshes[gi].get().map_or(0, |m| m.loops[li].vertices.len());
-        tasks.sort_by_key(|t| std::cmp::Reverse(len(t)));
+        tasks.sort_by_key(|task| std::cmp::Reverse(len(task)));
         let _ = publish.0.set(tasks);
         drop(publish);
         let mut done = Vec::new();

@@ -136,7 +136,8 @@ const WALKS_TWO_THREADS_MIN: usize = 40_000;
 /// The walks from each pixel of `clusters` along [`FORWARD`]: the pairs of cluster labels they
 /// join (pixels met directly or across missing depth, at depths within the step), and the walks
 /// whose first step is a missing pixel (pixel, direction), in the clusters' order: the only
-/// walks that bridges can change, so the only ones walked again.
+/// walks that bridges can change, so the only ones walked again (labels and points are only
+/// ever added).
 fn first_walks(
     cloud: &Grid<'_>,
     label: &[u32],
@@ -215,7 +216,8 @@ fn group_and_bridge_split(
             before += clusters[split].indices.len();
             split += 1;
         }
-        let (a, b) = clusters.split_at(split);
+        // A first cluster of more than half the pixels is a run of its own.
+        let (a, b) = clusters.split_at(split.max(1).min(clusters.len()));
         let (mut first, second) = on_two_threads(
             || first_walks(view, label, a, opts),
             || first_walks(view, label, b, opts),

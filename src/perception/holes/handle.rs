@@ -10,9 +10,9 @@ use crate::perception::plane::convex_contains;
 use super::*;
 
 /// What every loop of one mesh component sees of the same object, worked out once for the
-/// first loop that asks for it: a component's many small loops (folds of a real scan's noisy
-/// surface, which are still searched for a handle's whole opening) would otherwise each sample
-/// the same body and scan the same pixels.
+/// first loop that asks for it (on either thread): a component's many small loops (folds of a
+/// real scan's noisy surface, which are still searched for a handle's whole opening) would
+/// otherwise each sample the same body and scan the same pixels.
 pub struct ComponentBodies<'m> {
     pub(super) mesh: &'m ClusterMesh,
     bodies: Vec<std::sync::OnceLock<ComponentBody>>,
