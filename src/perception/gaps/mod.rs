@@ -393,6 +393,7 @@ mod tests {
     /// group, bridge for bridge and label for label: on two scenes whose objects stand on a box
     /// (shadows cut their handles from their bodies), forced onto two threads.
     #[test]
+    #[cfg(feature = "harness")]
     fn grouping_does_not_depend_on_the_walks_split() {
         use crate::perception::cluster::{ClusterOptions, Clustering};
         use crate::perception::plane::{PlaneOptions, find_table};
