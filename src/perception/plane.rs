@@ -622,14 +622,11 @@ fn inner_box(hull: &[[Real; 2]], least_cross: &[Real]) -> Option<[Real; 4]> {
             )
         });
     let half = [0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])];
-    let clear = |p: [Real; 2]| {
-        (0..hull.len()).all(|i| {
-            let (a, b) = (hull[i], hull[(i + 1) % hull.len()]);
-            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
-            let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
-            cross >= least_cross[i] + INNER_BOX_CLEARANCE_M * len
-        })
-    };
+    // Each edge's bound moved in by the clearance, worked out once for every corner tested.
+    let clear_cross: Vec<Real> = (0..hull.len())
+        .map(|i| least_cross[i] - edge_bound(hull, i, INNER_BOX_CLEARANCE_M))
+        .collect();
+    let clear = |p: [Real; 2]| (0..hull.len()).all(|i| within_edge(hull, i, p, clear_cross[i]));
     let corners = |s: Real| {
         let (dx, dy) = (s * half[0], s * half[1]);
         [c[0] - dx, c[1] - dy, c[0] + dx, c[1] + dy]

@@ -436,7 +436,7 @@ pub(super) fn handle_points(
         .filter(|p| {
             // The slab, the side, then the distance from the body (a square root): the
             // cheaper tests first, each leaving out much of a body.
-            (*p - plane_point).dot(&body.hole_normal).abs() <= HANDLE_SLAB_M
+            body.in_slab(p, plane_point)
                 && (*p - body.centre).dot(&body.toward_band) > 0.0
                 && body.off_surface(p) > off_body_m
         })
@@ -526,8 +526,13 @@ impl BodyCylinder {
     /// `off_body_m` and within [`HANDLE_SLAB_M`] of the handle's plane through `plane_point`.
     pub(super) fn holds_as_handle(&self, p: &Point, plane_point: &Point, off_body_m: Real) -> bool {
         // The slab first: it is cheaper (no square root) and leaves out most of a body.
+        self.in_slab(p, plane_point) && self.off_surface(p) > off_body_m
+    }
+
+    /// Whether a point lies within [`HANDLE_SLAB_M`] of the handle's plane through
+    /// `plane_point`.
+    pub(super) fn in_slab(&self, p: &Point, plane_point: &Point) -> bool {
         (p - plane_point).dot(&self.hole_normal).abs() <= HANDLE_SLAB_M
-            && self.off_surface(p) > off_body_m
     }
 }
 
