@@ -162,21 +162,28 @@ pub fn mesh_cluster(
     let (lw, lh) = (pixel_bbox.width(), pixel_bbox.height());
     let mut inside = vec![false; lw * lh];
     let mut bridge = vec![false; lw * lh];
-    // Local copy of the points (the bridge overlay applied once).
-    let mut local = vec![[f32::NAN; 3]; lw * lh];
+    // Local copy of the points by coordinate (the bridge overlay applied once).
+    let mut xyz = [
+        vec![f32::NAN; lw * lh],
+        vec![f32::NAN; lw * lh],
+        vec![f32::NAN; lw * lh],
+    ];
     for &g in indices {
         let (u, v) = pixel_uv(g as usize, w);
         let l = pixel_bbox.local(u, v);
         inside[l] = true;
         bridge[l] = cloud.is_bridge(g as usize);
-        local[l] = cloud.point(g as usize);
+        let p = cloud.point(g as usize);
+        for k in 0..3 {
+            xyz[k][l] = p[k];
+        }
     }
     let patch = Patch {
         lw,
         lh,
         inside: &inside,
         bridge: &bridge,
-        local: &local,
+        xyz: [&xyz[0], &xyz[1], &xyz[2]],
     };
     let edges = edge_bits(&patch, pitch, opts);
     let mut tri = triangulate(&patch, &edges);
@@ -196,13 +203,23 @@ pub fn mesh_cluster(
     }
 }
 
-/// A cluster's points on the local grid of its pixel box (row-major, `lw` wide).
+/// A cluster's points on the local grid of its pixel box (row-major, `lw` wide), each
+/// coordinate in an array of its own (NaN outside the cluster), so that a pass over a row
+/// vectorizes.
 struct Patch<'a> {
     lw: usize,
     lh: usize,
     inside: &'a [bool],
     bridge: &'a [bool],
-    local: &'a [[f32; 3]],
+    xyz: [&'a [f32]; 3],
+}
+
+impl Patch<'_> {
+    /// The point at local pixel `l`.
+    #[inline]
+    fn point(&self, l: usize) -> [f32; 3] {
+        [self.xyz[0][l], self.xyz[1][l], self.xyz[2][l]]
+    }
 }
 
 /// Which of the four edges leaving each local pixel pass the 3-D limit (bridges always do),
@@ -210,53 +227,101 @@ struct Patch<'a> {
 /// diagonal (l, l + lw + 1), bit 3 the anti-diagonal of the cell whose top-left corner is l
 /// (l + 1, l + lw).
 fn edge_bits(patch: &Patch<'_>, pitch: Real, opts: &MeshOptions) -> Vec<u8> {
-    let Patch {
-        lw,
-        lh,
-        inside,
-        bridge,
-        local,
-    } = *patch;
-    let pt = |l: usize| -> &[f32; 3] { &local[l] };
-    let ok = |a: usize, b: usize| -> bool {
-        if !inside[a] || !inside[b] {
-            return false;
-        }
-        // Bridges join loose ends across missing depth; they are not subject to the 3-D limit.
-        if bridge[a] || bridge[b] {
-            return true;
-        }
-        let (pa, pb) = (pt(a), pt(b));
-        let z = 0.5 * (pa[2] + pb[2]) as Real;
-        let limit_m = max_edge_m(z, pitch, opts);
-        d3_squared(pa, pb) <= limit_m * limit_m
-    };
+    let (lw, lh) = (patch.lw, patch.lh);
     let mut edges = vec![0u8; lw * lh];
+    if lw == 0 {
+        return edges;
+    }
     for v in 0..lh {
         let row = v * lw;
-        let below = v + 1 < lh;
-        for u in 0..lw {
-            let l = row + u;
-            let right = u + 1 < lw;
-            let mut e = 0u8;
-            if inside[l] {
-                if right && ok(l, l + 1) {
-                    e |= 1;
-                }
-                if below && ok(l, l + lw) {
-                    e |= 2;
-                }
-                if right && below && ok(l, l + lw + 1) {
-                    e |= 4;
-                }
-            }
-            if right && below && ok(l + 1, l + lw) {
-                e |= 8;
-            }
-            edges[l] = e;
+        let out = &mut edges[row..row + lw];
+        let here = patch.row(row, 0..lw);
+        // To the right.
+        edge_run(
+            &here.cut(0..lw - 1),
+            &here.cut(1..lw),
+            &mut out[..lw - 1],
+            0,
+            pitch,
+            opts,
+        );
+        if v + 1 < lh {
+            let below = patch.row(row + lw, 0..lw);
+            // Down, down the diagonal, and the anti-diagonal of the cell (l + 1 to l + lw).
+            edge_run(&here, &below, out, 1, pitch, opts);
+            edge_run(
+                &here.cut(0..lw - 1),
+                &below.cut(1..lw),
+                &mut out[..lw - 1],
+                2,
+                pitch,
+                opts,
+            );
+            edge_run(
+                &here.cut(1..lw),
+                &below.cut(0..lw - 1),
+                &mut out[..lw - 1],
+                3,
+                pitch,
+                opts,
+            );
         }
     }
     edges
+}
+
+/// A run of pixels of a [`Patch`]: flags and coordinates, all of one length.
+struct Run<'a> {
+    inside: &'a [bool],
+    bridge: &'a [bool],
+    xyz: [&'a [f32]; 3],
+}
+
+impl<'a> Patch<'a> {
+    /// The pixels `range` of the row that starts at local pixel `row`.
+    fn row(&self, row: usize, range: std::ops::Range<usize>) -> Run<'a> {
+        let r = row + range.start..row + range.end;
+        Run {
+            inside: &self.inside[r.clone()],
+            bridge: &self.bridge[r.clone()],
+            xyz: self.xyz.map(|c| &c[r.clone()]),
+        }
+    }
+}
+
+impl<'a> Run<'a> {
+    /// The part `range` of the run.
+    fn cut(&self, range: std::ops::Range<usize>) -> Run<'a> {
+        Run {
+            inside: &self.inside[range.clone()],
+            bridge: &self.bridge[range.clone()],
+            xyz: self.xyz.map(|c| &c[range.clone()]),
+        }
+    }
+}
+
+/// Sets bit `bit` of `out[i]` where the edge from `a`'s pixel i to `b`'s passes, in one pass
+/// without branches (it vectorizes): outside the cluster the coordinates are NaN, which fails
+/// the length test, and the flags decide; a bridge joins loose ends across missing depth and
+/// is not subject to the 3-D limit.
+fn edge_run(a: &Run<'_>, b: &Run<'_>, out: &mut [u8], bit: u32, pitch: Real, opts: &MeshOptions) {
+    let n = out.len();
+    let (ai, ab, bi, bb) = (
+        &a.inside[..n],
+        &a.bridge[..n],
+        &b.inside[..n],
+        &b.bridge[..n],
+    );
+    let [ax, ay, az] = a.xyz.map(|c| &c[..n]);
+    let [bx, by, bz] = b.xyz.map(|c| &c[..n]);
+    for i in 0..n {
+        let pa = [ax[i], ay[i], az[i]];
+        let pb = [bx[i], by[i], bz[i]];
+        let zm = 0.5 * (pa[2] + pb[2]) as Real;
+        let limit_m = max_edge_m(zm, pitch, opts);
+        let short = d3_squared(&pa, &pb) <= limit_m * limit_m;
+        out[i] |= u8::from(ai[i] & bi[i] & (ab[i] | bb[i] | short)) << bit;
+    }
 }
 
 /// The cells' triangles: per local pixel, the directions of its triangle edges (`out_bits`,
@@ -272,66 +337,66 @@ struct Triangulation {
 /// Each cell split along the diagonal that gives it more triangles (the shorter in 3-D on a
 /// tie).
 fn triangulate(patch: &Patch<'_>, edges: &[u8]) -> Triangulation {
-    let (lw, lh, local) = (patch.lw, patch.lh, patch.local);
-    let pt = |l: usize| -> &[f32; 3] { &local[l] };
+    let (lw, lh) = (patch.lw, patch.lh);
+    let pt = |l: usize| -> [f32; 3] { patch.point(l) };
     let mut out_bits = vec![0u8; lw * lh];
     let mut sets = UnionFind::new(lw * lh);
     let mut triangles = 0usize;
     let mut has_tri = vec![false; lw * lh];
-    // Adds triangle `which` of CELL_TRIANGLES in the cell whose top-left corner is `a`.
-    let corner = [0, 1, lw, lw + 1];
-    let mut add_tri = |a: usize, which: usize| {
-        let (c, dirs) = CELL_TRIANGLES[which];
-        let t = c.map(|k| a + corner[k]);
-        for k in 0..3 {
-            out_bits[t[k]] |= 1 << dirs[k];
-            has_tri[t[k]] = true;
-        }
-        sets.union(t[0] as u32, t[1] as u32);
-        sets.union(t[0] as u32, t[2] as u32);
-        triangles += 1;
-    };
+    let mut forest = sets.whole();
     for cv in 0..lh.saturating_sub(1) {
+        // The root of the set of the last cell's corners, and which of them the cell to its
+        // right shares (its corners b and d are that cell's a and c).
+        let mut last: Option<(u32, u8)> = None;
         for cu in 0..lw.saturating_sub(1) {
             let a = cv * lw + cu;
             let ea = edges[a];
             if ea == 0 {
+                last = None;
                 continue;
             }
-            let b = a + 1;
-            let c = a + lw;
+            let (b, c) = (a + 1, a + lw);
             let d = c + 1;
-            let (ab, ca, ad, bc) = (ea & 1 != 0, ea & 2 != 0, ea & 4 != 0, ea & 8 != 0);
-            let (bd, dc) = (edges[b] & 2 != 0, edges[c] & 1 != 0);
-            // Option A: diagonal a-d: (a,b,d), (a,d,c). Option B: diagonal b-c: (a,b,c), (b,d,c).
-            let a1 = ab && bd && ad;
-            let a2 = ad && dc && ca;
-            let b1 = ab && bc && ca;
-            let b2 = bd && dc && bc;
-            let na = a1 as u8 + a2 as u8;
-            let nb = b1 as u8 + b2 as u8;
-            let use_a = if na != nb {
-                na > nb
-            } else if na == 0 {
-                continue;
-            } else {
-                d3_squared(pt(a), pt(d)) <= d3_squared(pt(b), pt(c))
+            let code =
+                usize::from(ea) | usize::from(edges[b] & 2) << 3 | usize::from(edges[c] & 1) << 5;
+            let cell = CELL_SPLITS[code];
+            let tris = match cell.split {
+                Split::None => {
+                    last = None;
+                    continue;
+                }
+                Split::AlongAd => cell.along_ad,
+                Split::AlongBc => cell.along_bc,
+                Split::Shorter => {
+                    if d3_squared(&pt(a), &pt(d)) <= d3_squared(&pt(b), &pt(c)) {
+                        cell.along_ad
+                    } else {
+                        cell.along_bc
+                    }
+                }
             };
-            if use_a {
-                if a1 {
-                    add_tri(a, 0);
-                }
-                if a2 {
-                    add_tri(a, 1);
-                }
-            } else {
-                if b1 {
-                    add_tri(a, 2);
-                }
-                if b2 {
-                    add_tri(a, 3);
-                }
+            let fill = &CELL_FILLS[tris as usize];
+            let at = [a, b, c, d];
+            for k in 0..4 {
+                out_bits[at[k]] |= fill.out_bits[k];
+                has_tri[at[k]] |= fill.out_bits[k] != 0;
             }
+            triangles += fill.triangles;
+            // The corners joined under one root. The last cell's corners b and d are this
+            // cell's a and c, already in the set whose root it left.
+            let known = last.map_or(0, |(_, had)| (had >> 1) & 1 | ((had >> 3) & 1) << 2);
+            let known = known & fill.corners;
+            let mut root = last.filter(|_| known != 0).map(|(r, _)| r);
+            for (k, &x) in at.iter().enumerate() {
+                if fill.corners & !known & (1 << k) == 0 {
+                    continue;
+                }
+                root = Some(match root {
+                    None => forest.find(x as u32),
+                    Some(r) => forest.union_root(r, x as u32),
+                });
+            }
+            last = root.map(|r| (r, fill.corners));
         }
     }
     Triangulation {
@@ -341,6 +406,99 @@ fn triangulate(patch: &Patch<'_>, edges: &[u8]) -> Triangulation {
         triangles,
     }
 }
+
+/// How a cell is split, from its six edges.
+#[derive(Clone, Copy)]
+enum Split {
+    /// No triangle either way.
+    None,
+    /// Along a-d (more triangles that way).
+    AlongAd,
+    /// Along b-c.
+    AlongBc,
+    /// As many either way: along the diagonal shorter in 3-D (a-d on a tie).
+    Shorter,
+}
+
+/// A cell's split and the triangles (bits of [`CELL_TRIANGLES`]) each diagonal gives.
+#[derive(Clone, Copy)]
+struct CellSplit {
+    split: Split,
+    along_ad: u8,
+    along_bc: u8,
+}
+
+/// [`CellSplit`] by the cell's edges: bits 0-3 the edges of corner a (a-b, a-c, a-d, b-c, as
+/// in [`edge_bits`]), bit 4 b-d, bit 5 c-d.
+const CELL_SPLITS: [CellSplit; 64] = {
+    let mut out = [CellSplit {
+        split: Split::None,
+        along_ad: 0,
+        along_bc: 0,
+    }; 64];
+    let mut code = 0;
+    while code < 64 {
+        let (ab, ca, ad) = (code & 1 != 0, code & 2 != 0, code & 4 != 0);
+        let (bc, bd, dc) = (code & 8 != 0, code & 16 != 0, code & 32 != 0);
+        let (a1, a2) = (ab && bd && ad, ad && dc && ca);
+        let (b1, b2) = (ab && bc && ca, bd && dc && bc);
+        let na = a1 as u8 + a2 as u8;
+        let nb = b1 as u8 + b2 as u8;
+        out[code] = CellSplit {
+            split: if na > nb {
+                Split::AlongAd
+            } else if nb > na {
+                Split::AlongBc
+            } else if na == 0 {
+                Split::None
+            } else {
+                Split::Shorter
+            },
+            along_ad: a1 as u8 | (a2 as u8) << 1,
+            along_bc: (b1 as u8) << 2 | (b2 as u8) << 3,
+        };
+        code += 1;
+    }
+    out
+};
+
+/// What a set of a cell's triangles (bits of [`CELL_TRIANGLES`]) adds: the directions of
+/// their edges out of each corner (a, b, c, d), which corners they touch (bits 0-3), and how
+/// many they are.
+#[derive(Clone, Copy)]
+struct CellFill {
+    out_bits: [u8; 4],
+    corners: u8,
+    triangles: usize,
+}
+
+/// [`CellFill`] by set of triangles.
+const CELL_FILLS: [CellFill; 16] = {
+    let mut out = [CellFill {
+        out_bits: [0; 4],
+        corners: 0,
+        triangles: 0,
+    }; 16];
+    let mut set = 0;
+    while set < 16 {
+        let mut which = 0;
+        while which < 4 {
+            if set & (1 << which) != 0 {
+                let (c, dirs) = CELL_TRIANGLES[which];
+                let mut k = 0;
+                while k < 3 {
+                    out[set].out_bits[c[k]] |= 1 << dirs[k];
+                    out[set].corners |= 1 << c[k];
+                    k += 1;
+                }
+                out[set].triangles += 1;
+            }
+            which += 1;
+        }
+        set += 1;
+    }
+    out
+};
 
 /// Component labels per local pixel (`u32::MAX`: no triangle), compacted in the order of their
 /// first pixel, and each component's pixel count; `sets` unites each triangle's corners.
@@ -364,6 +522,34 @@ fn components(has_tri: &[bool], sets: &mut UnionFind) -> (Vec<u32>, Vec<usize>) 
     (component, component_sizes)
 }
 
+/// The boundary half-edges of the triangles' edges (`out_bits`, [`DIRS`] bits per local pixel):
+/// a half-edge is on the boundary when its twin (the same edge out of the pixel it leads to)
+/// is absent. One pass per direction, over the pixels whose neighbour that way lies in the
+/// patch (a half-edge never leads out of it), without branches.
+fn boundary_half_edges(out_bits: &[u8], lw: usize, lh: usize) -> Vec<u8> {
+    let offsets = DIRS.map(|(du, dv)| dv as isize * lw as isize + du as isize);
+    let n = lw * lh;
+    let mut bnd = vec![0u8; n];
+    for (k, &off) in offsets.iter().enumerate() {
+        let back = (k + 4) % 8;
+        let reach = off.unsigned_abs().min(n);
+        let (from, to) = if off >= 0 {
+            (&out_bits[..n - reach], &out_bits[reach..])
+        } else {
+            (&out_bits[reach..], &out_bits[..n - reach])
+        };
+        let here = if off >= 0 {
+            &mut bnd[..n - reach]
+        } else {
+            &mut bnd[reach..]
+        };
+        for ((b, &o), &t) in here.iter_mut().zip(from).zip(to) {
+            *b |= ((o >> k) & !(t >> back) & 1) << k;
+        }
+    }
+    bnd
+}
+
 /// The boundary half-edges (present, their twin absent) traced into closed loops, turning as
 /// far right as possible; vertices as global pixel indices (`origin`: the box's first column
 /// and row, and the image width).
@@ -376,21 +562,7 @@ fn trace_loops(
 ) -> Vec<Loop> {
     let offsets = DIRS.map(|(du, dv)| dv as isize * lw as isize + du as isize);
     let step = |l: usize, k: usize| -> usize { (l as isize + offsets[k]) as usize };
-    let mut bnd = vec![0u8; lw * lh];
-    for l in 0..lw * lh {
-        let bits = out_bits[l];
-        if bits == 0 {
-            continue;
-        }
-        for k in 0..8 {
-            if bits & (1 << k) != 0 {
-                let j = step(l, k);
-                if out_bits[j] & (1 << ((k + 4) % 8)) == 0 {
-                    bnd[l] |= 1 << k;
-                }
-            }
-        }
-    }
+    let mut bnd = boundary_half_edges(out_bits, lw, lh);
     // Turn as far right as possible (a U-turn last): the chain then follows one empty region,
     // so a hole that touches the outside at a single vertex keeps a loop of its own.
     let turn_score = |kin: usize, kout: usize| -> i32 {
@@ -647,6 +819,163 @@ mod tests {
             intrinsics: None,
         };
         (cloud, idx)
+    }
+
+    /// The edges, triangles, components and boundary half-edges of a patch, one test and one
+    /// triangle at a time, as the mesh was first built: what the passes without branches and
+    /// the cell tables must give.
+    fn reference_mesh(patch: &Patch<'_>, pitch: Real, opts: &MeshOptions) -> ReferenceMesh {
+        let (lw, lh) = (patch.lw, patch.lh);
+        let ok = |a: usize, b: usize| -> bool {
+            if !patch.inside[a] || !patch.inside[b] {
+                return false;
+            }
+            if patch.bridge[a] || patch.bridge[b] {
+                return true;
+            }
+            let (pa, pb) = (patch.point(a), patch.point(b));
+            let limit_m = max_edge_m(0.5 * (pa[2] + pb[2]) as Real, pitch, opts);
+            d3_squared(&pa, &pb) <= limit_m * limit_m
+        };
+        let mut edges = vec![0u8; lw * lh];
+        for v in 0..lh {
+            for u in 0..lw {
+                let l = v * lw + u;
+                let (right, below) = (u + 1 < lw, v + 1 < lh);
+                let bits = [
+                    right && ok(l, l + 1),
+                    below && ok(l, l + lw),
+                    right && below && ok(l, l + lw + 1),
+                    right && below && ok(l + 1, l + lw),
+                ];
+                edges[l] = (0..4).map(|k| u8::from(bits[k]) << k).sum();
+            }
+        }
+        let mut out_bits = vec![0u8; lw * lh];
+        let mut has_tri = vec![false; lw * lh];
+        let mut sets = UnionFind::new(lw * lh);
+        let mut triangles = 0;
+        for cv in 0..lh.saturating_sub(1) {
+            for cu in 0..lw.saturating_sub(1) {
+                let a = cv * lw + cu;
+                let (b, c, d) = (a + 1, a + lw, a + lw + 1);
+                let e = |l: usize, k: u8| edges[l] & (1 << k) != 0;
+                let (ab, ca, ad, bc, bd, dc) =
+                    (e(a, 0), e(a, 1), e(a, 2), e(a, 3), e(b, 1), e(c, 0));
+                let along_ad = [ab && bd && ad, ad && dc && ca];
+                let along_bc = [ab && bc && ca, bd && dc && bc];
+                let count = |t: [bool; 2]| t[0] as u8 + t[1] as u8;
+                let (na, nb) = (count(along_ad), count(along_bc));
+                if na == 0 && nb == 0 {
+                    continue;
+                }
+                let use_ad = if na != nb {
+                    na > nb
+                } else {
+                    d3_squared(&patch.point(a), &patch.point(d))
+                        <= d3_squared(&patch.point(b), &patch.point(c))
+                };
+                let (first, pair) = if use_ad { (0, along_ad) } else { (2, along_bc) };
+                for (j, kept) in pair.into_iter().enumerate() {
+                    if !kept {
+                        continue;
+                    }
+                    let (corners, dirs) = CELL_TRIANGLES[first + j];
+                    let at = corners.map(|k| [a, b, c, d][k]);
+                    for k in 0..3 {
+                        out_bits[at[k]] |= 1 << dirs[k];
+                        has_tri[at[k]] = true;
+                    }
+                    sets.union(at[0] as u32, at[1] as u32);
+                    sets.union(at[0] as u32, at[2] as u32);
+                    triangles += 1;
+                }
+            }
+        }
+        let (component, _) = components(&has_tri, &mut sets);
+        let mut bnd = vec![0u8; lw * lh];
+        for l in 0..lw * lh {
+            for (k, (du, dv)) in DIRS.iter().enumerate() {
+                if out_bits[l] & (1 << k) != 0 {
+                    let j = (l as isize + *dv as isize * lw as isize + *du as isize) as usize;
+                    if out_bits[j] & (1 << ((k + 4) % 8)) == 0 {
+                        bnd[l] |= 1 << k;
+                    }
+                }
+            }
+        }
+        ReferenceMesh {
+            edges,
+            out_bits,
+            has_tri,
+            triangles,
+            component,
+            bnd,
+        }
+    }
+
+    /// What [`reference_mesh`] gives, by the pass that gives it.
+    struct ReferenceMesh {
+        edges: Vec<u8>,
+        out_bits: Vec<u8>,
+        has_tri: Vec<bool>,
+        triangles: usize,
+        component: Vec<u32>,
+        bnd: Vec<u8>,
+    }
+
+    #[test]
+    fn the_mesh_passes_give_what_one_test_at_a_time_gives() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(17);
+        let pitch = 1.0 / 525.0;
+        let opts = MeshOptions::default();
+        for (lw, lh) in [(1, 1), (1, 7), (7, 1), (2, 2), (23, 17), (64, 40)] {
+            for _ in 0..20 {
+                let n = lw * lh;
+                // Patches of a rough surface with steps, holes and bridges, some of whose
+                // edges sit on the limit (a step of about one limit).
+                let step_m = rng.random_range(0.0..0.02);
+                let missing = rng.random_range(0.0..0.4);
+                let mut xyz = [vec![f32::NAN; n], vec![f32::NAN; n], vec![f32::NAN; n]];
+                let mut inside = vec![false; n];
+                let mut bridge = vec![false; n];
+                for l in 0..n {
+                    if rng.random_bool(missing) {
+                        continue;
+                    }
+                    let (u, v) = ((l % lw) as f64, (l / lw) as f64);
+                    let z = 1.0 + if rng.random_bool(0.2) { step_m } else { 0.0 };
+                    let z = z + rng.random_range(-0.002..0.002);
+                    inside[l] = true;
+                    bridge[l] = rng.random_bool(0.05);
+                    xyz[0][l] = (u * pitch * z) as f32;
+                    xyz[1][l] = (v * pitch * z) as f32;
+                    xyz[2][l] = z as f32;
+                }
+                let patch = Patch {
+                    lw,
+                    lh,
+                    inside: &inside,
+                    bridge: &bridge,
+                    xyz: [&xyz[0], &xyz[1], &xyz[2]],
+                };
+                let ReferenceMesh {
+                    edges,
+                    out_bits,
+                    has_tri,
+                    triangles,
+                    component,
+                    bnd,
+                } = reference_mesh(&patch, pitch, &opts);
+                assert_eq!(edge_bits(&patch, pitch, &opts), edges, "{lw}x{lh} edges");
+                let mut tri = triangulate(&patch, &edges);
+                assert_eq!(tri.out_bits, out_bits, "{lw}x{lh} triangles");
+                assert_eq!((tri.has_tri.clone(), tri.triangles), (has_tri, triangles));
+                assert_eq!(components(&tri.has_tri, &mut tri.sets).0, component);
+                assert_eq!(boundary_half_edges(&tri.out_bits, lw, lh), bnd);
+            }
+        }
     }
 
     #[test]

@@ -43,9 +43,9 @@ impl UnionFind {
         self.whole().union(a, b)
     }
 
-    /// The whole forest as one part.
+    /// The whole forest as one part (for [`UnionFindPart::union_root`]).
     #[inline]
-    fn whole(&mut self) -> UnionFindPart<'_> {
+    pub fn whole(&mut self) -> UnionFindPart<'_> {
         UnionFindPart {
             parent: &mut self.parent,
             base: 0,
