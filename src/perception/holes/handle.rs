@@ -341,23 +341,22 @@ pub(super) const HANDLE_CLOSE_CELLS: usize = 2;
 /// cells moved out by the closing's reach, on the plane, with what is seen through it
 /// ([`seen_through_outline`]). `None` when the handle does not enclose the seed (its bar
 /// leaves the picture, or part of it is hidden), or the hull takes in material or is more than
-/// 15 cm tall or 8 cm deep.
+/// 15 cm tall or 8 cm deep. The drawing is `enclosure` ([`HandleEnclosure::find`]).
 pub(super) fn handle_opening(
     ctx: &HoleContext<'_>,
     bodies: &ComponentBodies<'_>,
     component: u32,
-    body: &BodyCylinder,
-    plane_point: &Point,
+    (body, plane_point): (&BodyCylinder, &Point),
     seed: &Point,
     off_body_m: Real,
+    enclosure: &HandleEnclosure,
 ) -> Option<WholeOpening> {
-    let handle = handle_points(ctx, bodies, component, body, plane_point, off_body_m);
-    if handle.len() < 30 {
-        return None;
-    }
-    let raster = HandleRaster::draw(&handle, body.radius_m)?;
-    let closed = raster.grown(HANDLE_CLOSE_CELLS);
-    let region = raster.enclosed_at(&closed, body.coords(seed))?;
+    let HandleEnclosure {
+        raster,
+        closed,
+        outside,
+    } = enclosure;
+    let region = raster.enclosed_at(closed, outside, body.coords(seed))?;
     let mut flat: Vec<[Real; 2]> = (0..region.len())
         .filter(|&k| region[k])
         .map(|k| {
@@ -416,6 +415,50 @@ pub(super) fn handle_opening(
         behind,
         front,
     })
+}
+
+/// A handle drawn for its whole opening ([`handle_opening`]): the raster, its cells closed over
+/// gaps, and the empty cells reached from the raster's border (the rest of the empty cells is
+/// what the drawing encloses).
+pub(super) struct HandleEnclosure {
+    pub(super) raster: HandleRaster,
+    pub(super) closed: Vec<bool>,
+    pub(super) outside: Vec<bool>,
+}
+
+impl HandleEnclosure {
+    /// The handle beside `body` on the plane through `plane_point` ([`handle_points`]) drawn
+    /// and closed; `None` when fewer than 30 of its points are seen, the raster would be too
+    /// large, or the drawing encloses no empty cell, so that no seed can have an opening.
+    pub(super) fn find(
+        ctx: &HoleContext<'_>,
+        bodies: &ComponentBodies<'_>,
+        component: u32,
+        (body, plane_point): (&BodyCylinder, &Point),
+        off_body_m: Real,
+    ) -> Option<Self> {
+        let handle = handle_points(ctx, bodies, component, body, plane_point, off_body_m);
+        if handle.len() < 30 {
+            return None;
+        }
+        let raster = HandleRaster::draw(&handle, body.radius_m)?;
+        let closed = raster.grown(HANDLE_CLOSE_CELLS);
+        let (gw, gh) = (raster.gw, raster.gh);
+        let mut outside = vec![false; gw * gh];
+        let border: Vec<usize> = (0..gw * gh)
+            .filter(|&k| {
+                let (i, j) = (k % gw, k / gw);
+                (i == 0 || j == 0 || i == gw - 1 || j == gh - 1) && !closed[k]
+            })
+            .collect();
+        raster.flood(&closed, &mut outside, border);
+        let encloses = closed.iter().zip(&outside).any(|(c, o)| !c && !o);
+        encloses.then_some(HandleEnclosure {
+            raster,
+            closed,
+            outside,
+        })
+    }
 }
 
 /// A handle's material in (height along the body's axis, distance from it along the handle's
@@ -637,19 +680,16 @@ impl HandleRaster {
         }
     }
 
-    /// The empty cells `closed` encloses (not reached from the raster's border) that are
-    /// connected to the cell of `seed`, or to the nearest enclosed cell within 6 of it (the
-    /// seed of a loop with nothing inside lies on the bar).
-    pub(super) fn enclosed_at(&self, closed: &[bool], seed: (Real, Real)) -> Option<Vec<bool>> {
+    /// The empty cells `closed` encloses (not `outside`, the empty cells reached from the
+    /// raster's border) that are connected to the cell of `seed`, or to the nearest enclosed
+    /// cell within 6 of it (the seed of a loop with nothing inside lies on the bar).
+    pub(super) fn enclosed_at(
+        &self,
+        closed: &[bool],
+        outside: &[bool],
+        seed: (Real, Real),
+    ) -> Option<Vec<bool>> {
         let (gw, gh) = (self.gw, self.gh);
-        let mut outside = vec![false; gw * gh];
-        let border: Vec<usize> = (0..gw * gh)
-            .filter(|&k| {
-                let (i, j) = (k % gw, k / gw);
-                (i == 0 || j == 0 || i == gw - 1 || j == gh - 1) && !closed[k]
-            })
-            .collect();
-        self.flood(closed, &mut outside, border);
         let k0 = self.cell_of(seed.0, seed.1)?;
         let (i0, j0) = ((k0 % gw) as i64, (k0 / gw) as i64);
         let mut best: Option<(i64, usize)> = None;
@@ -668,7 +708,7 @@ impl HandleRaster {
         }
         let start = best?.1;
         // The region grows through enclosed cells only: the outside counts as closed.
-        let walls: Vec<bool> = closed.iter().zip(&outside).map(|(c, o)| *c || *o).collect();
+        let walls: Vec<bool> = closed.iter().zip(outside).map(|(c, o)| *c || *o).collect();
         let mut region = vec![false; gw * gh];
         self.flood(&walls, &mut region, vec![start]);
         Some(region)

@@ -385,6 +385,21 @@ pub fn analyse_loop(
         mean: contour_mean,
         z_ref_m: z_ref,
     };
+    // The handle beside the body, drawn for its whole opening; a loop refused as it stands is
+    // refused now when that drawing encloses no opening at all.
+    let plane_point = hole_plane_point(&est, contour_mean);
+    let off_body_m = off_body_m(contour_mean.z);
+    let enclosure = est
+        .body_cylinder
+        .filter(|_| in_body_plane)
+        .and_then(|body| {
+            HandleEnclosure::find(ctx, bodies, lp.component, (&body, &plane_point), off_body_m)
+        });
+    if let Err((reason, detail)) = &verdict
+        && enclosure.is_none()
+    {
+        return Err(reject(*reason, detail.clone(), None, contour_centre));
+    }
     let Opening {
         long,
         short,
@@ -395,7 +410,13 @@ pub fn analyse_loop(
         pole,
         width_m,
         whole_seen,
-    } = measure_opening(ctx, (bodies, lp.component), n_hat, &est, &contour);
+    } = measure_opening(
+        ctx,
+        (bodies, lp.component),
+        (n_hat, &est, &contour),
+        (plane_point, off_body_m),
+        enclosure,
+    );
     let seen = match (verdict, whole_seen) {
         (Ok(seen), _) => seen,
         (Err(_), Some(seen)) => seen,

@@ -35,13 +35,36 @@ pub(super) struct Opening {
     pub(super) whole_seen: Option<Real>,
 }
 
-/// Measures the opening of a loop on the plane of normal `n_hat` (see [`Opening`]).
+/// The point the hole's plane passes through: the thin band moved back by the tube's visible
+/// depth (the visible surface of a tube of radius r lies on average pi/4 r in front of its
+/// centre line), else the thin part of the contour, else the whole contour's mean.
+pub(super) fn hole_plane_point(est: &NormalEstimates, contour_mean: Point) -> Point {
+    match (est.band_centroid, est.tube_radius_m) {
+        (Some(bc), Some(r)) => {
+            bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
+        }
+        _ if !est.thin_pts.is_empty() => centroid(&est.thin_pts),
+        _ => contour_mean,
+    }
+}
+
+/// How far outside a body's surface a handle's material must lie at depth `z_m`: twice the
+/// sensor's noise plus a quantisation step, at least 4 mm.
+pub(super) fn off_body_m(z_m: Real) -> Real {
+    (2.0 * crate::perception::mesh2d::kinect_sigma_m(z_m)
+        + crate::perception::mesh2d::kinect_step_m(z_m))
+    .max(0.004)
+}
+
+/// Measures the opening of a loop on the plane of normal `n_hat` through `plane_point`
+/// ([`hole_plane_point`]; see [`Opening`]); `enclosure` is the handle beside the loop's body
+/// drawn for its whole opening ([`HandleEnclosure::find`]), where there is one.
 pub(super) fn measure_opening(
     ctx: &HoleContext<'_>,
     (bodies, component): (&ComponentBodies<'_>, u32),
-    n_hat: Vec3,
-    est: &NormalEstimates,
-    c: &ContourPoints<'_>,
+    (n_hat, est, c): (Vec3, &NormalEstimates, &ContourPoints<'_>),
+    (plane_point, off_body_m): (Point, Real),
+    enclosure: Option<HandleEnclosure>,
 ) -> Opening {
     let o = ctx.opts;
     // Long axis: PCA of the contour in the plane perpendicular to n_hat.
@@ -63,16 +86,6 @@ pub(super) fn measure_opening(
     let long = (e0 * a[0] + e1 * a[1]).normalize();
     let short = n_hat.cross(&long);
     let axes = [long, short, n_hat];
-    // The hole's plane: through the thin band moved back by the tube's visible depth (the
-    // visible surface of a tube of radius r lies on average pi/4 r in front of its centre
-    // line), else through the thin part of the contour, else through the whole contour.
-    let plane_point = match (est.band_centroid, est.tube_radius_m) {
-        (Some(bc), Some(r)) => {
-            bc + (bc - Point::origin()).normalize() * (std::f64::consts::FRAC_PI_4 * r)
-        }
-        _ if !est.thin_pts.is_empty() => centroid(&est.thin_pts),
-        _ => c.mean,
-    };
     // The contour as the camera sees it on that plane: each contour pixel's ray meets the plane.
     // Where the hole is bounded by a body seen edge-on (a mug handle viewed obliquely), this is
     // the opening the camera looks through, not the body's silhouette far in front of it.
@@ -136,17 +149,17 @@ pub(super) fn measure_opening(
         return seen(&on_plane);
     };
     let widened = seen(&body_bounded_opening(c.pts, &on_plane, &body));
-    let whole = handle_opening(
-        ctx,
-        bodies,
-        component,
-        &body,
-        &plane_point,
-        &widened.pole,
-        (2.0 * crate::perception::mesh2d::kinect_sigma_m(c.mean.z)
-            + crate::perception::mesh2d::kinect_step_m(c.mean.z))
-        .max(0.004),
-    );
+    let whole = enclosure.and_then(|e| {
+        handle_opening(
+            ctx,
+            bodies,
+            component,
+            (&body, &plane_point),
+            &widened.pole,
+            off_body_m,
+            &e,
+        )
+    });
     whole
         .and_then(|w| whole_opening(w, n_hat, &widened, &contour_3d, o, plateau_m))
         .unwrap_or(widened)
