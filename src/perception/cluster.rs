@@ -181,14 +181,32 @@ impl Clustering {
         }
         let excluded = support_exclusion(plane, supports);
         let mut groups = Vec::with_capacity(self.groups.len());
+        // Which of a group's points are excluded, each decided once (on two threads for a
+        // large group: a platform's face is most of one).
+        let excluded_of = |g: &[u32], out: &mut [bool]| {
+            for (o, &i) in out.iter_mut().zip(g) {
+                *o = excluded(&cloud.points[i as usize]);
+            }
+        };
         for g in self.groups {
-            if !g.iter().any(|&i| excluded(&cloud.points[i as usize])) {
+            let mut out = vec![false; g.len()];
+            if g.len() >= EXCLUSION_TWO_THREADS_MIN {
+                let half = g.len() / 2;
+                let (ga, gb) = g.split_at(half);
+                let (oa, ob) = out.split_at_mut(half);
+                on_two_threads(|| excluded_of(ga, oa), || excluded_of(gb, ob));
+            } else {
+                excluded_of(&g, &mut out);
+            }
+            if !out.contains(&true) {
                 groups.push(g);
                 continue;
             }
             let rest: Vec<u32> = g
-                .into_iter()
-                .filter(|&i| !excluded(&cloud.points[i as usize]))
+                .iter()
+                .zip(&out)
+                .filter(|&(_, &o)| !o)
+                .map(|(&i, _)| i)
                 .collect();
             // The label image is all `u32::MAX` here: it serves as the compact ids of `rest`.
             for (k, &i) in rest.iter().enumerate() {
@@ -204,6 +222,10 @@ impl Clustering {
         (clusters, label)
     }
 }
+
+/// The fewest points of a group whose exclusion by the supports
+/// ([`Clustering::without_supports`]) is decided on two threads.
+const EXCLUSION_TWO_THREADS_MIN: usize = 40_000;
 
 /// Whether a candidate point (its height above `plane` in range) belongs to one of `supports`,
 /// decided as the candidate pass decides it (the height in `f32`, as that pass computes it).
