@@ -345,8 +345,8 @@ fn triangulate(patch: &Patch<'_>, edges: &[u8]) -> Triangulation {
     let mut has_tri = vec![false; lw * lh];
     let mut forest = sets.whole();
     for cv in 0..lh.saturating_sub(1) {
-        // The root of the set of the last cell's corners, and which of them the cell to its
-        // right shares (its corners b and d are that cell's a and c).
+        // The root of the set that holds the last cell's corners, and which corners it had
+        // (its b and d are the next cell's a and c); `None` after a cell without triangles.
         let mut last: Option<(u32, u8)> = None;
         for cu in 0..lw.saturating_sub(1) {
             let a = cv * lw + cu;
