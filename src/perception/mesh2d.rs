@@ -178,13 +178,7 @@ pub fn mesh_cluster(
             xyz[k][l] = p[k];
         }
     }
-    let patch = Patch {
-        lw,
-        lh,
-        inside: &inside,
-        bridge: &bridge,
-        xyz: [&xyz[0], &xyz[1], &xyz[2]],
-    };
+    let patch = Patch::of(lw, lh, (&inside, &bridge), &xyz);
     let edges = edge_bits(&patch, pitch, opts);
     let mut tri = triangulate(&patch, &edges);
     let (component, component_sizes) = components(&tri.has_tri, &mut tri.sets);
@@ -214,7 +208,23 @@ struct Patch<'a> {
     xyz: [&'a [f32]; 3],
 }
 
-impl Patch<'_> {
+impl<'a> Patch<'a> {
+    /// The patch `lw` x `lh` of these flags (inside the cluster, a bridge) and coordinates.
+    fn of(
+        lw: usize,
+        lh: usize,
+        (inside, bridge): (&'a [bool], &'a [bool]),
+        xyz: &'a [Vec<f32>; 3],
+    ) -> Self {
+        Patch {
+            lw,
+            lh,
+            inside,
+            bridge,
+            xyz: [&xyz[0], &xyz[1], &xyz[2]],
+        }
+    }
+
     /// The point at local pixel `l`.
     #[inline]
     fn point(&self, l: usize) -> [f32; 3] {
@@ -232,39 +242,19 @@ fn edge_bits(patch: &Patch<'_>, pitch: Real, opts: &MeshOptions) -> Vec<u8> {
     if lw == 0 {
         return edges;
     }
+    let n = lw - 1;
+    let run = |a: &Run<'_>, b: &Run<'_>, out: &mut [u8], bit| edge_run(a, b, out, bit, pitch, opts);
     for v in 0..lh {
         let row = v * lw;
         let out = &mut edges[row..row + lw];
         let here = patch.row(row, 0..lw);
-        // To the right.
-        edge_run(
-            &here.cut(0..lw - 1),
-            &here.cut(1..lw),
-            &mut out[..lw - 1],
-            0,
-            pitch,
-            opts,
-        );
+        run(&here.cut(0..n), &here.cut(1..lw), &mut out[..n], 0);
         if v + 1 < lh {
-            let below = patch.row(row + lw, 0..lw);
             // Down, down the diagonal, and the anti-diagonal of the cell (l + 1 to l + lw).
-            edge_run(&here, &below, out, 1, pitch, opts);
-            edge_run(
-                &here.cut(0..lw - 1),
-                &below.cut(1..lw),
-                &mut out[..lw - 1],
-                2,
-                pitch,
-                opts,
-            );
-            edge_run(
-                &here.cut(1..lw),
-                &below.cut(0..lw - 1),
-                &mut out[..lw - 1],
-                3,
-                pitch,
-                opts,
-            );
+            let below = patch.row(row + lw, 0..lw);
+            run(&here, &below, out, 1);
+            run(&here.cut(0..n), &below.cut(1..lw), &mut out[..n], 2);
+            run(&here.cut(1..lw), &below.cut(0..n), &mut out[..n], 3);
         }
     }
     edges
@@ -953,27 +943,19 @@ mod tests {
                     xyz[1][l] = (v * pitch * z) as f32;
                     xyz[2][l] = z as f32;
                 }
-                let patch = Patch {
-                    lw,
-                    lh,
-                    inside: &inside,
-                    bridge: &bridge,
-                    xyz: [&xyz[0], &xyz[1], &xyz[2]],
-                };
-                let ReferenceMesh {
-                    edges,
-                    out_bits,
-                    has_tri,
-                    triangles,
-                    component,
-                    bnd,
-                } = reference_mesh(&patch, pitch, &opts);
-                assert_eq!(edge_bits(&patch, pitch, &opts), edges, "{lw}x{lh} edges");
-                let mut tri = triangulate(&patch, &edges);
-                assert_eq!(tri.out_bits, out_bits, "{lw}x{lh} triangles");
-                assert_eq!((tri.has_tri.clone(), tri.triangles), (has_tri, triangles));
-                assert_eq!(components(&tri.has_tri, &mut tri.sets).0, component);
-                assert_eq!(boundary_half_edges(&tri.out_bits, lw, lh), bnd);
+                let patch = Patch::of(lw, lh, (&inside, &bridge), &xyz);
+                let want = reference_mesh(&patch, pitch, &opts);
+                assert_eq!(
+                    edge_bits(&patch, pitch, &opts),
+                    want.edges,
+                    "{lw}x{lh} edges"
+                );
+                let mut tri = triangulate(&patch, &want.edges);
+                assert_eq!(tri.out_bits, want.out_bits, "{lw}x{lh} triangles");
+                assert_eq!(tri.has_tri, want.has_tri);
+                assert_eq!(tri.triangles, want.triangles);
+                assert_eq!(components(&tri.has_tri, &mut tri.sets).0, want.component);
+                assert_eq!(boundary_half_edges(&tri.out_bits, lw, lh), want.bnd);
             }
         }
     }
