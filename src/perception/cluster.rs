@@ -188,8 +188,10 @@ impl Clustering {
                 *o = excluded(&cloud.points[i as usize]);
             }
         };
+        let mut out = Vec::new();
         for g in self.groups {
-            let mut out = vec![false; g.len()];
+            out.clear();
+            out.resize(g.len(), false);
             if g.len() >= EXCLUSION_TWO_THREADS_MIN {
                 let half = g.len() / 2;
                 let (ga, gb) = g.split_at(half);

@@ -243,15 +243,20 @@ fn edge_bits(patch: &Patch<'_>, pitch: Real, opts: &MeshOptions) -> Vec<u8> {
         return edges;
     }
     let n = lw - 1;
+    let all = Run {
+        inside: patch.inside,
+        bridge: patch.bridge,
+        xyz: patch.xyz,
+    };
     let run = |a: &Run<'_>, b: &Run<'_>, out: &mut [u8], bit| edge_run(a, b, out, bit, pitch, opts);
     for v in 0..lh {
         let row = v * lw;
         let out = &mut edges[row..row + lw];
-        let here = patch.row(row, 0..lw);
+        let here = all.cut(row..row + lw);
         run(&here.cut(0..n), &here.cut(1..lw), &mut out[..n], 0);
         if v + 1 < lh {
             // Down, down the diagonal, and the anti-diagonal of the cell (l + 1 to l + lw).
-            let below = patch.row(row + lw, 0..lw);
+            let below = all.cut(row + lw..row + 2 * lw);
             run(&here, &below, out, 1);
             run(&here.cut(0..n), &below.cut(1..lw), &mut out[..n], 2);
             run(&here.cut(1..lw), &below.cut(0..n), &mut out[..n], 3);
@@ -265,18 +270,6 @@ struct Run<'a> {
     inside: &'a [bool],
     bridge: &'a [bool],
     xyz: [&'a [f32]; 3],
-}
-
-impl<'a> Patch<'a> {
-    /// The pixels `range` of the row that starts at local pixel `row`.
-    fn row(&self, row: usize, range: std::ops::Range<usize>) -> Run<'a> {
-        let r = row + range.start..row + range.end;
-        Run {
-            inside: &self.inside[r.clone()],
-            bridge: &self.bridge[r.clone()],
-            xyz: self.xyz.map(|c| &c[r.clone()]),
-        }
-    }
 }
 
 impl<'a> Run<'a> {

@@ -613,15 +613,8 @@ fn inner_box(hull: &[[Real; 2]], least_cross: &[Real]) -> Option<[Real; 4]> {
     let c = hull
         .iter()
         .fold([0.0, 0.0], |s, q| [s[0] + q[0] / n, s[1] + q[1] / n]);
-    let (lo, hi) = hull
-        .iter()
-        .fold(([Real::MAX; 2], [Real::MIN; 2]), |(lo, hi), q| {
-            (
-                [lo[0].min(q[0]), lo[1].min(q[1])],
-                [hi[0].max(q[0]), hi[1].max(q[1])],
-            )
-        });
-    let half = [0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])];
+    let (x0, y0, x1, y1) = crate::geometry::polygon::bounds(hull);
+    let half = [0.5 * (x1 - x0), 0.5 * (y1 - y0)];
     // Each edge's bound moved in by the clearance, worked out once for every corner tested.
     let clear_cross: Vec<Real> = (0..hull.len())
         .map(|i| least_cross[i] - edge_bound(hull, i, INNER_BOX_CLEARANCE_M))
