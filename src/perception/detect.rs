@@ -666,8 +666,8 @@ mod tests {
     }
 
     /// The groups shared between two threads give what one thread gives, hole for hole and
-    /// loop for loop: on a real scan with a dozen objects and on scenes with a wall behind
-    /// the table (both large enough to be shared).
+    /// loop for loop: on a real scan with a dozen objects and on two platform scenes (all
+    /// large enough to be shared; the wall scenes were until their walls left the clusters).
     #[test]
     fn two_mesh_threads_find_what_one_finds() {
         let scan = concat!(env!("CARGO_MANIFEST_DIR"), "/data/scans/mosd_test64.pcd");
@@ -675,8 +675,8 @@ mod tests {
             crate::perception::io::read_cloud(std::path::Path::new(scan), None, 1 << 23).unwrap(),
             Viewpoint::default(),
         )];
-        for seed in [1000, 1001] {
-            let scene = generate_varied(seed, Variation::Wall);
+        for seed in [1000, 1007] {
+            let scene = generate_varied(seed, Variation::Platform);
             clouds.push((scene.render(seed), Viewpoint::from_camera(scene.camera())));
         }
         let opts = DetectOptions {

@@ -70,6 +70,8 @@ pub struct Plane {
     pub up_angle_rad: Option<Real>,
     /// Convex hull of the inliers in the plane frame (x, y metres): the table's extent.
     pub extent_hull_in_plane: Vec<[Real; 2]>,
+    /// The walls found beside the table (see [`Wall`]): their points are not objects.
+    pub walls: Vec<Wall>,
     /// Pose of the plane frame in the camera frame (z = normal).
     #[serde(skip)]
     pub camera_from_plane: Iso3,
@@ -189,6 +191,7 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let mut alive = vec![true; sample.len()];
     let min_support = ((sample.len() as Real * opts.min_fraction) as usize).max(30);
     let mut found: Vec<Found> = Vec::new();
+    let mut found_inliers: Vec<Vec<usize>> = Vec::new();
     for _ in 0..opts.max_planes {
         let Some(f) = extract_plane(&sample, &alive, &mut rng, opts, min_support) else {
             break;
@@ -205,6 +208,7 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         }
         let meets = angle_between(&n, &up) <= up_tol;
         found.push((Hypothesis { n, d }, area, meets, inl.len()));
+        found_inliers.push(inl);
     }
     if found.is_empty() {
         return Err(NoPlane::NoSupport {
@@ -220,7 +224,11 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             best_off_deg: angle_between(&found[best].0.n, &up).to_degrees(),
         });
     }
-    let table = table_plane(&sample, stride, &found[best], opts, up);
+    let mut table = table_plane(&sample, stride, &found[best], opts, up);
+    table.walls = (0..found.len())
+        .filter(|&i| i != best)
+        .filter_map(|i| wall_beside(&table, &sample, &found[i], &found_inliers[i], opts))
+        .collect();
     Ok(PlaneSearch { table, extracted })
 }
 
@@ -444,8 +452,122 @@ fn table_plane(
         rms_m,
         up_angle_rad: opts.up_in_camera.map(|_| angle_between(&n, &up)),
         extent_hull_in_plane: hull,
+        walls: Vec::new(),
         camera_from_plane,
     }
+}
+
+/// The least angle between a wall's normal and the table's (degrees): a wall is steep.
+pub const WALL_MIN_TILT_DEG: Real = 60.0;
+
+/// The least area of a wall (its sampled inliers' pixel footprints, m^2): more than any face of
+/// an object we hook shows (objects are at most 40 cm tall; the side of a milk carton in
+/// `pcl_milk_cartoon_all_small_clorox.pcd`, extracted as a plane, covers 0.03 m^2), less than
+/// the wall behind `pcl_table_scene_mug_stereo_textured.pcd` (0.27 m^2) or the generator's wall
+/// and higher bench's front (0.19-0.73 m^2).
+pub const WALL_MIN_AREA_M2: Real = 0.1;
+
+/// How far beyond the hull of its sampled inliers a point near a wall's plane is still on the
+/// wall (metres): a little more than the sample's spacing there (every 8th pixel, about 2 cm
+/// at 1.3 m).
+pub const WALL_EXTENT_MARGIN_M: Real = 0.05;
+
+/// A steep plane beside the table too large for any object (a wall behind it, a shelf's back,
+/// the front of a higher bench): points within `band_m` of it, inside its extent, are not
+/// objects.
+#[derive(Debug, Clone, Serialize)]
+pub struct Wall {
+    /// Unit normal in the camera frame, towards the camera, and offset (metres).
+    pub normal: [Real; 3],
+    pub offset_m: Real,
+    /// Angle between its normal and the table's, degrees.
+    pub tilt_deg: Real,
+    /// Area its sampled inliers cover (pixel footprints), m^2.
+    pub area_m2: Real,
+    /// Half thickness of the wall's band: the plane stage's inlier distance (metres).
+    pub band_m: Real,
+    /// Convex hull of its sampled inliers in the wall's frame: x along the table's plane,
+    /// y = normal x x (metres).
+    pub extent_hull_in_wall: Vec<[Real; 2]>,
+    /// The wall frame's x and y axes in the camera frame.
+    #[serde(skip)]
+    axes_camera: [Vec3; 2],
+}
+
+impl Wall {
+    /// The wall with its extent grown by [`WALL_EXTENT_MARGIN_M`], for testing many points.
+    pub fn cover(&self) -> WallCover<'_> {
+        WallCover {
+            plane: [
+                self.normal[0] as f32,
+                self.normal[1] as f32,
+                self.normal[2] as f32,
+                self.offset_m as f32,
+            ],
+            band_m: self.band_m as f32,
+            axes_camera: self.axes_camera,
+            extent: GrownConvex::new(&self.extent_hull_in_wall, WALL_EXTENT_MARGIN_M),
+        }
+    }
+}
+
+/// A [`Wall`] prepared for testing points ([`Wall::cover`]).
+pub struct WallCover<'a> {
+    plane: [f32; 4],
+    band_m: f32,
+    axes_camera: [Vec3; 2],
+    extent: GrownConvex<'a>,
+}
+
+impl WallCover<'_> {
+    /// True when a camera-frame point lies on the wall: within its band and over its grown
+    /// extent.
+    #[inline]
+    pub fn holds(&self, p: &[f32; 3]) -> bool {
+        let [nx, ny, nz, d] = self.plane;
+        let dist = nx * p[0] + ny * p[1] + nz * p[2] + d;
+        if dist.abs() > self.band_m {
+            return false;
+        }
+        let q = Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real);
+        self.extent
+            .contains([self.axes_camera[0].dot(&q), self.axes_camera[1].dot(&q)])
+    }
+}
+
+/// An extracted plane other than the table as a [`Wall`], when it is steep and large enough
+/// ([`WALL_MIN_TILT_DEG`], [`WALL_MIN_AREA_M2`]); its extent from its sampled inliers.
+fn wall_beside(
+    table: &Plane,
+    sample: &[Point],
+    found: &Found,
+    inliers: &[usize],
+    opts: &PlaneOptions,
+) -> Option<Wall> {
+    let (n, d) = orient(found.0.n, found.0.d);
+    let table_n = table.normal_vec();
+    let tilt_deg = n.dot(&table_n).abs().min(1.0).acos().to_degrees();
+    if tilt_deg < WALL_MIN_TILT_DEG || found.1 < WALL_MIN_AREA_M2 {
+        return None;
+    }
+    let x_axis = table_n.cross(&n).normalize();
+    let y_axis = n.cross(&x_axis);
+    let keep = (inliers.len() / 600).max(1);
+    let mut xy: Vec<[Real; 2]> = inliers
+        .iter()
+        .step_by(keep)
+        .map(|&i| [x_axis.dot(&sample[i].coords), y_axis.dot(&sample[i].coords)])
+        .collect();
+    let hull = convex_hull(&mut xy);
+    (hull.len() >= 3).then(|| Wall {
+        normal: [n.x, n.y, n.z],
+        offset_m: d,
+        tilt_deg,
+        area_m2: found.1,
+        band_m: opts.threshold_m,
+        extent_hull_in_wall: hull,
+        axes_camera: [x_axis, y_axis],
+    })
 }
 
 /// The lowest height above a plane at which a point at `range_m` from the camera stands on

@@ -42,6 +42,13 @@ pub struct SupportOptions {
     /// Smallest fraction of the hull its points cover (default 0.5; a filled face is near 1,
     /// a horizontal slice through a wall far below).
     pub min_fill: Real,
+    /// Steepest face, as the median angle between the table's normal and the surface's local
+    /// normals at the face's points, degrees (default 45). Faces of boxes and platforms in
+    /// the generator's scenes and in the real scans are at 9-24 degrees (the normals of
+    /// neighbouring Kinect points are noisy); the horizontal band of a wall behind the table,
+    /// which passes the fill test because its points' footprints are reckoned as if they lay
+    /// on a horizontal face, is at 74-81.
+    pub max_tilt_deg: Real,
     /// Fewest points of the cluster standing on the face: more than `resting_above_m` above
     /// it, inside its hull (default 40).
     pub min_resting_points: usize,
@@ -70,6 +77,7 @@ impl Default for SupportOptions {
             min_points: 300,
             min_area_m2: 0.006,
             min_fill: 0.5,
+            max_tilt_deg: 45.0,
             min_resting_points: 40,
             resting_above_m: 0.02,
             min_height_m: 0.03,
@@ -93,6 +101,8 @@ pub struct Support {
     pub area_m2: Real,
     /// Fraction of the hull the face's points cover.
     pub fill: Real,
+    /// Median angle between the table's normal and the face's local surface normals, degrees.
+    pub tilt_deg: Real,
     /// Points of the cluster standing on it.
     pub resting_points: usize,
     /// Heights above the table that leave the clusters inside the hull: the face's band and
@@ -186,6 +196,44 @@ fn face_height(heights: &[Real], top_m: Real, opts: &SupportOptions) -> Option<R
     Some(*band.select_nth_unstable_by(mid, Real::total_cmp).1)
 }
 
+/// The grid step of the local normals of [`face_tilt_deg`], pixels.
+const TILT_STEP_PX: usize = 3;
+
+/// The median angle between the table's normal `n` and the surface's local normal at the
+/// given pixels (at most about 400 of them), degrees; the local normal is the cross product of
+/// the steps between the pixels `TILT_STEP_PX` to either side in the grid, along u and along v.
+/// None when fewer than 20 pixels have all four neighbours.
+fn face_tilt_deg(cloud: &PointCloud, n: &crate::geometry::Vec3, pixels: &[u32]) -> Option<Real> {
+    let (w, h) = (cloud.width, cloud.height);
+    let k = TILT_STEP_PX;
+    let at = |u: usize, v: usize| {
+        let p = cloud.points[v * w + u];
+        p.iter()
+            .all(|x| x.is_finite())
+            .then(|| crate::geometry::Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real))
+    };
+    let mut tilts: Vec<Real> = pixels
+        .iter()
+        .step_by((pixels.len() / 400).max(1))
+        .filter_map(|&i| {
+            let (u, v) = (i as usize % w, i as usize / w);
+            if u < k || v < k || u + k >= w || v + k >= h {
+                return None;
+            }
+            let along_u = at(u + k, v)? - at(u - k, v)?;
+            let along_v = at(u, v + k)? - at(u, v - k)?;
+            let normal = along_u.cross(&along_v);
+            let len = normal.norm();
+            (len > 0.0).then(|| (normal.dot(n).abs() / len).min(1.0).acos().to_degrees())
+        })
+        .collect();
+    if tilts.len() < 20 {
+        return None;
+    }
+    let mid = tilts.len() / 2;
+    Some(*tilts.select_nth_unstable_by(mid, Real::total_cmp).1)
+}
+
 /// Finds the raised supports in the clusters of a first clustering: at most one per cluster
 /// (the face with the most points). `pitch` is the angle of one pixel (1 / focal length).
 pub fn find_raised_supports(
@@ -251,6 +299,7 @@ pub fn find_raised_supports(
             continue;
         };
         let mut xy = Vec::new();
+        let mut band_pixels = Vec::new();
         let mut footprint_m2 = 0.0;
         for (&i, &h) in c.indices.iter().zip(&heights) {
             if (h - face_h).abs() > opts.band_m {
@@ -258,9 +307,19 @@ pub fn find_raised_supports(
             }
             let (q, f) = on_face(i);
             xy.push(q);
+            band_pixels.push(i);
             footprint_m2 += f;
         }
         if xy.len() < opts.min_points {
+            continue;
+        }
+        // A horizontal band through a wall or a box's side passes the fill test when it is
+        // seen obliquely (its points' footprints are reckoned as if on a horizontal face), but
+        // its surface is steep.
+        let Some(tilt_deg) = face_tilt_deg(cloud, &n, &band_pixels) else {
+            continue;
+        };
+        if tilt_deg > opts.max_tilt_deg {
             continue;
         }
         let keep = (xy.len() / 800).max(1);
@@ -319,6 +378,7 @@ pub fn find_raised_supports(
             hull_in_plane: hull,
             area_m2,
             fill,
+            tilt_deg,
             resting_points,
             excluded_heights_m: [
                 face_h - 2.0 * opts.band_m,
@@ -343,6 +403,7 @@ mod tests {
             hull_in_plane: vec![[0.0, 0.0], [0.1, 0.0], [0.1, 0.1], [0.0, 0.1]],
             area_m2: 0.01,
             fill: 0.9,
+            tilt_deg: 10.0,
             resting_points: 500,
             excluded_heights_m: [0.092, 0.105],
             hull_margin_m: 0.015,

@@ -326,6 +326,77 @@ fn a_floor_a_wall_or_a_higher_table_is_never_taken_for_the_table() {
 }
 
 #[test]
+fn a_wall_behind_the_table_is_neither_an_object_nor_a_support() {
+    // The wall variation: a wall whose face is at x = 1.26 m in the base frame, just behind
+    // the table's far edge (x = 1.25 m), rising 85 cm above it. The plane stage finds it as a
+    // wall, and no cluster takes its points (before, it was the largest cluster, 80,000 points,
+    // cut in two by a horizontal band of it taken for a raised support).
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let seed = 1000;
+    let scene = generate_varied(seed, Variation::Wall);
+    let camera = scene.camera();
+    let cloud = scene.render(seed);
+    let det = detect(
+        &cloud,
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(camera),
+    )
+    .unwrap();
+    assert_eq!(det.plane.walls.len(), 1, "{:?}", det.planes);
+    assert!(
+        det.plane.walls[0].tilt_deg > 85.0,
+        "{:?}",
+        det.plane.walls[0]
+    );
+    assert!(det.supports.is_empty(), "{:?}", det.supports);
+    let near_the_wall = det
+        .clusters
+        .iter()
+        .flat_map(|c| &c.indices)
+        .filter(|&&i| {
+            let p = Point::from(cloud.points[i as usize].map(f64::from));
+            (camera * p).x > 1.24
+        })
+        .count();
+    assert!(
+        near_the_wall < 50,
+        "{near_the_wall} cluster points at the wall"
+    );
+}
+
+#[test]
+fn a_horizontal_band_of_a_wall_is_no_raised_support() {
+    // The same scene with the wall left among the objects (as when the plane stage does not
+    // extract it): a band of the wall at one height covers its thin hull more than once over
+    // (its points' footprints are reckoned as if on a horizontal face) and has wall points
+    // above it, but the wall's surface is steep there.
+    use holeplan::perception::cluster::Clustering;
+    use holeplan::perception::plane::find_table;
+    use holeplan::perception::support::{SupportOptions, find_raised_supports};
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let seed = 1000;
+    let scene = generate_varied(seed, Variation::Wall);
+    let cloud = scene.render(seed);
+    let opts = DetectOptions::default();
+    let mut table = find_table(&cloud, &opts.plane).unwrap().table;
+    table.walls.clear();
+    let first = Clustering::of(&cloud, &table, &opts.cluster);
+    let k = cloud.intrinsics.unwrap();
+    let pitch = 1.0 / (k.fx * k.fy).sqrt();
+    let supports = |support: &SupportOptions| {
+        find_raised_supports(&cloud, &table, &first.clusters, pitch, 0.005, support)
+    };
+    assert!(supports(&opts.support).is_empty());
+    // The rule that refuses it: without the bound on the face's slope, the band passes.
+    let steep = supports(&SupportOptions {
+        max_tilt_deg: 90.0,
+        ..opts.support.clone()
+    });
+    assert_eq!(steep.len(), 1, "{steep:?}");
+    assert!(steep[0].tilt_deg > 60.0 && steep[0].fill > 1.0, "{steep:?}");
+}
+
+#[test]
 fn a_ring_on_a_platform_that_hides_the_table_under_it_is_still_an_object() {
     // Seed 1132 on the 8 cm platform: the platform covers the table in front of the ring, so
     // the ring's footprint lies outside the hull of the table's visible points; it counts as
