@@ -327,7 +327,7 @@ fn candidate_pixels(
     id: &mut [u32],
 ) -> (Vec<u32>, usize, bool) {
     let excluded = support_exclusion(plane, supports);
-    let walls: Vec<_> = plane.walls.iter().map(|w| w.cover()).collect();
+    let surfaces: Vec<_> = plane.surfaces.iter().map(|w| w.cover(plane)).collect();
     let n = cloud.points.len();
     // One pass: candidate pixels get compact ids (the union-find runs over them only).
     let (nx, ny, nz, d) = plane_coefficients_f32(plane);
@@ -373,7 +373,7 @@ fn candidate_pixels(
                         if !supports.is_empty() && excluded(&block[j]) {
                             continue;
                         }
-                        if !walls.is_empty() && walls.iter().any(|w| w.holds(&block[j])) {
+                        if !surfaces.is_empty() && surfaces.iter().any(|w| w.holds(&block[j])) {
                             continue;
                         }
                         *slot = pixels.len() as u32;
@@ -548,7 +548,7 @@ mod tests {
             rms_m: 0.0,
             up_angle_rad: None,
             extent_hull_in_plane: vec![[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]],
-            walls: Vec::new(),
+            surfaces: Vec::new(),
             camera_from_plane: Iso3::translation(0.0, 0.0, 2.0),
         }
     }

@@ -70,8 +70,9 @@ pub struct Plane {
     pub up_angle_rad: Option<Real>,
     /// Convex hull of the inliers in the plane frame (x, y metres): the table's extent.
     pub extent_hull_in_plane: Vec<[Real; 2]>,
-    /// The walls found beside the table (see [`Wall`]): their points are not objects.
-    pub walls: Vec<Wall>,
+    /// The extracted planes beside the table that no object is (walls, surfaces beyond the
+    /// table; see [`Surface`]): their points are not objects.
+    pub surfaces: Vec<Surface>,
     /// Pose of the plane frame in the camera frame (z = normal).
     #[serde(skip)]
     pub camera_from_plane: Iso3,
@@ -225,9 +226,9 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
         });
     }
     let mut table = table_plane(&sample, stride, &found[best], opts, up);
-    table.walls = (0..found.len())
+    table.surfaces = (0..found.len())
         .filter(|&i| i != best)
-        .filter_map(|i| wall_beside(&table, &sample, &found[i], &found_inliers[i], opts))
+        .filter_map(|i| surface_beside(&table, &sample, &found[i], &found_inliers[i], opts))
         .collect();
     Ok(PlaneSearch { table, extracted })
 }
@@ -452,7 +453,7 @@ fn table_plane(
         rms_m,
         up_angle_rad: opts.up_in_camera.map(|_| angle_between(&n, &up)),
         extent_hull_in_plane: hull,
-        walls: Vec::new(),
+        surfaces: Vec::new(),
         camera_from_plane,
     }
 }
@@ -467,16 +468,34 @@ pub const WALL_MIN_TILT_DEG: Real = 60.0;
 /// and higher bench's front (0.19-0.73 m^2).
 pub const WALL_MIN_AREA_M2: Real = 0.1;
 
-/// How far beyond the hull of its sampled inliers a point near a wall's plane is still on the
-/// wall (metres): a little more than the sample's spacing there (every 8th pixel, about 2 cm
-/// at 1.3 m).
-pub const WALL_EXTENT_MARGIN_M: Real = 0.05;
+/// The largest fraction of a plane's sampled inliers over the table's extent for it to lie
+/// beyond the table ([`SurfaceKind::BeyondTheTable`]); a cluster needs half of its footprint
+/// over the extent to be an object.
+pub const BEYOND_MAX_INSIDE_FRACTION: Real = 0.1;
 
-/// A steep plane beside the table too large for any object (a wall behind it, a shelf's back,
-/// the front of a higher bench): points within `band_m` of it, inside its extent, are not
-/// objects.
+/// How far beyond the hull of its sampled inliers a point near a surface's plane is still on
+/// it (metres): a little more than the sample's spacing there (every 8th pixel, about 2 cm
+/// at 1.3 m).
+pub const SURFACE_EXTENT_MARGIN_M: Real = 0.05;
+
+/// Why an extracted plane is a [`Surface`] that no object is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SurfaceKind {
+    /// Steep and too large for any object: a wall behind the table, a shelf's back, the front
+    /// of a higher bench ([`WALL_MIN_TILT_DEG`], [`WALL_MIN_AREA_M2`]).
+    Wall,
+    /// Its inliers lie beyond the table's extent ([`BEYOND_MAX_INSIDE_FRACTION`]): a higher
+    /// bench or a shelf behind the table, a floor beside it. Only its points beyond the
+    /// table's extent are taken out.
+    BeyondTheTable,
+}
+
+/// An extracted plane other than the table that no object is: points within `band_m` of it,
+/// over its extent, are not objects (they are not clustered).
 #[derive(Debug, Clone, Serialize)]
-pub struct Wall {
+pub struct Surface {
+    pub kind: SurfaceKind,
     /// Unit normal in the camera frame, towards the camera, and offset (metres).
     pub normal: [Real; 3],
     pub offset_m: Real,
@@ -484,20 +503,22 @@ pub struct Wall {
     pub tilt_deg: Real,
     /// Area its sampled inliers cover (pixel footprints), m^2.
     pub area_m2: Real,
-    /// Half thickness of the wall's band: the plane stage's inlier distance (metres).
+    /// Fraction of its sampled inliers over the table's extent.
+    pub inside_table_fraction: Real,
+    /// Half thickness of its band: the plane stage's inlier distance (metres).
     pub band_m: Real,
-    /// Convex hull of its sampled inliers in the wall's frame: x along the table's plane,
-    /// y = normal x x (metres).
-    pub extent_hull_in_wall: Vec<[Real; 2]>,
-    /// The wall frame's x and y axes in the camera frame.
+    /// Convex hull of its sampled inliers in its own frame (metres; axes in `axes_camera`).
+    pub extent_hull: Vec<[Real; 2]>,
+    /// The frame's x and y axes in the camera frame (perpendicular to the normal).
     #[serde(skip)]
     axes_camera: [Vec3; 2],
 }
 
-impl Wall {
-    /// The wall with its extent grown by [`WALL_EXTENT_MARGIN_M`], for testing many points.
-    pub fn cover(&self) -> WallCover<'_> {
-        WallCover {
+impl Surface {
+    /// The surface with its extent grown by [`SURFACE_EXTENT_MARGIN_M`], for testing many
+    /// points; `table` is the plane it was found beside.
+    pub fn cover<'a>(&'a self, table: &'a Plane) -> SurfaceCover<'a> {
+        SurfaceCover {
             plane: [
                 self.normal[0] as f32,
                 self.normal[1] as f32,
@@ -506,22 +527,27 @@ impl Wall {
             ],
             band_m: self.band_m as f32,
             axes_camera: self.axes_camera,
-            extent: GrownConvex::new(&self.extent_hull_in_wall, WALL_EXTENT_MARGIN_M),
+            extent: GrownConvex::new(&self.extent_hull, SURFACE_EXTENT_MARGIN_M),
+            beyond: (self.kind == SurfaceKind::BeyondTheTable)
+                .then(|| (table, table.camera_from_plane.inverse())),
         }
     }
 }
 
-/// A [`Wall`] prepared for testing points ([`Wall::cover`]).
-pub struct WallCover<'a> {
+/// A [`Surface`] prepared for testing points ([`Surface::cover`]).
+pub struct SurfaceCover<'a> {
     plane: [f32; 4],
     band_m: f32,
     axes_camera: [Vec3; 2],
     extent: GrownConvex<'a>,
+    /// For a surface beyond the table: the table, and its plane frame from the camera's.
+    beyond: Option<(&'a Plane, Iso3)>,
 }
 
-impl WallCover<'_> {
-    /// True when a camera-frame point lies on the wall: within its band and over its grown
-    /// extent.
+impl SurfaceCover<'_> {
+    /// True when a camera-frame point lies on the surface: within its band and over its grown
+    /// extent, and for a surface beyond the table, not over the table's extent (an object on
+    /// the table by its edge keeps the points at the height of a bench behind).
     #[inline]
     pub fn holds(&self, p: &[f32; 3]) -> bool {
         let [nx, ny, nz, d] = self.plane;
@@ -530,42 +556,71 @@ impl WallCover<'_> {
             return false;
         }
         let q = Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real);
-        self.extent
+        if !self
+            .extent
             .contains([self.axes_camera[0].dot(&q), self.axes_camera[1].dot(&q)])
+        {
+            return false;
+        }
+        match &self.beyond {
+            Some((table, plane_from_camera)) => {
+                let f = plane_from_camera * Point::from(q);
+                !table.extent_contains([f.x, f.y])
+            }
+            None => true,
+        }
     }
 }
 
-/// An extracted plane other than the table as a [`Wall`], when it is steep and large enough
-/// ([`WALL_MIN_TILT_DEG`], [`WALL_MIN_AREA_M2`]); its extent from its sampled inliers.
-fn wall_beside(
+/// An extracted plane other than the table as a [`Surface`], when it is a wall or lies beyond
+/// the table; its extent from its sampled inliers.
+fn surface_beside(
     table: &Plane,
     sample: &[Point],
     found: &Found,
     inliers: &[usize],
     opts: &PlaneOptions,
-) -> Option<Wall> {
+) -> Option<Surface> {
     let (n, d) = orient(found.0.n, found.0.d);
-    let table_n = table.normal_vec();
-    let tilt_deg = n.dot(&table_n).abs().min(1.0).acos().to_degrees();
-    if tilt_deg < WALL_MIN_TILT_DEG || found.1 < WALL_MIN_AREA_M2 {
-        return None;
-    }
-    let x_axis = table_n.cross(&n).normalize();
-    let y_axis = n.cross(&x_axis);
+    let tilt_deg = n
+        .dot(&table.normal_vec())
+        .abs()
+        .min(1.0)
+        .acos()
+        .to_degrees();
     let keep = (inliers.len() / 600).max(1);
-    let mut xy: Vec<[Real; 2]> = inliers
-        .iter()
-        .step_by(keep)
-        .map(|&i| [x_axis.dot(&sample[i].coords), y_axis.dot(&sample[i].coords)])
+    let kept = || inliers.iter().step_by(keep).map(|&i| sample[i]);
+    let plane_from_camera = table.camera_from_plane.inverse();
+    let (inside, total) = kept().fold((0usize, 0usize), |(inside, total), p| {
+        let q = plane_from_camera * p;
+        (
+            inside + usize::from(table.extent_contains([q.x, q.y])),
+            total + 1,
+        )
+    });
+    let inside_table_fraction = inside as Real / total.max(1) as Real;
+    let kind = if tilt_deg >= WALL_MIN_TILT_DEG && found.1 >= WALL_MIN_AREA_M2 {
+        SurfaceKind::Wall
+    } else if inside_table_fraction <= BEYOND_MAX_INSIDE_FRACTION {
+        SurfaceKind::BeyondTheTable
+    } else {
+        return None;
+    };
+    let x_axis = any_perpendicular(&n);
+    let y_axis = n.cross(&x_axis);
+    let mut xy: Vec<[Real; 2]> = kept()
+        .map(|p| [x_axis.dot(&p.coords), y_axis.dot(&p.coords)])
         .collect();
     let hull = convex_hull(&mut xy);
-    (hull.len() >= 3).then(|| Wall {
+    (hull.len() >= 3).then(|| Surface {
+        kind,
         normal: [n.x, n.y, n.z],
         offset_m: d,
         tilt_deg,
         area_m2: found.1,
+        inside_table_fraction,
         band_m: opts.threshold_m,
-        extent_hull_in_wall: hull,
+        extent_hull: hull,
         axes_camera: [x_axis, y_axis],
     })
 }

@@ -342,11 +342,13 @@ fn a_wall_behind_the_table_is_neither_an_object_nor_a_support() {
         &Viewpoint::from_camera(camera),
     )
     .unwrap();
-    assert_eq!(det.plane.walls.len(), 1, "{:?}", det.planes);
+    use holeplan::perception::plane::SurfaceKind;
+    assert_eq!(det.plane.surfaces.len(), 1, "{:?}", det.planes);
+    assert_eq!(det.plane.surfaces[0].kind, SurfaceKind::Wall);
     assert!(
-        det.plane.walls[0].tilt_deg > 85.0,
+        det.plane.surfaces[0].tilt_deg > 85.0,
         "{:?}",
-        det.plane.walls[0]
+        det.plane.surfaces[0]
     );
     assert!(det.supports.is_empty(), "{:?}", det.supports);
     let near_the_wall = det
@@ -365,6 +367,56 @@ fn a_wall_behind_the_table_is_neither_an_object_nor_a_support() {
 }
 
 #[test]
+fn a_higher_table_behind_is_a_surface_beyond_the_table() {
+    // The higher-bench variation: the table ends at x = 1.1 m (base frame), a bench 15 cm
+    // higher stands behind it from x = 1.12 m. Its top is found as a plane beyond the table,
+    // its front as a wall, and no cluster takes their points.
+    use holeplan::perception::plane::SurfaceKind;
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let seed = 1000;
+    let scene = generate_varied(seed, Variation::HigherBench);
+    let camera = scene.camera();
+    let cloud = scene.render(seed);
+    let det = detect(
+        &cloud,
+        &DetectOptions::default(),
+        &Viewpoint::from_camera(camera),
+    )
+    .unwrap();
+    let kinds: Vec<_> = det
+        .plane
+        .surfaces
+        .iter()
+        .map(|s| (s.kind, s.tilt_deg))
+        .collect();
+    assert!(
+        kinds
+            .iter()
+            .any(|&(k, t)| k == SurfaceKind::BeyondTheTable && t < 5.0),
+        "{kinds:?}"
+    );
+    assert!(
+        kinds
+            .iter()
+            .any(|&(k, t)| k == SurfaceKind::Wall && t > 85.0),
+        "{kinds:?}"
+    );
+    let on_the_bench = det
+        .clusters
+        .iter()
+        .flat_map(|c| &c.indices)
+        .filter(|&&i| {
+            let p = Point::from(cloud.points[i as usize].map(f64::from));
+            (camera * p).x > 1.11
+        })
+        .count();
+    assert!(
+        on_the_bench < 50,
+        "{on_the_bench} cluster points on the bench"
+    );
+}
+
+#[test]
 fn a_horizontal_band_of_a_wall_is_no_raised_support() {
     // The same scene with the wall left among the objects (as when the plane stage does not
     // extract it): a band of the wall at one height covers its thin hull more than once over
@@ -379,7 +431,7 @@ fn a_horizontal_band_of_a_wall_is_no_raised_support() {
     let cloud = scene.render(seed);
     let opts = DetectOptions::default();
     let mut table = find_table(&cloud, &opts.plane).unwrap().table;
-    table.walls.clear();
+    table.surfaces.clear();
     let first = Clustering::of(&cloud, &table, &opts.cluster);
     let k = cloud.intrinsics.unwrap();
     let pitch = 1.0 / (k.fx * k.fy).sqrt();

@@ -554,7 +554,7 @@ mod tests {
             rms_m: 0.0,
             up_angle_rad: None,
             extent_hull_in_plane: vec![[-9.0, -9.0], [9.0, -9.0], [9.0, 9.0], [-9.0, 9.0]],
-            walls: Vec::new(),
+            surfaces: Vec::new(),
             camera_from_plane: crate::geometry::Iso3::translation(0.0, 0.0, 1.2),
         }
     }
