@@ -528,8 +528,11 @@ impl Surface {
             band_m: self.band_m as f32,
             axes_camera: self.axes_camera,
             extent: GrownConvex::new(&self.extent_hull, SURFACE_EXTENT_MARGIN_M),
-            beyond: (self.kind == SurfaceKind::BeyondTheTable)
-                .then(|| (table, table.camera_from_plane.inverse())),
+            beyond: (self.kind == SurfaceKind::BeyondTheTable).then(|| BeyondTable {
+                table,
+                plane_from_camera: table.camera_from_plane.inverse(),
+                bounds: crate::geometry::polygon::bounds(&table.extent_hull_in_plane),
+            }),
         }
     }
 }
@@ -540,8 +543,17 @@ pub struct SurfaceCover<'a> {
     band_m: f32,
     axes_camera: [Vec3; 2],
     extent: GrownConvex<'a>,
-    /// For a surface beyond the table: the table, and its plane frame from the camera's.
-    beyond: Option<(&'a Plane, Iso3)>,
+    /// For a surface beyond the table: the table it lies beyond.
+    beyond: Option<BeyondTable<'a>>,
+}
+
+/// The table of a surface beyond it, for telling whether a point lies over its extent.
+struct BeyondTable<'a> {
+    table: &'a Plane,
+    plane_from_camera: Iso3,
+    /// The bounding box of its extent (x0, y0, x1, y1): a point outside it needs no edge test
+    /// (most of a higher bench's points).
+    bounds: (Real, Real, Real, Real),
 }
 
 impl SurfaceCover<'_> {
@@ -563,9 +575,12 @@ impl SurfaceCover<'_> {
             return false;
         }
         match &self.beyond {
-            Some((table, plane_from_camera)) => {
-                let f = plane_from_camera * Point::from(q);
-                !table.extent_contains([f.x, f.y])
+            Some(b) => {
+                let f = b.plane_from_camera * Point::from(q);
+                let (x0, y0, x1, y1) = b.bounds;
+                !(x0..=x1).contains(&f.x)
+                    || !(y0..=y1).contains(&f.y)
+                    || !b.table.extent_contains([f.x, f.y])
             }
             None => true,
         }
