@@ -300,10 +300,18 @@ fn assert_no_hole_inside_a_cup(seed: u64) {
 
 /// Detection on a scene rendered by the Kinect model (noise seed `seed`), from its camera.
 fn detect_rendered(scene: &Scene, seed: u64) -> holeplan::perception::detect::Detection {
+    detect_from(&scene.render(seed), scene.camera())
+}
+
+/// Detection with default options on `cloud`, seen from `camera`.
+fn detect_from(
+    cloud: &holeplan::PointCloud,
+    camera: Iso3,
+) -> holeplan::perception::detect::Detection {
     detect(
-        &scene.render(seed),
+        cloud,
         &DetectOptions::default(),
-        &Viewpoint::from_camera(scene.camera()),
+        &Viewpoint::from_camera(camera),
     )
     .unwrap()
 }
@@ -325,45 +333,54 @@ fn a_floor_a_wall_or_a_higher_table_is_never_taken_for_the_table() {
     }
 }
 
+/// Scene `seed` of room `variation`, its camera, its rendered cloud and its detection.
+fn room_detected(
+    variation: holeplan::synth::scene::Variation,
+    seed: u64,
+) -> (
+    Iso3,
+    holeplan::PointCloud,
+    holeplan::perception::detect::Detection,
+) {
+    let scene = holeplan::synth::scene::generate_varied(seed, variation);
+    let cloud = scene.render(seed);
+    let det = detect_from(&cloud, scene.camera());
+    (scene.camera(), cloud, det)
+}
+
+/// Fewer than 50 points (the smallest cluster) of the detection's clusters lie beyond `x_m`
+/// along the base frame's x, where the `what` stands.
+fn assert_no_cluster_beyond(
+    det: &holeplan::perception::detect::Detection,
+    cloud: &holeplan::PointCloud,
+    camera: Iso3,
+    x_m: f64,
+    what: &str,
+) {
+    let beyond = det
+        .clusters
+        .iter()
+        .flat_map(|c| &c.indices)
+        .filter(|&&i| (camera * Point::from(cloud.points[i as usize].map(f64::from))).x > x_m)
+        .count();
+    assert!(beyond < 50, "{beyond} cluster points on the {what}");
+}
+
 #[test]
 fn a_wall_behind_the_table_is_neither_an_object_nor_a_support() {
     // The wall variation: a wall whose face is at x = 1.26 m in the base frame, just behind
     // the table's far edge (x = 1.25 m), rising 85 cm above it. The plane stage finds it as a
     // wall, and no cluster takes its points (before, it was the largest cluster, 80,000 points,
     // cut in two by a horizontal band of it taken for a raised support).
-    use holeplan::synth::scene::{Variation, generate_varied};
-    let seed = 1000;
-    let scene = generate_varied(seed, Variation::Wall);
-    let camera = scene.camera();
-    let cloud = scene.render(seed);
-    let det = detect(
-        &cloud,
-        &DetectOptions::default(),
-        &Viewpoint::from_camera(camera),
-    )
-    .unwrap();
     use holeplan::perception::plane::SurfaceKind;
-    assert_eq!(det.plane.surfaces.len(), 1, "{:?}", det.planes);
-    assert_eq!(det.plane.surfaces[0].kind, SurfaceKind::Wall);
-    assert!(
-        det.plane.surfaces[0].tilt_deg > 85.0,
-        "{:?}",
-        det.plane.surfaces[0]
-    );
+    use holeplan::synth::scene::Variation;
+    let (camera, cloud, det) = room_detected(Variation::Wall, 1000);
+    let surfaces = &det.plane.surfaces;
+    assert_eq!(surfaces.len(), 1, "{:?}", det.planes);
+    assert_eq!(surfaces[0].kind, SurfaceKind::Wall);
+    assert!(surfaces[0].tilt_deg > 85.0, "{:?}", surfaces[0]);
     assert!(det.supports.is_empty(), "{:?}", det.supports);
-    let near_the_wall = det
-        .clusters
-        .iter()
-        .flat_map(|c| &c.indices)
-        .filter(|&&i| {
-            let p = Point::from(cloud.points[i as usize].map(f64::from));
-            (camera * p).x > 1.24
-        })
-        .count();
-    assert!(
-        near_the_wall < 50,
-        "{near_the_wall} cluster points at the wall"
-    );
+    assert_no_cluster_beyond(&det, &cloud, camera, 1.24, "wall");
 }
 
 #[test]
@@ -372,48 +389,19 @@ fn a_higher_table_behind_is_a_surface_beyond_the_table() {
     // higher stands behind it from x = 1.12 m. Its top is found as a plane beyond the table,
     // its front as a wall, and no cluster takes their points.
     use holeplan::perception::plane::SurfaceKind;
-    use holeplan::synth::scene::{Variation, generate_varied};
-    let seed = 1000;
-    let scene = generate_varied(seed, Variation::HigherBench);
-    let camera = scene.camera();
-    let cloud = scene.render(seed);
-    let det = detect(
-        &cloud,
-        &DetectOptions::default(),
-        &Viewpoint::from_camera(camera),
-    )
-    .unwrap();
+    use holeplan::synth::scene::Variation;
+    let (camera, cloud, det) = room_detected(Variation::HigherBench, 1000);
     let kinds: Vec<_> = det
         .plane
         .surfaces
         .iter()
         .map(|s| (s.kind, s.tilt_deg))
         .collect();
-    assert!(
-        kinds
-            .iter()
-            .any(|&(k, t)| k == SurfaceKind::BeyondTheTable && t < 5.0),
-        "{kinds:?}"
-    );
-    assert!(
-        kinds
-            .iter()
-            .any(|&(k, t)| k == SurfaceKind::Wall && t > 85.0),
-        "{kinds:?}"
-    );
-    let on_the_bench = det
-        .clusters
-        .iter()
-        .flat_map(|c| &c.indices)
-        .filter(|&&i| {
-            let p = Point::from(cloud.points[i as usize].map(f64::from));
-            (camera * p).x > 1.11
-        })
-        .count();
-    assert!(
-        on_the_bench < 50,
-        "{on_the_bench} cluster points on the bench"
-    );
+    let has =
+        |kind: SurfaceKind, tilt: fn(f64) -> bool| kinds.iter().any(|&(k, t)| k == kind && tilt(t));
+    assert!(has(SurfaceKind::BeyondTheTable, |t| t < 5.0), "{kinds:?}");
+    assert!(has(SurfaceKind::Wall, |t| t > 85.0), "{kinds:?}");
+    assert_no_cluster_beyond(&det, &cloud, camera, 1.11, "bench");
 }
 
 #[test]
