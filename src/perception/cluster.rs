@@ -1,5 +1,6 @@
-//! Objects above the table: points between a minimum and maximum height over the plane whose
-//! footprint lies inside the table's extent, grouped by Euclidean clustering on the image grid
+//! Objects above the table: points between a minimum and maximum height over the plane, on
+//! none of the surfaces found beside it (walls, a bench beyond it), whose footprint lies inside
+//! the table's extent, grouped by Euclidean clustering on the image grid
 //! (neighbouring pixels closer than a tolerance in 3-D are joined, with one-pixel gaps bridged).
 //!
 //! The grid makes clustering linear in the number of pixels; it is the organized-cloud form of

@@ -1,7 +1,9 @@
 //! Table-plane detection: RANSAC plane hypotheses with least-squares refinement, extracted one
 //! after another, and the choice of the support plane (the paper's "largest plane", read as the
 //! surface the objects stand on): of the planes meeting the up prior, the one with the most
-//! points resting on it, then the most inliers.
+//! points resting on it, then the most inliers. The other planes that no object is (a wall
+//! behind the table, a bench beyond it) are kept with the table as its [`Surface`]s, whose
+//! points the object stage leaves out.
 //!
 //! Hypotheses are found and scored on a strided subsample of the grid, which keeps the cost
 //! independent of the resolution; the chosen plane is then refined once on every point.

@@ -5,8 +5,10 @@
 //! through a ring or handle fills its opening in the image, so no loop is found. The table
 //! has the same effect on objects standing on it and is taken out by height (points within
 //! `min_height_m` of it are not objects). A raised support is taken out the same way: a face
-//! parallel to the table, filled (its points cover most of their convex hull, unlike a
-//! horizontal slice through a wall), large enough (`min_area_m2`) and with object points
+//! parallel to the table, filled (its points cover most of their convex hull), level (its
+//! local normals near the table's: a horizontal band through a wall seen obliquely passes the
+//! fill test, its points' footprints being reckoned as if on a horizontal face), large enough
+//! (`min_area_m2`) and with object points
 //! standing on it inside its hull. Its points, and those within `min_height_m` above it,
 //! leave the clusters; the objects on it become clusters of their own and their openings
 //! empty, exactly as on the table. A box with nothing on it is left alone. A face is judged
