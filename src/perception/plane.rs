@@ -517,6 +517,18 @@ pub struct Surface {
 }
 
 impl Surface {
+    /// Pose of the surface's frame in the camera frame: z its normal, x and y the axes of
+    /// `extent_hull`, the origin the plane's point nearest the camera.
+    pub fn camera_from_surface(&self) -> Iso3 {
+        let n = Vec3::new(self.normal[0], self.normal[1], self.normal[2]);
+        let [x_axis, y_axis] = self.axes_camera;
+        let rot = nalgebra::Rotation3::from_basis_unchecked(&[x_axis, y_axis, n]);
+        Iso3::from_parts(
+            nalgebra::Translation3::from(-n * self.offset_m),
+            nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+        )
+    }
+
     /// The surface with its extent grown by [`SURFACE_EXTENT_MARGIN_M`], for testing many
     /// points; `table` is the plane it was found beside.
     pub fn cover<'a>(&'a self, table: &'a Plane) -> SurfaceCover<'a> {

@@ -49,7 +49,8 @@ fn bar_depth_m(hole: &Hole) -> Option<Real> {
 }
 
 /// The planning scene of a detection in the base frame: the table as a 2 cm slab under the plane over
-/// the plane's extent, every cluster not in `target` as its base-frame bounding box, and the
+/// the plane's extent, each raised support and each surface beside the table (a wall, a bench
+/// beyond it) as the same slab behind its face, every cluster not in `target` as its base-frame bounding box, and the
 /// target clusters' points (at most about 2000 of them: the target object, whose clusters'
 /// boxes would cover its own hole), each grown by its padding.
 /// Also a box for the table between the robot and the part the camera sees (see
@@ -63,10 +64,11 @@ pub fn environment(
 ) -> Environment {
     let mut env = Environment::default();
     let plane = &det.plane;
-    // A slab 2 cm thick under a face of the plane frame at `height_m`, over the extent of
-    // its hull (x, y): the table, and each raised support (a box top the target stands on,
-    // which left the clusters).
-    let mut slab_under = |hull: &[[Real; 2]], height_m: Real| {
+    // A slab 2 cm thick under a face of a frame (`camera_from_frame`) at `height_m`, over the
+    // extent of its hull (x, y): the table, each raised support (a box top the target stands
+    // on, which left the clusters), and each surface beside the table (a wall behind it, a
+    // bench beyond it, which are not clusters either).
+    let mut slab_under = |camera_from_frame: Iso3, hull: &[[Real; 2]], height_m: Real| {
         if hull.is_empty() {
             return;
         }
@@ -79,14 +81,17 @@ pub fn environment(
         }
         let centre = Iso3::translation(0.5 * (x0 + x1), 0.5 * (y0 + y1), height_m - 0.01);
         env.add_box(
-            base_from_camera * plane.camera_from_plane * centre,
+            base_from_camera * camera_from_frame * centre,
             [x1 - x0, y1 - y0, 0.02],
             pad.table_m,
         );
     };
-    slab_under(&plane.extent_hull_in_plane, 0.0);
+    slab_under(plane.camera_from_plane, &plane.extent_hull_in_plane, 0.0);
     for s in &det.supports {
-        slab_under(&s.hull_in_plane, s.height_m);
+        slab_under(plane.camera_from_plane, &s.hull_in_plane, s.height_m);
+    }
+    for s in &plane.surfaces {
+        slab_under(s.camera_from_surface(), &s.extent_hull, 0.0);
     }
     // The table's near part, which the head camera does not see (it looks past the arms):
     // a level table is taken to continue towards the robot, to `NEAR_TABLE_FROM_X_M`.

@@ -384,6 +384,31 @@ fn a_wall_behind_the_table_is_neither_an_object_nor_a_support() {
 }
 
 #[test]
+fn a_wall_that_left_the_clusters_is_still_an_obstacle() {
+    // The wall of the wall variation (base frame x 1.26-1.28 m) is no cluster, so the planning
+    // scene must hold it as the slab behind its face; before, it was there as its cluster's box.
+    use holeplan::robot::collision::EnvPaddings;
+    use holeplan::synth::scene::{Variation, generate_varied};
+    let (camera, cloud, det) = room_detected(Variation::Wall, 1000);
+    let table_z = generate_varied(1000, Variation::Wall).table_z_m;
+    let pads = EnvPaddings {
+        table_m: 0.004,
+        objects_m: 0.02,
+        target_m: None,
+    };
+    let env = holeplan::pipeline::environment(&det, &cloud, &camera, &[], &pads);
+    for (y, up) in [(0.0, 0.2), (0.2, 0.1), (-0.2, 0.3)] {
+        let on_the_wall = Point::new(1.27, y, table_z + up);
+        assert!(env.boxes_containing(&on_the_wall) > 0, "{on_the_wall}");
+    }
+    // In front of it, over the table, nothing.
+    assert_eq!(
+        env.boxes_containing(&Point::new(1.2, 0.0, table_z + 0.3)),
+        0
+    );
+}
+
+#[test]
 fn a_higher_table_behind_is_a_surface_beyond_the_table() {
     // The higher-bench variation: the table ends at x = 1.1 m (base frame), a bench 15 cm
     // higher stands behind it from x = 1.12 m. Its top is found as a plane beyond the table,
