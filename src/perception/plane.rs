@@ -194,7 +194,6 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let mut alive = vec![true; sample.len()];
     let min_support = ((sample.len() as Real * opts.min_fraction) as usize).max(30);
     let mut found: Vec<Found> = Vec::new();
-    let mut found_inliers: Vec<Vec<usize>> = Vec::new();
     for _ in 0..opts.max_planes {
         let Some(f) = extract_plane(&sample, &alive, &mut rng, opts, min_support) else {
             break;
@@ -210,8 +209,7 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
             alive[i] = false;
         }
         let meets = angle_between(&n, &up) <= up_tol;
-        found.push((Hypothesis { n, d }, area, meets, inl.len()));
-        found_inliers.push(inl);
+        found.push((Hypothesis { n, d }, area, meets, inl));
     }
     if found.is_empty() {
         return Err(NoPlane::NoSupport {
@@ -230,14 +228,14 @@ pub fn find_table(cloud: &PointCloud, opts: &PlaneOptions) -> Result<PlaneSearch
     let mut table = table_plane(&sample, stride, &found[best], opts, up);
     table.surfaces = (0..found.len())
         .filter(|&i| i != best)
-        .filter_map(|i| surface_beside(&table, &sample, &found[i], &found_inliers[i], opts))
+        .filter_map(|i| surface_beside(&table, &sample, &found[i], opts))
         .collect();
     Ok(PlaneSearch { table, extracted })
 }
 
 /// A plane extracted: its hypothesis, its area (metres squared, from the pixel footprints),
 /// whether it meets the up prior, and its sampled inliers.
-type Found = (Hypothesis, Real, bool, usize);
+type Found = (Hypothesis, Real, bool, Vec<usize>);
 
 /// Every `stride`-th pixel of every `stride`-th row of an organized cloud (every
 /// `stride * stride`-th point of an unorganized one), finite ones only, with `stride` chosen
@@ -369,7 +367,7 @@ fn choose_support(
         .map(|(h, _, _, _)| resting_points(sample, &on_a_plane, h, threshold_m))
         .collect();
     let best = (0..found.len())
-        .max_by_key(|&i| (found[i].2, resting[i], found[i].3))
+        .max_by_key(|&i| (found[i].2, resting[i], found[i].3.len()))
         .unwrap_or(0);
     let extracted: Vec<PlaneFound> = found
         .iter()
@@ -379,7 +377,7 @@ fn choose_support(
             PlaneFound {
                 normal: [n.x, n.y, n.z],
                 offset_m: d,
-                sample_inliers: *inl,
+                sample_inliers: inl.len(),
                 area_m2: *area,
                 meets_up: *meets,
                 resting_points: resting[i],
@@ -542,10 +540,11 @@ impl Surface {
             band_m: self.band_m as f32,
             axes_camera: self.axes_camera,
             extent: GrownConvex::new(&self.extent_hull, SURFACE_EXTENT_MARGIN_M),
-            beyond: (self.kind == SurfaceKind::BeyondTheTable).then(|| BeyondTable {
-                table,
-                plane_from_camera: table.camera_from_plane.inverse(),
-                bounds: crate::geometry::polygon::bounds(&table.extent_hull_in_plane),
+            beyond: (self.kind == SurfaceKind::BeyondTheTable).then(|| {
+                (
+                    table.camera_from_plane.inverse(),
+                    GrownConvex::new(&table.extent_hull_in_plane, 0.0),
+                )
             }),
         }
     }
@@ -557,17 +556,9 @@ pub struct SurfaceCover<'a> {
     band_m: f32,
     axes_camera: [Vec3; 2],
     extent: GrownConvex<'a>,
-    /// For a surface beyond the table: the table it lies beyond.
-    beyond: Option<BeyondTable<'a>>,
-}
-
-/// The table of a surface beyond it, for telling whether a point lies over its extent.
-struct BeyondTable<'a> {
-    table: &'a Plane,
-    plane_from_camera: Iso3,
-    /// The bounding box of its extent (x0, y0, x1, y1): a point outside it needs no edge test
-    /// (most of a higher bench's points).
-    bounds: (Real, Real, Real, Real),
+    /// For a surface beyond the table: the table's plane frame from the camera's, and its
+    /// extent (as [`Plane::extent_contains`] tests it).
+    beyond: Option<(Iso3, GrownConvex<'a>)>,
 }
 
 impl SurfaceCover<'_> {
@@ -581,24 +572,29 @@ impl SurfaceCover<'_> {
         if dist.abs() > self.band_m {
             return false;
         }
-        let q = Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real);
+        let q = crate::geometry::p3(*p);
+        let [x_axis, y_axis] = &self.axes_camera;
         if !self
             .extent
-            .contains([self.axes_camera[0].dot(&q), self.axes_camera[1].dot(&q)])
+            .contains([x_axis.dot(&q.coords), y_axis.dot(&q.coords)])
         {
             return false;
         }
         match &self.beyond {
-            Some(b) => {
-                let f = b.plane_from_camera * Point::from(q);
-                let (x0, y0, x1, y1) = b.bounds;
-                !(x0..=x1).contains(&f.x)
-                    || !(y0..=y1).contains(&f.y)
-                    || !b.table.extent_contains([f.x, f.y])
+            Some((plane_from_camera, table_extent)) => {
+                let f = plane_from_camera * q;
+                !table_extent.contains([f.x, f.y])
             }
             None => true,
         }
     }
+}
+
+/// The angle between the lines along `a` and `b` (whichever way each points), degrees, in
+/// 0-90: how far a surface with normal `a` tilts from one with normal `b`.
+pub fn tilt_from_deg(a: &Vec3, b: &Vec3) -> Real {
+    let tilt = angle_between(a, b).to_degrees();
+    tilt.min(180.0 - tilt)
 }
 
 /// An extracted plane other than the table as a [`Surface`], when it is a wall or lies beyond
@@ -607,16 +603,11 @@ fn surface_beside(
     table: &Plane,
     sample: &[Point],
     found: &Found,
-    inliers: &[usize],
     opts: &PlaneOptions,
 ) -> Option<Surface> {
+    let inliers = &found.3;
     let (n, d) = orient(found.0.n, found.0.d);
-    let tilt_deg = n
-        .dot(&table.normal_vec())
-        .abs()
-        .min(1.0)
-        .acos()
-        .to_degrees();
+    let tilt_deg = tilt_from_deg(&n, &table.normal_vec());
     let keep = (inliers.len() / 600).max(1);
     let kept = || inliers.iter().step_by(keep).map(|&i| sample[i]);
     let plane_from_camera = table.camera_from_plane.inverse();
@@ -768,6 +759,10 @@ pub struct GrownConvex<'a> {
     /// [`INNER_BOX_CLEARANCE_M`] on every edge: a point in it is inside without a test per edge
     /// (most of a face's own points, on a platform's 120,000).
     inner: Option<[Real; 4]>,
+    /// For a polygon not grown (margin 0): its bounding box grown by [`INNER_BOX_CLEARANCE_M`],
+    /// `[x0, y0, x1, y1]`. A point outside it is outside without a test per edge (most of a
+    /// higher bench's points against the table's extent).
+    outer: Option<[Real; 4]>,
 }
 
 /// How far inside every grown edge the corners of [`GrownConvex`]'s inner box lie: far more than
@@ -782,10 +777,16 @@ impl<'a> GrownConvex<'a> {
             .map(|i| edge_bound(hull, i, margin_m))
             .collect();
         let inner = inner_box(hull, &least_cross);
+        let outer = (margin_m == 0.0 && hull.len() >= 3).then(|| {
+            let (x0, y0, x1, y1) = crate::geometry::polygon::bounds(hull);
+            let c = INNER_BOX_CLEARANCE_M;
+            [x0 - c, y0 - c, x1 + c, y1 + c]
+        });
         GrownConvex {
             hull,
             least_cross,
             inner,
+            outer,
         }
     }
 
@@ -796,6 +797,12 @@ impl<'a> GrownConvex<'a> {
             && (y0..=y1).contains(&p[1])
         {
             return true;
+        }
+        // Plain comparisons: a NaN coordinate is left to the edge tests, as before.
+        if let Some([x0, y0, x1, y1]) = self.outer
+            && (p[0] < x0 || p[0] > x1 || p[1] < y0 || p[1] > y1)
+        {
+            return false;
         }
         self.hull.len() >= 3
             && self
@@ -950,7 +957,8 @@ mod tests {
     /// The grown hull's inner box changes no answer: on a rotated, irregular hull grown by 0,
     /// 1.5 cm and -1 cm, points on a fine grid over it, on its edges and a hair either side of
     /// them, and NaN, are inside exactly when every edge test says so; and the box takes in over
-    /// a third of the grid's inside points (about half on this rounded hull).
+    /// a third of the grid's inside points (about half on this rounded hull). At margin 0 the
+    /// same probes, many outside the hull's bounding box, check the outer box too.
     #[test]
     fn the_inner_box_of_a_grown_hull_changes_no_answer() {
         let mut pts: Vec<[Real; 2]> = (0..9)

@@ -20,10 +20,10 @@
 use serde::Serialize;
 
 use crate::geometry::Real;
-use crate::perception::cloud::PointCloud;
+use crate::perception::cloud::{PointCloud, is_finite};
 use crate::perception::cluster::Cluster;
 use crate::perception::plane::{
-    GrownConvex, Plane, convex_contains, convex_contains_within, convex_hull,
+    GrownConvex, Plane, convex_contains, convex_contains_within, convex_hull, tilt_from_deg,
 };
 
 /// Options of the raised-support stage.
@@ -210,9 +210,7 @@ fn face_tilt_deg(cloud: &PointCloud, n: &crate::geometry::Vec3, pixels: &[u32]) 
     let k = TILT_STEP_PX;
     let at = |u: usize, v: usize| {
         let p = cloud.points[v * w + u];
-        p.iter()
-            .all(|x| x.is_finite())
-            .then(|| crate::geometry::Vec3::new(p[0] as Real, p[1] as Real, p[2] as Real))
+        is_finite(&p).then(|| crate::geometry::p3(p).coords)
     };
     let mut tilts: Vec<Real> = pixels
         .iter()
@@ -225,8 +223,7 @@ fn face_tilt_deg(cloud: &PointCloud, n: &crate::geometry::Vec3, pixels: &[u32]) 
             let along_u = at(u + k, v)? - at(u - k, v)?;
             let along_v = at(u, v + k)? - at(u, v - k)?;
             let normal = along_u.cross(&along_v);
-            let len = normal.norm();
-            (len > 0.0).then(|| (normal.dot(n).abs() / len).min(1.0).acos().to_degrees())
+            (normal.norm() > 0.0).then(|| tilt_from_deg(&normal, n))
         })
         .collect();
     if tilts.len() < 20 {
